@@ -1,0 +1,259 @@
+"""The envs' extras: the renderer, the stable-baselines3 adapter, the baseline policies, video.
+
+Cheap by design: short episodes (0.5 s of simulated time unless a test needs the default 10 s),
+few envs, one SB3 ``learn(200)`` smoke run.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.vector import AutoresetMode, SyncVectorEnv
+
+import twolink_gym as tg
+from twolink_gym.dynamics import forward_kinematics
+from twolink_gym.envs import rendering as R
+from twolink_gym.envs.rendering import ArmRenderer
+
+LIMIT = np.array([40.0, 40.0])
+
+
+# --- helpers --------------------------------------------------------------------------------------
+
+
+def _sb3():
+    """The adapter module (the ``rl`` extra: skipped without stable-baselines3)."""
+    pytest.importorskip("stable_baselines3")
+    from twolink_gym.envs import sb3
+
+    return sb3
+
+
+def _dummy(fns):
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    return DummyVecEnv(fns)
+
+
+def _pixel(r: ArmRenderer, xy) -> tuple[int, int]:
+    """(row, col) of a point (x, y) [m] from the renderer's documented layout (y up)."""
+    r0, c0 = r.origin
+    return int(round(r0 - r.pixels_per_metre * xy[1])), int(round(c0 + r.pixels_per_metre * xy[0]))
+
+
+def _colour(img, rc) -> tuple[int, ...]:
+    return tuple(int(v) for v in img[rc[0], rc[1]])
+
+
+def assert_same(a, b, path="info"):
+    """Deep equality of nested dicts / lists / arrays / scalars (arrays: same values and shape)."""
+    if isinstance(a, dict):
+        assert isinstance(b, dict), path
+        assert a.keys() == b.keys(), (path, sorted(a), sorted(b))
+        for k in a:
+            assert_same(a[k], b[k], f"{path}[{k!r}]")
+    elif isinstance(a, (list, tuple)) and not isinstance(a, str):
+        assert len(a) == len(b), path
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            assert_same(x, y, f"{path}[{i}]")
+    elif isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        x, y = np.asarray(a), np.asarray(b)
+        assert x.shape == y.shape, (path, x.shape, y.shape)
+        assert np.array_equal(x, y, equal_nan=x.dtype.kind == "f"), path
+    else:
+        assert a == b or (a != a and b != b), (path, a, b)
+
+
+def _compare_vec(a, b, actions, n_steps):
+    """Step SB3 VecEnvs a and b with the same actions; everything SB3 sees must be equal."""
+    oa, ob = a.reset(), b.reset()
+    assert oa.dtype == ob.dtype and np.array_equal(oa, ob)
+    assert_same(a.reset_infos, b.reset_infos, "reset_infos")
+    dones_seen = 0
+    for t in range(n_steps):
+        act = actions(t)
+        ra, rb = a.step(act), b.step(act)
+        assert np.array_equal(ra[0], rb[0]) and ra[0].dtype == rb[0].dtype, t
+        assert ra[1].dtype == rb[1].dtype and np.array_equal(ra[1], rb[1]), t
+        assert ra[2].dtype == rb[2].dtype and np.array_equal(ra[2], rb[2]), t
+        assert_same(ra[3], rb[3], f"infos at step {t}")
+        assert_same(a.reset_infos, b.reset_infos, f"reset_infos at step {t}")
+        dones_seen += int(ra[2].sum())
+    return dones_seen
+
+
+# --- renderer -------------------------------------------------------------------------------------
+
+
+def test_renderer_frame_shape_dtype_and_fresh_arrays():
+    r = ArmRenderer(tg.ArmParams(), LIMIT, "rgb_array", 50)
+    f1 = r.render(np.array([0.3, 0.2]), np.array([0.4, 0.1]), np.array([1.0, -2.0]), 0.0)
+    f2 = r.render(np.array([1.3, 0.2]), np.array([0.4, 0.1]), np.array([1.0, -2.0]), 0.01)
+    assert f1.shape == (400, 400, 3) and f1.dtype == np.uint8
+    assert f1 is not f2 and not np.array_equal(f1, f2)  # RecordVideo keeps every frame
+    assert ArmRenderer(tg.ArmParams(), LIMIT, "rgb_array", 50, size=128).render(
+        np.zeros(2), np.zeros(2), np.zeros(2), 0.0).shape == (128, 128, 3)
+    r.close()
+
+
+@pytest.mark.parametrize("q", [(0.0, 0.0), (np.pi / 2, 0.0), (1.2, -0.7), (-2.5, 1.9)])
+def test_renderer_draws_the_arm_where_the_kinematics_say(q):
+    arm = tg.ArmParams()
+    r = ArmRenderer(arm, LIMIT, "rgb_array", 50)
+    q = np.array(q)
+    q_des = q + np.array([2.0, 0.0])  # the reference far away
+    img = r.render(q, q_des, np.zeros(2), 0.0)
+    tip = forward_kinematics(q, arm)
+    elbow = np.array([arm.L1 * np.sin(q[0]), arm.L1 * np.cos(q[0])])
+    assert _colour(img, _pixel(r, tip)) == R.LINK
+    assert _colour(img, _pixel(r, 0.5 * (elbow + tip))) == R.LINK  # middle of link 2
+    assert _colour(img, _pixel(r, 0.5 * elbow)) == R.LINK  # middle of link 1
+    assert _colour(img, _pixel(r, elbow)) == R.JOINT
+    # the point mirrored through the shoulder is empty (catches a sign error in x or y)
+    assert _colour(img, _pixel(r, -tip)) == R.BACKGROUND
+    # the desired tip: a ring around the reference's tip, empty in its middle
+    dtip = forward_kinematics(q_des, arm)
+    assert _colour(img, _pixel(r, dtip)) in (R.BACKGROUND, R.REFERENCE)
+    ring = 0.5 * (r._ring[0] + r._ring[1]) / r.pixels_per_metre
+    for ang in (0.0, 1.0, 2.0, 4.0):
+        p = dtip + ring * np.array([np.cos(ang), np.sin(ang)])
+        assert _colour(img, _pixel(r, p)) == R.TARGET
+
+
+def test_renderer_directions_without_the_layout():
+    """q = 0 points straight up the frame's centre column; q1 = +pi/2 points right."""
+    r = ArmRenderer(tg.ArmParams(), LIMIT, "rgb_array", 50)
+    up = r.render(np.zeros(2), np.zeros(2), np.zeros(2), 0.0)
+    shoulder_row = int(r.origin[0])
+    col = up[:shoulder_row - 20, 200]  # the centre column above the shoulder
+    assert (col == R.LINK).all(axis=1).sum() > 100
+    assert (up[shoulder_row + 20:340, :] == R.LINK).all(axis=2).sum() == 0  # nothing below
+    right = r.render(np.array([np.pi / 2, 0.0]), np.array([np.pi / 2, 0.0]), np.zeros(2), 0.0)
+    row = right[shoulder_row, 220:]
+    assert (row == R.LINK).all(axis=1).sum() > 100
+    assert (right[shoulder_row, :180] == R.LINK).all(axis=1).sum() == 0  # nothing on the left
+
+
+def test_renderer_torque_bars_scaled_to_the_limit():
+    r = ArmRenderer(tg.ArmParams(), np.array([40.0, 20.0]), "rgb_array", 50)
+    img = r.render(np.zeros(2), np.zeros(2), np.array([20.0, -25.0]), 0.0)
+    lo, hi = r._bar_cols
+    mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    row1 = int(np.mean(r._bar_rows[0]))
+    row2 = int(np.mean(r._bar_rows[1]))
+    # joint 1 at half its limit: blue to mid + half/2, track beyond, track on the left
+    assert _colour(img, (row1, int(mid + 0.45 * half))) == R.BAR[0]
+    assert _colour(img, (row1, int(mid + 0.55 * half))) == R.TRACK
+    assert _colour(img, (row1, int(mid - 0.3 * half))) == R.TRACK
+    # joint 2 beyond its 20 N m limit: full length to the left, drawn as saturated
+    assert _colour(img, (row2, int(lo + 2))) == R.SATURATED
+    assert _colour(img, (row2, int(mid + 0.3 * half))) == R.TRACK
+    # infinite limit (ideal scenario): the documented 40 N m scale
+    ri = ArmRenderer(tg.ArmParams(), np.array([np.inf, np.inf]), "rgb_array", 50)
+    assert np.array_equal(ri.torque_scale, [R.DEFAULT_TORQUE_SCALE] * 2)
+    img = ri.render(np.zeros(2), np.zeros(2), np.array([-10.0, 0.0]), 0.0)
+    assert _colour(img, (row1, int(mid - 0.2 * half))) == R.BAR[0]
+    assert _colour(img, (row1, int(mid - 0.3 * half))) == R.TRACK
+
+
+def test_renderer_bad_input():
+    arm = tg.ArmParams()
+    with pytest.raises(ValueError, match="render_mode"):
+        ArmRenderer(arm, LIMIT, "ansi", 50)
+    with pytest.raises(ValueError, match="render_fps"):
+        ArmRenderer(arm, LIMIT, "rgb_array", 0)
+    with pytest.raises(ValueError, match="torque_limit"):
+        ArmRenderer(arm, np.array([40.0, -1.0]), "rgb_array", 50)
+    with pytest.raises(ValueError, match="torque_limit"):
+        ArmRenderer(arm, np.array([40.0]), "rgb_array", 50)
+    with pytest.raises(ValueError, match="arm"):
+        ArmRenderer("paper", LIMIT, "rgb_array", 50)
+    r = ArmRenderer(arm, LIMIT, "rgb_array", 50)
+    with pytest.raises(ValueError, match="q"):
+        r.render(np.array([np.nan, 0.0]), np.zeros(2), np.zeros(2), 0.0)
+    with pytest.raises(ValueError, match="shape"):
+        r.render(np.zeros(3), np.zeros(2), np.zeros(2), 0.0)
+
+
+def test_renderer_human_mode_with_a_dummy_display(monkeypatch):
+    pytest.importorskip("pygame")
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+    monkeypatch.setenv("PYGAME_HIDE_SUPPORT_PROMPT", "1")
+    r = ArmRenderer(tg.ArmParams(), LIMIT, "human", 1000)
+    for k in range(3):
+        assert r.render(np.array([0.1 * k, 0.2]), np.zeros(2), np.ones(2), 0.01 * k) is None
+    r.close()
+    r.close()  # twice is fine
+
+
+def test_renderer_human_mode_without_pygame_names_the_extra(monkeypatch):
+    monkeypatch.setitem(sys.modules, "pygame", None)  # import pygame -> ImportError
+    with pytest.raises(gym.error.DependencyNotInstalled, match=r"twolink-gym\[render\]"):
+        ArmRenderer(tg.ArmParams(), LIMIT, "human", 50)
+
+
+# --- SB3 adapter on Gymnasium's Pendulum ----------------------------------------------------------
+
+
+def _pendulums(n):
+    # different episode lengths so that the envs finish at different steps
+    return [(lambda i=i: gym.make("Pendulum-v1", max_episode_steps=4 + 3 * i)) for i in range(n)]
+
+
+@pytest.mark.parametrize("mode", [AutoresetMode.SAME_STEP, AutoresetMode.NEXT_STEP])
+def test_sb3_adapter_equals_dummy_vec_env_on_pendulum(mode):
+    n = 3
+    a = _sb3().SB3VecEnv(SyncVectorEnv(_pendulums(n), autoreset_mode=mode))
+    b = _dummy(_pendulums(n))
+    assert a.num_envs == n and a.observation_space == b.observation_space
+    assert a.action_space == b.action_space
+    assert a.seed(11) == b.seed(11) == [11, 12, 13]
+    rng = np.random.default_rng(0)
+    acts = rng.uniform(-2, 2, (40, n, 1)).astype(np.float32)
+    dones = _compare_vec(a, b, lambda t: acts[t], 40)
+    assert dones >= 8  # several episodes ended, in different envs
+    # a later reset without seed() continues each env's own generator, as DummyVecEnv does
+    assert np.array_equal(a.reset(), b.reset())
+    assert a.get_attr("spec", indices=[1])[0].max_episode_steps == 7
+    assert a.env_is_wrapped(gym.wrappers.TimeLimit) == b.env_is_wrapped(gym.wrappers.TimeLimit)
+    a.set_attr("my_flag", 3, indices=[0, 2])
+    assert a.get_attr("my_flag", indices=[0, 2]) == [3, 3]
+    assert a.env_method("get_wrapper_attr", "my_flag", indices=2) == [3]
+    a.close()
+    b.close()
+
+
+def test_sb3_adapter_options_and_bad_input():
+    SB3VecEnv = _sb3().SB3VecEnv
+    a = SB3VecEnv(SyncVectorEnv(_pendulums(2), autoreset_mode=AutoresetMode.SAME_STEP))
+    a.set_options({"x_init": 0.5, "y_init": 0.5})
+    a.seed(0)
+    obs = a.reset()
+    assert np.all(np.abs(obs[:, 2]) <= 0.5)  # Pendulum's reset option bounds the velocity
+    a.set_options([{"x_init": 0.1}, {"x_init": 0.2}])
+    with pytest.raises(ValueError, match="options"):
+        a.reset()
+    with pytest.raises(ValueError, match="indices"):
+        a.get_attr("spec", indices=[5])
+    with pytest.raises(ValueError, match="vector_env"):
+        SB3VecEnv(_dummy(_pendulums(1)))
+    with pytest.raises(ValueError, match="autoreset"):
+        SB3VecEnv(SyncVectorEnv(_pendulums(1), autoreset_mode=AutoresetMode.DISABLED))
+    a.close()
+
+
+def test_unbatch_info_inverts_gymnasium_vector_infos():
+    unbatch_info = _sb3().unbatch_info
+    venv = SyncVectorEnv(_pendulums(3))
+    infos: dict = {}
+    singles = [{"a": 1.5, "b": np.arange(3.0), "nested": {"c": 7}},
+               {"a": 2.5},
+               {"b": np.zeros(3), "d": "text", "nested": {"e": True}}]
+    for i, inf in enumerate(singles):
+        infos = venv._add_info(infos, inf, i)
+    for i, inf in enumerate(singles):
+        assert_same(unbatch_info(infos, i), inf)
+    venv.close()
