@@ -54,6 +54,13 @@ def _scale(arm: tg.ArmParams) -> float:
     return (arm.m1 + arm.m2) * arm.g * arm.L1 + arm.m2 * arm.g * arm.L2
 
 
+def _free(scenario="ideal", **changes) -> tg.Scenario:
+    """A scenario without the limits that stop a lost arm: these tests throw the arm about on
+    purpose (passive swings, saturated torques) to check the physics."""
+    return tg.get_scenario(scenario).replace(
+        limits=dict(max_error=np.inf, max_speed=np.inf), **changes)
+
+
 def _pair(v) -> tuple[float, float]:
     a = np.broadcast_to(np.asarray(v, dtype=np.float64), (2,))
     return float(a[0]), float(a[1])
@@ -73,7 +80,7 @@ def _run(controller, scenario, n, q0=None, dq0=None, seed=0):
 @pytest.mark.parametrize("q0, dq0", STATES)
 def test_energy_conserved_ideal_passive(q0, dq0):
     """Bare Appendix arm, tau = 0, 10 s at 250 us: relative drift of T + V well under 1e-6."""
-    run = tg.simulate("passive", scenario="ideal", duration=10.0, q0=q0, dq0=dq0)
+    run = tg.simulate("passive", scenario=_free(), duration=10.0, q0=q0, dq0=dq0)
     assert not run.diverged and run.q.shape == (8000, 2)
     arm = run.scenario.arm
     e = dynamics.energy(run.q, run.dq, arm)
@@ -86,8 +93,7 @@ def test_energy_conserved_ideal_passive(q0, dq0):
 def test_energy_conserved_with_rotor_inertia(q0, dq0):
     """Actuator on but frictionless, passive (the torque limit never acts): the conserved
     energy is the one with the reflected rotor inertia on the diagonal -- and only that one."""
-    scen = tg.get_scenario("paper").replace(actuator=dict(viscous=0.0, coulomb=0.0),
-                                            sensing=dict(mode="exact"))
+    scen = _free("paper", actuator=dict(viscous=0.0, coulomb=0.0), sensing=dict(mode="exact"))
     run = tg.simulate("passive", scenario=scen, duration=10.0, q0=q0, dq0=dq0)
     assert not run.diverged
     arm = run.scenario.arm
@@ -103,7 +109,7 @@ def test_energy_conserved_with_rotor_inertia(q0, dq0):
 def test_friction_dissipates_energy_monotonically():
     """Paper friction (viscous 0.3 N m s/rad, Coulomb 1 N m), passive: E never increases
     (beyond RK4 round-off, 1e-9 of the scale per control step) and most of it is lost."""
-    scen = tg.get_scenario("paper")
+    scen = _free("paper")
     assert _pair(scen.actuator.viscous) == (0.3, 0.3) and _pair(scen.actuator.coulomb) == (1, 1)
     q0, dq0 = STATES[0]
     run = tg.simulate("passive", scenario=scen, duration=10.0, q0=q0, dq0=dq0)
@@ -120,8 +126,7 @@ def test_friction_dissipates_energy_monotonically():
 
 def _passive_states(q0, dq0, plant_step_us, control_period_us, seconds=1.0):
     """True (q, dq) at every control step up to and including ``seconds``, shape (n+1, 4)."""
-    scen = tg.get_scenario("ideal").replace(
-        timing=dict(plant_step_us=plant_step_us, control_period_us=control_period_us))
+    scen = _free(timing=dict(plant_step_us=plant_step_us, control_period_us=control_period_us))
     n = round(seconds / (control_period_us * 1e-6))
     rec, sim = _run("passive", scen, n + 1, q0, dq0)
     assert sim.tick[0] == (n + 1) * control_period_us // plant_step_us
@@ -306,7 +311,7 @@ def test_torque_is_held_over_the_control_period():
 
 
 def test_huge_residual_saturates_at_the_limit():
-    sim = tg.BatchSimulator("ncsmc", "paper", parallel=False)
+    sim = tg.BatchSimulator("ncsmc", _free("paper"), parallel=False)
     sim.reset()
     sim.set_residual([1000.0, -1000.0])
     rec, done = sim.step(100)

@@ -156,9 +156,11 @@ def test_evaluate_equals_simulate_per_pair():
 
 
 def test_evaluate_diverging_gain_set_is_isolated():
-    """Without the actuator's inertia and limit, k2 = 1e6 blows up: inf metrics, flagged, and
-    the other gain sets score exactly as when evaluated without it."""
-    scen = tg.get_scenario("uncertain").replace(actuator=dict(enabled=False))
+    """Without the actuator's inertia and limit, k2 = 1e6 blows up (exact sensing keeps the
+    other gain sets stable): inf metrics, flagged, and the other gain sets score exactly as
+    when evaluated without it."""
+    scen = tg.get_scenario("uncertain").replace(actuator=dict(enabled=False),
+                                                sensing=dict(mode="exact"))
     bad = tg.Gains(k2=1e6)
     res = tg.evaluate("ncsmc", [GAIN_SETS[0], bad, GAIN_SETS[1]], scenario=scen, seeds=SEEDS,
                       duration=2.0)

@@ -33,11 +33,19 @@ from .controllers import (
 )
 from .metrics import METRIC_KEYS, compute_metrics, metrics_table
 from .params import ArmParams, Gains, GainSet
-from .rollout import BatchSimulator, EvaluationResult, Rollout, evaluate, simulate
+from .rollout import (
+    STATUS_REASONS,
+    BatchSimulator,
+    EvaluationResult,
+    Rollout,
+    evaluate,
+    simulate,
+)
 from .scenarios import (
     SCENARIO_NAMES,
     ActuatorParams,
     Disturbance,
+    Limits,
     Scenario,
     SensingParams,
     Timing,
@@ -59,10 +67,10 @@ __version__ = "0.1.0"
 __all__ = [
     "ActuatorParams", "ArmParams", "BatchSimulator", "BoundaryLayerGains", "BoundaryLayerSMC",
     "CONTROLLERS", "CartesianCircle", "Disturbance", "EvaluationResult", "GainSet", "Gains",
-    "KernelController", "METRIC_KEYS", "MinimumJerk", "NCSMC", "NSMC", "PDGains", "PDGravity",
-    "Passive", "PythonController", "Rollout", "SCENARIO_NAMES", "SMC", "SMCGains", "Scenario",
-    "SensingParams", "Sinusoid", "Step", "SuperTwisting", "SuperTwistingGains", "TRAJECTORIES",
-    "Timing", "Trajectory", "Uncertainty", "__version__", "compute_metrics", "dynamics",
-    "evaluate", "get_scenario", "make_controller", "make_trajectory", "metrics_table",
-    "simulate",
+    "KernelController", "Limits", "METRIC_KEYS", "MinimumJerk", "NCSMC", "NSMC", "PDGains",
+    "PDGravity", "Passive", "PythonController", "Rollout", "SCENARIO_NAMES", "SMC", "SMCGains",
+    "STATUS_REASONS", "Scenario", "SensingParams", "Sinusoid", "Step", "SuperTwisting",
+    "SuperTwistingGains", "TRAJECTORIES", "Timing", "Trajectory", "Uncertainty", "__version__",
+    "compute_metrics", "dynamics", "evaluate", "get_scenario", "make_controller",
+    "make_trajectory", "metrics_table", "simulate",
 ]

@@ -7,11 +7,13 @@ loops. Time advances on an integer grid of plant ticks (``F_DT`` seconds each; d
 1. the controller reads the latest sensor output (sampled at or before this tick) and the
    reference at ``t``, computes its torque, adds the injected residual and saturates it;
    the record row for this step is written (true state at ``t``, reference, torque, sensed
-   state, sliding variable);
+   state, sliding variable). Before that, an arm whose true tracking error exceeds
+   ``F_EMAX`` on a joint stops with ``STATUS_LOST_TRACKING`` (no row is written);
 2. ``I_CTRL_TICKS`` plant ticks follow, the torque held (ZOH). Each tick runs the current loop
    when enabled (PI on the filtered current, voltage held over the tick), one RK4 step of the
-   plant, a divergence check, and -- when the new tick is a multiple of ``I_SENS_TICKS`` --
-   a sensor sample.
+   plant, the divergence checks (non-finite or beyond the numerical guards:
+   ``STATUS_DIVERGED``; a joint faster than ``F_VLIM``: ``STATUS_OVERSPEED``), and -- when
+   the new tick is a multiple of ``I_SENS_TICKS`` -- a sensor sample.
 
 So a state saved between control steps (plant, sensor, filter, controller integrators, tick)
 is all there is: arms can be stepped in chunks of K control steps and resumed, which is what
@@ -142,6 +144,7 @@ def _run_arm(n, n_steps, plant, model, cid, cparams, tkind, tparams, fcfg, icfg,
     n_ctrl, n_sens = icfg[L.I_CTRL_TICKS], icfg[L.I_SENS_TICKS]
     elec = icfg[L.I_ELEC] != 0
     dqmax, qmax = fcfg[L.F_DQMAX], fcfg[L.F_QMAX]
+    emax, vlim = fcfg[L.F_EMAX], fcfg[L.F_VLIM]
     tmax1, tmax2 = pp[L.P_TMAX1], pp[L.P_TMAX2]
     r1, r2 = residual[n, 0], residual[n, 1]
     k_done = 0
@@ -150,6 +153,9 @@ def _run_arm(n, n_steps, plant, model, cid, cparams, tkind, tparams, fcfg, icfg,
             break
         t = tick[n] * h
         qd1, qd2, dqd1, dqd2, ddqd1, ddqd2 = traj_terms(tkind[n], tp, t)
+        if abs(qd1 - xs[0]) > emax or abs(qd2 - xs[1]) > emax:  # the arm is lost
+            status[n] = L.STATUS_LOST_TRACKING
+            break
         tau1, tau2, cs[0], cs[1], cs[2], cs[3], f1, f2 = control_law(
             cid[n], cp, mp, ss[L.S_QOUT], ss[L.S_QOUT + 1], ss[L.S_DQOUT],
             ss[L.S_DQOUT + 1], qd1, qd2, dqd1, dqd2, ddqd1, ddqd2,
@@ -183,6 +189,9 @@ def _run_arm(n, n_steps, plant, model, cid, cparams, tkind, tparams, fcfg, icfg,
             if not (abs(xs[0]) < qmax and abs(xs[1]) < qmax and abs(xs[2]) < dqmax
                     and abs(xs[3]) < dqmax and abs(xs[4]) < 1e6 and abs(xs[5]) < 1e6):
                 status[n] = L.STATUS_DIVERGED
+                break
+            if abs(xs[2]) > vlim or abs(xs[3]) > vlim:
+                status[n] = L.STATUS_OVERSPEED
                 break
             if tick[n] % n_sens == 0:
                 _sample(xs, ss, fcfg, icfg)

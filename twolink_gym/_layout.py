@@ -36,9 +36,11 @@ F_AF = 11  # 11..15 angle-filter biquad
 F_AZ = 16  # 16..17
 F_CF = 18  # 18..22 current-feedback filter biquad (at the plant step)
 F_CZ = 23  # 23..24
-F_DQMAX = 25  # divergence threshold on |dq| [rad/s]
-F_QMAX = 26  # divergence threshold on |q| [rad]
-N_FCFG = 27
+F_DQMAX = 25  # numerical guard on |dq| [rad/s] (the state has blown up)
+F_QMAX = 26  # numerical guard on |q| [rad]
+F_EMAX = 27  # Limits.max_error: tracking-error bound |q_d - q| per joint [rad]
+F_VLIM = 28  # Limits.max_speed: joint-speed bound |dq| [rad/s]
+N_FCFG = 29
 
 # --- shared integer configuration: icfg[I_*] ---------------------------------------------------
 I_SENS_TICKS = 0  # plant steps per sensor sample
@@ -94,4 +96,6 @@ REC_NONE, REC_FULL, REC_COMPACT = 0, 1, 2  # the kernel's record modes
 
 # --- arm status --------------------------------------------------------------------------------
 STATUS_OK = 0
-STATUS_DIVERGED = 1
+STATUS_DIVERGED = 1  # the state is non-finite or beyond the numerical guards
+STATUS_LOST_TRACKING = 2  # |q_d - q| > Limits.max_error on a joint, at a control step
+STATUS_OVERSPEED = 3  # |dq| > Limits.max_speed on a joint, at a plant tick

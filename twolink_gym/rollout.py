@@ -24,7 +24,16 @@ from .params import GainSet
 from .scenarios import Scenario, get_scenario
 from .trajectories import Trajectory, make_trajectory
 
-__all__ = ["BatchSimulator", "Rollout", "simulate", "evaluate", "EvaluationResult"]
+__all__ = ["BatchSimulator", "Rollout", "simulate", "evaluate", "EvaluationResult",
+           "STATUS_REASONS"]
+
+STATUS_REASONS: dict[int, str] = {
+    L.STATUS_DIVERGED: "the state became non-finite or blew up (|q| >= 1e4 rad or "
+                       "|dq| >= 1e3 rad/s)",
+    L.STATUS_LOST_TRACKING: "tracking error beyond the scenario's limits.max_error",
+    L.STATUS_OVERSPEED: "joint speed beyond the scenario's limits.max_speed",
+}
+"""Why an arm stopped, by its status code (``BatchSimulator.status``; 0 means running)."""
 
 
 def _per_arm(name: str, value: Any, n: int) -> list[Any]:
@@ -78,8 +87,9 @@ class BatchSimulator:
                 raise ValueError("BatchSimulator runs compiled controllers only; use simulate() "
                                  "for a PythonController")
         seed_list = _per_arm("seeds", seeds, n)
-        scen = [get_scenario(s).realize(sd)
-                for s, sd in zip(_per_arm("scenarios", scenarios, n), seed_list, strict=True)]
+        self.base_scenarios: list[Scenario] = [get_scenario(s)
+                                               for s in _per_arm("scenarios", scenarios, n)]
+        scen = [s.realize(sd) for s, sd in zip(self.base_scenarios, seed_list, strict=True)]
         traj = [make_trajectory(t) for t in _per_arm("trajectories", trajectories, n)]
         self.controllers: list[KernelController] = ctrl  # type: ignore[assignment]
         self.scenarios: list[Scenario] = scen
@@ -117,10 +127,7 @@ class BatchSimulator:
         ``q0`` defaults to each arm's reference ``q_d(0)``, ``dq0`` to ``dq_d(0)`` (the arm
         starts on its trajectory). Shapes: (2,) for all, or (len(arms), 2).
         """
-        idx = np.arange(self.n_arms) if arms is None else np.atleast_1d(
-            np.asarray(arms, dtype=np.int64))
-        if idx.size and (idx.min() < 0 or idx.max() >= self.n_arms):
-            raise ValueError(f"arms must be indices in [0, {self.n_arms - 1}]")
+        idx = self._arm_indices(arms)
         ref = np.array([self.trajectories[i].evaluate(0.0) for i in idx]).reshape(-1, 3, 2)
         q = ref[:, 0] if q0 is None else self._initial("q0", q0, idx.size)
         dq = ref[:, 1] if dq0 is None else self._initial("dq0", dq0, idx.size)
@@ -143,8 +150,58 @@ class BatchSimulator:
 
     @property
     def diverged(self) -> np.ndarray:
-        """Boolean (N,): the arm's state left the valid range and it no longer steps."""
-        return self.status == L.STATUS_DIVERGED
+        """Boolean (N,): the arm was lost (see ``status``) and no longer steps."""
+        return self.status != L.STATUS_OK
+
+    def divergence_reason(self, arm: int) -> str | None:
+        """Why arm ``arm`` stopped (``STATUS_REASONS``), or None while it runs."""
+        return STATUS_REASONS.get(int(self.status[arm]))
+
+    def set_world(self, arms: Any = None, *, seeds: Any = None, scenarios: Any = None,
+                  trajectories: Any = None) -> None:
+        """Give arms (default: all) a new world without rebuilding the simulator.
+
+        ``scenarios`` (one spec or one per arm; default: each arm's entry of
+        ``base_scenarios``) become the arms' base scenarios and are realised with ``seeds``
+        (one seed or one per arm; with ``scenarios`` alone the seed is 0, the default of the
+        constructor and of :func:`simulate`): exactly ``get_scenario(spec).realize(seed)``, as
+        :func:`simulate` does with its ``seed``. ``trajectories`` (one or one per arm) replace
+        the arms' references. Timing, sensing and limits must stay those of the batch. The arms'
+        state is kept: call :meth:`reset` with the same ``arms`` to start them afresh (without
+        it the new world takes over mid-run).
+        """
+        idx = self._arm_indices(arms)
+        k = idx.size
+        if scenarios is not None or seeds is not None:
+            specs = (self.base_scenarios[i] for i in idx) if scenarios is None else (
+                get_scenario(s) for s in _per_arm("scenarios", scenarios, k))
+            specs = list(specs)
+            seed_list = _per_arm("seeds", 0 if seeds is None else seeds, k)
+            new = [s.realize(sd) for s, sd in zip(specs, seed_list, strict=True)]
+            for s in new:
+                f, i = s.kernel_config()
+                if not (np.array_equal(f, self.fcfg) and np.array_equal(i, self.icfg)):
+                    raise ValueError("scenarios: the new world must share the batch's timing, "
+                                     "sensing and limits")
+            for r, i in enumerate(idx):
+                self.base_scenarios[i] = specs[r]
+                self.scenarios[i] = new[r]
+                self.plant[i] = new[r].plant_row()
+                self.torque_limit[i] = new[r].torque_limit
+        if trajectories is not None:
+            for r, t in enumerate(_per_arm("trajectories", trajectories, k)):
+                i = idx[r]
+                traj = make_trajectory(t)
+                self.trajectories[i] = traj
+                self.tkind[i] = traj.kind
+                self.tparams[i] = traj.params()
+
+    def _arm_indices(self, arms: Any) -> np.ndarray:
+        idx = np.arange(self.n_arms) if arms is None else np.atleast_1d(
+            np.asarray(arms, dtype=np.int64))
+        if idx.ndim != 1 or (idx.size and (idx.min() < 0 or idx.max() >= self.n_arms)):
+            raise ValueError(f"arms must be indices in [0, {self.n_arms - 1}]")
+        return idx
 
     @property
     def q(self) -> np.ndarray:
@@ -168,7 +225,7 @@ class BatchSimulator:
 
     def set_gains(self, gains: Any, arms: Any = None) -> None:
         """Change controller gains between steps: a gain set, or an array (len(arms), n, 2)."""
-        idx = np.arange(self.n_arms) if arms is None else np.atleast_1d(arms)
+        idx = self._arm_indices(arms)
         if isinstance(gains, GainSet):
             for i in idx:
                 self.controllers[i] = self.controllers[i].with_gains(gains)
@@ -253,8 +310,9 @@ class Rollout:
     ``t`` (n,) [s]; ``q``, ``dq`` true state; ``q_des``, ``dq_des`` reference; ``tau`` torque
     command after saturation (held for one control period); ``q_meas``, ``dq_meas`` what the
     controller saw; ``sliding`` the sliding variable (Eq. 6's f, or s) -- all (n, 2).
-    ``diverged`` flags a run that left the valid state range at ``diverged_at`` [s]; its arrays
-    stop there and its error and chattering metrics are ``inf``.
+    ``diverged`` flags a run that lost the arm (the scenario's ``limits``: tracking error or
+    joint speed) or blew up, at ``diverged_at`` [s], for ``diverged_reason`` (a text of
+    ``STATUS_REASONS``); its arrays stop there and its error and chattering metrics are ``inf``.
     """
 
     t: np.ndarray
@@ -273,6 +331,7 @@ class Rollout:
     scenario: Scenario
     trajectory: Trajectory
     seed: int | None = None
+    diverged_reason: str | None = None
 
     @property
     def error(self) -> np.ndarray:
@@ -362,6 +421,7 @@ def simulate(
         q_meas=f(L.R_QM), dq_meas=f(L.R_DQM), sliding=f(L.R_F), metrics=m, diverged=diverged,
         diverged_at=float(sim.time[0]) if diverged else None, controller=ctrl,
         scenario=sim.scenarios[0], trajectory=traj, seed=seed,
+        diverged_reason=sim.divergence_reason(0),
     )
 
 
@@ -391,12 +451,21 @@ def _run_python_controller(sim: BatchSimulator, ctrl: PythonController, n: int) 
 
 @dataclass
 class EvaluationResult:
-    """Metrics of B gain sets x S scenario seeds: each metric (B, S, 2); ``diverged`` (B, S)."""
+    """Metrics of B gain sets x S scenario seeds: each metric (B, S, 2); ``diverged`` (B, S).
+
+    ``status`` (B, S) holds each run's status code (0: ran to the end; else a key of
+    ``STATUS_REASONS``, why it was stopped); :meth:`reason` gives the text.
+    """
 
     metrics: dict[str, np.ndarray]
     diverged: np.ndarray
     gains: list[GainSet]
     seeds: list[int]
+    status: np.ndarray
+
+    def reason(self, b: int, s: int) -> str | None:
+        """Why run (gain set ``b``, seed index ``s``) was stopped, or None if it ran through."""
+        return STATUS_REASONS.get(int(self.status[b, s]))
 
     def mean(self, key: str) -> np.ndarray:
         """Metric ``key`` averaged over seeds and joints, shape (B,) (inf if any diverged)."""
@@ -441,6 +510,7 @@ def evaluate(
     pairs = [(b, s) for b in range(len(ctrls)) for s in range(len(seeds))]
     out = {k: np.empty((len(ctrls), len(seeds), 2)) for k in METRIC_KEYS}
     div = np.zeros((len(ctrls), len(seeds)), dtype=bool)
+    status = np.zeros((len(ctrls), len(seeds)), dtype=np.int64)
     buffer = np.empty((min(block, len(pairs)), n, L.N_REC_COMPACT))  # reused across blocks
     fcfg, icfg = scen.kernel_config()  # timing is not part of what realize() draws
     t = (np.arange(n) * icfg[L.I_CTRL_TICKS]) * fcfg[L.F_DT]  # as the kernel computes it: tick*h
@@ -454,6 +524,7 @@ def evaluate(
         bi = np.array([b for b, _ in chunk])
         si = np.array([s for _, s in chunk])
         div[bi, si] = ~ok
+        status[bi, si] = sim.status
         for key in METRIC_KEYS:
             out[key][bi[~ok], si[~ok]] = np.inf
         if ok.any():
@@ -465,4 +536,5 @@ def evaluate(
             for key in METRIC_KEYS:
                 out[key][bi[ok], si[ok]] = m[key]
     return EvaluationResult(metrics=out, diverged=div, gains=[getattr(c, "gains", None)
-                                                              for c in ctrls], seeds=seeds)
+                                                              for c in ctrls], seeds=seeds,
+                            status=status)

@@ -1,7 +1,8 @@
 """Scenarios: everything about the simulated world except the controller and the trajectory.
 
 A :class:`Scenario` is plain data -- the true arm, the actuators, the sensing chain, the timing,
-the external disturbance and the uncertainty to draw from -- loadable from TOML. The built-in
+the external disturbance, the uncertainty to draw from, and the limits beyond which a run has
+lost the arm -- loadable from TOML. The built-in
 ones live as TOML files in ``twolink_gym/scenario_files/`` (see :func:`get_scenario`):
 
 - ``"ideal"``: the Appendix A arm alone (no actuator inertia, friction, torque limit or current
@@ -45,6 +46,7 @@ __all__ = [
     "Timing",
     "Disturbance",
     "Uncertainty",
+    "Limits",
     "Scenario",
     "get_scenario",
     "SCENARIO_NAMES",
@@ -238,9 +240,40 @@ class Uncertainty:
                 and np.all(_arr(self.disturbance_amplitude) == 0))
 
 
+@dataclass(frozen=True)
+class Limits:
+    """When a run has lost the arm: it then stops, flagged as diverged (DESIGN.md section 6).
+
+    - ``max_error`` [rad]: a joint's true tracking error |q_d - q| above this, checked at every
+      control step (``STATUS_LOST_TRACKING``). Default pi: half a turn off the reference, the
+      arm hangs or points the wrong way. The baselines on the built-in scenarios stay below it
+      (worst seen: SMC, 3.2 rad, on the Cartesian circle of one `uncertain` world of 20; every
+      other controller and trajectory below 2.5 rad); a spinning arm (``Gains(mu2=200)`` on
+      `paper`, 52 rad) is caught within a second.
+    - ``max_speed`` [rad/s]: a joint's true speed |dq| above this, checked at every plant tick
+      (``STATUS_OVERSPEED``). Default 10.5: the EC 45 flat's maximum permissible speed,
+      10 000 rpm, through the 100:1 gear (docs/hardware.md), 13x the default reference's peak
+      speed (0.79 rad/s); the baselines peak at 9 rad/s (NCSMC on the step trajectory).
+
+    ``inf`` switches a bound off. A non-finite state, or one beyond the numerical guards
+    (|q| >= 1e4 rad, |dq| >= 1e3 rad/s), always stops the run (``STATUS_DIVERGED``).
+    """
+
+    max_error: float = math.pi
+    max_speed: float = 10.5
+
+    def __post_init__(self) -> None:
+        for n in ("max_error", "max_speed"):
+            v = getattr(self, n)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or math.isnan(v) or v <= 0:
+                raise ValueError(f"{n} must be a number > 0 (inf switches the bound off), "
+                                 f"got {v!r}")
+            object.__setattr__(self, n, float(v))
+
+
 _SECTIONS: dict[str, type] = {
     "arm": ArmParams, "actuator": ActuatorParams, "sensing": SensingParams, "timing": Timing,
-    "disturbance": Disturbance, "uncertainty": Uncertainty,
+    "disturbance": Disturbance, "uncertainty": Uncertainty, "limits": Limits,
 }
 
 
@@ -255,6 +288,7 @@ class Scenario:
     timing: Timing = field(default_factory=Timing)
     disturbance: Disturbance = field(default_factory=Disturbance)
     uncertainty: Uncertainty = field(default_factory=Uncertainty)
+    limits: Limits = field(default_factory=Limits)
     payload: float = 0.0
 
     def __post_init__(self) -> None:
@@ -455,6 +489,8 @@ class Scenario:
             f[zoff:zoff + 2] = biquad_steady_state(c)
         f[L.F_DQMAX] = 1e3
         f[L.F_QMAX] = 1e4
+        f[L.F_EMAX] = self.limits.max_error
+        f[L.F_VLIM] = self.limits.max_speed
         i[L.I_SENS_TICKS] = sens_us // step
         i[L.I_CTRL_TICKS] = self.timing.control_period_us // step
         i[L.I_EXACT] = int(exact)
