@@ -257,3 +257,201 @@ def test_unbatch_info_inverts_gymnasium_vector_infos():
     for i, inf in enumerate(singles):
         assert_same(unbatch_info(infos, i), inf)
     venv.close()
+
+
+# --- SB3 adapter on the twolink ids ---------------------------------------------------------------
+
+
+def _twolink_singles(env_id, n, **kw):
+    return [(lambda: gym.make(env_id, **kw)) for _ in range(n)]
+
+
+def _twolink_vec(env_id, n, mode=AutoresetMode.SAME_STEP, **kw):
+    return gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point",
+                        autoreset_mode=mode, **kw)
+
+
+@pytest.mark.parametrize("mode", [AutoresetMode.SAME_STEP, AutoresetMode.NEXT_STEP])
+def test_sb3_adapter_equals_dummy_vec_env_on_torque_env(mode):
+    """Episodes end at different steps: envs 1 and 2 spin the arm (terminated, overspeed),
+    env 0 holds it (truncated at 0.3 s); terminal observations, infos with the episode's
+    metrics, reset infos and the seeds of later episodes all agree."""
+    sb3m = _sb3()
+    kw = {"duration": 0.3, "scenario": "uncertain"}
+    a = sb3m.SB3VecEnv(_twolink_vec("twolink_gym/Torque-v0", 3, mode, **kw))
+    b = _dummy(_twolink_singles("twolink_gym/Torque-v0", 3, **kw))
+    a.seed(21)
+    b.seed(21)
+    acts = np.array([[0.1, 0.0], [1.0, 1.0], [-1.0, -0.5]], dtype=np.float32)
+    dones = _compare_vec(a, b, lambda t: acts, 70)
+    assert dones >= 8
+    a.close()
+    b.close()
+
+
+@pytest.mark.parametrize("env_id", ["twolink_gym/Gains-v0", "twolink_gym/Residual-v0"])
+def test_sb3_adapter_equals_dummy_vec_env_on_gains_and_residual(env_id):
+    sb3m = _sb3()
+    kw = {"duration": 0.2, "scenario": "uncertain"}
+    a = sb3m.make_sb3_vec_env(env_id, n_envs=2, seed=3, **kw)
+    b = _dummy(_twolink_singles(env_id, 2, **kw))
+    b.seed(3)
+    rng = np.random.default_rng(1)
+    acts = rng.uniform(-0.5, 0.5, (40, 2) + a.action_space.shape).astype(np.float32)
+    assert _compare_vec(a, b, lambda t: acts[t], 40) >= 2
+    assert a.get_attr("controller_name") == ["ncsmc", "ncsmc"]
+    assert a.env_is_wrapped(gym.wrappers.TimeLimit) == [False, False]
+    a.close()
+    b.close()
+
+
+def test_sb3_model_learns_through_the_adapter():
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3 import PPO
+
+    env = _sb3().make_sb3_vec_env("twolink_gym/Residual-v0", n_envs=2, seed=0, duration=0.2)
+    model = PPO("MlpPolicy", env, n_steps=32, batch_size=32, n_epochs=1, seed=0, device="cpu")
+    model.learn(200)
+    assert model.num_timesteps >= 200
+    obs = env.reset()
+    act, _ = model.predict(obs, deterministic=True)
+    assert act.shape == (2, 2) and np.all(np.abs(act) <= 1.0)
+    env.close()
+
+
+# --- baseline policies ----------------------------------------------------------------------------
+
+
+def _episode(env, policy, **reset_kw):
+    """Run one episode with ``policy``; returns (sum of rewards, last info, steps)."""
+    obs, _ = env.reset(**reset_kw)
+    total, steps = 0.0, 0
+    while True:
+        act, state = policy.predict(obs)
+        assert state is None
+        obs, r, term, trunc, info = env.step(act)
+        total += r
+        steps += 1
+        if term or trunc:
+            return total, info, steps
+
+
+def _assert_metrics_equal(m, ref):
+    assert m.keys() == ref.keys()
+    for k in ref:
+        assert np.array_equal(np.asarray(m[k]), np.asarray(ref[k])), k
+
+
+@pytest.mark.parametrize("name", ["ncsmc", "nsmc", "smc", "pd"])
+def test_zero_residual_is_the_baseline_bit_for_bit(name):
+    from twolink_gym.envs.policies import baseline_policy
+
+    env = gym.make("twolink_gym/Residual-v0", controller=name, scenario="uncertain",
+                   duration=1.0)
+    pol = baseline_policy(env, name)
+    assert np.array_equal(pol.action, np.zeros(2)) and pol.action.dtype == np.float32
+    _, info, steps = _episode(env, pol, options={"scenario_seed": 5})
+    ref = tg.simulate(name, scenario="uncertain", seed=5, duration=1.0)
+    assert steps == 100 and not ref.diverged
+    _assert_metrics_equal(info["metrics"], ref.metrics)
+
+
+@pytest.mark.parametrize("name,gains", [("ncsmc", None), ("ncsmc", tg.Gains(mu2=60.0, k1=700.0)),
+                                        ("smc", None), ("pd", tg.PDGains(Kp=150.0))])
+def test_gains_policy_is_the_fixed_gains_run(name, gains):
+    from twolink_gym.envs.policies import baseline_policy
+
+    for dp in (None, 16):  # one action per episode, and the same action every 20 ms
+        env = gym.make("twolink_gym/Gains-v0", controller=name, decision_period=dp,
+                       duration=1.0)
+        pol = baseline_policy(env, name, gains=gains)
+        u = env.unwrapped
+        expected = gains if gains is not None else u.base_gains
+        # the action selects those gains (to rounding of exp(log)); the run is exactly the
+        # run of the gains the action selects
+        assert pol.action.dtype == np.float64  # applied at full precision
+        chosen = u.gains_from_action(pol.action)
+        np.testing.assert_allclose(chosen.as_array(), expected.as_array(), rtol=1e-12)
+        _, info, steps = _episode(env, pol, options={"scenario_seed": 0})
+        assert steps == (1 if dp is None else 50)
+        ref = tg.simulate(name, gains=chosen, scenario="paper", duration=1.0)
+        _assert_metrics_equal(info["metrics"], ref.metrics)
+        if gains is None:  # the default gains are the range centres: action 0 exactly
+            assert np.array_equal(pol.action, np.zeros_like(pol.action))
+            _assert_metrics_equal(info["metrics"], tg.simulate(name, duration=1.0).metrics)
+
+
+def test_policies_batch_over_vector_envs_and_score_with_sb3_evaluate_policy():
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3.common.evaluation import evaluate_policy
+
+    from twolink_gym.envs.policies import baseline_policy
+
+    venv = _twolink_vec("twolink_gym/Gains-v0", 3, duration=0.2)
+    pol = baseline_policy(venv, "ncsmc")
+    obs, _ = venv.reset(seed=0)
+    act, state = pol.predict(obs)
+    assert act.shape == (3, 10) and state is None
+    assert pol.predict(obs[0])[0].shape == (10,)
+    with pytest.raises(ValueError, match="observation"):
+        pol.predict(obs[:, :5])
+    venv.close()
+    # one evaluation function for baselines and agents: SB3's evaluate_policy
+    env = _sb3().make_sb3_vec_env("twolink_gym/Residual-v0", n_envs=2, seed=0, duration=0.2)
+    pol = baseline_policy(env, "ncsmc")
+    with pytest.warns(UserWarning, match="Monitor"):
+        rewards, lengths = evaluate_policy(pol, env, n_eval_episodes=2, return_episode_rewards=True,
+                                           warn=True)
+    single = gym.make("twolink_gym/Residual-v0", duration=0.2)
+    direct = []
+    for s in (0, 1):  # make_sb3_vec_env(seed=0): env i's first episode is seeded 0 + i
+        total, _, steps = _episode(single, pol, seed=s)
+        direct.append(total)
+    assert lengths == [20, 20]
+    np.testing.assert_allclose(sorted(rewards), sorted(direct), rtol=1e-6)
+    env.close()
+
+
+def test_baseline_policy_refuses_what_makes_no_sense():
+    from twolink_gym.envs.policies import baseline_policy
+
+    gains_env = gym.make("twolink_gym/Gains-v0", duration=0.2)
+    with pytest.raises(ValueError, match=r"controller='nsmc'"):
+        baseline_policy(gains_env, "nsmc")
+    with pytest.raises(ValueError, match="range"):
+        baseline_policy(gains_env, "ncsmc", gains=tg.Gains(k1=1e5))
+    with pytest.raises(ValueError, match="Gains"):
+        baseline_policy(gains_env, "ncsmc", gains=tg.PDGains())
+    res_env = gym.make("twolink_gym/Residual-v0", duration=0.2)
+    with pytest.raises(ValueError, match="smc"):
+        baseline_policy(res_env, "smc")
+    with pytest.raises(ValueError, match="gains"):
+        baseline_policy(res_env, "ncsmc", gains=tg.Gains(mu1=20.0))
+    assert baseline_policy(res_env, "ncsmc", gains=tg.Gains()).gains == tg.Gains()
+    with pytest.raises(ValueError, match="torques"):
+        baseline_policy(gym.make("twolink_gym/Torque-v0", duration=0.2), "pd")
+    with pytest.raises(ValueError, match="name"):
+        baseline_policy(res_env, "lqr")
+    with pytest.raises(ValueError, match="no gains"):
+        baseline_policy(res_env, "passive")
+    with pytest.raises(ValueError, match="env"):
+        baseline_policy(gym.make("Pendulum-v1"), "ncsmc")
+
+
+# --- video ----------------------------------------------------------------------------------------
+
+
+def test_record_video_of_a_short_episode(tmp_path):
+    pytest.importorskip("moviepy")
+    from gymnasium.wrappers import RecordVideo
+
+    from twolink_gym.envs.policies import baseline_policy
+
+    env = gym.make("twolink_gym/Residual-v0", render_mode="rgb_array", duration=0.3)
+    env = RecordVideo(env, str(tmp_path / "videos"), episode_trigger=lambda e: True,
+                      name_prefix="arm", disable_logger=True)
+    pol = baseline_policy(env, "ncsmc")
+    _, _, steps = _episode(env, pol, seed=0)
+    env.close()
+    videos = list((tmp_path / "videos").glob("arm-episode-0.mp4"))
+    assert steps == 30 and len(videos) == 1 and videos[0].stat().st_size > 1000

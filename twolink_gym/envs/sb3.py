@@ -92,7 +92,8 @@ class SB3VecEnv(VecEnv):
     ----------
     vector_env
         A :class:`gymnasium.vector.VectorEnv` (``gym.make_vec``, a native vector env, or
-        ``SyncVectorEnv``) whose ``metadata["autoreset_mode"]`` is SAME_STEP or NEXT_STEP.
+        ``SyncVectorEnv``) whose ``metadata["autoreset_mode"]`` is SAME_STEP or NEXT_STEP,
+        with array (``Box``) observations.
         The adapter owns it: ``close()`` closes it.
     """
 
@@ -104,6 +105,9 @@ class SB3VecEnv(VecEnv):
         if mode not in (AutoresetMode.SAME_STEP, AutoresetMode.NEXT_STEP):
             raise ValueError(f"vector_env: autoreset mode must be SAME_STEP or NEXT_STEP, got "
                              f"{mode}")
+        if not isinstance(vector_env.single_observation_space, gym.spaces.Box):
+            raise ValueError(f"vector_env: observation space must be a Box (array "
+                             f"observations), got {vector_env.single_observation_space}")
         self.venv = vector_env
         self.autoreset_mode = mode
         self._actions: np.ndarray | None = None
