@@ -31,6 +31,14 @@ from .controllers import (
     SuperTwistingGains,
     make_controller,
 )
+from .envs import (  # registers the Gymnasium ids twolink_gym/Gains-v0, Residual-v0, Torque-v0
+    GainsEnv,
+    GainsVectorEnv,
+    ResidualEnv,
+    ResidualVectorEnv,
+    TorqueEnv,
+    TorqueVectorEnv,
+)
 from .metrics import METRIC_KEYS, compute_metrics, metrics_table
 from .params import ArmParams, Gains, GainSet
 from .rollout import (
@@ -56,6 +64,7 @@ from .trajectories import (
     TRAJECTORIES,
     CartesianCircle,
     MinimumJerk,
+    RandomSinusoid,
     Sinusoid,
     Step,
     Trajectory,
@@ -73,4 +82,6 @@ __all__ = [
     "SuperTwistingGains", "TRAJECTORIES", "Timing", "Trajectory", "Uncertainty", "__version__",
     "compute_metrics", "dynamics", "evaluate", "get_scenario", "make_controller",
     "make_trajectory", "metrics_table", "simulate",
+    "envs", "GainsEnv", "ResidualEnv", "TorqueEnv", "GainsVectorEnv", "ResidualVectorEnv",
+    "TorqueVectorEnv", "RandomSinusoid",
 ]

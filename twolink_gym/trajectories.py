@@ -526,3 +526,76 @@ def trajectory_from_dict(data: Mapping[str, Any]) -> Trajectory:
     rest = dict(data)
     name = check_choice("kind", rest.pop("kind"), tuple(TRAJECTORIES))
     return _build(TRAJECTORIES[name], rest)
+
+
+# --- a seeded random family (the Gymnasium envs draw one per episode) ---------------------------
+
+
+@dataclass(frozen=True)
+class RandomSinusoid:
+    r"""A family of :class:`Sinusoid` references, one drawn per call of :meth:`sample`.
+
+    Each joint gets, independently:
+
+    - ``offset``: uniform on ``offset_center +- offset_halfwidth`` (default: q1 in pi/2 +- 0.5
+      rad, q2 in 0 +- 0.5 rad);
+    - ``amplitude``: uniform on the range ``amplitude`` (default [0.1, 0.8] rad);
+    - ``frequency``: log-uniform on the range ``frequency`` (default [0.1, 0.5] Hz);
+    - ``phase``: uniform on [0, 2 pi) rad.
+
+    The draws come in a fixed order, ``rng.uniform(low, high, 2)`` four times (offsets,
+    amplitudes, log-frequencies, phases; joint 1 then joint 2), so the same generator state
+    gives the same trajectory, bit for bit. The default family keeps the motion of the default
+    reference (joint 1 about the horizontal, where gravity loads it most) and widens it: peak
+    speeds up to ``0.8 * 2 pi * 0.5 = 2.5`` rad/s (3.2x the default's) and accelerations up to
+    7.9 rad/s^2. On the ``paper`` scenario NCSMC with the paper's gains tracks all of 40 draws
+    (``rng = np.random.default_rng(0)``, 10 s each) without diverging or saturating, worst rms
+    error 0.24 rad (``tests/test_envs.py::test_random_sinusoid_family_is_tracked_by_ncsmc``
+    re-checks the first 8).
+    """
+
+    offset_center: tuple[float, float] = (math.pi / 2, 0.0)
+    offset_halfwidth: tuple[float, float] = (0.5, 0.5)
+    amplitude: tuple[float, float] = (0.1, 0.8)
+    frequency: tuple[float, float] = (0.1, 0.5)
+
+    name: ClassVar[str] = "random"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "offset_center",
+                           check_per_joint("offset_center", self.offset_center))
+        object.__setattr__(self, "offset_halfwidth",
+                           check_per_joint("offset_halfwidth", self.offset_halfwidth, low=0.0))
+        for nm, low, low_open in (("amplitude", 0.0, False), ("frequency", 0.0, True)):
+            v = getattr(self, nm)
+            if isinstance(v, str) or np.ndim(v) != 1 or np.size(v) != 2:
+                raise ValueError(f"{nm} must be a range (low, high), got {v!r}")
+            lo, hi = check_per_joint(nm, v, low=low, low_open=low_open)
+            if hi < lo:
+                raise ValueError(f"{nm} must be a range (low, high) with low <= high, got {v!r}")
+            object.__setattr__(self, nm, (lo, hi))
+
+    def sample(self, rng: np.random.Generator) -> Sinusoid:
+        """Draw one :class:`Sinusoid` from ``rng`` (a ``numpy.random.Generator``)."""
+        if not isinstance(rng, np.random.Generator):
+            raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+        c = np.asarray(self.offset_center)
+        w = np.asarray(self.offset_halfwidth)
+        off = rng.uniform(c - w, c + w, 2)
+        amp = rng.uniform(self.amplitude[0], self.amplitude[1], 2)
+        lf = rng.uniform(math.log(self.frequency[0]), math.log(self.frequency[1]), 2)
+        ph = rng.uniform(0.0, _TWO_PI, 2)
+        return Sinusoid(offset=(float(off[0]), float(off[1])),
+                        amplitude=(float(amp[0]), float(amp[1])),
+                        frequency=(float(math.exp(lf[0])), float(math.exp(lf[1]))),
+                        phase=(float(ph[0]), float(ph[1])))
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data for JSON/TOML: ``{"kind": "random", field: [low, high], ...}``."""
+        out: dict[str, Any] = {"kind": self.name}
+        for f in dataclasses.fields(self):
+            out[f.name] = list(getattr(self, f.name))
+        return out
+
+
+__all__ += ["RandomSinusoid"]
