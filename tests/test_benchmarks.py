@@ -23,3 +23,9 @@ def test_speed_benchmark_quick_runs():
 def test_calibration_benchmark_quick_runs():
     out = _run(str(BENCH / "bench_calibration.py"), "--quick", "--seeds", "2")
     assert "(default)" in out and "`uncertain`, mean of 2 seeds" in out
+
+
+def test_env_benchmark_quick_runs():
+    out = _run(str(BENCH / "bench_envs.py"), "--quick")
+    assert "Acrobot-v1" in out and "Pendulum-v1" in out and "bare kernel" in out
+    assert out.count("PASS") + out.count("FAIL") == 9  # (a) x 2 and (b) for each of 3 ids
