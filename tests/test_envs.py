@@ -423,5 +423,29 @@ def test_render_rgb_array_frames():
     assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3
     assert env.metadata["render_fps"] == 100  # one frame per 10 ms decision
     env.close()
-    with pytest.raises(ValueError, match="render_mode"):
-        gym.make("twolink_gym/Residual-v0", render_mode="ascii")
+    with pytest.warns(UserWarning, match="render_mode"):  # gymnasium's warning, then ours
+        with pytest.raises(ValueError, match="render_mode"):
+            gym.make("twolink_gym/Residual-v0", render_mode="ascii")
+
+
+def test_scenario_by_name_path_object_and_table(tmp_path):
+    scen = tg.get_scenario("uncertain").replace(payload=0.1)
+    path = tmp_path / "mine.toml"
+    scen.save(path)
+    envs = [ResidualEnv(scenario=s) for s in (scen, str(path), path)]
+    envs.append(ResidualEnv(**envs[0].config.to_dict()))  # the scenario as a table
+    firsts = [e.reset(seed=0, options={"scenario_seed": 2})[0] for e in envs]
+    for e, o in zip(envs[1:], firsts[1:], strict=True):
+        np.testing.assert_array_equal(e.simulator.plant[0], envs[0].simulator.plant[0])
+        np.testing.assert_array_equal(o, firsts[0])
+    np.testing.assert_array_equal(envs[0].simulator.plant[0],
+                                  scen.realize(2).plant_row())
+
+
+def test_episode_metrics_off_and_custom_preview():
+    env = ResidualEnv(episode_metrics=False, preview=(0.02,), duration=0.2)
+    assert env.observation_space.shape == (18,) and env._engine.ep.size == 6
+    out = _run(env, [np.zeros(2, dtype=np.float32)] * 100)
+    assert out[-1][3] and "metrics" not in out[-1][4]
+    with pytest.raises(ValueError, match="episode_metrics"):
+        env.episode_record()
