@@ -305,6 +305,17 @@ def test_sb3_adapter_equals_dummy_vec_env_on_gains_and_residual(env_id):
     b.close()
 
 
+def test_sb3_adapter_renders_tiled_frames():
+    sb3m = _sb3()
+    env = sb3m.make_sb3_vec_env("twolink_gym/Residual-v0", n_envs=2, seed=0, duration=0.2,
+                                render_mode="rgb_array")
+    env.reset()
+    img = env.render()
+    assert img.shape == (800, 400, 3) and img.dtype == np.uint8  # 2 frames, one above the other
+    assert len(env.get_images()) == 2
+    env.close()
+
+
 def test_sb3_model_learns_through_the_adapter():
     pytest.importorskip("stable_baselines3")
     from stable_baselines3 import PPO

@@ -15,11 +15,11 @@ and the applied torque ``tau``:
   scenario) it is :data:`DEFAULT_TORQUE_SCALE` = 40 N m, the ``paper`` scenario's limit (the
   EC 45 flat + CSF-17-100 actuator). A bar at or beyond its scale is drawn full length in red.
 
-``"rgb_array"`` returns a new (H, W, 3) uint8 array per call (400 x 400 by default, about
-0.2 ms per frame on this machine: ``python benchmarks/bench_envs.py`` does not time it; see
-tests/test_env_extras.py for a rough check of the order of magnitude). ``"human"`` shows the
-same frames in a pygame window paced at ``render_fps``; pygame comes with the ``render`` extra
-(``pip install "twolink-gym[render]"``).
+``"rgb_array"`` returns a new (H, W, 3) uint8 array per call (400 x 400 by default; the time
+per frame is measured by ``python benchmarks/bench_envs.py``, recorded in
+``benchmarks/ENVS.md``). ``"human"`` shows the same frames in a pygame window paced at
+``render_fps``; pygame comes with the ``render`` extra (``pip install "twolink-gym[render]"``),
+and Gymnasium's ``RecordVideo`` needs moviepy, in the same extra.
 """
 
 from __future__ import annotations
