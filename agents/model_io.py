@@ -1,0 +1,144 @@
+"""A trained agent on disk: SB3's zip plus the settings of the env it was trained on.
+
+``save_agent(model, "DIR/name", settings)`` writes ``DIR/name.zip`` (SB3's ``model.save``) and
+``DIR/name.json`` beside it::
+
+    {
+      "format": "twolink-agent/1",
+      "algo": "sac", "env": "residual", "env_id": "twolink_gym/Residual-v0",
+      "env_kwargs": {...},          # the env's EnvConfig.to_dict(): scenario, decision period,
+                                    # residual scale, action smoothing, reward, trajectory ...
+      "observation_layout": {...},  # names, scales, units of every observation entry
+      "action_dim": 2,
+      "train": {...},               # command, seed, config, training worlds, selection
+      "versions": {...}
+    }
+
+:func:`load_agent` reads both back; ``twolink evaluate --model`` rebuilds the env from
+``env_kwargs`` and refuses to run when that env's observation layout differs from the saved
+one, so a model is always evaluated on the env it was trained on.
+
+**Security**: ``load_agent`` calls SB3's ``load``, which unpickles parts of the zip: loading a
+file runs code from it. Load only files you trust (the one shipped in ``agents/models/`` and
+your own).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+__all__ = ["FORMAT", "AgentSettings", "agent_paths", "load_agent", "load_settings",
+           "save_agent", "shipped_model"]
+
+FORMAT = "twolink-agent/1"
+MODELS_DIR = Path(__file__).resolve().parent / "models"
+"""The shipped trained agents (package data)."""
+
+
+@dataclass
+class AgentSettings:
+    """What travels with a trained agent (the JSON beside the zip; see the module docstring)."""
+
+    algo: str
+    env: str
+    env_id: str
+    env_kwargs: dict[str, Any]
+    observation_layout: dict[str, Any]
+    action_dim: int
+    train: dict[str, Any] = field(default_factory=dict)
+    versions: dict[str, str] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"format": FORMAT, "algo": self.algo, "env": self.env, "env_id": self.env_id,
+                "env_kwargs": self.env_kwargs, "observation_layout": self.observation_layout,
+                "action_dim": self.action_dim, "train": self.train, "versions": self.versions}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], source: str = "settings") -> AgentSettings:
+        if not isinstance(data, dict) or data.get("format") != FORMAT:
+            raise ValueError(f"{source}: not a twolink agent settings file (format must be "
+                             f"{FORMAT!r})")
+        missing = [k for k in ("algo", "env", "env_id", "env_kwargs", "observation_layout",
+                               "action_dim") if k not in data]
+        if missing:
+            raise ValueError(f"{source}: missing key(s) {missing}")
+        return cls(algo=data["algo"], env=data["env"], env_id=data["env_id"],
+                   env_kwargs=dict(data["env_kwargs"]),
+                   observation_layout=dict(data["observation_layout"]),
+                   action_dim=int(data["action_dim"]), train=dict(data.get("train", {})),
+                   versions=dict(data.get("versions", {})))
+
+
+def versions() -> dict[str, str]:
+    """Versions of the packages a saved agent depends on."""
+    import gymnasium
+    import stable_baselines3
+    import torch
+
+    import twolink_gym
+
+    return {"twolink_gym": twolink_gym.__version__,
+            "stable_baselines3": stable_baselines3.__version__, "torch": torch.__version__,
+            "gymnasium": gymnasium.__version__}
+
+
+def agent_paths(path: str | Path) -> tuple[Path, Path]:
+    """(zip, json) of an agent given as ``name``, ``name.zip``, ``name.json`` or a folder
+    holding exactly one agent (``best_model`` preferred)."""
+    p = Path(path)
+    if p.is_dir():
+        best = p / "best_model.zip"
+        zips = [best] if best.exists() else sorted(p.glob("*.zip"))
+        if len(zips) != 1:
+            raise ValueError(f"--model {p}: a folder must hold best_model.zip or exactly one "
+                             f".zip, found {[z.name for z in zips]}")
+        p = zips[0]
+    if p.suffix in (".zip", ".json"):
+        p = p.with_suffix("")
+    return p.with_suffix(".zip"), p.with_suffix(".json")
+
+
+def save_agent(model: Any, path: str | Path, settings: AgentSettings) -> tuple[Path, Path]:
+    """Write ``model`` (SB3, without its replay buffer) and ``settings`` beside it."""
+    zpath, jpath = agent_paths(Path(path).with_suffix(".zip"))
+    zpath.parent.mkdir(parents=True, exist_ok=True)
+    model.save(zpath)
+    jpath.write_text(json.dumps(settings.to_dict(), indent=1) + "\n")
+    return zpath, jpath
+
+
+def load_settings(path: str | Path) -> AgentSettings:
+    """The settings of the agent at ``path`` (no pickled code is run)."""
+    zpath, jpath = agent_paths(path)
+    if not jpath.is_file():
+        raise ValueError(f"--model {path}: no settings file {jpath.name} beside the model; a "
+                         "twolink agent is a .zip with its .json")
+    try:
+        data = json.loads(jpath.read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{jpath}: not valid JSON ({exc})") from None
+    return AgentSettings.from_dict(data, source=str(jpath))
+
+
+def load_agent(path: str | Path, device: str = "cpu") -> tuple[Any, AgentSettings]:
+    """Load a saved agent: (SB3 model, settings). Runs pickled code: trusted files only."""
+    from .algorithms import algo_class
+
+    settings = load_settings(path)
+    zpath, _ = agent_paths(path)
+    if not zpath.is_file():
+        raise ValueError(f"--model {path}: no such model file {zpath}")
+    model = algo_class(settings.algo).load(zpath, device=device)
+    return model, settings
+
+
+def shipped_model(name: str = "residual_sac") -> Path:
+    """Path (without suffix) of a trained agent shipped in ``agents/models/``."""
+    zpath, _ = agent_paths(MODELS_DIR / name)
+    if not zpath.is_file():
+        have = sorted(p.stem for p in MODELS_DIR.glob("*.zip"))
+        raise ValueError(f"no shipped model {name!r}; shipped: {have}")
+    return zpath.with_suffix("")

@@ -1,0 +1,41 @@
+"""Which checkpoint to keep: the criterion of issue 7's "Done when", on validation worlds.
+
+An agent *beats* the baseline when its mean ``rms_error`` is lower and its mean ``tv_rate`` is
+no higher (means over the validation episodes and both joints). Validation ``tv_rate`` swings
+widely between checkpoints (issue 7's probe), so selecting on the reward or on tracking alone
+keeps models that chatter. The kept model is the one with the smallest :func:`selection_key`:
+
+1. *admissible* checkpoints first: no diverged episode and ``tv <= tv_margin * tv_ref``
+   (``tv_margin`` = ``train.tv_margin``, default 1: no higher than the baseline); among them
+   the lowest ``rms / rms_ref``;
+2. if none is admissible yet, the lowest ``rms / rms_ref + tv / tv_ref`` (a stand-in until one
+   is);
+3. a checkpoint with a diverged validation episode is never kept over one without.
+
+``rms_ref`` and ``tv_ref`` are the baseline's on the same validation worlds. With the
+residual policy started at zero output, the step-0 checkpoint *is* the baseline (admissible,
+ratio 1), so the kept model is never worse than the baseline on the validation worlds by this
+criterion.
+"""
+
+from __future__ import annotations
+
+import math
+
+__all__ = ["selection_key", "is_admissible"]
+
+
+def is_admissible(rms: float, tv: float, tv_ref: float, tv_margin: float = 1.0,
+                  diverged: bool = False) -> bool:
+    """No divergence, finite metrics and ``tv <= tv_margin * tv_ref``."""
+    return (not diverged) and math.isfinite(rms) and math.isfinite(tv) and tv <= tv_margin * tv_ref
+
+
+def selection_key(rms: float, tv: float, rms_ref: float, tv_ref: float, tv_margin: float = 1.0,
+                  diverged: bool = False) -> tuple[int, float]:
+    """Sort key of a checkpoint (smaller is better); see the module docstring."""
+    if diverged or not (math.isfinite(rms) and math.isfinite(tv)):
+        return (2, math.inf)
+    if is_admissible(rms, tv, tv_ref, tv_margin):
+        return (0, rms / rms_ref)
+    return (1, rms / rms_ref + tv / tv_ref)
