@@ -189,6 +189,21 @@ def test_renderer_human_mode_with_a_dummy_display(monkeypatch):
     r.close()  # twice is fine
 
 
+def test_env_human_render_mode_with_a_dummy_display(monkeypatch):
+    pytest.importorskip("pygame")
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+    monkeypatch.setenv("PYGAME_HIDE_SUPPORT_PROMPT", "1")
+    env = gym.make("twolink_gym/Residual-v0", render_mode="human", duration=0.2)
+    env.reset(seed=0)
+    for _ in range(3):  # each step shows a frame (paced at render_fps = 100 here)
+        env.step(np.zeros(2, dtype=np.float32))
+    import pygame
+
+    assert env.render() is None and pygame.display.get_surface().get_size() == (400, 400)
+    env.close()
+    assert not pygame.display.get_init()  # the window is closed with the env
+
+
 def test_renderer_human_mode_without_pygame_names_the_extra(monkeypatch):
     monkeypatch.setitem(sys.modules, "pygame", None)  # import pygame -> ImportError
     with pytest.raises(gym.error.DependencyNotInstalled, match=r"twolink-gym\[render\]"):
