@@ -1,0 +1,111 @@
+"""Heartbeats of running trials, and the failure and retry of trials whose worker died.
+
+``study.optimize`` beats for one trial at a time; with batched ask/tell a worker runs a whole
+batch at once, so :class:`Heartbeat` beats for every trial of the batch from one thread while
+the batch is simulated (the compiled kernel releases the GIL). :meth:`Heartbeat.fail_stale`
+marks the running trials whose heartbeat is older than the grace period as FAIL and queues a
+retry of each (a WAITING copy of its parameters, up to ``max_retry`` times per trial).
+
+- Database storages (SQLite, PostgreSQL, MySQL): Optuna's own mechanism,
+  ``RDBStorage.record_heartbeat`` and :func:`optuna.storages.fail_stale_trials` with the
+  storage's :class:`~optuna.storages.RetryHeartbeatStaleTrialCallback` (the database clock).
+- Journal files (no heartbeat in Optuna 5.1): the beat is the trial system attribute
+  ``tuning:heartbeat`` (the writer's wall clock, so the workers' clocks must agree within the
+  grace period) and the same callback does the retry.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+import warnings
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from typing import Any
+
+__all__ = ["Heartbeat", "HEARTBEAT_ATTR"]
+
+HEARTBEAT_ATTR = "tuning:heartbeat"
+
+
+class Heartbeat:
+    """Beats for a batch of running trials; fails and retries trials whose beats stopped.
+
+    ``storage`` is the object of :func:`tuning.storage.open_storage`; ``interval`` [s] between
+    beats; a trial is stale after ``grace`` [s] without one (default 3 x interval).
+    """
+
+    def __init__(self, storage: Any, interval: int, grace: int | None = None,
+                 max_retry: int = 3) -> None:
+        from optuna.storages import RetryHeartbeatStaleTrialCallback
+        from optuna.storages._heartbeat import BaseHeartbeat, is_heartbeat_enabled
+
+        self.storage = storage
+        self.interval = float(interval)
+        self.grace = float(3 * interval if grace is None else grace)
+        self.native = isinstance(storage, BaseHeartbeat) and is_heartbeat_enabled(storage)
+        self._retry = RetryHeartbeatStaleTrialCallback(max_retry=max_retry)
+
+    def beat(self, trial_ids: Sequence[int]) -> None:
+        """Record one heartbeat for each trial."""
+        for tid in trial_ids:
+            if self.native:
+                self.storage.record_heartbeat(tid)
+            else:
+                self.storage.set_trial_system_attr(tid, HEARTBEAT_ATTR, time.time())
+
+    @contextmanager
+    def beating(self, trial_ids: Sequence[int]) -> Iterator[None]:
+        """Beat now and then every ``interval`` seconds until the block ends."""
+        ids = list(trial_ids)
+        self.beat(ids)
+        stop = threading.Event()
+        errors: list[BaseException] = []
+
+        def loop() -> None:
+            while not stop.wait(self.interval):
+                try:
+                    self.beat(ids)
+                except Exception as exc:  # noqa: BLE001 - a missed beat must not kill the batch
+                    errors.append(exc)
+
+        th = threading.Thread(target=loop, name="tuning-heartbeat", daemon=True)
+        th.start()
+        try:
+            yield
+        finally:
+            stop.set()
+            th.join()
+
+    def fail_stale(self, study: Any) -> list[int]:
+        """Fail the study's stale running trials and queue their retries; their numbers."""
+        import optuna
+        from optuna.trial import TrialState
+
+        running = {t.number for t in study.get_trials(deepcopy=False,
+                                                      states=(TrialState.RUNNING,))}
+        if not running:
+            return []
+        if self.native:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+                optuna.storages.fail_stale_trials(study)
+            now_running = {t.number for t in study.get_trials(deepcopy=False,
+                                                              states=(TrialState.RUNNING,))}
+            return sorted(running - now_running)
+        failed = []
+        now = time.time()
+        for t in study.get_trials(deepcopy=True, states=(TrialState.RUNNING,)):
+            beat = t.system_attrs.get(HEARTBEAT_ATTR)
+            if beat is None or now - float(beat) <= self.grace:
+                continue
+            try:
+                if not self.storage.set_trial_state_values(t._trial_id, state=TrialState.FAIL):
+                    continue
+            except optuna.exceptions.UpdateFinishedTrialError:
+                continue  # another worker failed it first
+            failed.append(t.number)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+                self._retry(study, self.storage.get_trial(t._trial_id))
+        return failed

@@ -1,0 +1,344 @@
+"""Studies: create or resume one, and run a worker on it with batched ask/tell.
+
+A worker repeats: fail stale trials (a dead worker's), ask a batch of trials, simulate the
+whole batch (:class:`tuning.objective.Objective`: one ``evaluate`` call per scenario, on all
+cores) while beating for it (:class:`tuning.heartbeat.Heartbeat`), tell the batch. Any number
+of workers, on one machine or many, can run on one storage.
+
+**The trial count.** ``n_trials`` is the number of *finished* trials of the study in all:
+COMPLETE ones, penalised diverged trials included. A rerun of a finished study adds none; a
+rerun after a crash tops it up. Exactly ``n_trials`` trials complete however many workers
+race: a trial *holds a slot* when it is WAITING, RUNNING or COMPLETE; workers ask only for free
+slots, and a trial whose rank (by trial number) among the slot holders is ``>= n_trials`` when
+it is asked or told is a surplus trial of a race between workers and is failed unevaluated or
+untold (user attribute ``tuning:surplus``). Trial numbers only grow, so a trial's rank never
+rises: no completed trial is ever beyond the limit. FAIL trials (surplus, or stale ones that
+were retried) hold no slot.
+
+**What the study records.** Its user attributes ``tuning:settings`` (controller, search
+space, ensemble, objective: a rerun with other settings is refused) and
+``tuning:references``; each trial's ``tuning:score`` (cost, tracking, chattering, per-scenario
+means, divergence reasons, the worker that ran it).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import time
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import optuna
+from optuna.trial import TrialState
+
+from twolink_gym import CONTROLLERS
+
+from .heartbeat import Heartbeat
+from .objective import Ensemble, Objective, ObjectiveConfig, Score
+from .space import SearchSpace, load_space
+
+__all__ = ["StudySettings", "Timing", "TimedSampler", "open_study", "run_worker",
+           "study_counts", "make_sampler", "finished_trials", "SAMPLERS", "SETTINGS_ATTR",
+           "REFERENCES_ATTR", "SCORE_ATTR", "SURPLUS_ATTR"]
+
+SETTINGS_ATTR = "tuning:settings"
+REFERENCES_ATTR = "tuning:references"
+SCORE_ATTR = "tuning:score"
+SURPLUS_ATTR = "tuning:surplus"
+SAMPLERS = ("tpe", "random", "cmaes", "nsga2")
+
+
+@dataclass(frozen=True)
+class StudySettings:
+    """What defines a study's objective values; stored in the study and checked on resume."""
+
+    space: SearchSpace
+    ensemble: Ensemble = field(default_factory=Ensemble)
+    objective: ObjectiveConfig = field(default_factory=ObjectiveConfig)
+
+    @property
+    def controller(self) -> str:
+        return self.space.controller
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"space": self.space.to_dict(), "ensemble": self.ensemble.to_dict(),
+                "objective": self.objective.to_dict()}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> StudySettings:
+        ens = dict(data["ensemble"])
+        ens["scenarios"] = tuple(ens["scenarios"])
+        return cls(space=load_space(data["space"]), ensemble=Ensemble(**ens),
+                   objective=ObjectiveConfig(**data["objective"]))
+
+
+@dataclass
+class Timing:
+    """Where a worker's wall time went [s]: simulation (``evaluate``), sampler (inside the
+    sampler's methods), storage (the rest of ask/tell, attributes, heartbeats and counts),
+    waiting (for other workers' running trials)."""
+
+    simulation: float = 0.0
+    sampler: float = 0.0
+    storage: float = 0.0
+    waiting: float = 0.0
+    batches: int = 0
+    told: int = 0
+
+    @property
+    def total(self) -> float:
+        return self.simulation + self.sampler + self.storage + self.waiting
+
+    def as_dict(self) -> dict[str, float]:
+        return {"simulation_s": self.simulation, "sampler_s": self.sampler,
+                "storage_s": self.storage, "waiting_s": self.waiting, "total_s": self.total,
+                "batches": self.batches, "trials_told": self.told}
+
+
+def make_sampler(name: str, seed: int, objective: ObjectiveConfig, batch: int
+                 ) -> TimedSampler:
+    """An Optuna sampler (in a :class:`TimedSampler`): ``tpe`` (default; multivariate, constant
+    liar for the batch, multi-objective TPE for two objectives), ``random``, ``cmaes``
+    (single-objective; population = batch), ``nsga2`` (population = batch)."""
+    return TimedSampler(_sampler(name, seed, objective, batch))
+
+
+def _sampler(name: str, seed: int, objective: ObjectiveConfig, batch: int) -> Any:
+    if name not in SAMPLERS:
+        raise ValueError(f"sampler must be one of {list(SAMPLERS)}, got {name!r}")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        if name == "tpe":
+            return optuna.samplers.TPESampler(seed=seed, multivariate=True, constant_liar=True,
+                                              n_startup_trials=max(10, batch))
+        if name == "random":
+            return optuna.samplers.RandomSampler(seed=seed)
+        if name == "cmaes":
+            if objective.kind != "single":
+                raise ValueError("sampler 'cmaes' is single-objective; use 'tpe' or 'nsga2' "
+                                 "with --objective multi")
+            return optuna.samplers.CmaEsSampler(seed=seed, popsize=max(batch, 4),
+                                                warn_independent_sampling=False)
+        return optuna.samplers.NSGAIISampler(seed=seed, population_size=max(batch, 4))
+
+
+def _settings_diff(a: dict[str, Any], b: dict[str, Any], prefix: str = "") -> list[str]:
+    out = []
+    for k in sorted(set(a) | set(b)):
+        va, vb = a.get(k), b.get(k)
+        if isinstance(va, dict) and isinstance(vb, dict):
+            out += _settings_diff(va, vb, f"{prefix}{k}.")
+        elif va != vb:
+            out.append(f"{prefix}{k}: {va!r} in the study, {vb!r} now")
+    return out
+
+
+def open_study(storage: Any, study_name: str, settings: StudySettings, *, sampler: Any = None,
+               create: bool = True, enqueue_default: bool = True) -> tuple[Any, Objective]:
+    """Create (or load) the study ``study_name`` and the objective its workers use.
+
+    A new study records ``settings`` and the references (the paper's NCSMC on the study's
+    worlds), and queues the controller's default gains (the paper's for NSMC / NCSMC) as its
+    first trial when they lie in the search space. Loading checks that the stored settings
+    equal ``settings`` (``ValueError`` listing the differences otherwise). ``create=False``
+    only loads (what the workers of ``--workers N`` do, so that they never race to create).
+    """
+    if not isinstance(study_name, str) or not study_name:
+        raise ValueError(f"study_name must be a non-empty string, got {study_name!r}")
+    want = json.loads(json.dumps(settings.to_dict()))
+    if create:
+        study = optuna.create_study(storage=storage, study_name=study_name, sampler=sampler,
+                                    directions=settings.objective.directions,
+                                    load_if_exists=True)
+    else:
+        study = optuna.load_study(storage=storage, study_name=study_name, sampler=sampler)
+    if len(study.directions) != settings.objective.n_objectives:
+        raise ValueError(f"study {study_name!r} has {len(study.directions)} objective(s); "
+                         f"objective {settings.objective.kind!r} needs "
+                         f"{settings.objective.n_objectives} (use another --study-name)")
+    attrs = study.user_attrs
+    if SETTINGS_ATTR in attrs:
+        diff = _settings_diff(attrs[SETTINGS_ATTR], want)
+        if diff:
+            raise ValueError(f"study {study_name!r} was made with other settings ("
+                             + "; ".join(diff) + "): rerun with the same options, or give "
+                             "another --study-name / --out")
+        refs = attrs.get(REFERENCES_ATTR)
+        objective = Objective(settings.controller, settings.ensemble, settings.objective,
+                              references=refs)
+        return study, objective
+    if not create:
+        raise ValueError(f"study {study_name!r} has no tuning settings: it was not made by "
+                         "twolink tune")
+    objective = Objective(settings.controller, settings.ensemble, settings.objective)
+    study.set_user_attr(SETTINGS_ATTR, want)
+    study.set_user_attr(REFERENCES_ATTR, {k: v.tolist() for k, v in
+                                          objective.references.items()})
+    if enqueue_default and not study.get_trials(deepcopy=False):
+        gtype = CONTROLLERS[settings.controller].gains_type
+        assert gtype is not None
+        params = settings.space.params(gtype())
+        if params is not None:
+            study.enqueue_trial(params, user_attrs={"tuning:enqueued": "default gains"})
+    return study, objective
+
+
+def finished_trials(study: Any) -> list[Any]:
+    """The finished trials that count towards ``n_trials`` (COMPLETE), in number order."""
+    return sorted(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)),
+                  key=lambda t: t.number)
+
+
+def study_counts(study: Any) -> dict[str, int]:
+    """Trials by state: complete, running, waiting, failed (surplus counted apart)."""
+    c = {"complete": 0, "running": 0, "waiting": 0, "failed": 0, "surplus": 0}
+    for t in study.get_trials(deepcopy=False):
+        if t.state == TrialState.COMPLETE:
+            c["complete"] += 1
+        elif t.state == TrialState.RUNNING:
+            c["running"] += 1
+        elif t.state == TrialState.WAITING:
+            c["waiting"] += 1
+        elif t.state == TrialState.FAIL:
+            c["surplus" if t.user_attrs.get(SURPLUS_ATTR) else "failed"] += 1
+    return c
+
+
+def _slots(study: Any) -> tuple[list[int], int, int]:
+    """(numbers of the slot holders in order, how many are complete, how many waiting)."""
+    holders, done, waiting = [], 0, 0
+    for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE, TrialState.RUNNING,
+                                                      TrialState.WAITING)):
+        holders.append(t.number)
+        done += t.state == TrialState.COMPLETE
+        waiting += t.state == TrialState.WAITING
+    return sorted(holders), done, waiting
+
+
+def _drop_surplus(study: Any, trials: list[Any], n_trials: int) -> list[Any]:
+    """Fail the trials ranked beyond ``n_trials`` among the slot holders; return the others."""
+    holders, _, _ = _slots(study)
+    rank = {n: i for i, n in enumerate(holders)}
+    keep = []
+    for t in trials:
+        if rank.get(t.number, n_trials) < n_trials:
+            keep.append(t)
+            continue
+        try:
+            t.set_user_attr(SURPLUS_ATTR, "asked in a race between workers beyond n_trials")
+            study.tell(t, state=TrialState.FAIL)
+        except optuna.exceptions.UpdateFinishedTrialError:
+            pass
+    return keep
+
+
+def _tell(study: Any, trial: Any, score: Score, worker: str) -> bool:
+    """Record a trial's score and tell it; False if it was finished meanwhile (stale)."""
+    try:
+        trial.set_user_attr(SCORE_ATTR, {**score.summary(), "worker": worker})
+        study.tell(trial, list(score.values))
+    except optuna.exceptions.UpdateFinishedTrialError:
+        return False  # another worker found it stale and failed it (a retry is queued)
+    return True
+
+
+def run_worker(study: Any, objective: Objective, space: SearchSpace, n_trials: int, *,
+               heartbeat: Heartbeat, batch: int = 10, poll: float = 0.5,
+               on_batch: Callable[[int], None] | None = None,
+               worker: str | None = None) -> Timing:
+    """Run batches on ``study`` until it has ``n_trials`` finished trials (see module doc).
+
+    ``on_batch(n_finished)`` is called after every batch (for a progress bar). ``poll`` [s]:
+    the pause while all free slots are held by other workers' running trials. ``worker``
+    labels the trials this worker tells (default ``host:pid``). Returns where
+    the time went (the sampler's share is measured when the study's sampler is a
+    :class:`TimedSampler`; storage is the rest: ask/tell, attributes, heartbeats, counts).
+    """
+    if isinstance(n_trials, bool) or not isinstance(n_trials, int) or n_trials < 1:
+        raise ValueError(f"n_trials must be an integer >= 1, got {n_trials!r}")
+    if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
+        raise ValueError(f"batch must be an integer >= 1, got {batch!r}")
+    timing = Timing()
+    worker = worker or f"{socket.gethostname()}:{os.getpid()}"
+    dists = space.distributions()
+    sampler = study.sampler if isinstance(study.sampler, TimedSampler) else None
+    sim0, samp0 = objective.sim_seconds, sampler.seconds if sampler else 0.0
+    t_start = time.perf_counter()
+    while True:
+        heartbeat.fail_stale(study)
+        holders, done, waiting = _slots(study)
+        if done >= n_trials:
+            break
+        k = min(batch, max(0, n_trials - len(holders)) + waiting)
+        if k == 0:  # the free slots are all running elsewhere: wait for them (or their death)
+            t1 = time.perf_counter()
+            time.sleep(poll)
+            timing.waiting += time.perf_counter() - t1
+            continue
+        trials: list[Any] = []
+        try:
+            for _ in range(k):
+                trials.append(study.ask(dists))
+            with heartbeat.beating([t._trial_id for t in trials]):
+                trials = _drop_surplus(study, trials, n_trials)
+                scores = objective.score([space.gains(t.params) for t in trials])
+                kept = {t.number for t in _drop_surplus(study, trials, n_trials)}
+                for t, s in zip(trials, scores, strict=True):
+                    if t.number in kept and _tell(study, t, s, worker):
+                        timing.told += 1
+        except BaseException:
+            for t in trials:  # leave no RUNNING trial behind (Ctrl-C, a bug)
+                try:
+                    study.tell(t, state=TrialState.FAIL, skip_if_finished=True)
+                except Exception:  # noqa: BLE001 - best effort while unwinding
+                    pass
+            raise
+        timing.batches += 1
+        if on_batch is not None:
+            on_batch(len(finished_trials(study)))
+    timing.simulation = objective.sim_seconds - sim0
+    timing.sampler = (sampler.seconds - samp0) if sampler else 0.0
+    timing.storage = (time.perf_counter() - t_start - timing.simulation - timing.sampler
+                      - timing.waiting)
+    return timing
+
+
+class TimedSampler(optuna.samplers.BaseSampler):
+    """Wraps an Optuna sampler and adds up the time spent in it (``seconds``), so that a
+    study's wall time can be split into simulation, sampler and storage."""
+
+    def __init__(self, inner: Any) -> None:
+        self.inner = inner
+        self.seconds = 0.0
+
+    def __str__(self) -> str:
+        return f"TimedSampler({self.inner})"
+
+    def _timed(self, name: str, *args: Any) -> Any:
+        t0 = time.perf_counter()
+        try:
+            return getattr(self.inner, name)(*args)
+        finally:
+            self.seconds += time.perf_counter() - t0
+
+    def infer_relative_search_space(self, study: Any, trial: Any) -> Any:
+        return self._timed("infer_relative_search_space", study, trial)
+
+    def sample_relative(self, study: Any, trial: Any, search_space: Any) -> Any:
+        return self._timed("sample_relative", study, trial, search_space)
+
+    def sample_independent(self, study: Any, trial: Any, name: str, dist: Any) -> Any:
+        return self._timed("sample_independent", study, trial, name, dist)
+
+    def before_trial(self, study: Any, trial: Any) -> None:
+        self._timed("before_trial", study, trial)
+
+    def after_trial(self, study: Any, trial: Any, state: Any, values: Any) -> None:
+        self._timed("after_trial", study, trial, state, values)
+
+    def reseed_rng(self) -> None:
+        self.inner.reseed_rng()

@@ -1,0 +1,138 @@
+"""N worker processes on one study (``twolink tune --workers N``).
+
+The command's own process creates the study (so that workers never race to create it: a new
+SQLite file would not survive that), writes a :class:`WorkerSpec` as JSON, starts N - 1
+processes ``python -m tuning.workers SPEC INDEX`` and then works as worker 0 itself. Every
+worker loads the study and runs :func:`tuning.study.run_worker` until the study has its
+trials. The cores are shared out: each worker's numba kernel runs on ``cores // N`` threads
+(at least one). On other machines, run the same ``twolink tune`` command against the same
+database URL instead: each such process is a worker of its own.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+__all__ = ["WorkerSpec", "sampler_seed", "threads_per_worker", "start_workers", "run_spec",
+           "main"]
+
+
+@dataclass(frozen=True)
+class WorkerSpec:
+    """Everything a worker needs to join a study (JSON-serialisable)."""
+
+    storage_url: str | None
+    storage_journal: str | None
+    study_name: str
+    settings: dict[str, Any]
+    trials: int
+    batch: int
+    seed: int
+    sampler: str
+    heartbeat: int
+    max_retry: int
+    threads: int
+
+    def save(self, path: str | Path) -> Path:
+        path = Path(path)
+        path.write_text(json.dumps(asdict(self), indent=1) + "\n")
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> WorkerSpec:
+        return cls(**json.loads(Path(path).read_text()))
+
+
+def sampler_seed(seed: int, index: int, n_existing: int) -> int:
+    """The sampler seed of worker ``index`` joining a study that already has ``n_existing``
+    trials: distinct per worker, and per resume (a resumed study must not replay the random
+    start-up draws of the first run); equal to ``seed + n_existing`` for worker 0."""
+    return (seed + 100_003 * index + n_existing) % (2**32)
+
+
+def available_cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
+def threads_per_worker(workers: int) -> int:
+    return max(1, available_cores() // max(1, workers))
+
+
+def start_workers(spec_path: Path, n: int, log_dir: Path) -> list[tuple[subprocess.Popen, Any]]:
+    """Start workers 1..n-1 (worker 0 is the caller); their output goes to log files."""
+    env = dict(os.environ)
+    spec = WorkerSpec.load(spec_path)
+    env["NUMBA_NUM_THREADS"] = str(spec.threads)
+    procs = []
+    for i in range(1, n):
+        logf = (log_dir / f"worker_{i}.log").open("w")
+        p = subprocess.Popen([sys.executable, "-m", "tuning.workers", str(spec_path), str(i)],
+                             stdout=logf, stderr=subprocess.STDOUT, env=env)
+        procs.append((p, logf))
+    return procs
+
+
+def wait_workers(procs: list[tuple[subprocess.Popen, Any]], timeout: float | None = None
+                 ) -> list[int]:
+    """Wait for the workers; their exit codes."""
+    codes = []
+    t0 = time.monotonic()
+    for p, logf in procs:
+        left = None if timeout is None else max(0.0, timeout - (time.monotonic() - t0))
+        codes.append(p.wait(timeout=left))
+        logf.close()
+    return codes
+
+
+def run_spec(spec: WorkerSpec, index: int, on_batch: Any = None) -> dict[str, Any]:
+    """Join the study of ``spec`` as worker ``index`` and work until it is done."""
+    import numba
+
+    from .heartbeat import Heartbeat
+    from .storage import StorageSpec, open_storage
+    from .study import StudySettings, make_sampler, open_study, run_worker
+
+    numba.set_num_threads(min(spec.threads, numba.config.NUMBA_NUM_THREADS))
+    settings = StudySettings.from_dict(spec.settings)
+    storage = open_storage(StorageSpec(url=spec.storage_url, journal=spec.storage_journal),
+                           heartbeat=spec.heartbeat, max_retry=spec.max_retry)
+    study, objective = open_study(storage, spec.study_name, settings, create=False)
+    n_existing = len(study.get_trials(deepcopy=False))
+    study.sampler = make_sampler(spec.sampler, sampler_seed(spec.seed, index, n_existing),
+                                 settings.objective, spec.batch)
+    hb = Heartbeat(storage, spec.heartbeat, max_retry=spec.max_retry)
+    timing = run_worker(study, objective, settings.space, spec.trials, heartbeat=hb,
+                        batch=spec.batch, on_batch=on_batch)
+    return {"worker": index, **timing.as_dict()}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m tuning.workers SPEC.json INDEX``: one worker process."""
+    import warnings
+
+    import optuna
+
+    args = sys.argv[1:] if argv is None else argv
+    if len(args) != 2:
+        print("usage: python -m tuning.workers SPEC.json INDEX", file=sys.stderr)
+        return 2
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+    warnings.filterwarnings("ignore", message="Heartbeat of storage is supposed")
+    result = run_spec(WorkerSpec.load(args[0]), int(args[1]))
+    print(json.dumps(result), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
