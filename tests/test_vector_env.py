@@ -167,6 +167,9 @@ def test_vector_bad_input():
         ResidualVectorEnv(num_envs=0)
     with pytest.raises(ValueError, match="bogus"):
         _make_vec("twolink_gym/Residual-v0", bogus=3)
+    with pytest.raises(ValueError, match="episode_metrics"):  # a 37 GiB record
+        ResidualVectorEnv(num_envs=1024, duration=1000.0)
+    ResidualVectorEnv(num_envs=1024, duration=1000.0, episode_metrics=False)
     with pytest.raises(ValueError, match="max_episode_steps"):
         _make_vec("twolink_gym/Residual-v0", max_episode_steps=1)
     venv = _make_vec("twolink_gym/Residual-v0")

@@ -513,6 +513,9 @@ def _observe_arms(idx, sens, tick, dt, tkind, tparams, last_tau, preview, scales
         _observe(idx[r], sens, tick, dt, tkind, tparams, last_tau, preview, scales, clip, obs)
 
 
+MAX_RECORD_BYTES = 4 * 2**30
+"""The largest episode record (``episode_metrics=True``) an engine allocates: 4 GiB."""
+
 TERM_CAP = 1e12
 """Each normalised reward term is capped here (far beyond any run inside the limits)."""
 
@@ -555,7 +558,7 @@ def _post_chunk(active, rec, done, keep, ep, pos, last_tau, has_prev, coef, chat
             hp = True
             t1 = u1
             t2 = u2
-            if keep:
+            if keep and p + k < ep.shape[1]:  # never past the record (the API ends first)
                 dst = ep[i, p + k]
                 for c in range(L.N_REC_COMPACT):
                     dst[c] = row[c]
@@ -623,6 +626,12 @@ class Engine:
         self.has_prev = np.zeros(n, dtype=np.bool_)
         self.active = np.ones(n, dtype=np.bool_)
         keep = cfg.episode_metrics
+        need = n * self.n_total * L.N_REC_COMPACT * 8
+        if keep and need > MAX_RECORD_BYTES:
+            raise ValueError(f"episode_metrics: the episode records of {n} arm(s) x "
+                             f"{self.n_total} control steps would take {need / 2**30:.1f} GiB "
+                             f"(more than {MAX_RECORD_BYTES / 2**30:g}); pass "
+                             "episode_metrics=False, fewer arms or a shorter duration")
         self._keep = keep
         if keep and K == self.n_total:  # one chunk per episode: the kernel writes the record
             self.ep = np.empty((n, self.n_total, L.N_REC_COMPACT))
