@@ -34,9 +34,10 @@ from twolink_gym import CONTROLLERS, Gains, GainSet
 from .objective import REFERENCE, Objective, Score
 from .study import SCORE_ATTR, StudySettings, finished_trials, study_counts
 
-__all__ = ["Row", "ReportResult", "choose", "rescore", "write_report", "trials_table"]
+__all__ = ["Row", "ReportResult", "LABELS", "choose", "rescore", "score_table", "write_report",
+           "trials_table"]
 
-_LABELS = {"smc": "SMC", "nsmc": "NSMC", "ncsmc": "NCSMC", "blsmc": "BL-SMC",
+LABELS = {"smc": "SMC", "nsmc": "NSMC", "ncsmc": "NCSMC", "blsmc": "BL-SMC",
            "sta": "super-twisting", "pd": "PD + gravity"}
 
 
@@ -124,7 +125,9 @@ def _fmt(x: float | None, nd: int = 3) -> str:
     return f"{x:.{nd}g}" if abs(x) < 1000 else f"{x:.0f}"
 
 
-def _table(rows: list[Row], which: str, scenarios: list[str], settings: StudySettings) -> str:
+def score_table(rows: list[Row], which: str, scenarios: list[str], settings: StudySettings
+                ) -> str:
+    """A markdown table of the rows' ``which`` ('study' or 'holdout') scores."""
     w = settings.objective.weight
     head = ["gains", "trial", f"cost J = T + {w:g} C", "tracking T", "chattering C"]
     for s in scenarios:
@@ -217,7 +220,7 @@ def _figures(study: Any, settings: StudySettings, out: Path) -> list[Path]:
             ax = ovm.plot_optimization_history(study, target=cost, target_name=label)
             ax.set_yscale("log")
             ax.axhline(1 + w, color="k", lw=0.8, ls="--")
-            ax.set_title(f"{_LABELS.get(settings.controller, settings.controller)}: "
+            ax.set_title(f"{LABELS.get(settings.controller, settings.controller)}: "
                          "optimisation history (diverged trials not shown)")
             files.append(_save(ax, out / "history.png"))
             if len(ok) >= 4:
@@ -267,11 +270,11 @@ def write_report(study: Any, settings: StudySettings, out: str | Path, *,
     entries: list[tuple[str, str, GainSet, int | None]] = [
         ("NCSMC, paper's gains", REFERENCE[0], Gains(), None)]
     if ctrl != REFERENCE[0]:
-        entries.append((f"{_LABELS.get(ctrl, ctrl)}, default gains", ctrl, gtype(), None))
+        entries.append((f"{LABELS.get(ctrl, ctrl)}, default gains", ctrl, gtype(), None))
     members = pareto if settings.objective.kind == "multi" else ([best] if best else [])
     for t in members:
         tag = " (chosen)" if settings.objective.kind == "multi" and t is best else ""
-        entries.append((f"{_LABELS.get(ctrl, ctrl)}, tuned{tag}", ctrl,
+        entries.append((f"{LABELS.get(ctrl, ctrl)}, tuned{tag}", ctrl,
                         settings.space.gains(t.params), t.number))
     refs = study.user_attrs.get("tuning:references")
     rows = rescore(settings, refs, entries)
@@ -291,7 +294,7 @@ def write_report(study: Any, settings: StudySettings, out: str | Path, *,
     ens = settings.ensemble
     retried = sum(1 for t in study.get_trials(deepcopy=False)
                   if "failed_trial" in t.system_attrs and t.state == TrialState.COMPLETE)
-    md = [f"# {_LABELS.get(ctrl, ctrl)} tuned: study `{study.study_name}`", "",
+    md = [f"# {LABELS.get(ctrl, ctrl)} tuned: study `{study.study_name}`", "",
           f"- storage: `{storage}`",
           f"- objective: {settings.objective.kind}, weight w = {settings.objective.weight:g}, "
           f"aggregate {settings.objective.aggregate}"
@@ -308,9 +311,9 @@ def write_report(study: Any, settings: StudySettings, out: str | Path, *,
           "T and C are the mean over joints of rms_error and tv_rate relative to the paper's "
           "NCSMC on the same world, aggregated over worlds; rms_error and tv_rate columns are "
           "means over that scenario's worlds and both joints.", ""]
-    md += ["## In-study worlds", "", _table(rows, "study", scen, settings), "",
+    md += ["## In-study worlds", "", score_table(rows, "study", scen, settings), "",
            "## Held-out worlds (seeds never used in the study)", "",
-           _table(rows, "holdout", scen, settings), ""]
+           score_table(rows, "holdout", scen, settings), ""]
     verdict: dict[str, Any] = {}
     if chosen is not None:
         verdict = {"study": _beats(chosen, rows[0], "study"),

@@ -18,8 +18,15 @@ __all__ = ["main"]
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from .reproduce import reproduce
 
+    gains = None
+    if args.gains:
+        from .params import Gains
+
+        if not Path(args.gains).is_file():
+            raise ValueError(f"--gains: no such file {args.gains!r}")
+        gains = Gains.load(args.gains)
     reproduce(args.out, duration=args.duration, t_start=args.t_start,
-              scenarios=tuple(args.scenarios), baselines=not args.no_baselines)
+              scenarios=tuple(args.scenarios), baselines=not args.no_baselines, gains=gains)
     return 0
 
 
@@ -60,6 +67,16 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_tune(argv: list[str]) -> int:
+    try:
+        from tuning import cli as tuning_cli
+    except ImportError as exc:
+        print(f"twolink tune: cannot import the tuning package ({exc}); it needs the tuning "
+              "extra: pip install \"twolink-gym[tuning]\"", file=sys.stderr)
+        return 2
+    return int(tuning_cli.main(argv))
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .controllers import CONTROLLERS
     from .scenarios import SCENARIO_NAMES
@@ -77,6 +94,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="scenarios for the tables; the first also gets the figures")
     r.add_argument("--no-baselines", action="store_true",
                    help="only SMC, NSMC, NCSMC (no BL-SMC, super-twisting, PD)")
+    r.add_argument("--gains", metavar="FILE",
+                   help="NCSMC gains (.json/.toml, e.g. best_gains.json of twolink tune) run as "
+                        "'NCSMC (tuned)' beside the paper's gains")
     r.set_defaults(func=_cmd_reproduce)
 
     s = sub.add_parser("simulate", help="one closed-loop run; prints its metrics")
@@ -95,11 +115,18 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="speed benchmark (benchmarks/bench_speed.py)")
     b.add_argument("rest", nargs=argparse.REMAINDER, help="arguments for the benchmark")
     b.set_defaults(func=_cmd_bench)
+
+    t = sub.add_parser("tune", help="tune a controller's gains with Optuna: twolink tune --help",
+                       add_help=False)
+    t.add_argument("rest", nargs=argparse.REMAINDER, help="arguments (see --help)")
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``twolink`` command."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv and argv[0] == "tune":  # every flag, --help too, goes to tuning.cli
+        return _cmd_tune(argv[1:])
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args))

@@ -4,7 +4,9 @@
 scenario, draws the analogues of Fig. 7 (joint tracking, with a zoom on a marked window), Fig. 8
 (tracking error) and Fig. 9 (torques), and writes the metrics table for the ``"paper"`` and
 the ``"ideal"`` scenarios, with the further baselines (boundary-layer SMC, super-twisting,
-PD + gravity) beside them so the paper's claim can be judged against the field.
+PD + gravity) beside them so the paper's claim can be judged against the field. Given other
+NCSMC ``gains`` (e.g. the ``best_gains.json`` of ``twolink tune``), it adds a run
+``"ncsmc_tuned"`` with them to every figure and table, beside the paper's.
 """
 
 from __future__ import annotations
@@ -16,15 +18,18 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .metrics import metrics_table, metrics_to_jsonable
+from .params import Gains
 from .rollout import Rollout, simulate
 
-__all__ = ["reproduce", "ReproductionResult", "PAPER_CONTROLLERS", "BASELINES"]
+__all__ = ["reproduce", "ReproductionResult", "PAPER_CONTROLLERS", "BASELINES", "TUNED"]
 
 PAPER_CONTROLLERS: tuple[str, ...] = ("smc", "nsmc", "ncsmc")
 BASELINES: tuple[str, ...] = ("blsmc", "sta", "pd")
+TUNED = "ncsmc_tuned"
+"""The key of the extra NCSMC run with the ``gains`` given to :func:`reproduce`."""
 _LABELS = {"smc": "SMC", "nsmc": "NSMC", "ncsmc": "NCSMC", "blsmc": "BL-SMC",
-           "sta": "Super-twisting", "pd": "PD + gravity"}
-_COLORS = {"smc": "tab:blue", "nsmc": "tab:red", "ncsmc": "tab:green"}
+           "sta": "Super-twisting", "pd": "PD + gravity", TUNED: "NCSMC (tuned)"}
+_COLORS = {"smc": "tab:blue", "nsmc": "tab:red", "ncsmc": "tab:green", TUNED: "tab:purple"}
 
 
 @dataclass
@@ -37,12 +42,16 @@ class ReproductionResult:
 
 
 def _run_all(scenarios: Sequence[str], controllers: Sequence[str], duration: float,
-             t_start: float, log: Callable[[str], None]) -> dict[tuple[str, str], Rollout]:
+             t_start: float, log: Callable[[str], None], gains: Gains | None = None
+             ) -> dict[tuple[str, str], Rollout]:
     runs: dict[tuple[str, str], Rollout] = {}
     jobs = [(s, c) for s in scenarios for c in controllers]
     for i, (s, c) in enumerate(jobs, 1):
         t0 = time.perf_counter()
-        r = simulate(c, scenario=s, duration=duration, t_start=t_start)
+        if c == TUNED:
+            r = simulate("ncsmc", gains=gains, scenario=s, duration=duration, t_start=t_start)
+        else:
+            r = simulate(c, scenario=s, duration=duration, t_start=t_start)
         flag = f"  DIVERGED at {r.diverged_at:.3f} s" if r.diverged else ""
         log(f"[{i:2d}/{len(jobs)}] {s:>6s} / {_LABELS.get(c, c):<15s} "
             f"{time.perf_counter() - t0:6.2f} s{flag}")
@@ -57,7 +66,7 @@ def _figures(runs: dict[str, Rollout], out: Path, zoom: tuple[float, float]) -> 
     import matplotlib.pyplot as plt
 
     files = []
-    ctrls = [c for c in PAPER_CONTROLLERS if c in runs]
+    ctrls = [c for c in (*PAPER_CONTROLLERS, TUNED) if c in runs]
     ref = runs[ctrls[0]]
     with plt.style.context("default"):
         # Fig. 7: tracking of both joints, with a zoom panel on the marked window
@@ -137,19 +146,27 @@ def reproduce(
     baselines: bool = True,
     zoom: tuple[float, float] = (4.0, 5.0),
     log: Callable[[str], None] | None = print,
+    gains: Gains | None = None,
 ) -> ReproductionResult:
     """Run the paper comparison and write figures and tables into ``out``.
 
     Writes ``fig7_tracking.png``, ``fig8_error.png``, ``fig9_torque.png`` (the first scenario)
     and, per scenario, ``metrics_<scenario>.md`` / ``.csv`` / ``.json``. Metrics use the window
     ``t >= t_start`` (default: the whole run). ``log`` receives progress lines (None: quiet).
+    ``gains``: other NCSMC gains, run as ``"ncsmc_tuned"`` beside the paper's in every figure
+    and table (and recorded as ``tuned_gains`` in the JSON files).
     """
+    if gains is not None and not isinstance(gains, Gains):
+        raise ValueError(f"gains must be NCSMC Gains (k1, k2, Kr, mu1, mu2), got "
+                         f"{type(gains).__name__}")
     say = log if log is not None else (lambda _msg: None)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    controllers = list(PAPER_CONTROLLERS) + (list(BASELINES) if baselines else [])
-    runs = _run_all(scenarios, controllers, duration, t_start, say)
-    files = _figures({c: runs[(scenarios[0], c)] for c in PAPER_CONTROLLERS}, out, zoom)
+    controllers = list(PAPER_CONTROLLERS) + ([TUNED] if gains is not None else []) + (
+        list(BASELINES) if baselines else [])
+    runs = _run_all(scenarios, controllers, duration, t_start, say, gains)
+    files = _figures({c: runs[(scenarios[0], c)] for c in (*PAPER_CONTROLLERS, TUNED)
+                      if c in controllers}, out, zoom)
     tables = {}
     for s in scenarios:
         rows = {_LABELS[c]: runs[(s, c)].metrics for c in controllers}
@@ -160,10 +177,11 @@ def reproduce(
             files.append(out / f"metrics_{s}.{ext}")
             files[-1].write_text(text)
         files.append(out / f"metrics_{s}.json")
-        files[-1].write_text(json.dumps(
-            {"scenario": s, "duration": duration, "t_start": t_start,
-             "metrics": {c: metrics_to_jsonable(runs[(s, c)].metrics) for c in controllers}},
-            indent=1) + "\n")
+        data = {"scenario": s, "duration": duration, "t_start": t_start,
+                "metrics": {c: metrics_to_jsonable(runs[(s, c)].metrics) for c in controllers}}
+        if gains is not None:
+            data["tuned_gains"] = gains.to_dict()
+        files[-1].write_text(json.dumps(data, indent=1) + "\n")
     for s in scenarios:
         say(f"\nScenario '{s}' (window t >= {t_start:g} s of {duration:g} s):\n{tables[s]}")
     say("\nwrote " + ", ".join(str(f) for f in files))

@@ -1,0 +1,140 @@
+"""Every controller tuned the same way, then compared tuned against tuned on held-out worlds.
+
+``python -m tuning.compare --out docs/tuning`` runs, one after the other (each resumes if its
+study exists; every study uses the default ensemble and objective unless options follow
+``--``):
+
+1. ``twolink tune --controller C --trials N --out OUT/C`` for every controller C (default:
+   ncsmc, nsmc, smc, blsmc, sta, pd);
+2. ``twolink tune --objective multi --trials N --out OUT/ncsmc_multi`` (the Pareto front);
+
+and then writes ``OUT/tuned_vs_tuned.md`` / ``.csv`` / ``.json``: the chosen gains of every
+controller, and the paper's NCSMC gains, scored on the same in-study and held-out worlds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+__all__ = ["main", "CONTROLLERS"]
+
+CONTROLLERS = ("ncsmc", "nsmc", "smc", "blsmc", "sta", "pd")
+
+
+def _chosen(out: Path) -> tuple[dict[str, Any], dict[str, Any]]:
+    data = json.loads((out / "summary.json").read_text())
+    row = next((r for r in data["rows"] if r["trial"] == data["chosen_trial"]), None)
+    if row is None:
+        raise ValueError(f"{out}: the study chose no gains (every trial diverged?)")
+    return data, row
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point: returns the exit code (2 for bad options)."""
+    from .cli import main as tune_main
+
+    argv = sys.argv[1:] if argv is None else list(argv)
+    extra: list[str] = []
+    if "--" in argv:
+        i = argv.index("--")
+        argv, extra = argv[:i], argv[i + 1:]
+    p = argparse.ArgumentParser(prog="python -m tuning.compare", description=__doc__.split(
+        "\n")[0])
+    p.add_argument("--out", default="docs/tuning", help="output folder (default docs/tuning)")
+    p.add_argument("--trials", type=int, default=200, help="trials per study (default 200)")
+    p.add_argument("--controllers", nargs="+", choices=CONTROLLERS, default=list(CONTROLLERS))
+    p.add_argument("--no-multi", action="store_true", help="skip the multi-objective study")
+    try:
+        args = p.parse_args(argv)
+    except SystemExit as exc:
+        return exc.code if isinstance(exc.code, int) else 2
+    out = Path(args.out)
+    commands = []
+    for c in args.controllers:
+        cmd = ["--controller", c, "--trials", str(args.trials), "--out", str(out / c), *extra]
+        commands.append("twolink tune " + " ".join(cmd))
+        print(f"\n=== {commands[-1]}", file=sys.stderr)
+        code = tune_main(cmd)
+        if code != 0:
+            return code
+    if not args.no_multi:
+        cmd = ["--objective", "multi", "--trials", str(args.trials), "--out",
+               str(out / "ncsmc_multi"), *extra]
+        commands.append("twolink tune " + " ".join(cmd))
+        print(f"\n=== {commands[-1]}", file=sys.stderr)
+        code = tune_main(cmd)
+        if code != 0:
+            return code
+    try:
+        return _compare(out, args.controllers, commands)
+    except ValueError as exc:
+        print(f"tuning.compare: error: {exc}", file=sys.stderr)
+        return 2
+
+
+def _compare(out: Path, controllers: list[str], commands: list[str]) -> int:
+    from twolink_gym import CONTROLLERS as CTRL
+    from twolink_gym import Gains
+
+    from .objective import REFERENCE
+    from .report import LABELS, rescore, score_table
+    from .study import StudySettings
+
+    first, _ = _chosen(out / controllers[0])
+    settings = StudySettings.from_dict(first["settings"])
+    entries = [("NCSMC, paper's gains", REFERENCE[0], Gains(), None)]
+    for c in controllers:
+        data, row = _chosen(out / c)
+        s = StudySettings.from_dict(data["settings"])
+        if s.ensemble != settings.ensemble or s.objective != settings.objective:
+            raise ValueError(f"{out / c}: its study used another ensemble or objective than "
+                             f"{out / controllers[0]}; they cannot be compared")
+        gtype = CTRL[c].gains_type
+        assert gtype is not None
+        entries.append((f"{LABELS[c]}, tuned", c, gtype.from_dict(row["gains"]), row["trial"]))
+    rows = rescore(settings, None, entries)  # references recomputed: the same worlds
+    scen = list(settings.ensemble.scenarios)
+    md = ["# Tuned against tuned", "",
+          "Every controller tuned by the same default study (200 trials, same worlds, same "
+          f"cost J = T + {settings.objective.weight:g} C normalised by the paper's NCSMC on "
+          "each world), then re-scored here on the same worlds and on held-out ones. Made by "
+          "`python -m tuning.compare --out docs/tuning`, which ran:", "",
+          *[f"    {c}" for c in commands], "",
+          "## In-study worlds", "", score_table(rows, "study", scen, settings), "",
+          "## Held-out worlds (seeds never used in the studies)", "",
+          score_table(rows, "holdout", scen, settings), ""]
+    md += ["Chosen gains:", ""]
+    for r in rows[1:]:
+        md.append(f"- {r.label} (trial {r.trial}): `{json.dumps(r.gains.to_dict())}`")
+    md.append("")
+    text = "\n".join(md)
+    (out / "tuned_vs_tuned.md").write_text(text)
+    with (out / "tuned_vs_tuned.csv").open("w", newline="") as f:
+        wr = csv.writer(f)
+        wr.writerow(["worlds", "label", "controller", "trial", "cost", "tracking",
+                     "chattering", "scenario", "rms_error_rad", "tv_rate_Nm_per_s",
+                     "diverged_worlds"])
+        for r in rows:
+            for which in ("study", "holdout"):
+                sc = getattr(r, which)
+                for s in scen:
+                    m = sc.scenario_means[s]
+                    wr.writerow([which, r.label, r.controller, r.trial, sc.cost, sc.tracking,
+                                 sc.chattering, s, m["rms_error"], m["tv_rate"],
+                                 len(sc.reasons)])
+    (out / "tuned_vs_tuned.json").write_text(json.dumps({
+        "commands": commands, "settings": settings.to_dict(),
+        "rows": [{"label": r.label, "controller": r.controller, "trial": r.trial,
+                  "gains": r.gains.to_dict(), "study": r.study.summary(),
+                  "holdout": r.holdout.summary()} for r in rows]}, indent=1) + "\n")
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
