@@ -65,5 +65,9 @@ def build_model(cfg: AgentConfig, env: Any, *, tensorboard_log: str | None = Non
                     tensorboard_log=tensorboard_log, device="cpu", verbose=verbose, **kwargs)
     except TypeError as exc:  # e.g. an unknown policy_kwargs entry
         raise ValueError(f"[policy] or [model] for {cfg.algo.upper()}: {exc}") from None
+    if tensorboard_log is None:  # SB3 would otherwise make a /tmp/SB3-<date> folder per learn
+        from stable_baselines3.common.logger import Logger
+
+        model.set_logger(Logger(folder=None, output_formats=[]))
     apply_init(model, cfg.init)
     return model

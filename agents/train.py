@@ -26,6 +26,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from .config import AgentConfig
 from .evaluate import COMMON_ENV_KEYS, EpisodeResults, baseline_entry, make_env, run_episodes
 from .model_io import AgentSettings, save_agent, versions
@@ -59,14 +61,16 @@ def env_settings(env_id: str, env_kwargs: dict[str, Any]) -> tuple[dict[str, Any
 
 
 def baseline_for(env: str, probe: Any, settings: dict[str, Any]):
-    """The reference baseline of an agent on env ``env``: the residual env's base controller
-    with its gains; on ``gains`` the controller it tunes with its default gains (the paper's
-    for NCSMC); on ``torque`` NCSMC with the paper's gains."""
+    """The reference baseline of an agent on env ``env``: the agent's own action 0. On
+    ``residual`` the base controller with its gains; on ``gains`` the controller it tunes with
+    the gains of action 0 (the centres of the ranges: the paper's for NCSMC by default); on
+    ``torque`` (no action 0 baseline) NCSMC with the paper's gains."""
     common = {k: v for k, v in settings.items() if k in COMMON_ENV_KEYS}
     if env == "residual":
         return baseline_entry(probe.controller_name, common, gains=probe.base_gains)
-    if env == "gains":
-        return baseline_entry(probe.controller_name, common)
+    if env == "gains":  # (base_gains is the controller's default, not action 0's, with ranges)
+        zero = np.zeros(probe.action_space.shape, dtype=probe.action_space.dtype)
+        return baseline_entry(probe.controller_name, common, gains=probe.gains_from_action(zero))
     return baseline_entry("ncsmc", common)
 
 
