@@ -1,4 +1,4 @@
-"""The ``twolink`` command line: ``twolink reproduce``, ``twolink simulate``, ``twolink bench``.
+"""The ``twolink`` command line: ``reproduce``, ``simulate``, ``bench``, ``train``, ``evaluate``.
 
 Each subcommand dispatches to its package; packages beyond the simulator (``tuning``,
 ``agents``) are imported only by the subcommand that needs them (DESIGN.md section 7).
@@ -67,6 +67,20 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+_AGENT_COMMANDS = {"train": "train_main", "evaluate": "evaluate_main"}
+"""Subcommands forwarded to ``agents.cli`` (imported only when they run: torch and SB3)."""
+
+
+def _cmd_agents(command: str, argv: list[str]) -> int:
+    try:
+        from agents import cli as agents_cli
+    except ImportError as exc:
+        print(f"twolink {command}: cannot import the agents package ({exc}); it needs the RL "
+              "extra: pip install \"twolink-gym[rl]\"", file=sys.stderr)
+        return 2
+    return int(getattr(agents_cli, _AGENT_COMMANDS[command])(argv))
+
+
 def _cmd_tune(argv: list[str]) -> int:
     try:
         from tuning import cli as tuning_cli
@@ -119,6 +133,13 @@ def build_parser() -> argparse.ArgumentParser:
     t = sub.add_parser("tune", help="tune a controller's gains with Optuna: twolink tune --help",
                        add_help=False)
     t.add_argument("rest", nargs=argparse.REMAINDER, help="arguments (see --help)")
+
+    for name, text in (("train", "train an SB3 agent (residual RL, gain picking): twolink train "
+                                 "--help"),
+                       ("evaluate", "evaluate agents and baselines on held-out worlds: twolink "
+                                    "evaluate --help")):
+        a = sub.add_parser(name, help=text, add_help=False)
+        a.add_argument("rest", nargs=argparse.REMAINDER, help="arguments (see --help)")
     return p
 
 
@@ -127,6 +148,8 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv and argv[0] == "tune":  # every flag, --help too, goes to tuning.cli
         return _cmd_tune(argv[1:])
+    if argv and argv[0] in _AGENT_COMMANDS:  # every flag, --help too, goes to agents.cli
+        return _cmd_agents(argv[0], argv[1:])
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args))
