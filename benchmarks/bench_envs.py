@@ -109,8 +109,8 @@ def _fixed_action(u: Any) -> np.ndarray:
         import twolink_gym as tg
 
         q0 = u.simulator.trajectories[0].evaluate(0.0)[0].reshape(2)
-        g = tg.dynamics.gravity(q0, tg.ArmParams())
-        return np.clip(-g / u.torque_scale, space.low, space.high).astype(space.dtype)
+        g = tg.dynamics.gravity(q0, tg.ArmParams())  # tau = G(q) holds it: M ddq + c + G = tau
+        return np.clip(g / u.torque_scale, space.low, space.high).astype(space.dtype)
 
 
 def _kernel_residual(u: Any, action: np.ndarray) -> np.ndarray:
@@ -301,14 +301,20 @@ def build(results: dict[str, Any], cfg: Config) -> tuple[list[dict[str, Any]], l
             for rec in ("record=False", "record=True"):
                 rows.append(_row(f"{name} bare kernel, {rec}", kn[rec], n, k, acro,
                                  kn["record=False"]["rate"]))
-        kernel_us = 1e6 * k1["record=False"]["median_s"] / k1["record=False"]["block"]
+        kr = k1["record=False"]
+        kernel_us = 1e6 * kr["median_s"] / kr["block"]
+        kernel_best = 1e6 * kr["min_s"] / kr["block"]
         for label in ("gym.make", "unwrapped"):
-            step_us = r["single"][label]["us_per_env_step"]
+            si = r["single"][label]
+            step_us = si["us_per_env_step"]
+            step_best = 1e6 * si["min_s"] / si["env_steps"]
             over = step_us - kernel_us
             tgt.append({"target": f"(a) {name} single env step() via {label} <= kernel + "
                                   f"{TARGET_OVERHEAD_US:g} us ({k} control steps)",
-                        "value": f"step {step_us:.1f} us, kernel {kernel_us:.1f} us, "
-                                 f"overhead {over:.1f} us",
+                        "value": f"step {step_us:.1f} us, kernel {kernel_us:.1f} us, overhead "
+                                 f"{over:.1f} us (medians; best of {si['repeats']}: "
+                                 f"{step_best:.1f} - {kernel_best:.1f} = "
+                                 f"{step_best - kernel_best:.1f} us)",
                         "pass": over <= TARGET_OVERHEAD_US, "strict": label == "gym.make"})
         nmax = max(cfg.vec_sizes)
         frac = r["vector"][nmax]["rate"] / r["kernel"][nmax]["record=False"]["rate"]
@@ -413,10 +419,15 @@ def main(argv: list[str] | None = None) -> int:
         s = r["single"]
         print(f"{env_id}: controller {s['controller']}, K = {s['K']} control steps per env "
               f"step, {s['episode_steps']} env steps per episode; fixed action "
-              f"{np.round(s['action'], 3).tolist()}; timed episodes ended "
-              f"{s['gym.make']['episodes_ended']} (single), "
+              f"{np.round(s['action'], 3).tolist()}; "
               + ", ".join(f"N={n}: make_vec {v['make_s']:.2f} s, reset {v['reset_s'] * 1e3:.1f} "
                           f"ms" for n, v in r["vector"].items()))
+        ended = (s["gym.make"]["episodes_ended"] + s["unwrapped"]["episodes_ended"]
+                 + sum(v["episodes_ended"] for v in r["vector"].values()))
+        lost = sum(k["diverged"] for kn in r["kernel"].values() for k in kn.values())
+        print(f"  episodes that ended inside timed blocks: {ended}; bare-kernel arms that "
+              f"diverged: {lost}" + ("  <- the rows of this id time resets or idle arms"
+                                     if ended or lost else ""))
     print()
     print("targets (issue 5):")
     for t in tgt:
