@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import time
 
 import numpy as np
 import optuna
@@ -254,3 +255,47 @@ def test_tuning_benchmark_quick_runs():
     assert done.returncode == 0, done.stderr
     assert "default study, 20 trials, SQLite" in done.stdout and "plain study.optimize" in \
         done.stdout and "target (informational)" in done.stdout
+
+
+def test_twolink_help_works_without_optuna_and_tune_says_what_is_missing():
+    import subprocess
+    import sys
+
+    code = ("import sys; sys.modules['optuna'] = None\n"  # as if optuna were not installed
+            "from twolink_gym.cli import main\n"
+            "assert 'optuna' not in [m for m in sys.modules if sys.modules[m] is not None]\n"
+            "try:\n    main(['--help'])\nexcept SystemExit as e:\n    assert e.code == 0\n"
+            "sys.exit(main(['tune', '--trials', '5']))\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 2, done.stderr
+    assert "tune" in done.stdout and "twolink-gym[tuning]" in done.stderr
+
+
+def test_two_workers_on_the_default_sqlite_study(tmp_path):
+    out = tmp_path / "w"
+    assert tune_main(["--trials", "30", "--out", str(out), "--workers", "2", "--seeds", "2",
+                      "--holdout-seeds", "2", "--duration", "4", "--batch", "2",
+                      "--no-progress", "--no-report"]) == 0
+    trials = _study(out).get_trials()
+    assert len(_complete(_study(out))) == 30
+    assert all(t.state in (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.FAIL)
+               for t in trials)
+    assert all(t.user_attrs.get("tuning:surplus") for t in trials
+               if t.state == optuna.trial.TrialState.FAIL)
+    assert '{"worker": 1, ' in (out / "workers" / "worker_1.log").read_text()
+
+
+def test_a_trial_that_never_beat_is_failed_after_the_grace_period(tmp_path):
+    out = tmp_path / "run"
+    args = ["--out", str(out), *TINY, "--no-report", "--heartbeat", "1"]
+    assert tune_main(["--trials", "2", *args]) == 0
+    zombie = _study(out).ask()  # a worker that died while asking: no heartbeat at all
+    t0 = time.monotonic()
+    assert tune_main(["--trials", "4", *args]) == 0
+    assert time.monotonic() - t0 >= 3.0  # it waited for the grace period (3 x 1 s)
+    trials = {t.number: t for t in _study(out).get_trials()}
+    assert trials[zombie.number].state == optuna.trial.TrialState.FAIL
+    assert len(_complete(_study(out))) == 4
+    assert [t.number for t in trials.values()
+            if t.system_attrs.get("failed_trial") == zombie.number] != []

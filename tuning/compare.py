@@ -9,7 +9,8 @@ study exists; every study uses the default ensemble and objective unless options
 2. ``twolink tune --objective multi --trials N --out OUT/ncsmc_multi`` (the Pareto front);
 
 and then writes ``OUT/tuned_vs_tuned.md`` / ``.csv`` / ``.json``: the chosen gains of every
-controller, and the paper's NCSMC gains, scored on the same in-study and held-out worlds.
+controller, and the paper's NCSMC gains, scored on the same in-study and held-out worlds; and
+``OUT/README.md``, an index whose every number is read from those files.
 """
 
 from __future__ import annotations
@@ -132,8 +133,91 @@ def _compare(out: Path, controllers: list[str], commands: list[str]) -> int:
         "rows": [{"label": r.label, "controller": r.controller, "trial": r.trial,
                   "gains": r.gains.to_dict(), "study": r.study.summary(),
                   "holdout": r.holdout.summary()} for r in rows]}, indent=1) + "\n")
+    (out / "README.md").write_text(_index(out, controllers, commands, rows, scen))
     print(text)
     return 0
+
+
+def _index(out: Path, controllers: list[str], commands: list[str], rows: list[Any],
+           scen: list[str]) -> str:
+    """docs/tuning/README.md: the default NCSMC study on held-out worlds, the Pareto front,
+    the tuned-against-tuned table; numbers from the studies' summary.json files."""
+    from .report import LABELS
+
+    lines = ["# Tuning results", "",
+             "Everything here is made by `python -m tuning.compare --out docs/tuning` (about "
+             "5 minutes on 2 cores), which ran these commands one after the other:", "",
+             *[f"    {c}" for c in commands], ""]
+    if (out / "ncsmc" / "summary.json").exists():
+        data, chosen = _chosen(out / "ncsmc")
+        paper = data["rows"][0]
+        hold = _holdout_worlds(data)
+        lines += ["## The default NCSMC study", "",
+                  "`twolink tune --trials 200 --out docs/tuning/ncsmc`: the paper's NCSMC gains "
+                  f"against the chosen trial {chosen['trial']}, re-scored on held-out worlds "
+                  "(means over the worlds and both joints; "
+                  + ", ".join(f"`{s}`: {v}" for s, v in hold.items()) + "):", "",
+                  "| NCSMC gains | " + " | ".join(f"{s}: rms_error [rad] | {s}: tv_rate [N·m/s]"
+                                                   for s in scen) + " |",
+                  "|---|" + "---:|" * (2 * len(scen))]
+        for label, r in (("paper's (k1 = 580, k2 = 50, Kr = 30, mu1 = mu2 = 40)", paper),
+                         (f"tuned, trial {chosen['trial']}", chosen)):
+            cells = []
+            for s in scen:
+                m = r["holdout"]["scenarios"][s]
+                cells += [f"{m['rms_error']:.4f}", f"{m['tv_rate']:.1f}"]
+            lines.append(f"| {label} | " + " | ".join(cells) + " |")
+        verdict = data["beats_paper_ncsmc"]["holdout"]
+        lines += ["", "Lower mean rms_error *and* lower mean tv_rate on the held-out worlds: "
+                  + ", ".join(f"{s}: {'yes' if v else 'no'}" for s, v in verdict.items())
+                  + f". Tuned gains: `{json.dumps(chosen['gains'])}` "
+                  "([best_gains.json](ncsmc/best_gains.json), "
+                  "`twolink reproduce --gains docs/tuning/ncsmc/best_gains.json` shows them "
+                  "beside the paper's). Full tables: [ncsmc/summary.md](ncsmc/summary.md); "
+                  "[optimisation history](ncsmc/history.png), "
+                  "[parameter importances](ncsmc/importances.png).", ""]
+    if (out / "ncsmc_multi" / "summary.json").exists():
+        data, chosen = _chosen(out / "ncsmc_multi")
+        n = sum(1 for r in data["rows"] if r["trial"] is not None)
+        lines += ["## Multi-objective NCSMC: the Pareto front", "",
+                  "![Pareto front](ncsmc_multi/pareto_front.png)", "",
+                  f"`twolink tune --objective multi --trials 200 --out docs/tuning/ncsmc_multi`:"
+                  f" {n} Pareto-optimal trials (tracking T, chattering C relative to the "
+                  "paper's NCSMC, which sits at (1, 1)); each is re-scored on the held-out "
+                  "worlds in [ncsmc_multi/summary.md](ncsmc_multi/summary.md) and has its "
+                  "gains file in `ncsmc_multi/pareto/`. The chosen one (least T + C) is trial "
+                  f"{chosen['trial']}: held-out T = {chosen['holdout']['tracking']:.3f}, "
+                  f"C = {chosen['holdout']['chattering']:.3f}.", ""]
+    lines += ["## Tuned against tuned (held-out worlds)", "",
+              "Each controller's chosen gains from its own 200-trial study, same worlds and "
+              "cost; the in-study table and the gains are in "
+              "[tuned_vs_tuned.md](tuned_vs_tuned.md).", "",
+              "| controller | trial | cost J | tracking T | chattering C | "
+              + " | ".join(f"{s}: rms_error [rad] | {s}: tv_rate [N·m/s]" for s in scen)
+              + " |", "|---|---|" + "---:|" * (3 + 2 * len(scen))]
+    for r in rows:
+        h = r.holdout
+        cells = [r.label, "" if r.trial is None else str(r.trial), f"{h.cost:.3f}",
+                 f"{h.tracking:.3f}", f"{h.chattering:.3f}"]
+        for s in scen:
+            m = h.scenario_means[s]
+            cells += [f"{m['rms_error']:.4f}", f"{m['tv_rate']:.1f}"]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", "Per-controller studies: "
+              + ", ".join(f"[{LABELS[c]}]({c}/summary.md)" for c in controllers) + ".", ""]
+    return "\n".join(lines)
+
+
+def _holdout_worlds(data: dict[str, Any]) -> dict[str, str]:
+    """Scenario -> a description of its held-out worlds, from a summary.json."""
+    from .study import StudySettings
+
+    ens = StudySettings.from_dict(data["settings"]).ensemble
+    out = {}
+    for s, seeds in ens.groups(holdout=True):
+        out[s] = (f"{len(seeds)} seeds {seeds[0]}-{seeds[-1]}" if ens.randomised(s)
+                  else "deterministic, the in-study world")
+    return out
 
 
 if __name__ == "__main__":

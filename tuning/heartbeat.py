@@ -9,9 +9,14 @@ retry of each (a WAITING copy of its parameters, up to ``max_retry`` times per t
 - Database storages (SQLite, PostgreSQL, MySQL): Optuna's own mechanism,
   ``RDBStorage.record_heartbeat`` and :func:`optuna.storages.fail_stale_trials` with the
   storage's :class:`~optuna.storages.RetryHeartbeatStaleTrialCallback` (the database clock).
-- Journal files (no heartbeat in Optuna 5.1): the beat is the trial system attribute
-  ``tuning:heartbeat`` (the writer's wall clock, so the workers' clocks must agree within the
-  grace period) and the same callback does the retry.
+  The first beat also sets the trial system attribute ``tuning:heartbeat``.
+- Journal files (no heartbeat in Optuna 5.1): the beat is that attribute, the writer's wall
+  clock, updated at every beat; the same callback does the retry.
+- A worker can die after a trial was created and before its first beat (asking a batch takes
+  a while). Optuna's mechanism never fails a trial without a beat, so a running trial that
+  has no ``tuning:heartbeat`` and started more than the grace period ago is stale too. (Both
+  rules that read wall clocks need the workers' clocks to agree within the grace period, and
+  they assume the study's running trials come from ``twolink tune`` workers.)
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ import time
 import warnings
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
+from datetime import datetime
 from typing import Any
 
 __all__ = ["Heartbeat", "HEARTBEAT_ATTR"]
@@ -46,19 +52,19 @@ class Heartbeat:
         self.native = isinstance(storage, BaseHeartbeat) and is_heartbeat_enabled(storage)
         self._retry = RetryHeartbeatStaleTrialCallback(max_retry=max_retry)
 
-    def beat(self, trial_ids: Sequence[int]) -> None:
-        """Record one heartbeat for each trial."""
+    def beat(self, trial_ids: Sequence[int], first: bool = False) -> None:
+        """Record one heartbeat for each trial (``first``: also mark it as beating)."""
         for tid in trial_ids:
             if self.native:
                 self.storage.record_heartbeat(tid)
-            else:
+            if first or not self.native:
                 self.storage.set_trial_system_attr(tid, HEARTBEAT_ATTR, time.time())
 
     @contextmanager
     def beating(self, trial_ids: Sequence[int]) -> Iterator[None]:
         """Beat now and then every ``interval`` seconds until the block ends."""
         ids = list(trial_ids)
-        self.beat(ids)
+        self.beat(ids, first=True)
         stop = threading.Event()
         errors: list[BaseException] = []
 
@@ -86,26 +92,30 @@ class Heartbeat:
                                                       states=(TrialState.RUNNING,))}
         if not running:
             return []
+        failed = []
         if self.native:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
                 optuna.storages.fail_stale_trials(study)
-            now_running = {t.number for t in study.get_trials(deepcopy=False,
-                                                              states=(TrialState.RUNNING,))}
-            return sorted(running - now_running)
-        failed = []
-        now = time.time()
+        storage = study._storage  # as optuna.storages.fail_stale_trials does
+        now, wall = time.time(), datetime.now()
         for t in study.get_trials(deepcopy=True, states=(TrialState.RUNNING,)):
             beat = t.system_attrs.get(HEARTBEAT_ATTR)
-            if beat is None or now - float(beat) <= self.grace:
+            if beat is None:  # never beat: its worker died while asking
+                started = t.datetime_start
+                if started is None or (wall - started).total_seconds() <= self.grace:
+                    continue
+            elif self.native or now - float(beat) <= self.grace:
                 continue
             try:
-                if not self.storage.set_trial_state_values(t._trial_id, state=TrialState.FAIL):
+                if not storage.set_trial_state_values(t._trial_id, state=TrialState.FAIL):
                     continue
             except optuna.exceptions.UpdateFinishedTrialError:
                 continue  # another worker failed it first
             failed.append(t.number)
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-                self._retry(study, self.storage.get_trial(t._trial_id))
-        return failed
+                self._retry(study, storage.get_trial(t._trial_id))
+        now_running = {t.number for t in study.get_trials(deepcopy=False,
+                                                          states=(TrialState.RUNNING,))}
+        return sorted((running - now_running) | set(failed))

@@ -219,14 +219,14 @@ def _figures(study: Any, settings: StudySettings, out: Path) -> list[Path]:
             warnings.simplefilter("ignore")  # optuna's ExperimentalWarning for the plots
             ax = ovm.plot_optimization_history(study, target=cost, target_name=label)
             ax.set_yscale("log")
-            ax.axhline(1 + w, color="k", lw=0.8, ls="--")
-            ax.set_title(f"{LABELS.get(settings.controller, settings.controller)}: "
-                         "optimisation history (diverged trials not shown)")
+            ax.axhline(1 + w, color="k", lw=0.8, ls="--", label="paper's NCSMC gains")
+            _title(ax, f"{LABELS.get(settings.controller, settings.controller)}: optimisation "
+                   "history (diverged trials not shown)")
             files.append(_save(ax, out / "history.png"))
             if len(ok) >= 4:
                 ax = ovm.plot_param_importances(study, target=log_cost,
                                                 target_name="log10 cost J")
-                ax.set_title("Parameter importances for log10 J (PED-ANOVA)")
+                _title(ax, "Parameter importances for log10 J (PED-ANOVA)")
                 files.append(_save(ax, out / "importances.png"))
             if multi:
                 ax = ovm.plot_pareto_front(
@@ -237,12 +237,20 @@ def _figures(study: Any, settings: StudySettings, out: Path) -> list[Path]:
                         label="paper's NCSMC gains")
                 ax.set_xscale("log")
                 ax.set_yscale("log")
-                ax.legend(fontsize=8)
-                ax.set_title("Pareto front (in-study worlds; diverged trials not shown)")
+                _title(ax, "Pareto front (in-study worlds; diverged trials not shown)")
                 files.append(_save(ax, out / "pareto_front.png"))
     finally:
         optuna.logging.set_verbosity(verbosity)
     return files
+
+
+def _title(ax: Any, text: str) -> None:
+    """Our title in place of optuna's, and the legend inside the axes."""
+    for loc in ("left", "center", "right"):
+        ax.set_title("", loc=loc)
+    ax.set_title(text, loc="left", fontsize=11)
+    if ax.get_legend() is not None or ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="best", fontsize=8, framealpha=0.8)
 
 
 def _save(ax: Any, path: Path) -> Path:
