@@ -1,4 +1,4 @@
-"""The ``twolink`` command line: ``reproduce``, ``simulate``, ``bench``, ``train``, ``evaluate``.
+"""The ``twolink`` command: reproduce, simulate, bench, tune, train, evaluate.
 
 Each subcommand dispatches to its package; packages beyond the simulator (``tuning``,
 ``agents``) are imported only by the subcommand that needs them (DESIGN.md section 7).
