@@ -44,6 +44,7 @@ import numpy as np
 
 import twolink_gym as tg
 from twolink_gym import Gains, GainSet, get_scenario
+from twolink_gym.rollout import STATUS_REASONS
 
 __all__ = ["Ensemble", "ObjectiveConfig", "Objective", "Score", "World", "REFERENCE"]
 
@@ -285,8 +286,7 @@ class Objective:
             r = tg.evaluate(controller, gains, scen, seeds=list(seeds), duration=e.duration,
                             trajectory=e.trajectory, t_start=e.t_start)
             parts.append(r.metrics)
-            st = getattr(r, "status", None)
-            status.append(np.asarray(st) if st is not None else r.diverged.astype(np.int64))
+            status.append(r.status)
         self.sim_seconds += time.perf_counter() - t0
         metrics = {k: np.concatenate([p[k] for p in parts], axis=1)
                    for k in ("rms_error", "tv_rate")}
@@ -302,15 +302,13 @@ class Objective:
                 for b in range(len(gains))]
 
     def _score_one(self, rms: np.ndarray, tv: np.ndarray, status: np.ndarray) -> Score:
-        from twolink_gym.rollout import STATUS_REASONS
-
         cfg = self.config
         reasons = []
         for w, s in enumerate(status):
             finite = np.all(np.isfinite(rms[w])) and np.all(np.isfinite(tv[w]))
             if s != 0 or not finite:
-                why = STATUS_REASONS.get(int(s), "non-finite metric") if s != 0 else \
-                    "non-finite metric"
+                why = STATUS_REASONS.get(int(s), f"status {int(s)}") if s != 0 else \
+                    "a non-finite metric"
                 reasons.append((self.worlds[w].label, why))
         means: dict[str, dict[str, float]] = {}
         for scen, _ in self.groups:
