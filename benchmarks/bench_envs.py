@@ -269,6 +269,98 @@ def run_render(cfg: Config) -> dict[str, Any]:
                     cfg.render_frames)
 
 
+# --- breakdown (--breakdown) ----------------------------------------------------------------------
+
+
+def run_breakdown(n_arms: int, repeats: int = 15) -> dict[str, dict[str, Any]]:
+    """Parts of one env step, timed interleaved (each part 3 calls per repeat), per id.
+
+    Reaches into the env core's internals (``_engine``, ``_amap``, ``_post_chunk`` of
+    :mod:`twolink_gym.envs._core`): for profiling only; a part whose internals moved is skipped.
+    """
+    import gymnasium as gym
+
+    import twolink_gym as tg
+    from twolink_gym.envs import _core as C
+
+    out: dict[str, dict[str, Any]] = {}
+    for env_id in IDS:
+        if n_arms == 1:
+            env = gym.make(env_id)
+            u = env.unwrapped
+            env.reset(seed=1)
+            action = _fixed_action(u)
+            step = env.step
+        else:
+            env = gym.make_vec(env_id, num_envs=n_arms, vectorization_mode="vector_entry_point")
+            u = env
+            env.reset(seed=1)
+            probe = gym.make(env_id)
+            probe.reset(seed=1)
+            action = np.tile(_fixed_action(probe.unwrapped), (n_arms, 1))
+            step = env.step
+        eng = u._engine
+        sim, amap, k = eng.sim, u._amap, eng.K
+        bare = tg.BatchSimulator(eng.base_controller, "paper", n_arms=n_arms,
+                                 parallel=sim.parallel)
+        res = np.tile(_kernel_residual(u, action[0] if n_arms > 1 else action), (n_arms, 1))
+
+        def bare_reset(bare=bare, res=res):
+            bare.reset()
+            bare.set_residual(res)  # reset() zeroes it
+
+        bare_reset()
+        checked = amap.check(action, None if n_arms == 1 else n_arms)
+
+        def post(eng=eng, sim=sim):
+            C._post_chunk(eng.active, eng.rec, sim._done, eng._keep, eng.ep, eng.pos,
+                          eng.last_tau, eng.has_prev, eng._coef, eng._l2, eng._weights,
+                          eng.terms, eng.reward, sim.sens, sim.tick, eng._dt, sim.tkind,
+                          sim.tparams, eng._preview, eng._scales, C.OBS_CLIP, eng.obs)
+
+        parts: dict[str, Callable[[], Any]] = {
+            "bare kernel, record=False": lambda bare=bare, k=k: bare.step(k, record=False),
+            "env's simulator, record='compact'":
+                lambda sim=sim, eng=eng, k=k: sim.step(k, record="compact", out=eng.rec),
+            "_post_chunk (reward, obs, episode record)": post,
+            "action check": lambda amap=amap, a=action, n=n_arms: amap.check(
+                a, None if n == 1 else n),
+            "action apply": lambda amap=amap, eng=eng, c=checked: amap.apply(eng, c),
+            "engine step (simulator + _post_chunk)": eng.step,
+            "env step() (through gym.make when N = 1)": lambda step=step, a=action: step(a),
+        }
+        for f in parts.values():
+            f()
+        times: dict[str, list[float]] = {p: [] for p in parts}
+        for _ in range(repeats):
+            if int(eng.pos.max()) + 14 * k > eng.n_total:  # a repeat takes 12 chunks: stay
+                env.reset(seed=1)  # inside the episode record (untimed)
+                bare_reset()
+            if BS.QUIET["max_wait_s"] > 0:
+                BS.wait_quiet(BS.QUIET["max_wait_s"])
+            for f in parts.values():  # untimed: warm caches and clocks after the wait
+                f()
+            for p, f in parts.items():
+                t0 = time.perf_counter()
+                f()
+                f()
+                f()
+                times[p].append((time.perf_counter() - t0) / 3)
+        out[env_id] = {p: {"min_us": 1e6 * min(v), "median_us": 1e6 * float(np.median(v))}
+                       for p, v in times.items()}
+        env.close()
+    return out
+
+
+def print_breakdown(res: dict[int, dict[str, dict[str, Any]]]) -> None:
+    for n, per_id in res.items():
+        for env_id, parts in per_id.items():
+            print(f"{env_id}, N = {n}: us per call, min / median of 15 x 3 calls (each "
+                  "repeat after an untimed call of every part)")
+            for p, v in parts.items():
+                print(f"  {p:<44} {v['min_us']:>10.1f} {v['median_us']:>10.1f}")
+
+
 # --- report -------------------------------------------------------------------------------------
 
 
@@ -362,6 +454,9 @@ def main(argv: list[str] | None = None) -> int:
                     help=f"small sizes for a smoke test (N = {QUICK.vec_sizes}, "
                          f"{QUICK.repeats} repeats)")
     ap.add_argument("--json", metavar="PATH", help="write every number and machine info here")
+    ap.add_argument("--breakdown", action="store_true",
+                    help="only time the parts of one env step (N = 1 and 1024; 64 with "
+                         "--quick) from the env core's internals, for profiling")
     ap.add_argument("--wait-quiet", type=float, default=0.0, metavar="SECONDS",
                     help="before each timed item, wait up to SECONDS for the other processes "
                          "to use < 0.1 cores over 1 s (default 0: do not wait)")
@@ -378,6 +473,15 @@ def main(argv: list[str] | None = None) -> int:
 
     BS.warmup()  # numba caches loaded before anything is timed
     BS.QUIET["max_wait_s"] = args.wait_quiet
+    if args.breakdown:
+        sizes = (1, 64) if cfg.quick else (1, 1024)
+        res = {n: run_breakdown(n) for n in sizes}
+        print(f"load average (1 min) at start {load_start[0]:.2f}, at end "
+              f"{os.getloadavg()[0]:.2f}")
+        print_breakdown(res)
+        if args.json:
+            Path(args.json).write_text(json.dumps(_jsonable(res), indent=2) + "\n")
+        return 0
     snap0 = BS._cpu_snapshot()
     results: dict[str, Any] = {"envs": {}, "peers": {}}
     for env_id in IDS:
