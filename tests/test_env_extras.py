@@ -253,6 +253,12 @@ def test_sb3_adapter_options_and_bad_input():
         a.reset()
     with pytest.raises(ValueError, match="indices"):
         a.get_attr("spec", indices=[5])
+    sync = _sb3().make_sb3_vec_env("Pendulum-v1", n_envs=2, seed=4, vectorization_mode="sync")
+    assert sync.venv.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP
+    assert sync.reset().shape == (2, 3)
+    sync.close()
+    with pytest.raises(ValueError, match="n_envs"):
+        _sb3().make_sb3_vec_env("Pendulum-v1", n_envs=0)
     with pytest.raises(ValueError, match="vector_env"):
         SB3VecEnv(_dummy(_pendulums(1)))
     with pytest.raises(ValueError, match="autoreset"):
