@@ -138,6 +138,24 @@ def test_one_arm_diverging_terminates_only_it_and_is_reset_next_step():
     assert not info["_scenario_seed"][0] and info["_r_track"][0]
 
 
+def test_divergence_in_the_first_step_gives_the_same_info_as_the_single_env():
+    """A 10 kN m torque on `ideal` loses the arm within the first decision period: the single
+    env and the vector env both end the episode with inf metrics and the same reason."""
+    kw = {"scenario": "ideal", "torque_scale": 1e4}
+    env = gym.make("twolink_gym/Torque-v0", **kw).unwrapped
+    env.reset(seed=0)
+    _, r1, te1, _, info1 = env.step(np.ones(2, dtype=np.float32))
+    venv = _make_vec("twolink_gym/Torque-v0", n=1, autoreset_mode=AutoresetMode.SAME_STEP, **kw)
+    venv.reset(seed=0)
+    _, r, te, _, infos = venv.step(np.ones((1, 2), dtype=np.float32))
+    assert te1 and te[0] and info1["t"] < 0.02
+    final = infos["final_info"]
+    assert final["_metrics"][0] and np.all(np.isinf(final["metrics"]["tv_rate"][0]))
+    assert np.all(np.isinf(info1["metrics"]["tv_rate"])) and info1["metrics"]["diverged"]
+    assert final["diverged_reason"][0] == info1["diverged_reason"]
+    assert r[0] == r1
+
+
 def test_max_episode_steps_and_reset_mask_and_disabled_autoreset():
     venv = _make_vec("twolink_gym/Residual-v0", max_episode_steps=60,
                      autoreset_mode=AutoresetMode.DISABLED)

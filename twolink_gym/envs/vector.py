@@ -324,7 +324,7 @@ class TwoLinkVectorEnv(VectorEnv):
         if status != L.STATUS_OK:
             out["status"] = status
             out["diverged_reason"] = STATUS_REASONS.get(status, "unknown")
-        if self.config.episode_metrics and int(eng.pos[i]) >= min_samples(eng.control_period):
+        if self.config.episode_metrics:  # as the single env: inf metrics however early it ended
             out["metrics"] = eng.metrics(i)
         return out
 
