@@ -118,6 +118,22 @@ def test_one_kernel_call_per_step_for_all_arms():
     assert venv.simulator is sim
 
 
+def test_parallel_stepping_equals_serial_bit_for_bit():
+    """Kernel and reward/observation pass spread over threads (more than 4 arms) give the very
+    same episodes as one thread."""
+    out = []
+    for parallel in (True, False):
+        venv = _make_vec("twolink_gym/Residual-v0", n=6, parallel=parallel, **KW)
+        assert venv.simulator.parallel is parallel
+        venv.reset(seed=4)
+        rng = np.random.default_rng(0)
+        steps = [venv.step(rng.uniform(-1, 1, (6, 2)).astype(np.float32))[:4]
+                 for _ in range(30)]
+        out.append(steps)
+    for a, b in zip(*out, strict=True):
+        assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+
+
 def test_one_arm_diverging_terminates_only_it_and_is_reset_next_step():
     venv = _make_vec("twolink_gym/Gains-v0")
     venv.reset(seed=0)

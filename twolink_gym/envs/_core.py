@@ -50,7 +50,7 @@ from typing import Any
 import numpy as np
 
 from .. import _layout as L
-from .._numba import njit
+from .._numba import njit, njit_parallel, prange
 from .._validation import check_choice, check_finite_array, check_int, check_real
 from ..controllers import CONTROLLERS, KernelController, make_controller
 from ..metrics import min_samples
@@ -530,56 +530,77 @@ def _post_chunk(active, rec, done, keep, ep, pos, last_tau, has_prev, coef, chat
     w_c, w_u). Arm i's rows ``rec[i, :done[i]]`` are copied to ``ep[i, pos[i]:]`` if ``keep``.
     """
     for i in range(active.shape[0]):
-        if not active[i]:
-            continue
-        m = done[i]
-        s_e = 0.0
-        s_c = 0.0
-        s_u = 0.0
-        p = pos[i]
-        t1 = last_tau[i, 0]
-        t2 = last_tau[i, 1]
-        hp = has_prev[i]
-        for k in range(m):
-            row = rec[i, k]
-            e1 = row[L.RC_QD] - row[L.RC_Q]
-            e2 = row[L.RC_QD + 1] - row[L.RC_Q + 1]
-            s_e += e1 * e1 + e2 * e2
-            u1 = row[L.RC_TAU]
-            u2 = row[L.RC_TAU + 1]
-            s_u += u1 * u1 + u2 * u2
-            if hp:
-                d1 = u1 - t1
-                d2 = u2 - t2
-                if chatter_l2:
-                    s_c += d1 * d1 + d2 * d2
-                else:
-                    s_c += abs(d1) + abs(d2)
-            hp = True
-            t1 = u1
-            t2 = u2
-            if keep and p + k < ep.shape[1]:  # never past the record (the API ends first)
-                dst = ep[i, p + k]
-                for c in range(L.N_REC_COMPACT):
-                    dst[c] = row[c]
-        pos[i] = p + m
-        last_tau[i, 0] = t1
-        last_tau[i, 1] = t2
-        has_prev[i] = hp
-        if m > 0:
-            inv = 0.5 / m
-            tr = min(TERM_CAP, s_e * inv * coef[0])
-            ch = min(TERM_CAP, s_c * inv * coef[1])
-            ef = min(TERM_CAP, s_u * inv * coef[2])
-        else:
-            tr = 0.0
-            ch = 0.0
-            ef = 0.0
-        terms[i, 0] = -weights[0] * tr
-        terms[i, 1] = -weights[1] * ch
-        terms[i, 2] = -weights[2] * ef
-        reward[i] = terms[i, 0] + terms[i, 1] + terms[i, 2]
-        _observe(i, sens, tick, dt, tkind, tparams, last_tau, preview, scales, clip, obs)
+        if active[i]:
+            _post_arm(i, rec, done, keep, ep, pos, last_tau, has_prev, coef, chatter_l2,
+                      weights, terms, reward, sens, tick, dt, tkind, tparams, preview, scales,
+                      clip, obs)
+
+
+@njit_parallel
+def _post_chunk_parallel(active, rec, done, keep, ep, pos, last_tau, has_prev, coef,
+                         chatter_l2, weights, terms, reward, sens, tick, dt, tkind, tparams,
+                         preview, scales, clip, obs):
+    """As :func:`_post_chunk`, arms spread over numba's threads (arms are independent, so the
+    results are the same bit for bit); used when the simulator runs in parallel."""
+    for i in prange(active.shape[0]):
+        if active[i]:
+            _post_arm(i, rec, done, keep, ep, pos, last_tau, has_prev, coef, chatter_l2,
+                      weights, terms, reward, sens, tick, dt, tkind, tparams, preview, scales,
+                      clip, obs)
+
+
+@njit
+def _post_arm(i, rec, done, keep, ep, pos, last_tau, has_prev, coef, chatter_l2, weights,
+              terms, reward, sens, tick, dt, tkind, tparams, preview, scales, clip, obs):
+    """:func:`_post_chunk` for arm ``i`` (it writes only row ``i`` of every output)."""
+    m = done[i]
+    s_e = 0.0
+    s_c = 0.0
+    s_u = 0.0
+    p = pos[i]
+    t1 = last_tau[i, 0]
+    t2 = last_tau[i, 1]
+    hp = has_prev[i]
+    for k in range(m):
+        row = rec[i, k]
+        e1 = row[L.RC_QD] - row[L.RC_Q]
+        e2 = row[L.RC_QD + 1] - row[L.RC_Q + 1]
+        s_e += e1 * e1 + e2 * e2
+        u1 = row[L.RC_TAU]
+        u2 = row[L.RC_TAU + 1]
+        s_u += u1 * u1 + u2 * u2
+        if hp:
+            d1 = u1 - t1
+            d2 = u2 - t2
+            if chatter_l2:
+                s_c += d1 * d1 + d2 * d2
+            else:
+                s_c += abs(d1) + abs(d2)
+        hp = True
+        t1 = u1
+        t2 = u2
+        if keep and p + k < ep.shape[1]:  # never past the record (the API ends first)
+            dst = ep[i, p + k]
+            for c in range(L.N_REC_COMPACT):
+                dst[c] = row[c]
+    pos[i] = p + m
+    last_tau[i, 0] = t1
+    last_tau[i, 1] = t2
+    has_prev[i] = hp
+    if m > 0:
+        inv = 0.5 / m
+        tr = min(TERM_CAP, s_e * inv * coef[0])
+        ch = min(TERM_CAP, s_c * inv * coef[1])
+        ef = min(TERM_CAP, s_u * inv * coef[2])
+    else:
+        tr = 0.0
+        ch = 0.0
+        ef = 0.0
+    terms[i, 0] = -weights[0] * tr
+    terms[i, 1] = -weights[1] * ch
+    terms[i, 2] = -weights[2] * ef
+    reward[i] = terms[i, 0] + terms[i, 1] + terms[i, 2]
+    _observe(i, sens, tick, dt, tkind, tparams, last_tau, preview, scales, clip, obs)
 
 
 # --- the engine -------------------------------------------------------------------------------
@@ -681,10 +702,11 @@ class Engine:
         """One decision period (K control steps) for every arm; outputs for the active ones."""
         sim = self.sim
         _, done = sim.step(self.K, record="compact", out=self.rec)
-        _post_chunk(self.active, self.rec, done, self._keep, self.ep, self.pos, self.last_tau,
-                    self.has_prev, self._coef, self._l2, self._weights, self.terms,
-                    self.reward, sim.sens, sim.tick, self._dt, sim.tkind, sim.tparams,
-                    self._preview, self._scales, OBS_CLIP, self.obs)
+        post = _post_chunk_parallel if sim.parallel else _post_chunk
+        post(self.active, self.rec, done, self._keep, self.ep, self.pos, self.last_tau,
+             self.has_prev, self._coef, self._l2, self._weights, self.terms, self.reward,
+             sim.sens, sim.tick, self._dt, sim.tkind, sim.tparams, self._preview, self._scales,
+             OBS_CLIP, self.obs)
 
     def penalty_for(self, i: int) -> float:
         """The divergence penalty of arm ``i`` now: P * (control steps left) / K."""
