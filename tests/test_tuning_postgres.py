@@ -123,3 +123,25 @@ def test_workers_share_one_postgresql_study(postgres_url, tmp_path):
     assert twolink_main([*args, "--workers", "1", "--no-report"]) == 0
     assert len(optuna.load_study(study_name="pg-test", storage=url).get_trials()) == len(trials)
     assert (out / "summary.md").exists() and (out / "best_gains.json").exists()
+
+
+def test_two_machines_start_the_same_command_at_once(postgres_url, tmp_path):
+    """The multi-machine recipe: the same `twolink tune` on every machine (here two processes
+    started together on a new study, each with its own --seed and --out)."""
+    import sys
+
+    cmd = [sys.executable, "-m", "tuning.cli", "--storage", postgres_url, "--study-name",
+           "race", "--trials", "30", "--seeds", "2", "--holdout-seeds", "2", "--duration",
+           "4", "--batch", "2", "--no-progress", "--no-report"]
+    procs = [subprocess.Popen([*cmd, "--out", str(tmp_path / f"m{i}"), "--seed", str(i)],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+             for i in range(2)]
+    errs = [p.communicate(timeout=300)[1] for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], errs
+    url = postgres_url.replace("postgresql://", "postgresql+psycopg://")
+    trials = optuna.load_study(study_name="race", storage=url).get_trials(deepcopy=False)
+    complete = [t for t in trials if t.state == TrialState.COMPLETE]
+    assert len(complete) == 30
+    assert all(t.user_attrs.get("tuning:surplus") for t in trials if t.state == TrialState.FAIL)
+    # the study was set up once: one queued default-gains trial, one set of settings
+    assert len([t for t in trials if t.user_attrs.get("tuning:enqueued")]) == 1

@@ -221,10 +221,10 @@ def _run(args: argparse.Namespace) -> int:
     after = study_counts(study)
     t = timing.as_dict()
     new = after["complete"] - before["complete"]
-    print(f"study {name!r}: {after['complete']} trials finished ({new} new); this process: "
-          f"{t['total_s']:.1f} s = simulation {t['simulation_s']:.1f} + sampler "
-          f"{t['sampler_s']:.1f} + storage {t['storage_s']:.1f} + waiting {t['waiting_s']:.1f}",
-          file=sys.stderr)
+    print(f"study {name!r}: {after['complete']} trials finished ({new} new, "
+          f"{timing.told} by this process, in {t['total_s']:.1f} s = simulation "
+          f"{t['simulation_s']:.1f} + sampler {t['sampler_s']:.1f} + storage "
+          f"{t['storage_s']:.1f} + waiting {t['waiting_s']:.1f})", file=sys.stderr)
     if not args.no_report:
         write_report(study, settings, out, storage=spec.display, figures=not args.no_figures,
                      extra={"timing_this_process": t, "workers": args.workers})

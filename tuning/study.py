@@ -138,46 +138,66 @@ def _settings_diff(a: dict[str, Any], b: dict[str, Any], prefix: str = "") -> li
 
 
 def open_study(storage: Any, study_name: str, settings: StudySettings, *, sampler: Any = None,
-               create: bool = True, enqueue_default: bool = True) -> tuple[Any, Objective]:
+               create: bool = True, enqueue_default: bool = True,
+               setup_wait: float = 30.0) -> tuple[Any, Objective]:
     """Create (or load) the study ``study_name`` and the objective its workers use.
 
-    A new study records ``settings`` and the references (the paper's NCSMC on the study's
-    worlds), and queues the controller's default gains (the paper's for NSMC / NCSMC) as its
-    first trial when they lie in the search space. Loading checks that the stored settings
-    equal ``settings`` (``ValueError`` listing the differences otherwise). ``create=False``
-    only loads (what the workers of ``--workers N`` do, so that they never race to create).
+    The process that creates the study (the storage makes that atomic: one creator however
+    many machines start at once) records the references (the paper's NCSMC on the study's
+    worlds) and ``settings``, and queues the controller's default gains (the paper's for NSMC /
+    NCSMC) as the first trial when they lie in the search space. A process that loads it
+    checks that the stored settings equal ``settings`` (``ValueError`` listing the
+    differences otherwise), waiting up to ``setup_wait`` seconds for a creator that is still
+    setting it up (and setting it up itself after that, if the study is still empty).
+    ``create=False`` only loads (the workers of ``--workers N``).
     """
     if not isinstance(study_name, str) or not study_name:
         raise ValueError(f"study_name must be a non-empty string, got {study_name!r}")
     want = json.loads(json.dumps(settings.to_dict()))
+    created = False
     if create:
-        study = optuna.create_study(storage=storage, study_name=study_name, sampler=sampler,
-                                    directions=settings.objective.directions,
-                                    load_if_exists=True)
+        try:
+            study = optuna.create_study(storage=storage, study_name=study_name,
+                                        sampler=sampler,
+                                        directions=settings.objective.directions)
+            created = True
+        except optuna.exceptions.DuplicatedStudyError:
+            study = optuna.load_study(storage=storage, study_name=study_name, sampler=sampler)
     else:
         study = optuna.load_study(storage=storage, study_name=study_name, sampler=sampler)
     if len(study.directions) != settings.objective.n_objectives:
         raise ValueError(f"study {study_name!r} has {len(study.directions)} objective(s); "
                          f"objective {settings.objective.kind!r} needs "
                          f"{settings.objective.n_objectives} (use another --study-name)")
-    attrs = study.user_attrs
-    if SETTINGS_ATTR in attrs:
-        diff = _settings_diff(attrs[SETTINGS_ATTR], want)
-        if diff:
-            raise ValueError(f"study {study_name!r} was made with other settings ("
-                             + "; ".join(diff) + "): rerun with the same options, or give "
-                             "another --study-name / --out")
-        refs = attrs.get(REFERENCES_ATTR)
-        objective = Objective(settings.controller, settings.ensemble, settings.objective,
-                              references=refs)
-        return study, objective
-    if not create:
-        raise ValueError(f"study {study_name!r} has no tuning settings: it was not made by "
-                         "twolink tune")
+    deadline = time.monotonic() + (0.0 if created else setup_wait)
+    while SETTINGS_ATTR not in study.user_attrs:
+        if study.get_trials(deepcopy=False):
+            raise ValueError(f"study {study_name!r} has trials but no tuning settings: it was "
+                             "not made by twolink tune (use another --study-name)")
+        if time.monotonic() >= deadline:
+            if not create:
+                raise ValueError(f"study {study_name!r} has no tuning settings: it was not "
+                                 "made by twolink tune, or its creator is still setting it up")
+            return _set_up(study, settings, want, enqueue_default)  # its creator died
+        time.sleep(0.2)
+    diff = _settings_diff(study.user_attrs[SETTINGS_ATTR], want)
+    if diff:
+        raise ValueError(f"study {study_name!r} was made with other settings ("
+                         + "; ".join(diff) + "): rerun with the same options, or give "
+                         "another --study-name / --out")
+    refs = study.user_attrs.get(REFERENCES_ATTR)
+    return study, Objective(settings.controller, settings.ensemble, settings.objective,
+                            references=refs)
+
+
+def _set_up(study: Any, settings: StudySettings, want: dict[str, Any],
+            enqueue_default: bool) -> tuple[Any, Objective]:
+    """Record the references, then the settings (loaders wait for them), then queue the
+    default gains."""
     objective = Objective(settings.controller, settings.ensemble, settings.objective)
-    study.set_user_attr(SETTINGS_ATTR, want)
     study.set_user_attr(REFERENCES_ATTR, {k: v.tolist() for k, v in
                                           objective.references.items()})
+    study.set_user_attr(SETTINGS_ATTR, want)
     if enqueue_default and not study.get_trials(deepcopy=False):
         gtype = CONTROLLERS[settings.controller].gains_type
         assert gtype is not None
