@@ -15,10 +15,10 @@ A space is a TOML file (the built-ins are ``tuning/spaces/<controller>.toml``)::
 Gains the file does not list keep the controller's defaults (the paper's for NSMC / NCSMC).
 A shared gain ``k1`` is the Optuna parameter ``k1``; a per-joint one becomes the parameters
 ``k1_1`` (joint 1) and ``k1_2`` (joint 2). Shared is the default, as the paper's gains are
-(diag{580, 580}, ...): with a budget of a few hundred trials a 5-dimensional NCSMC search
-converges much further than a 10-dimensional one. Every problem -- an unknown key or gain name,
-``low >= high``, a non-positive bound on a log scale, a bound outside the gain's own domain --
-is a :class:`ValueError` naming the file and the entry.
+(diag{580, 580}, ...); it halves the dimension of the search (5 parameters for NCSMC, not
+10). Every problem -- an unknown key or gain name, ``low >= high``, a non-positive bound on a
+log scale, a bound outside the gain's own domain -- is a :class:`ValueError` naming the file
+and the entry.
 """
 
 from __future__ import annotations
