@@ -100,10 +100,11 @@ def build_evaluate_parser() -> argparse.ArgumentParser:
                    help="a trained agent (NAME.zip with NAME.json beside it, or its folder); "
                         "'shipped' is the residual agent shipped with the package. Repeatable. "
                         "Loading runs pickled code: trusted files only")
-    p.add_argument("--baseline", help="a baseline controller: ncsmc, nsmc, smc, pd (or blsmc, "
-                                      "sta)")
+    p.add_argument("--baseline", action="append", default=[], metavar="NAME[=GAINS]",
+                   help="a baseline controller: ncsmc, nsmc, smc, pd (or blsmc, sta), with its "
+                        "default gains or NAME=FILE for a gains file. Repeatable")
     p.add_argument("--gains", help="a gains file (JSON/TOML, e.g. written by twolink tune) for "
-                                   "--baseline")
+                                   "a single --baseline")
     p.add_argument("--scenario", help="scenario of the worlds (default: the model's; without "
                                       "a model: paper)")
     p.add_argument("--seeds", default="100-109",
@@ -155,9 +156,11 @@ def _evaluate(args: argparse.Namespace) -> int:
 
     if not args.model and not args.baseline:
         raise _UsageError("twolink evaluate: error: give --model PATH and/or --baseline NAME")
-    if args.gains and not args.baseline:
-        raise ValueError("--gains needs --baseline (the controller the gains are for)")
+    if args.gains and len(args.baseline) != 1:
+        raise ValueError("--gains needs exactly one --baseline (the controller the gains are "
+                         "for); with several, write --baseline NAME=FILE")
     seeds = parse_seeds(args.seeds, "--seeds")
+    baselines = _baselines(args)
     record_seed = seeds[0] if args.figure_seed is None else args.figure_seed
     if record_seed not in seeds:
         raise ValueError(f"--figure-seed must be one of --seeds, got {record_seed}")
@@ -196,26 +199,22 @@ def _evaluate(args: argparse.Namespace) -> int:
             common["duration"] = args.duration
     ref = baseline_entry("ncsmc", common, label="NCSMC (paper gains)", source="paper gains")
     base: list[PolicyEntry] = []
-    if args.baseline:
-        name = args.baseline.lower()
-        if args.gains or name != "ncsmc":
+    for name, gains_file in baselines:
+        if name == "ncsmc" and gains_file is None:
+            continue  # the reference row
+        gains = None
+        if gains_file is not None:
             from twolink_gym.controllers import CONTROLLERS
 
-            if name not in CONTROLLERS:
-                raise ValueError(f"--baseline must be one of {sorted(CONTROLLERS)}, got "
-                                 f"{args.baseline!r}")
-            gains = None
-            if args.gains:
-                gt = CONTROLLERS[name].gains_type
-                if gt is None:
-                    raise ValueError(f"--gains: controller {name!r} takes no gains")
-                if not Path(args.gains).is_file():
-                    raise ValueError(f"--gains {args.gains}: no such file")
-                gains = gt.load(args.gains)
-            label = (f"{name.upper()} ({Path(args.gains).name})" if args.gains
-                     else f"{name.upper()} (default gains)")
-            base.append(baseline_entry(name, common, gains=gains, label=label,
-                                       source=args.gains or "default gains"))
+            gt = CONTROLLERS[name].gains_type
+            if gt is None:
+                raise ValueError(f"--baseline {name}: controller {name!r} takes no gains")
+            if not Path(gains_file).is_file():
+                raise ValueError(f"--baseline/--gains {gains_file}: no such file")
+            gains = gt.load(gains_file)
+        label = f"{name.upper()} ({gains_file or 'default gains'})"
+        base.append(baseline_entry(name, common, gains=gains, label=label,
+                                   source=gains_file or "default gains"))
     all_entries = [ref, *base, *entries]
     results = evaluate_policies(all_entries, seeds, record_seed=record_seed)
     scen = common.get("scenario")
@@ -235,6 +234,24 @@ def _evaluate(args: argparse.Namespace) -> int:
     print("wrote " + ", ".join(str(p) for p in paths.values())
           + (f", {args.json}" if args.json else ""))
     return 1 if any(r.diverged.any() for r in results.values()) else 0
+
+
+def _baselines(args: argparse.Namespace) -> list[tuple[str, str | None]]:
+    """(controller name, gains file or None) of every --baseline, --gains applied."""
+    from twolink_gym.controllers import CONTROLLERS
+
+    out = []
+    for text in args.baseline:
+        name, _, file = text.partition("=")
+        name = name.strip().lower()
+        if name not in CONTROLLERS or CONTROLLERS[name].gains_type is None:
+            raise ValueError(f"--baseline must be a controller with gains, one of "
+                             f"{sorted(c for c, k in CONTROLLERS.items() if k.gains_type)}, "
+                             f"optionally =GAINS_FILE; got {text!r}")
+        out.append((name, file or args.gains or None))
+    if len(set(out)) != len(out):
+        raise ValueError(f"--baseline: the same baseline twice in {args.baseline}")
+    return out
 
 
 def _check_layout(settings: Any, kwargs: dict[str, Any], path: Path) -> None:

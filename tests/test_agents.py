@@ -181,7 +181,7 @@ def test_evaluate_outputs_agent_beside_baselines(tmp_path: Path, sac_run: Path) 
         assert (out / f).is_file(), f
     summary = json.loads((tmp_path / "s.json").read_text())
     names = [p["name"] for p in summary["policies"]]
-    assert names[0] == "NCSMC (paper gains)" and names[1] == "NCSMC (tuned.json)"
+    assert names[0] == "NCSMC (paper gains)" and names[1] == f"NCSMC ({gains})"
     assert names[2].startswith("SAC residual")
     for p, gains_used in zip(summary["policies"][:2], (tg.Gains(), tg.Gains.load(gains)),
                              strict=True):
@@ -193,6 +193,23 @@ def test_evaluate_outputs_agent_beside_baselines(tmp_path: Path, sac_run: Path) 
     assert "NCSMC (paper gains)" in table and "rms_error" in table and "tv_rate" in table
     csv_rows = (out / "episodes.csv").read_text().splitlines()
     assert len(csv_rows) == 1 + 3 * 2 * 2  # policies x seeds x joints
+
+
+def test_evaluate_several_baselines_without_a_model(tmp_path: Path) -> None:
+    gains = tmp_path / "pd.toml"
+    tg.PDGains(Kp=200.0, Kd=30.0).save(gains)
+    rc = cli.evaluate_main(["--baseline", f"pd={gains}", "--baseline", "smc", "--scenario",
+                            "uncertain", "--seeds", "7", "--duration", "1", "--no-figure",
+                            "--out", str(tmp_path / "e"), "--json", str(tmp_path / "s.json")])
+    assert rc == 0
+    pols = json.loads((tmp_path / "s.json").read_text())["policies"]
+    assert [p["name"] for p in pols] == ["NCSMC (paper gains)", f"PD ({gains})",
+                                         "SMC (default gains)"]
+    for p, (ctrl, g) in zip(pols, [("ncsmc", None), ("pd", tg.PDGains.load(gains)),
+                                   ("smc", None)], strict=True):
+        m = tg.simulate(ctrl, gains=g, scenario="uncertain", seed=7, duration=1.0).metrics
+        np.testing.assert_array_equal(p["rms_error"], m["rms_error"])
+        np.testing.assert_array_equal(p["tv_rate"], m["tv_rate"])
 
 
 def test_evaluation_refuses_training_worlds(sac_run: Path, capsys) -> None:
@@ -214,6 +231,9 @@ def test_evaluation_refuses_training_worlds(sac_run: Path, capsys) -> None:
     (cli.evaluate_main, ["--baseline", "ncsmc", "--seeds", "9-1"], "--seeds"),
     (cli.evaluate_main, ["--gains", "x.json"], "--baseline"),
     (cli.evaluate_main, ["--baseline", "lqr"], "--baseline"),
+    (cli.evaluate_main, ["--baseline", "pd", "--baseline", "smc", "--gains", "g.json"],
+     "NAME=FILE"),
+    (cli.evaluate_main, ["--baseline", "pd=/nonexistent.json"], "no such file"),
     (cli.evaluate_main, ["--model", "/nonexistent/agent.zip"], "settings file"),
     (cli.evaluate_main, ["--baseline", "ncsmc", "--seeds", "1,2", "--figure-seed", "5"],
      "--figure-seed"),
