@@ -128,6 +128,27 @@ def test_training_smoke_starts_at_the_baseline(algo: str, tmp_path: Path, sac_ru
     assert settings["train"]["seed"] == 3 and settings["train"]["training_worlds"]
 
 
+@pytest.mark.parametrize("env, algo", [("gains", "ppo"), ("torque", "sac")])
+def test_training_smoke_other_envs(env: str, algo: str, tmp_path: Path) -> None:
+    out = tmp_path / env
+    argv = ["--env", env, "--algo", algo, "--steps", "256", "--out", str(out), *TINY,
+            *ALGO_SETS[algo]]
+    assert cli.train_main(argv) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    ref = summary["baseline_validation"]
+    # the validation baseline is the agent's action 0 on gains (the centre of the ranges: the
+    # tuned gains of ppo_gains.toml), NCSMC with the paper's gains on torque
+    cfg = load_config(algo, env)
+    expect = (tg.Gains(**{k: float(np.sqrt(lo * hi)) for k, (lo, hi) in
+                          cfg.env_kwargs["gain_ranges"].items()}) if env == "gains"
+              else tg.Gains())
+    runs = [tg.simulate("ncsmc", gains=expect, scenario=cfg.env_kwargs["scenario"], seed=s,
+                        duration=1.0).metrics for s in (1000, 1001)]
+    np.testing.assert_allclose(ref["rms_error"], np.mean([r["rms_error"] for r in runs]),
+                               rtol=1e-9)
+    assert (out / "best_model.zip").is_file()
+
+
 def test_same_seed_same_model(tmp_path: Path, sac_run: Path) -> None:
     again = _train(tmp_path, "sac")
     assert (again / "curve.csv").read_text().split("\n")[1:] != []
