@@ -29,7 +29,14 @@ from typing import Any
 import numpy as np
 
 from .config import AgentConfig
-from .evaluate import COMMON_ENV_KEYS, EpisodeResults, baseline_entry, make_env, run_episodes
+from .evaluate import (
+    COMMON_ENV_KEYS,
+    EpisodeResults,
+    PolicyEntry,
+    baseline_entry,
+    make_env,
+    run_episodes,
+)
 from .model_io import AgentSettings, save_agent, versions
 
 __all__ = ["TrainResult", "baseline_for", "env_settings", "train"]
@@ -60,7 +67,7 @@ def env_settings(env_id: str, env_kwargs: dict[str, Any]) -> tuple[dict[str, Any
     return settings, probe
 
 
-def baseline_for(env: str, probe: Any, settings: dict[str, Any]):
+def baseline_for(env: str, probe: Any, settings: dict[str, Any]) -> PolicyEntry:
     """The reference baseline of an agent on env ``env``: the agent's own action 0. On
     ``residual`` the base controller with its gains; on ``gains`` the controller it tunes with
     the gains of action 0 (the centres of the ranges: the paper's for NCSMC by default); on
