@@ -33,14 +33,13 @@ def plot_training_curve(rows: Sequence[dict[str, float]], rms_ref: float, tv_ref
                         path: Path, title: str = "") -> Path:
     """Validation mean rms_error and tv_rate against env steps, the baseline dashed, the kept
     checkpoints marked (the last marked one is the saved best model)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.style
+    from matplotlib.figure import Figure  # no pyplot: no global backend or figure state
 
     steps = [r["timesteps"] for r in rows]
-    with plt.style.context("default"):
-        fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    with matplotlib.style.context("default"):
+        fig = Figure(figsize=(8, 6))
+        axes = fig.subplots(2, 1, sharex=True)
         for ax, key, ref, label in ((axes[0], "val_rms_error", rms_ref,
                                      "mean rms_error [rad]"),
                                     (axes[1], "val_tv_rate", tv_ref, "mean tv_rate [N·m/s]")):
@@ -60,5 +59,4 @@ def plot_training_curve(rows: Sequence[dict[str, float]], rms_ref: float, tv_ref
         fig.tight_layout()
         path.parent.mkdir(parents=True, exist_ok=True)
         fig.savefig(path, dpi=110)
-        plt.close(fig)
     return path

@@ -114,16 +114,15 @@ def plot_episode(results: Mapping[str, EpisodeResults], reference: str, path: Pa
                  title: str = "") -> Path:
     """Tracking error (true angles) and applied torque per joint of every policy on the
     recorded episode, the reference in grey behind."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.style
+    from matplotlib.figure import Figure  # no pyplot: no global backend or figure state
 
     recs = {n: r.record for n, r in results.items() if r.record is not None}
     if reference not in recs:
         raise ValueError("plot_episode: the reference policy has no recorded episode")
-    with plt.style.context("default"):
-        fig, axes = plt.subplots(2, 2, figsize=(11, 6.5), sharex=True)
+    with matplotlib.style.context("default"):
+        fig = Figure(figsize=(11, 6.5))
+        axes = fig.subplots(2, 2, sharex=True)
         styles = {reference: {"color": "0.55", "lw": 1.0, "zorder": 1}}
         colors = iter(["tab:blue", "tab:red", "tab:green", "tab:purple", "tab:orange"])
         for name, rec in recs.items():
@@ -144,7 +143,6 @@ def plot_episode(results: Mapping[str, EpisodeResults], reference: str, path: Pa
         fig.tight_layout()
         path.parent.mkdir(parents=True, exist_ok=True)
         fig.savefig(path, dpi=110)
-        plt.close(fig)
     return path
 
 

@@ -26,8 +26,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from .config import AgentConfig
 from .evaluate import (
     COMMON_ENV_KEYS,
@@ -73,11 +71,8 @@ def baseline_for(env: str, probe: Any, settings: dict[str, Any]) -> PolicyEntry:
     the gains of action 0 (the centres of the ranges: the paper's for NCSMC by default); on
     ``torque`` (no action 0 baseline) NCSMC with the paper's gains."""
     common = {k: v for k, v in settings.items() if k in COMMON_ENV_KEYS}
-    if env == "residual":
+    if env in ("residual", "gains"):  # base_gains: the gains the env runs at action 0
         return baseline_entry(probe.controller_name, common, gains=probe.base_gains)
-    if env == "gains":  # (base_gains is the controller's default, not action 0's, with ranges)
-        zero = np.zeros(probe.action_space.shape, dtype=probe.action_space.dtype)
-        return baseline_entry(probe.controller_name, common, gains=probe.gains_from_action(zero))
     return baseline_entry("ncsmc", common)
 
 

@@ -161,6 +161,19 @@ def test_gains_mapping_is_exact_inverse_and_reaches_the_kernel(controller, share
     assert np.all(env.action_from_gains(env.base_gains) == 0.0)
 
 
+def test_base_gains_are_the_gains_of_action_zero_with_moved_ranges():
+    """Gains-v0's `base_gains` (what a baseline policy and an agent's action 0 run) follow
+    `gain_ranges`: the geometric centre of a moved range, the defaults elsewhere."""
+    for env in (GainsEnv(gain_ranges={"k1": (100.0, 400.0)}),
+                gym.make_vec("twolink_gym/Gains-v0", num_envs=2,
+                             vectorization_mode="vector_entry_point",
+                             gain_ranges={"k1": (100.0, 400.0)})):
+        g = env.base_gains
+        assert g.per_joint("k1") == pytest.approx([200.0, 200.0], rel=1e-14)
+        assert g.per_joint("mu2").tolist() == [40.0, 40.0]
+        assert g == env.gains_from_action(np.zeros(2 * len(env.gain_ranges)))
+
+
 def test_gains_outside_ranges_and_bad_gains_raise():
     env = GainsEnv()
     with pytest.raises(ValueError, match="mu2"):

@@ -129,6 +129,12 @@ class GainsMethods:
         """The action (float64, shape of the single action space) selecting ``gains``."""
         return self._amap.from_gains(gains)
 
+    @property
+    def base_gains(self) -> GainSet:
+        """The gains of action zero: the centres of the ranges (the paper's gains unless
+        ``gain_ranges`` moves them)."""
+        return self.gains_from_action(np.zeros(self._amap.dim))
+
 
 class GainsEnv(GainsMethods, TwoLinkEnv):
     r"""## Description
