@@ -8,6 +8,7 @@ simulator). The vector envs (``vector.py``) use the same engine and action maps 
 
 from __future__ import annotations
 
+import abc
 from collections.abc import Mapping
 from typing import Any, ClassVar
 
@@ -48,7 +49,7 @@ def _in_unit_box(a):
     return True
 
 
-class ActionMap:
+class ActionMap(abc.ABC):
     """What an action does to the simulator: a Box in [-1, 1]^d and how it is applied."""
 
     space: gym.spaces.Box
@@ -79,12 +80,12 @@ class ActionMap:
     def _shape(self, n: int | None) -> tuple[int, ...]:
         return (self.dim,) if n is None else (n, self.dim)
 
+    @abc.abstractmethod
     def apply(self, engine: Engine, a: np.ndarray) -> None:
         """Put the actions ``a`` (N, d) of all arms into the simulator."""
-        raise NotImplementedError
 
-    def reset(self, engine: Engine, idx: np.ndarray) -> None:
-        """Arms ``idx`` start a new episode (filters, held values)."""
+    def reset(self, engine: Engine, idx: np.ndarray) -> None:  # noqa: B027 (optional hook)
+        """Arms ``idx`` start a new episode (filters, held values); nothing by default."""
 
 
 def check_reset_options(options: Mapping[str, Any] | None, extra: tuple[str, ...] = ()
@@ -125,7 +126,7 @@ def render_fps_for(engine: Engine) -> int:
     return max(1, round(1.0 / (engine.K * engine.control_period)))
 
 
-class TwoLinkEnv(gym.Env):
+class TwoLinkEnv(gym.Env, abc.ABC):
     """Base of GainsEnv, ResidualEnv and TorqueEnv (their docstrings describe them)."""
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"],
@@ -151,8 +152,9 @@ class TwoLinkEnv(gym.Env):
     # --- hooks of the subclasses ---------------------------------------------------------------
 
     @classmethod
+    @abc.abstractmethod
     def _make_action_map(cls, cfg: EnvConfig, engine: Engine) -> ActionMap:
-        raise NotImplementedError
+        """The env's action map (its Box and how an action reaches the simulator)."""
 
     # --- public attributes ---------------------------------------------------------------------
 
