@@ -16,7 +16,6 @@ controller, and the paper's NCSMC gains, scored on the same in-study and held-ou
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import sys
 from pathlib import Path
@@ -83,7 +82,7 @@ def _compare(out: Path, controllers: list[str], commands: list[str]) -> int:
     from twolink_gym import Gains
 
     from .objective import REFERENCE
-    from .report import LABELS, rescore, score_table
+    from .report import LABELS, rescore, rows_csv, score_table
     from .study import StudySettings
 
     first, _ = _chosen(out / controllers[0])
@@ -115,19 +114,7 @@ def _compare(out: Path, controllers: list[str], commands: list[str]) -> int:
     md.append("")
     text = "\n".join(md)
     (out / "tuned_vs_tuned.md").write_text(text)
-    with (out / "tuned_vs_tuned.csv").open("w", newline="") as f:
-        wr = csv.writer(f)
-        wr.writerow(["worlds", "label", "controller", "trial", "cost", "tracking",
-                     "chattering", "scenario", "rms_error_rad", "tv_rate_Nm_per_s",
-                     "diverged_worlds"])
-        for r in rows:
-            for which in ("study", "holdout"):
-                sc = getattr(r, which)
-                for s in scen:
-                    m = sc.scenario_means[s]
-                    wr.writerow([which, r.label, r.controller, r.trial, sc.cost, sc.tracking,
-                                 sc.chattering, s, m["rms_error"], m["tv_rate"],
-                                 len(sc.reasons)])
+    rows_csv(rows, scen, out / "tuned_vs_tuned.csv")
     (out / "tuned_vs_tuned.json").write_text(json.dumps({
         "commands": commands, "settings": settings.to_dict(),
         "rows": [{"label": r.label, "controller": r.controller, "trial": r.trial,

@@ -169,6 +169,24 @@ def _row_json(r: Row) -> dict[str, Any]:
     return out
 
 
+def rows_csv(rows: list[Row], scenarios: list[str], path: Path) -> None:
+    """The rows' scores, in-study and held out, one line per scenario, as CSV at ``path``."""
+    scen = scenarios
+    with path.open("w", newline="") as f:
+        wr = csv.writer(f)
+        wr.writerow(["worlds", "label", "controller", "trial", "cost", "tracking",
+                     "chattering", "scenario", "rms_error_rad", "tv_rate_Nm_per_s",
+                     "diverged_worlds"])
+        for r in rows:
+            for which in ("study", "holdout"):
+                sc = getattr(r, which)
+                for s in scen:
+                    m = sc.scenario_means[s]
+                    wr.writerow([which, r.label, r.controller, r.trial, sc.cost, sc.tracking,
+                                 sc.chattering, s, m["rms_error"], m["tv_rate"],
+                                 len(sc.reasons)])
+
+
 def trials_table(study: Any, path: Path) -> None:
     """Every trial as CSV: number, state, values, the score's summary, parameters."""
     trials = study.get_trials(deepcopy=False)
@@ -345,19 +363,7 @@ def write_report(study: Any, settings: StudySettings, out: str | Path, *,
         else chosen.trial, "beats_paper_ncsmc": verdict,
         "rows": [_row_json(r) for r in rows], **(extra or {})}, indent=1) + "\n")
     files.append(out / "summary.csv")
-    with files[-1].open("w", newline="") as f:
-        wr = csv.writer(f)
-        wr.writerow(["worlds", "label", "controller", "trial", "cost", "tracking",
-                     "chattering", "scenario", "rms_error_rad", "tv_rate_Nm_per_s",
-                     "diverged_worlds"])
-        for r in rows:
-            for which in ("study", "holdout"):
-                sc = getattr(r, which)
-                for s in scen:
-                    m = sc.scenario_means[s]
-                    wr.writerow([which, r.label, r.controller, r.trial, sc.cost, sc.tracking,
-                                 sc.chattering, s, m["rms_error"], m["tv_rate"],
-                                 len(sc.reasons)])
+    rows_csv(rows, scen, files[-1])
     files.append(out / "trials.csv")
     trials_table(study, files[-1])
     if figures:

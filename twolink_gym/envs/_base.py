@@ -31,7 +31,8 @@ from ._core import (
     trajectory_for_seed,
 )
 
-__all__ = ["ActionMap", "TwoLinkEnv", "SCENARIO_SEED_HIGH", "RESET_OPTIONS", "check_reset_options"]
+__all__ = ["ActionMap", "EngineAttributes", "TwoLinkEnv", "SCENARIO_SEED_HIGH", "RESET_OPTIONS",
+           "check_reset_options"]
 
 SCENARIO_SEED_HIGH = 2**31
 """Scenario seeds are drawn uniformly from [0, SCENARIO_SEED_HIGH)."""
@@ -126,7 +127,39 @@ def render_fps_for(engine: Engine) -> int:
     return max(1, round(1.0 / (engine.K * engine.control_period)))
 
 
-class TwoLinkEnv(gym.Env, abc.ABC):
+class EngineAttributes:
+    """Attributes of an env's engine that baselines, adapters and agents read, the same on the
+    single envs and the vector envs."""
+
+    _engine: Engine
+
+    @property
+    def controller_name(self) -> str:
+        """Name of the compiled controller the simulator runs (``"passive"`` for Torque-v0)."""
+        return self._engine.base_controller.name
+
+    @property
+    def base_gains(self) -> GainSet | None:
+        """The controller's gains at action zero (None for Torque-v0)."""
+        return getattr(self._engine.base_controller, "gains", None)
+
+    @property
+    def observation_layout(self) -> ObservationLayout:
+        """Names, scales and meanings of the observation's entries."""
+        return self._engine.layout
+
+    @property
+    def control_period(self) -> float:
+        """Control period [s] (1.25 ms on the built-in scenarios)."""
+        return self._engine.control_period
+
+    @property
+    def decision_period(self) -> int:
+        """Control steps per env step (the whole episode with ``decision_period=None``)."""
+        return self._engine.K
+
+
+class TwoLinkEnv(EngineAttributes, gym.Env, abc.ABC):
     """Base of GainsEnv, ResidualEnv and TorqueEnv (their docstrings describe them)."""
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"],
@@ -159,34 +192,9 @@ class TwoLinkEnv(gym.Env, abc.ABC):
     # --- public attributes ---------------------------------------------------------------------
 
     @property
-    def controller_name(self) -> str:
-        """Name of the compiled controller the simulator runs (``"passive"`` for Torque-v0)."""
-        return self._engine.base_controller.name
-
-    @property
-    def base_gains(self) -> GainSet | None:
-        """The controller's gains at action zero (None for Torque-v0)."""
-        return getattr(self._engine.base_controller, "gains", None)
-
-    @property
-    def observation_layout(self) -> ObservationLayout:
-        """Names, scales and meanings of the observation's entries."""
-        return self._engine.layout
-
-    @property
     def simulator(self) -> Any:
         """The :class:`~twolink_gym.BatchSimulator` (one arm) under the env (read it only)."""
         return self._engine.sim
-
-    @property
-    def control_period(self) -> float:
-        """Control period [s] (1.25 ms on the built-in scenarios)."""
-        return self._engine.control_period
-
-    @property
-    def decision_period(self) -> int:
-        """Control steps per env step (the whole episode with ``decision_period=None``)."""
-        return self._engine.K
 
     @property
     def max_steps(self) -> int:

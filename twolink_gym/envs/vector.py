@@ -37,18 +37,18 @@ from gymnasium.vector.utils import batch_space
 from .. import _layout as L
 from .._validation import check_finite_array, check_int
 from ..metrics import min_samples
-from ..params import GainSet
 from ..rollout import STATUS_REASONS
 from ..trajectories import RandomSinusoid, Trajectory
 from ._base import (
     SCENARIO_SEED_HIGH,
+    EngineAttributes,
     TwoLinkEnv,
     check_reset_options,
     render_fps_for,
     scenario_seed_option,
     trajectory_reset_option,
 )
-from ._core import OBS_CLIP, Engine, EnvConfig, ObservationLayout, trajectory_for_seed
+from ._core import OBS_CLIP, Engine, EnvConfig, trajectory_for_seed
 from .gains import GainsEnv, GainsMethods
 from .residual import ResidualEnv
 from .torque import TorqueEnv
@@ -58,7 +58,7 @@ __all__ = ["TwoLinkVectorEnv", "GainsVectorEnv", "ResidualVectorEnv", "TorqueVec
 _STEP_KEYS = ("r_track", "r_chatter", "r_effort", "r_penalty", "t")
 
 
-class TwoLinkVectorEnv(VectorEnv):
+class TwoLinkVectorEnv(EngineAttributes, VectorEnv):
     """Base of the native vector envs (module docstring)."""
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 50,
@@ -110,31 +110,9 @@ class TwoLinkVectorEnv(VectorEnv):
     # --- attributes the baselines and adapters use ----------------------------------------------
 
     @property
-    def controller_name(self) -> str:
-        """Name of the compiled controller the simulator runs (``"passive"`` for Torque-v0)."""
-        return self._engine.base_controller.name
-
-    @property
-    def base_gains(self) -> GainSet | None:
-        """The controller's gains at action zero (None for Torque-v0)."""
-        return getattr(self._engine.base_controller, "gains", None)
-
-    @property
-    def observation_layout(self) -> ObservationLayout:
-        return self._engine.layout
-
-    @property
     def simulator(self) -> Any:
         """The :class:`~twolink_gym.BatchSimulator` of all N arms (read it only)."""
         return self._engine.sim
-
-    @property
-    def control_period(self) -> float:
-        return self._engine.control_period
-
-    @property
-    def decision_period(self) -> int:
-        return self._engine.K
 
     @property
     def scenario_seeds(self) -> np.ndarray:
