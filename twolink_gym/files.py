@@ -1,0 +1,167 @@
+"""Reading settings files and writing results safely.
+
+Every file the project reads from a user (scenario, gains, search-space and training-config
+TOML or JSON) goes through :func:`read_settings`, which turns a missing file, a folder, an
+unreadable file or malformed syntax into a ``ValueError`` that names the argument and the file.
+Only safe parsers are used (``tomllib``, ``json``): these files cannot run code.
+
+Every file the project writes (tables, gains, figures, models, rollouts) goes through
+:func:`atomic_write_text`, :func:`atomic_write_bytes` or :func:`atomic_output`: the content is
+written to a temporary file in the same folder, flushed to disk, then renamed over the target
+(``os.replace``, atomic on POSIX and Windows). A run killed mid-write leaves the old file or
+none, never half a file. :func:`ensure_dir` checks an output folder up front, so an unwritable
+``--out`` fails before any work is done.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import secrets
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import tomllib
+
+__all__ = ["read_settings", "ensure_dir", "atomic_write_text", "atomic_write_bytes",
+           "atomic_output", "check_finite_tree"]
+
+_FORMATS = {".toml": "toml", ".json": "json"}
+
+
+def _reject_constant(token: str) -> float:
+    raise ValueError(f"non-finite number {token} (JSON allows only finite numbers)")
+
+
+def read_settings(path: str | os.PathLike[str], name: str = "file",
+                  formats: tuple[str, ...] = ("toml", "json")) -> dict[str, Any]:
+    """Parse a TOML (``.toml``) or JSON (any other suffix) settings file into a dict.
+
+    ``name`` is how the caller refers to the file (``"--gains"``, ``"scenario"``) in messages.
+    Raises ``ValueError`` for a missing path, a folder, an unreadable or non-UTF-8 file, a syntax
+    error (with its line), a JSON ``NaN``/``Infinity`` literal, or a top level that is not a table.
+    """
+    if not isinstance(path, (str, os.PathLike)):
+        raise ValueError(f"{name} must be a file path, got {type(path).__name__}")
+    p = Path(path)
+    kind = _FORMATS.get(p.suffix.lower(), "json")
+    if kind not in formats:
+        raise ValueError(f"{name}: {str(p)!r} must be a {' or '.join(formats)} file")
+    if not p.exists():
+        raise ValueError(f"{name}: no such file {str(p)!r}")
+    if not p.is_file():
+        raise ValueError(f"{name}: {str(p)!r} is not a file")
+    try:
+        text = p.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise ValueError(f"{name}: {str(p)!r} is not UTF-8 text") from None
+    except OSError as exc:
+        raise ValueError(f"{name}: cannot read {str(p)!r}: {exc.strerror or exc}") from None
+    try:
+        if kind == "toml":
+            data: Any = tomllib.loads(text)
+        else:
+            data = json.loads(text, parse_constant=_reject_constant)
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{name}: {str(p)!r} is not valid TOML: {exc}") from None
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{name}: {str(p)!r} is not valid JSON: {exc}") from None
+    except ValueError as exc:  # the JSON NaN/Infinity hook
+        raise ValueError(f"{name}: {str(p)!r}: {exc}") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{name}: {str(p)!r} must hold a table (key = value pairs), got "
+                         f"{type(data).__name__}")
+    return data
+
+
+def check_finite_tree(name: str, data: Any) -> None:
+    """Raise ``ValueError`` if any float inside nested dicts/lists is NaN or infinite.
+
+    TOML allows ``nan`` and ``inf``; settings never mean them. The message names the key path.
+    """
+    if isinstance(data, float) and not math.isfinite(data):
+        raise ValueError(f"{name} must be a finite number, got {data!r}")
+    if isinstance(data, dict):
+        for k, v in data.items():
+            check_finite_tree(f"{name}.{k}", v)
+    elif isinstance(data, (list, tuple)):
+        for i, v in enumerate(data):
+            check_finite_tree(f"{name}[{i}]", v)
+
+
+def ensure_dir(path: str | os.PathLike[str], name: str = "--out") -> Path:
+    """Create folder ``path`` (and parents) if needed and check it is writable.
+
+    Raises ``ValueError`` naming ``name`` when the path is a file, cannot be created or cannot
+    be written to.
+    """
+    if not isinstance(path, (str, os.PathLike)) or str(path) == "":
+        raise ValueError(f"{name} must be a folder path, got {path!r}")
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise ValueError(f"{name}: {str(p)!r} exists and is not a folder")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"{name}: cannot create folder {str(p)!r}: {exc.strerror or exc}") \
+            from None
+    if not os.access(p, os.W_OK | os.X_OK):
+        raise ValueError(f"{name}: folder {str(p)!r} is not writable")
+    return p
+
+
+def _temp_name(target: Path) -> Path:
+    # same folder (so the rename is atomic), same suffix (np.savez and SB3 add theirs otherwise)
+    return target.with_name(f".{target.stem}.tmp-{os.getpid()}-{secrets.token_hex(4)}"
+                            f"{target.suffix}")
+
+
+def _fsync(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+@contextmanager
+def atomic_output(path: str | os.PathLike[str], name: str = "output") -> Iterator[Path]:
+    """Yield a temporary path beside ``path``; on success it is renamed over ``path``.
+
+    For writers that take a file name (``np.savez``, ``Figure.savefig``, SB3's ``save``). The
+    temporary file keeps ``path``'s suffix. On an exception it is removed and ``path`` is left
+    as it was. The parent folder must exist (``ValueError`` otherwise).
+    """
+    target = Path(path)
+    if not target.parent.is_dir():
+        raise ValueError(f"{name}: folder {str(target.parent)!r} does not exist")
+    tmp = _temp_name(target)
+    try:
+        yield tmp
+        if not tmp.exists():
+            raise RuntimeError(f"the writer did not create {tmp}")
+        _fsync(tmp)
+        os.replace(tmp, target)
+    except PermissionError as exc:
+        tmp.unlink(missing_ok=True)
+        raise ValueError(f"{name}: cannot write {str(target)!r}: {exc.strerror or exc}") \
+            from None
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def atomic_write_bytes(path: str | os.PathLike[str], data: bytes, name: str = "output") -> Path:
+    """Write ``data`` to ``path`` atomically (temporary file, fsync, rename). Returns the path."""
+    with atomic_output(path, name) as tmp:
+        with open(tmp, "wb") as f:
+            f.write(data)
+    return Path(path)
+
+
+def atomic_write_text(path: str | os.PathLike[str], text: str, name: str = "output") -> Path:
+    """Write UTF-8 ``text`` to ``path`` atomically. Returns the path."""
+    return atomic_write_bytes(path, text.encode("utf-8"), name)
