@@ -131,7 +131,26 @@ def test_hf_rms_of_slow_sine_is_small():
     # The 1 Hz sine passes the 10 Hz low-pass; only the edge transient of sosfiltfilt's short
     # default padding remains (< 1 % of the amplitude over 4 s), versus a / sqrt(2) unfiltered.
     assert np.all(m["hf_rms"] < 0.01 * a)
-    assert np.all(m["hf_rms"] >= 0.0)
+
+
+def test_hf_rms_of_sines_at_and_above_the_cutoff_matches_the_closed_form():
+    # sosfiltfilt applies the 4th-order Butterworth twice, with gain |H(f)|^2 =
+    # 1 / (1 + (tan(pi f dt) / tan(pi fc dt))^8) (bilinear transform, prewarped at fc), so a
+    # sine a sin(2 pi f t) leaves tau - lowpass(tau) = a (1 - |H|^2) sin(...): hf_rms =
+    # a (1 - |H|^2) / sqrt(2). At f = fc, |H|^2 = 1/2 exactly: hf_rms = a / (2 sqrt 2).
+    t = times(4.0)
+    a, fc = 2.0, 10.0
+
+    def expected(f: float) -> float:
+        h2 = 1.0 / (1.0 + (math.tan(math.pi * f * DT) / math.tan(math.pi * fc * DT)) ** 8)
+        return a * (1.0 - h2) / math.sqrt(2.0)
+
+    assert expected(fc) == pytest.approx(a / (2 * math.sqrt(2)), rel=1e-12)
+    for f1, f2 in ((10.0, 20.0), (15.0, 40.0)):
+        tau = joints(a * np.sin(2 * np.pi * f1 * t), a * np.sin(2 * np.pi * f2 * t))
+        m = compute_metrics(t, zeros_like_t(t), zeros_like_t(t), tau)
+        # only the filter's edge transients differ from the steady state: < 0.3 % over 4 s
+        np.testing.assert_allclose(m["hf_rms"], [expected(f1), expected(f2)], rtol=3e-3)
 
 
 def test_hf_rms_of_constant_is_zero():

@@ -45,8 +45,31 @@ def test_every_controller_runs(controller, scenario):
     assert run.scenario.name == scenario
     if controller == "passive":
         assert np.all(run.tau == 0.0)
-    else:  # a closed loop that tracks (passive falls away from the reference)
-        assert np.all(run.metrics["max_error"] < 0.5)
+    lo, hi = np.divide(MAX_ERROR_1S[scenario][controller], 1.5), \
+        np.multiply(MAX_ERROR_1S[scenario][controller], 1.5)
+    err = run.metrics["max_error"]
+    assert np.all((lo <= err) & (err <= hi)), (controller, scenario, err)
+
+
+# max_error [rad] per joint over the first second, default sinusoid, default gains, as measured
+# (`tg.simulate(c, scenario=s, duration=1.0).metrics["max_error"]`, 3 digits). Rollouts are
+# deterministic, so the factor-1.5 band above only leaves room for deliberate model changes.
+# It is far narrower than what it must tell apart: each controller's error differs between
+# `ideal` and `paper` by 6.7x (PD) to 1e5x (STA), and on joint 1 the passive arm, which falls
+# away (1.8-2.4 rad), is 28x above the worst tracking loop. (The old bound, < 0.5 rad for
+# all, lay 1.5x to 1e6x above what the controllers achieve.)
+MAX_ERROR_1S = {
+    "ideal": {
+        "blsmc": (1.09e-5, 2.69e-5), "ncsmc": (2.13e-3, 3.49e-3), "nsmc": (4.50e-4, 4.50e-4),
+        "pd": (6.35e-3, 3.15e-3), "smc": (8.61e-4, 8.25e-4), "sta": (4.99e-7, 7.35e-7),
+        "passive": (2.43, 1.05),
+    },
+    "paper": {
+        "blsmc": (5.82e-2, 0.225), "ncsmc": (1.73e-2, 7.54e-2), "nsmc": (4.84e-2, 7.10e-2),
+        "pd": (4.28e-2, 3.59e-2), "smc": (6.32e-2, 0.206), "sta": (5.30e-2, 0.343),
+        "passive": (1.77, 0.217),
+    },
+}
 
 
 def test_default_start_is_on_the_reference():
