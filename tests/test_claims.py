@@ -118,3 +118,89 @@ def test_reversal_benchmark_rejects_bad_duration(bad, capsys):
         rev.main(["--duration", bad])
     assert exc.value.code == 2
     assert "--duration" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------- README "Security" section
+
+_ROOT = Path(__file__).resolve().parents[1]
+
+
+class _Payload:
+    """Unpickling this creates ``marker``: proof that a loader ran pickled code."""
+
+    def __init__(self, marker: Path) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        return (open, (str(self.marker), "w"))
+
+
+def _settings_loaders():
+    import agents.config
+    import agents.model_io
+    import tuning.space
+    import twolink_gym as tg
+
+    return [
+        ("gains-json", "gains.json", tg.Gains.load),
+        ("gains-toml", "gains.toml", tg.Gains.load),
+        ("scenario-toml", "scenario.toml", tg.Scenario.load),
+        ("space-toml", "space.toml", tuning.space.load_space),
+        ("train-config-toml", "config.toml", lambda p: agents.config.load_config(p)),
+        ("agent-settings-json", "agent.json", agents.model_io.load_settings),
+    ]
+
+
+_LOADER_IDS = ["gains-json", "gains-toml", "scenario-toml", "space-toml", "train-config-toml",
+               "agent-settings-json"]
+
+
+# protocol 0 is ASCII (it reaches the TOML/JSON parser), protocol 4 binary (not UTF-8)
+@pytest.mark.parametrize("protocol", [0, 4], ids=["pickle-ascii", "pickle-binary"])
+@pytest.mark.parametrize("i", range(len(_LOADER_IDS)), ids=_LOADER_IDS)
+def test_settings_loaders_never_unpickle_a_pickle_payload(i, protocol, tmp_path):
+    import pickle
+
+    case, fname, load = _settings_loaders()[i]
+    marker = tmp_path / "ran"
+    path = tmp_path / fname
+    path.write_bytes(pickle.dumps(_Payload(marker), protocol=protocol))
+    assert pickle.loads(path.read_bytes()) is not None and marker.exists()  # the payload works
+    marker.unlink()
+    if fname == "agent.json":
+        (tmp_path / "agent.zip").write_bytes(b"PK\x05\x06" + bytes(18))  # an empty zip
+    with pytest.raises(ValueError):
+        load(path)
+    assert not marker.exists(), case
+
+
+def test_package_code_calls_no_unsafe_loader():
+    """README: beyond SB3's load and load_replay_buffer, no pickle, np.load or torch.load."""
+    import re
+
+    bad = re.compile(r"^\s*(import|from)\s+(pickle|cloudpickle|dill|marshal|shelve|joblib)\b"
+                     r"|\b(np|numpy|torch)\.load\(|\beval\(|\bexec\(", re.M)
+    hits = [f"{p.relative_to(_ROOT)}: {m.group(0).strip()}"
+            for pkg in ("twolink_gym", "tuning", "agents") for p in (_ROOT / pkg).rglob("*.py")
+            for m in bad.finditer(p.read_text(encoding="utf-8"))]
+    assert hits == []
+    unpickling = sorted(str(p.relative_to(_ROOT)) for p in (_ROOT / "agents").rglob("*.py")
+                        if re.search(r"load_replay_buffer\(|\bcls\.load\(",
+                                     p.read_text(encoding="utf-8")))
+    assert unpickling == ["agents/model_io.py", "agents/train.py"]  # the README's table
+
+
+def test_optuna_cmaes_stores_a_pickle_in_the_study():
+    """README: a CMA-ES study's storage holds pickled optimizers (so it is not safe data)."""
+    import warnings
+
+    import optuna
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        study = optuna.create_study(sampler=optuna.samplers.CmaEsSampler(seed=0, popsize=2))
+        study.optimize(lambda t: t.suggest_float("x", -1, 1) ** 2
+                       + t.suggest_float("y", -1, 1) ** 2, n_trials=4)
+    first = [t.system_attrs["cma:optimizer:0"] for t in study.trials
+             if "cma:optimizer:0" in t.system_attrs]
+    assert first and first[0].startswith("80")  # hex of a pickle's PROTO opcode, 0x80
