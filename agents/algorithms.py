@@ -38,6 +38,12 @@ def build_model(cfg: AgentConfig, env: Any, *, tensorboard_log: str | None = Non
     """A fresh SB3 model of ``cfg`` on the SB3 ``env``, seeded with ``cfg.train.seed``, its
     policy started as ``cfg.init`` says (:func:`agents.policy_init.apply_init`)."""
     cls = algo_class(cfg.algo)
+    import gymnasium as gym
+
+    space = getattr(env, "action_space", None)
+    if not isinstance(space, gym.spaces.Box):
+        raise ValueError(f"algo {cfg.algo.upper()} needs a continuous (Box) action space, but "
+                         f"the env acts with {space}")
     kwargs = dict(cfg.model)
     for k in _RESERVED:
         if k in kwargs:
@@ -63,7 +69,7 @@ def build_model(cfg: AgentConfig, env: Any, *, tensorboard_log: str | None = Non
     try:
         model = cls("MlpPolicy", env, seed=cfg.train.seed, policy_kwargs=dict(cfg.policy) or None,
                     tensorboard_log=tensorboard_log, device="cpu", verbose=verbose, **kwargs)
-    except TypeError as exc:  # e.g. an unknown policy_kwargs entry
+    except (TypeError, ValueError, AssertionError) as exc:  # e.g. an unknown policy_kwargs entry
         raise ValueError(f"[policy] or [model] for {cfg.algo.upper()}: {exc}") from None
     if tensorboard_log is None:  # SB3 would otherwise make a /tmp/SB3-<date> folder per learn
         from stable_baselines3.common.logger import Logger

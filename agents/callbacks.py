@@ -5,7 +5,9 @@
 :func:`agents.evaluate.run_episodes` (the evaluation function of ``twolink evaluate``); it logs
 ``val/*`` to TensorBoard, appends a row to the training curve, keeps the best model by
 :func:`agents.selection.selection_key` (``best_model.zip`` + ``.json``) and writes periodic
-checkpoints (``checkpoints/step_<N>.zip`` + ``.json``).
+checkpoints (``checkpoints/step_<N>.zip`` + ``.json``, and through ``checkpoint`` the resume
+files of :mod:`agents.checkpoints`). :meth:`ValidationCallback.state` and
+:meth:`ValidationCallback.restore` carry its bookkeeping across a resume.
 
 :class:`WorldLogCallback` records every training episode's ``scenario_seed`` so that the saved
 agent lists the worlds it was trained on and ``twolink evaluate`` can refuse test worlds that
@@ -67,12 +69,15 @@ class ValidationCallback(BaseCallback):
 
     ``save``: ``save(model, path_without_suffix, extra_train_info)`` writes an agent with its
     settings (:func:`agents.model_io.save_agent` bound to the run's settings).
+    ``checkpoint``: ``checkpoint(model, n)`` writes checkpoint ``n`` (default: the agent only,
+    through ``save``).
     """
 
     def __init__(self, env_id: str, env_kwargs: dict[str, Any], seeds: tuple[int, ...],
                  baseline: EpisodeResults, out: Path, save: Callable[[Any, Path, dict], None],
                  eval_freq: int, checkpoint_freq: int, tv_margin: float = 1.0,
-                 on_row: Callable[[list[dict[str, Any]]], None] | None = None) -> None:
+                 on_row: Callable[[list[dict[str, Any]]], None] | None = None,
+                 checkpoint: Callable[[Any, int], None] | None = None) -> None:
         super().__init__()
         self.env_id = env_id
         self.env_kwargs = env_kwargs
@@ -86,6 +91,10 @@ class ValidationCallback(BaseCallback):
         self.checkpoint_freq = checkpoint_freq
         self.tv_margin = tv_margin
         self.on_row = on_row
+        self.checkpoint = checkpoint or (lambda model, n: save(
+            model, out / "checkpoints" / f"step_{n}", {"timesteps": n}))
+        self.resumed = False
+        self._wall_before = 0.0
         self.rows: list[dict[str, Any]] = []
         self.best_key: tuple[int, float] | None = None
         self.best_row: dict[str, Any] | None = None
@@ -95,8 +104,9 @@ class ValidationCallback(BaseCallback):
         self.eval_seconds = 0.0
 
     def _on_training_start(self) -> None:
-        self._t0 = time.perf_counter()
-        self._validate()
+        self._t0 = time.perf_counter() - self._wall_before
+        if not self.resumed:  # a resumed run validated step N before its checkpoint
+            self._validate()
 
     def _on_step(self) -> bool:
         n = self.num_timesteps
@@ -104,8 +114,31 @@ class ValidationCallback(BaseCallback):
             self._validate()
         if self.checkpoint_freq and n - self._last_ckpt >= self.checkpoint_freq:
             self._last_ckpt = n
-            self.save(self.model, self.out / "checkpoints" / f"step_{n}", {"timesteps": n})
+            self.checkpoint(self.model, n)
         return True
+
+    def wall(self) -> float:
+        """Seconds of training so far (over all segments of a resumed run)."""
+        return time.perf_counter() - self._t0
+
+    def state(self) -> dict[str, Any]:
+        """The bookkeeping to carry across a resume (plain data)."""
+        return {"rows": [dict(r) for r in self.rows], "best_row": self.best_row,
+                "best_key": None if self.best_key is None else list(self.best_key),
+                "last_eval": self._last_eval, "last_checkpoint": self._last_ckpt,
+                "eval_seconds": self.eval_seconds, "wall_s": self.wall()}
+
+    def restore(self, state: dict[str, Any]) -> None:
+        """Continue from :meth:`state` (call before ``learn``)."""
+        self.rows = [dict(r) for r in state["rows"]]
+        self.best_row = state["best_row"]
+        key = state["best_key"]
+        self.best_key = None if key is None else (int(key[0]), float(key[1]))
+        self._last_eval = int(state["last_eval"])
+        self._last_ckpt = int(state["last_checkpoint"])
+        self.eval_seconds = float(state["eval_seconds"])
+        self._wall_before = float(state["wall_s"])
+        self.resumed = True
 
     def _on_training_end(self) -> None:
         if self._last_eval != self.num_timesteps:

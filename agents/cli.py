@@ -13,6 +13,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from twolink_gym.files import atomic_write_text, ensure_dir
+
 from .config import ALGOS, ENV_IDS, load_config, parse_seeds
 
 __all__ = ["evaluate_main", "train_main", "build_train_parser", "build_evaluate_parser"]
@@ -29,19 +31,41 @@ class _UsageError(Exception):
     pass
 
 
+def _int_at_least(low: int) -> Any:
+    """argparse type: an integer >= ``low`` (argparse names the flag in its error)."""
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {low}, got {text!r}") \
+                from None
+        if v < low:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {low}, got {v}")
+        return v
+    parse.__name__ = f"integer >= {low}"
+    return parse
+
+
 def build_train_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="twolink train", description=(
         "Train a stable-baselines3 agent on a twolink env (native vector env through the SB3 "
         "adapter), with validation on held-out worlds and model selection."))
-    p.add_argument("--env", choices=sorted(ENV_IDS), default="residual",
+    p.add_argument("--env", choices=sorted(ENV_IDS),
                    help="residual (torque added to NCSMC), gains (NCSMC's gains), torque "
-                        "(default: residual)")
-    p.add_argument("--algo", choices=ALGOS, default="sac", help="default: sac")
+                        "(default: the --config's, else residual)")
+    p.add_argument("--algo", choices=ALGOS, help="default: the --config's, else sac")
     p.add_argument("--config", help="a config TOML (default: agents/configs/<algo>_<env>.toml)")
-    p.add_argument("--steps", type=int, help="env steps in all (default: the config's)")
-    p.add_argument("--seed", type=int, help="the one seed of the run (default: the config's)")
-    p.add_argument("--n-envs", type=int, help="arms of the vector env (default: the config's)")
+    p.add_argument("--steps", type=_int_at_least(1),
+                   help="env steps in all (default: the config's)")
+    p.add_argument("--seed", type=_int_at_least(0),
+                   help="the one seed of the run (default: the config's)")
+    p.add_argument("--n-envs", type=_int_at_least(1),
+                   help="arms of the vector env (default: the config's)")
     p.add_argument("--out", help="output folder (default: runs/<algo>_<env>_seed<S>)")
+    p.add_argument("--resume", metavar="OUT",
+                   help="continue the run in folder OUT (its --out) from its newest complete "
+                        "checkpoint to its train.steps, with its config.toml; only "
+                        "--no-progress and --verbose go with it")
     p.add_argument("--set", dest="overrides", action="append", default=[],
                    metavar="TABLE.KEY=VALUE",
                    help="override a config entry, the value in TOML syntax (repeatable), e.g. "
@@ -56,6 +80,9 @@ def train_main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
         args = build_train_parser().parse_args(argv)
+        command = "twolink train " + shlex.join(argv)
+        if args.resume is not None:
+            return _resume(args, command)
         overrides = list(args.overrides)
         for flag, key in (("steps", "train.steps"), ("seed", "train.seed"),
                           ("n_envs", "train.n_envs")):
@@ -64,9 +91,10 @@ def train_main(argv: list[str] | None = None) -> int:
                 overrides.append(f"{key}={v}")
         if args.no_progress:
             overrides.append("train.progress_bar=false")
+        if args.config is None:
+            args.algo, args.env = args.algo or "sac", args.env or "residual"
         cfg = load_config(args.algo, args.env, args.config, overrides)
         out = Path(args.out or f"runs/{cfg.algo}_{cfg.env}_seed{cfg.train.seed}")
-        command = "twolink train " + shlex.join(argv)
         from .train import train
 
         res = train(cfg, out, command=command, verbose=args.verbose)
@@ -76,6 +104,38 @@ def train_main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"twolink train: error: {exc}", file=sys.stderr)
         return 2
+    return _report(cfg, res, out)
+
+
+def _resume(args: argparse.Namespace, command: str) -> int:
+    """``twolink train --resume OUT``."""
+    import dataclasses
+
+    given = [f"--{k.replace('_', '-')}" for k in ("env", "algo", "config", "steps", "seed",
+                                                  "n_envs", "out")
+             if getattr(args, k) is not None] + (["--set"] if args.overrides else [])
+    try:
+        if given:
+            raise _UsageError(f"{build_train_parser().format_usage()}twolink train: error: "
+                              f"--resume continues a run with its own config.toml; it does not "
+                              f"take {', '.join(given)}")
+        from .train import resume_config, train
+
+        cfg = resume_config(args.resume)
+        if args.no_progress:
+            cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train,
+                                                                     progress_bar=False))
+        res = train(cfg, args.resume, command=command, verbose=args.verbose, resume=True)
+    except _UsageError as exc:
+        print(exc, file=sys.stderr)
+        return 2
+    except ValueError as exc:
+        print(f"twolink train: error: {exc}", file=sys.stderr)
+        return 2
+    return _report(cfg, res, Path(args.resume))
+
+
+def _report(cfg: Any, res: Any, out: Path) -> int:
     best = res.rows and [r for r in res.rows if r["kept"]][-1]
     ref = res.baseline
     print(f"trained {cfg.algo.upper()} on {cfg.env_id} for {res.rows[-1]['timesteps']} env "
@@ -161,6 +221,9 @@ def _evaluate(args: argparse.Namespace) -> int:
                          "for); with several, write --baseline NAME=FILE")
     seeds = parse_seeds(args.seeds, "--seeds")
     baselines = _baselines(args)
+    ensure_dir(args.out, "--out")
+    if args.json:
+        ensure_dir(Path(args.json).parent, "--json")
     record_seed = seeds[0] if args.figure_seed is None else args.figure_seed
     if record_seed not in seeds:
         raise ValueError(f"--figure-seed must be one of --seeds, got {record_seed}")
@@ -229,8 +292,8 @@ def _evaluate(args: argparse.Namespace) -> int:
                          figure=not args.no_figure)
     print(summary_table(results, ref.name))
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(summary_json(results), indent=1) + "\n")
+        atomic_write_text(args.json, json.dumps(summary_json(results), indent=1) + "\n",
+                          "--json")
     print("wrote " + ", ".join(str(p) for p in paths.values())
           + (f", {args.json}" if args.json else ""))
     return 1 if any(r.diverged.any() for r in results.values()) else 0

@@ -19,9 +19,13 @@ A config file has two keys and five tables::
 
 Every entry can be overridden from the command line with ``--set table.key=value`` (the value
 is read as TOML, so ``--set model.gamma=0.98``, ``--set policy.net_arch=[128,128]``,
-``--set env_kwargs.scenario="paper"``). ``train`` and ``init`` entries are checked here;
-``env_kwargs``, ``model`` and ``policy`` entries are checked by the env and by SB3 when the
-model is built (an unknown one is a ``ValueError`` naming it).
+``--set env_kwargs.scenario="paper"``). ``train`` and ``init`` entries are checked here, and
+so are the types and ranges of the common ``model`` entries (:data:`MODEL_CHECKS`: learning
+rate > 0, gamma in (0, 1], batch sizes >= 1 ...) and ``policy.net_arch``; NaN and infinite
+numbers are refused anywhere. ``env_kwargs`` entries are checked by the env, and unknown
+``model``/``policy`` entries by SB3's signatures when the model is built
+(:func:`agents.algorithms.build_model`); each as a ``ValueError`` naming the entry. The file is
+read by :func:`twolink_gym.files.read_settings` (missing file, bad TOML: ``ValueError``).
 """
 
 from __future__ import annotations
@@ -33,14 +37,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from twolink_gym.files import check_finite_tree, read_settings
+
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover
     import tomli as tomllib
 
 __all__ = [
-    "ALGOS", "ENV_IDS", "AgentConfig", "InitSettings", "TrainSettings", "config_path",
-    "load_config", "parse_override", "parse_seeds",
+    "ALGOS", "ENV_IDS", "MODEL_CHECKS", "AgentConfig", "InitSettings", "TrainSettings",
+    "check_model_settings", "config_path", "load_config", "parse_override", "parse_seeds",
 ]
 
 ALGOS: tuple[str, ...] = ("sac", "td3", "ppo")
@@ -111,6 +117,79 @@ def _check_float(name: str, value: Any, low: float, high: float) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not low <= value <= high:
         raise ValueError(f"{name} must be a number in [{low:g}, {high:g}], got {value!r}")
     return float(value)
+
+
+def _is_num(v: Any) -> bool:
+    return not isinstance(v, bool) and isinstance(v, (int, float))
+
+
+def _is_int(v: Any) -> bool:
+    return not isinstance(v, bool) and isinstance(v, int)
+
+
+def _ent_coef_ok(algo: str, v: Any) -> bool:
+    if _is_num(v):
+        return v > 0 if algo == "sac" else v >= 0
+    if algo == "sac" and isinstance(v, str) and v.startswith("auto"):
+        if v == "auto":
+            return True
+        try:
+            return v.startswith("auto_") and float(v[5:]) > 0
+        except ValueError:
+            return False
+    return False
+
+
+def _train_freq_ok(v: Any) -> bool:
+    if _is_int(v):
+        return v >= 1
+    return (isinstance(v, list) and len(v) == 2 and _is_int(v[0]) and v[0] >= 1
+            and v[1] in ("step", "episode"))
+
+
+MODEL_CHECKS: dict[str, tuple[str, Any]] = {
+    "learning_rate": ("a number > 0", lambda a, v: _is_num(v) and v > 0),
+    "gamma": ("a number in (0, 1]", lambda a, v: _is_num(v) and 0 < v <= 1),
+    "tau": ("a number in (0, 1]", lambda a, v: _is_num(v) and 0 < v <= 1),
+    "gae_lambda": ("a number in [0, 1]", lambda a, v: _is_num(v) and 0 <= v <= 1),
+    "batch_size": ("an integer >= 1 (PPO: >= 2)",
+                   lambda a, v: _is_int(v) and v >= (2 if a == "ppo" else 1)),
+    "buffer_size": ("an integer >= 1", lambda a, v: _is_int(v) and v >= 1),
+    "learning_starts": ("an integer >= 0", lambda a, v: _is_int(v) and v >= 0),
+    "n_steps": ("an integer >= 1", lambda a, v: _is_int(v) and v >= 1),
+    "n_epochs": ("an integer >= 1", lambda a, v: _is_int(v) and v >= 1),
+    "policy_delay": ("an integer >= 1", lambda a, v: _is_int(v) and v >= 1),
+    "gradient_steps": ("an integer >= 1, or -1 (as many as env steps)",
+                       lambda a, v: _is_int(v) and (v >= 1 or v == -1)),
+    "train_freq": ("an integer >= 1 or [n, 'step' | 'episode']", lambda a, v: _train_freq_ok(v)),
+    "ent_coef": ("SAC: 'auto', 'auto_<init>' or a number > 0; PPO: a number >= 0",
+                 _ent_coef_ok),
+    "clip_range": ("a number > 0", lambda a, v: _is_num(v) and v > 0),
+    "vf_coef": ("a number >= 0", lambda a, v: _is_num(v) and v >= 0),
+    "max_grad_norm": ("a number > 0", lambda a, v: _is_num(v) and v > 0),
+    "target_policy_noise": ("a number >= 0", lambda a, v: _is_num(v) and v >= 0),
+    "target_noise_clip": ("a number >= 0", lambda a, v: _is_num(v) and v >= 0),
+}
+"""``[model]`` entry -> (what it must be, check(algo, value)). Entries not listed are passed to
+SB3 as they are (an unknown one is refused when the model is built)."""
+
+
+def check_model_settings(algo: str, model: dict[str, Any], policy: dict[str, Any]) -> None:
+    """``ValueError`` naming the first ``[model]``/``[policy]`` entry of the wrong type or out of
+    range (:data:`MODEL_CHECKS`; ``policy.net_arch``: a list of integers >= 1, or a table
+    ``{pi = [...], qf|vf = [...]}`` of such lists)."""
+    for key, value in model.items():
+        if key in MODEL_CHECKS:
+            what, ok = MODEL_CHECKS[key]
+            if not ok(algo, value):
+                raise ValueError(f"model.{key} must be {what}, got {value!r}")
+    if "net_arch" in policy:
+        arch = policy["net_arch"]
+        lists = list(arch.values()) if isinstance(arch, dict) else [arch]
+        if not lists or not all(isinstance(x, list) and all(_is_int(n) and n >= 1 for n in x)
+                                for x in lists):
+            raise ValueError(f"policy.net_arch must be a list of layer sizes (integers >= 1), "
+                             f"e.g. [64, 64], got {arch!r}")
 
 
 @dataclass(frozen=True)
@@ -196,6 +275,9 @@ class AgentConfig:
             raise ValueError(f"algo must be one of {list(ALGOS)}, got {self.algo!r}")
         if self.env not in ENV_IDS:
             raise ValueError(f"env must be one of {list(ENV_IDS)}, got {self.env!r}")
+        for name in ("env_kwargs", "model", "policy"):
+            check_finite_tree(name, getattr(self, name))
+        check_model_settings(self.algo, self.model, self.policy)
 
     @property
     def env_id(self) -> str:
@@ -288,12 +370,7 @@ def load_config(algo: str | None = None, env: str | None = None, path: str | Pat
             raise ValueError("load_config needs algo and env, or a config path")
         path = config_path(algo, env)
     path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"--config {path}: no such file")
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"--config {path}: not valid TOML ({exc})") from None
+    data = read_settings(path, "--config", formats=("toml",))
     for name, given in (("algo", algo), ("env", env)):
         if given is not None and data.get(name, given) != given:
             raise ValueError(f"--{name} {given} disagrees with {path} ({name} = "
@@ -302,5 +379,13 @@ def load_config(algo: str | None = None, env: str | None = None, path: str | Pat
             data.setdefault(name, given)
     for text in overrides:
         table, key, value = parse_override(text)
-        data.setdefault(table, {})[key] = value
-    return AgentConfig.from_dict(data, source=str(path))
+        entry = data.setdefault(table, {})
+        if not isinstance(entry, dict):
+            raise ValueError(f"--config {path}: [{table}] must be a table")
+        entry[key] = value
+    try:
+        for key, value in data.items():
+            check_finite_tree(key, value)
+    except ValueError as exc:
+        raise ValueError(f"--config {path}: {exc}") from None
+    return AgentConfig.from_dict(data, source=f"--config {path}")

@@ -3,23 +3,27 @@
 from __future__ import annotations
 
 import csv
+import io
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
+
+from twolink_gym.files import atomic_output, atomic_write_text
 
 __all__ = ["plot_training_curve", "read_curve", "write_curve"]
 
 
 def write_curve(rows: Sequence[dict[str, Any]], path: Path, columns: Sequence[str]) -> Path:
-    """Rows of :class:`agents.callbacks.ValidationCallback` as CSV (full precision)."""
+    """Rows of :class:`agents.callbacks.ValidationCallback` as CSV (full precision), written
+    atomically."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("w", newline="") as f:
-        w = csv.writer(f, lineterminator="\n")
-        w.writerow(columns)
-        for r in rows:
-            w.writerow([repr(r[c]) if isinstance(r[c], float) else ("" if r[c] is None else r[c])
-                        for c in columns])
-    return path
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(columns)
+    for r in rows:
+        w.writerow([repr(r[c]) if isinstance(r[c], float) else ("" if r[c] is None else r[c])
+                    for c in columns])
+    return atomic_write_text(path, buf.getvalue(), "curve")
 
 
 def read_curve(path: Path) -> list[dict[str, float]]:
@@ -58,5 +62,6 @@ def plot_training_curve(rows: Sequence[dict[str, float]], rms_ref: float, tv_ref
         fig.suptitle((title or "training curve") + sub)
         fig.tight_layout()
         path.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, dpi=110)
+        with atomic_output(path, "figure") as tmp:
+            fig.savefig(tmp, dpi=110)
     return path

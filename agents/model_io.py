@@ -30,8 +30,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-__all__ = ["FORMAT", "AgentSettings", "agent_paths", "load_agent", "load_settings",
-           "save_agent", "shipped_model"]
+from twolink_gym.files import atomic_output, atomic_write_text, read_settings
+
+__all__ = ["FORMAT", "AgentSettings", "agent_paths", "load_agent", "load_model",
+           "load_settings", "save_agent", "shipped_model"]
 
 FORMAT = "twolink-agent/1"
 MODELS_DIR = Path(__file__).resolve().parent / "models"
@@ -58,6 +60,10 @@ class AgentSettings:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], source: str = "settings") -> AgentSettings:
+        """Check and read the plain data of :meth:`to_dict` (``ValueError`` naming ``source``
+        and the bad entry)."""
+        from .config import ALGOS, ENV_IDS
+
         if not isinstance(data, dict) or data.get("format") != FORMAT:
             raise ValueError(f"{source}: not a twolink agent settings file (format must be "
                              f"{FORMAT!r})")
@@ -65,10 +71,27 @@ class AgentSettings:
                                "action_dim") if k not in data]
         if missing:
             raise ValueError(f"{source}: missing key(s) {missing}")
+        if data["algo"] not in ALGOS:
+            raise ValueError(f"{source}: algo must be one of {list(ALGOS)}, got "
+                             f"{data['algo']!r}")
+        if data["env"] not in ENV_IDS or data["env_id"] != ENV_IDS[data["env"]]:
+            raise ValueError(f"{source}: env must be one of {list(ENV_IDS)} with env_id "
+                             f"{ENV_IDS.get(data['env'], '...')!r}, got env {data['env']!r}, "
+                             f"env_id {data['env_id']!r}")
+        for k in ("env_kwargs", "observation_layout"):
+            if not isinstance(data[k], dict):
+                raise ValueError(f"{source}: {k} must be a table, got "
+                                 f"{type(data[k]).__name__}")
+        a = data["action_dim"]
+        if isinstance(a, bool) or not isinstance(a, int) or a < 1:
+            raise ValueError(f"{source}: action_dim must be an integer >= 1, got {a!r}")
+        for k in ("train", "versions"):
+            if not isinstance(data.get(k, {}), dict):
+                raise ValueError(f"{source}: {k} must be a table")
         return cls(algo=data["algo"], env=data["env"], env_id=data["env_id"],
                    env_kwargs=dict(data["env_kwargs"]),
                    observation_layout=dict(data["observation_layout"]),
-                   action_dim=int(data["action_dim"]), train=dict(data.get("train", {})),
+                   action_dim=a, train=dict(data.get("train", {})),
                    versions=dict(data.get("versions", {})))
 
 
@@ -102,11 +125,13 @@ def agent_paths(path: str | Path) -> tuple[Path, Path]:
 
 
 def save_agent(model: Any, path: str | Path, settings: AgentSettings) -> tuple[Path, Path]:
-    """Write ``model`` (SB3, without its replay buffer) and ``settings`` beside it."""
+    """Write ``model`` (SB3, without its replay buffer) and ``settings`` beside it, each
+    atomically (temporary file, then rename: a kill leaves the previous file or none)."""
     zpath, jpath = agent_paths(Path(path).with_suffix(".zip"))
     zpath.parent.mkdir(parents=True, exist_ok=True)
-    model.save(zpath)
-    jpath.write_text(json.dumps(settings.to_dict(), indent=1) + "\n")
+    with atomic_output(zpath, "model") as tmp:
+        model.save(tmp)
+    atomic_write_text(jpath, json.dumps(settings.to_dict(), indent=1) + "\n", "model")
     return zpath, jpath
 
 
@@ -116,23 +141,46 @@ def load_settings(path: str | Path) -> AgentSettings:
     if not jpath.is_file():
         raise ValueError(f"--model {path}: no settings file {jpath.name} beside the model; a "
                          "twolink agent is a .zip with its .json")
-    try:
-        data = json.loads(jpath.read_text())
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{jpath}: not valid JSON ({exc})") from None
-    return AgentSettings.from_dict(data, source=str(jpath))
+    data = read_settings(jpath, "--model", formats=("json",))
+    return AgentSettings.from_dict(data, source=f"--model {jpath}")
 
 
 def load_agent(path: str | Path, device: str = "cpu") -> tuple[Any, AgentSettings]:
     """Load a saved agent: (SB3 model, settings). Runs pickled code: trusted files only."""
-    from .algorithms import algo_class
-
     settings = load_settings(path)
     zpath, _ = agent_paths(path)
     if not zpath.is_file():
         raise ValueError(f"--model {path}: no such model file {zpath}")
-    model = algo_class(settings.algo).load(zpath, device=device)
+    model = load_model(zpath, settings.algo, name="--model", device=device)
+    obs = getattr(model.observation_space, "shape", None)
+    names = settings.observation_layout.get("names")
+    act = getattr(model.action_space, "shape", None)
+    if (isinstance(names, list) and obs != (len(names),)) or act != (settings.action_dim,):
+        raise ValueError(f"--model {zpath}: the model observes shape {obs} and acts with "
+                         f"shape {act}, but its settings say ({len(names or [])},) and "
+                         f"({settings.action_dim},): the .zip and .json are not one agent")
     return model, settings
+
+
+def load_model(zpath: Path, algo: str, *, name: str = "--model", device: str = "cpu",
+               **kwargs: Any) -> Any:
+    """SB3's ``<ALGO>.load(zpath, **kwargs)``, any failure (not a zip, another algorithm's zip,
+    a truncated file) as a ``ValueError`` naming ``name``. Runs pickled code: trusted files."""
+    import zipfile
+
+    from .algorithms import algo_class
+
+    cls = algo_class(algo)
+    if not zipfile.is_zipfile(zpath):
+        raise ValueError(f"{name} {zpath}: not a stable-baselines3 model (not a zip file)")
+    try:
+        model = cls.load(zpath, device=device, **kwargs)
+    except Exception as exc:  # SB3 raises KeyError, ValueError, pickle and zip errors
+        raise ValueError(f"{name} {zpath}: cannot load it as a stable-baselines3 "
+                         f"{algo.upper()} model ({type(exc).__name__}: {exc})") from None
+    if not isinstance(model, cls):
+        raise ValueError(f"{name} {zpath}: not a {algo.upper()} model")
+    return model
 
 
 def shipped_model(name: str = "residual_sac") -> Path:

@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from twolink_gym.files import atomic_output, atomic_write_text, ensure_dir
 from twolink_gym.metrics import METRIC_KEYS, METRIC_UNITS, metrics_table
 
 from .evaluate import REWARD_PARTS, EpisodeResults
@@ -142,16 +143,17 @@ def plot_episode(results: Mapping[str, EpisodeResults], reference: str, path: Pa
         fig.suptitle((title + " " if title else "") + f"(episode with scenario_seed {seed})")
         fig.tight_layout()
         path.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, dpi=110)
+        with atomic_output(path, "figure") as tmp:
+            fig.savefig(tmp, dpi=110)
     return path
 
 
 def write_report(results: Mapping[str, EpisodeResults], reference: str, out: str | Path, *,
                  header: str = "", duration: float | None = None,
                  meta: dict[str, Any] | None = None, figure: bool = True) -> dict[str, Path]:
-    """Write table.md, table.csv, episodes.csv, results.json (and episode.png) into ``out``."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    """Write table.md, table.csv, episodes.csv, results.json (and episode.png) into ``out``,
+    each file atomically (temporary file, then rename)."""
+    out = ensure_dir(out, "--out")
     rows = _mean_rows(results, duration)
     seeds = next(iter(results.values())).seeds
     md = []
@@ -163,16 +165,16 @@ def write_report(results: Mapping[str, EpisodeResults], reference: str, out: str
            metrics_table(rows, fmt="markdown")]
     paths = {"table.md": out / "table.md", "table.csv": out / "table.csv",
              "episodes.csv": out / "episodes.csv", "results.json": out / "results.json"}
-    paths["table.md"].write_text("\n".join(md))
-    paths["table.csv"].write_text(metrics_table(rows, fmt="csv"))
-    paths["episodes.csv"].write_text(_episodes_csv(results))
+    atomic_write_text(paths["table.md"], "\n".join(md), "--out")
+    atomic_write_text(paths["table.csv"], metrics_table(rows, fmt="csv"), "--out")
+    atomic_write_text(paths["episodes.csv"], _episodes_csv(results), "--out")
     full = summary_json(results, {"reference": reference, **(meta or {})})
     for p in full["policies"]:
         r = results[p["name"]]
         p["metrics"] = {k: [_finite(v) for v in r.mean(k)] for k in METRIC_KEYS}
         p["return"] = float(r.returns.mean())
         p["return_parts"] = {k: float(r.parts[k].mean()) for k in REWARD_PARTS}
-    paths["results.json"].write_text(json.dumps(full, indent=1) + "\n")
+    atomic_write_text(paths["results.json"], json.dumps(full, indent=1) + "\n", "--out")
     if figure:
         paths["episode.png"] = plot_episode(results, reference, out / "episode.png",
                                             title=header.lstrip("# ").split("\n")[0])

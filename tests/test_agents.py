@@ -174,7 +174,8 @@ def test_save_load_round_trip_gives_identical_actions(tmp_path: Path) -> None:
         venv.close()
     settings = AgentSettings(algo="td3", env="residual", env_id="twolink_gym/Residual-v0",
                              env_kwargs={"scenario": "uncertain"},
-                             observation_layout={"names": ["x"]}, action_dim=2,
+                             observation_layout={"names": [f"x{i}" for i in range(20)]},
+                             action_dim=2,
                              train={"seed": 0})
     save_agent(model, tmp_path / "agent", settings)
     loaded, back = load_agent(tmp_path / "agent.zip")
@@ -246,7 +247,7 @@ def test_evaluation_refuses_training_worlds(sac_run: Path, capsys) -> None:
     (cli.train_main, ["--env", "residual", "--set", "nonsense"], "--set"),
     (cli.train_main, ["--set", "model.bogus=1", "--steps", "10", "--no-progress"],
      "bogus"),
-    (cli.train_main, ["--steps", "-5"], "train.steps"),
+    (cli.train_main, ["--steps", "-5"], "--steps"),
     (cli.train_main, ["--config", "/nonexistent.toml"], "no such file"),
     (cli.evaluate_main, [], "--model"),
     (cli.evaluate_main, ["--baseline", "ncsmc", "--seeds", "9-1"], "--seeds"),
