@@ -19,6 +19,7 @@ import time
 import numpy as np
 
 import twolink_gym as tg
+from twolink_gym.files import atomic_write_text
 
 CONTROLLERS = ("smc", "nsmc", "ncsmc")
 
@@ -68,12 +69,14 @@ def sweep(seeds: int, quick: bool = False) -> list[str]:
     return lines
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", help="also write the table (Markdown) to this file")
     ap.add_argument("--seeds", type=int, default=20, help="uncertain-ensemble size (20)")
     ap.add_argument("--quick", action="store_true", help="the default setting only (smoke test)")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
+    if args.seeds < 1:
+        ap.error(f"--seeds must be an integer >= 1, got {args.seeds}")
     t0 = time.perf_counter()
     lines = sweep(args.seeds, args.quick)
     text = "\n".join(lines)
@@ -81,16 +84,17 @@ def main() -> None:
     print(f"\n({time.perf_counter() - t0:.1f} s)")
     if args.out:
         stamp = datetime.date.today().isoformat()
-        with open(args.out, "w") as fh:
-            fh.write(
-                "# Calibration sensitivity of the paper comparison\n\n"
-                f"Made by `python benchmarks/bench_calibration.py --out {args.out}` on {stamp}."
-                "\nPaper gains, default sinusoid, 10 s, window t >= 0. Each cell is joint 1 / "
-                "joint 2; tv = `tv_rate` [N m/s], rms = `rms_error` [rad]. J = reflected "
-                "rotor inertia [kg m^2], Fc = Coulomb friction [N m], b = viscous friction "
-                "[N m s/rad], all per joint; the torque limit is 40 N m throughout.\n\n"
-                + text + "\n"
-            )
+        atomic_write_text(
+            args.out,
+            "# Calibration sensitivity of the paper comparison\n\n"
+            f"Made by `python benchmarks/bench_calibration.py --out {args.out}` on {stamp}."
+            "\nPaper gains, default sinusoid, 10 s, window t >= 0. Each cell is joint 1 / "
+            "joint 2; tv = `tv_rate` [N m/s], rms = `rms_error` [rad]. J = reflected "
+            "rotor inertia [kg m^2], Fc = Coulomb friction [N m], b = viscous friction "
+            "[N m s/rad], all per joint; the torque limit is 40 N m throughout. The verdict "
+            "per unknown, one at a time: benchmarks/REVERSAL.md.\n\n"
+            + text + "\n",
+        )
 
 
 if __name__ == "__main__":

@@ -6,6 +6,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
 
 
@@ -29,3 +31,24 @@ def test_env_benchmark_quick_runs():
     out = _run(str(BENCH / "bench_envs.py"), "--quick")
     assert "Acrobot-v1" in out and "Pendulum-v1" in out and "bare kernel" in out
     assert out.count("PASS") + out.count("FAIL") == 9  # (a) x 2 and (b) for each of 3 ids
+
+
+def _module(name: str):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, BENCH / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules.setdefault(name, mod)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.mark.parametrize("argv, flag", [
+    (["--seeds", "0"], "--seeds"), (["--seeds", "-3"], "--seeds"), (["--seeds", "x"], "--seeds"),
+], ids=["calibration-seeds-zero", "calibration-seeds-negative", "calibration-seeds-not-int"])
+def test_calibration_benchmark_rejects_bad_input(argv, flag, capsys):
+    with pytest.raises(SystemExit) as exc:
+        _module("bench_calibration").main(argv)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert flag in err and "Traceback" not in err

@@ -112,7 +112,7 @@ def test_reversal_benchmark_cli_writes_its_table(tmp_path):
     assert "bench_reversal.py --out" in text and "--duration 2" in text
 
 
-@pytest.mark.parametrize("bad", ["0", "-1", "nan", "inf"], ids=lambda b: f"duration-{b}")
+@pytest.mark.parametrize("bad", ["0", "-1", "nan", "inf"], ids=lambda b: f"reversal-duration-{b}")
 def test_reversal_benchmark_rejects_bad_duration(bad, capsys):
     with pytest.raises(SystemExit) as exc:
         rev.main(["--duration", bad])
