@@ -15,11 +15,12 @@ from __future__ import annotations
 import argparse
 import datetime
 import time
+from pathlib import Path
 
 import numpy as np
 
 import twolink_gym as tg
-from twolink_gym.files import atomic_write_text
+from twolink_gym.files import atomic_write_text, ensure_dir
 
 CONTROLLERS = ("smc", "nsmc", "ncsmc")
 
@@ -77,6 +78,13 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
     if args.seeds < 1:
         ap.error(f"--seeds must be an integer >= 1, got {args.seeds}")
+    if args.out is not None:
+        try:  # check the output folder before any work (creating it if needed)
+            if Path(args.out).is_dir():
+                raise ValueError(f"--out: {args.out!r} is a folder; give a .md file path")
+            ensure_dir(Path(args.out).parent, "--out")
+        except ValueError as exc:
+            ap.error(str(exc))
     t0 = time.perf_counter()
     lines = sweep(args.seeds, args.quick)
     text = "\n".join(lines)

@@ -34,12 +34,13 @@ import math
 import sys
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 import twolink_gym as tg
-from twolink_gym.files import atomic_write_text
+from twolink_gym.files import atomic_write_text, ensure_dir
 
 NSMC_SATURATES = 0.10       # NSMC's joint-1 saturation fraction above this: "NSMC saturates"
 NCSMC_SATURATES_MAX = 0.01  # NCSMC's saturation fraction below this on both joints: "it does not"
@@ -213,6 +214,13 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if not (args.duration > 0 and math.isfinite(args.duration)):
         ap.error(f"--duration must be a finite number > 0, got {args.duration}")
+    if args.out is not None:
+        try:  # check the output folder before any work (creating it if needed)
+            if Path(args.out).is_dir():
+                raise ValueError(f"--out: {args.out!r} is a folder; give a .md file path")
+            ensure_dir(Path(args.out).parent, "--out")
+        except ValueError as exc:
+            ap.error(str(exc))
     t0 = time.perf_counter()
     rows = [compute_row(c, args.duration) for c in CASES]
     text = table(rows)

@@ -52,3 +52,15 @@ def test_calibration_benchmark_rejects_bad_input(argv, flag, capsys):
     assert exc.value.code == 2
     err = capsys.readouterr().err
     assert flag in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("bench", ["bench_calibration", "bench_reversal"])
+@pytest.mark.parametrize("case", ["out-under-a-file", "out-is-a-folder"])
+def test_quality_benchmarks_check_out_before_work(bench, case, tmp_path, capsys):
+    (tmp_path / "file.txt").write_text("x")
+    out = tmp_path / "file.txt" / "T.md" if case == "out-under-a-file" else tmp_path
+    with pytest.raises(SystemExit) as exc:
+        _module(bench).main(["--out", str(out)])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "--out" in err and "Traceback" not in err
