@@ -1,11 +1,16 @@
-"""The `twolink` command line: reproduce writes its figures and tables; errors exit non-zero."""
+"""The `twolink` command line: reproduce writes its figures and tables; errors exit 2.
+
+The bad inputs themselves are tabled in tests/test_bad_input.py."""
 
 from __future__ import annotations
 
 import csv
 import json
+import os
+import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,6 +25,9 @@ def test_reproduce_writes_figures_and_tables(tmp_path, capsys):
     for name in ("fig7_tracking.png", "fig8_error.png", "fig9_torque.png"):
         data = (out / name).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+    assert sorted(p.name for p in out.iterdir()) == sorted(  # no temporary left behind
+        [f"fig{i}.png" for i in ("7_tracking", "8_error", "9_torque")]
+        + [f"metrics_{s}.{e}" for s in ("paper", "ideal") for e in ("md", "csv", "json")])
     printed = capsys.readouterr().out
     assert "[ 1/12]" in printed and "Scenario 'ideal'" in printed
     for scen in ("paper", "ideal"):
@@ -49,15 +57,41 @@ def test_simulate_command_with_gains_file(tmp_path, capsys):
 
 
 def test_bad_input_exits_with_message(capsys):
-    assert main(["simulate", "ncsmc", "--duration", "-1"]) == 2
-    assert "duration" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as info:  # argparse checks the number's range
+        main(["simulate", "ncsmc", "--duration", "-1"])
+    assert info.value.code == 2 and "--duration" in capsys.readouterr().err
     assert main(["simulate", "ncsmc", "--scenario", "nope"]) == 2
-    assert "scenario" in capsys.readouterr().err
+    assert capsys.readouterr().err.startswith("twolink simulate: error: --scenario")
     with pytest.raises(SystemExit):  # argparse rejects an unknown controller name
         main(["simulate", "nope"])
 
 
-def test_console_script_is_installed():
-    out = subprocess.run([sys.executable, "-m", "twolink_gym.cli", "--help"],
-                         capture_output=True, text=True, check=True).stdout
-    assert "reproduce" in out and "simulate" in out and "bench" in out
+def test_outputs_are_written_atomically(tmp_path):
+    """--json/--npz leave only their files: the temporaries are renamed away."""
+    assert main(["simulate", "ncsmc", "--duration", "0.3", "--json", str(tmp_path / "m.json"),
+                 "--npz", str(tmp_path / "r.npz")]) == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.json", "r.npz"]
+
+
+def _twolink_script() -> str:
+    """The ``twolink`` console script ``pip install -e .`` put beside this Python."""
+    bindir = str(Path(sys.executable).parent)
+    found = shutil.which("twolink", path=os.pathsep.join([bindir, os.environ.get("PATH", "")]))
+    assert found is not None, (f"the twolink console script is not installed in {bindir} or on "
+                               "PATH; run pip install -e .")
+    return found
+
+
+def test_console_script_is_installed_and_runs(tmp_path):
+    script = _twolink_script()
+    done = subprocess.run([script, "simulate", "ncsmc", "--duration", "0.2"], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert "| ncsmc | 1 |" in done.stdout and "| ncsmc | 2 |" in done.stdout
+    assert "rms_error" in done.stdout and "duration 0.2 s" in done.stdout
+    bad = subprocess.run([script, "simulate", "ncsmc", "--gains", "missing.toml"], cwd=tmp_path,
+                         capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2
+    assert "Traceback" not in bad.stderr
+    assert bad.stderr.splitlines() == ["twolink simulate: error: --gains: no such file "
+                                       "'missing.toml'"]

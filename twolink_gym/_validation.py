@@ -11,7 +11,11 @@ from collections.abc import Sequence
 
 import numpy as np
 
-__all__ = ["check_finite_array", "check_per_joint", "check_real", "check_choice", "check_int"]
+__all__ = ["check_finite_array", "check_per_joint", "check_real", "check_choice", "check_int",
+           "check_seed", "check_fields", "SEED_HIGH"]
+
+SEED_HIGH = 2**63
+"""Seeds are integers in [0, SEED_HIGH): what numpy's ``SeedSequence`` takes, kept to int64."""
 
 
 def check_real(
@@ -99,3 +103,27 @@ def check_int(name: str, value: object, *, low: int = 0, high: int | None = None
         hi = "inf" if high is None else str(high)
         raise ValueError(f"{name} must be an integer in [{low}, {hi}], got {v}")
     return v
+
+
+def check_seed(name: str, value: object, *, allow_none: bool = True) -> int | None:
+    """A seed: an integer (not a bool) in [0, 2**63), or None (fresh entropy) if allowed.
+
+    numpy's ``SeedSequence`` rejects negative entropy only when it draws, and a world without
+    uncertainty never draws: so every entry point checks its seeds here, up front.
+    """
+    if value is None and allow_none:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        extra = ", or None" if allow_none else ""
+        raise ValueError(f"{name} must be an integer in [0, 2**63){extra}, got {value!r}")
+    v = int(value)
+    if not 0 <= v < SEED_HIGH:
+        raise ValueError(f"{name} must be an integer in [0, 2**63), got {v}")
+    return v
+
+
+def check_fields(name: str, changes: object, allowed: Sequence[str]) -> None:
+    """``changes`` (keyword names) must all be in ``allowed`` (the fields of ``name``)."""
+    bad = sorted(set(changes) - set(allowed))  # type: ignore[call-overload]
+    if bad:
+        raise ValueError(f"unknown field(s) {bad} for {name}; allowed: {list(allowed)}")

@@ -9,19 +9,14 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 
-from ._validation import check_choice, check_per_joint, check_real
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
+from ._validation import check_choice, check_fields, check_per_joint, check_real
+from .files import atomic_write_text, check_finite_tree, read_settings
 
 __all__ = ["ArmParams", "Gains", "GainSet", "PerJoint"]
 
@@ -65,7 +60,8 @@ class ArmParams:
         return 0 if self.coriolis == "lagrange" else 1
 
     def replace(self, **changes: Any) -> ArmParams:
-        """A copy with some fields changed (validated again)."""
+        """A copy with some fields changed (validated again; unknown names raise ValueError)."""
+        check_fields("ArmParams", changes, [f.name for f in dataclasses.fields(self)])
         return dataclasses.replace(self, **changes)
 
 
@@ -114,38 +110,50 @@ class GainSet:
     @classmethod
     def from_dict(cls: type[_G], data: dict[str, Any]) -> _G:
         """Inverse of :meth:`to_dict`; unknown keys raise ``ValueError``."""
+        if not isinstance(data, dict):
+            raise ValueError(f"gains of {cls.__name__} must be a table {{name: value}}, got "
+                             f"{type(data).__name__}")
         unknown = set(data) - set(cls.names())
         if unknown:
             raise ValueError(
-                f"unknown gain name(s) {sorted(unknown)} for {cls.__name__}; "
+                f"unknown gain name(s) {sorted(map(str, unknown))} for {cls.__name__}; "
                 f"allowed: {list(cls.names())}"
             )
         return cls(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in data.items()})
 
     def save(self, path: str | Path) -> None:
-        """Write the gains to ``path``: TOML if it ends in ``.toml``, JSON otherwise."""
+        """Write the gains to ``path``: TOML if it ends in ``.toml``, JSON otherwise.
+
+        The write is atomic (a temporary file renamed over ``path``): a kill mid-write leaves
+        the old file or none. The folder must exist (``ValueError`` otherwise).
+        """
         path = Path(path)
         if path.suffix == ".toml":
             import tomli_w
 
-            path.write_text(tomli_w.dumps(self.to_dict()))
+            text = tomli_w.dumps(self.to_dict())
         else:
-            path.write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+            text = json.dumps(self.to_dict(), indent=2) + "\n"
+        atomic_write_text(path, text, name="gains file")
 
     @classmethod
-    def load(cls: type[_G], path: str | Path) -> _G:
-        """Read gains written by :meth:`save` (TOML if the name ends in ``.toml``, else JSON)."""
-        path = Path(path)
-        if path.suffix == ".toml":
-            data = tomllib.loads(path.read_text())
-        else:
-            data = json.loads(path.read_text())
-        if not isinstance(data, dict):
-            raise ValueError(f"{path}: expected a table of gains, got {type(data).__name__}")
-        return cls.from_dict(data)
+    def load(cls: type[_G], path: str | Path, name: str = "gains file") -> _G:
+        """Read gains written by :meth:`save` (TOML if the name ends in ``.toml``, else JSON).
+
+        ``name`` is how messages refer to the file (``"--gains"`` on the command line). A
+        missing or malformed file, NaN/inf, an unknown key, a string or a gain out of range
+        raise ``ValueError`` starting with ``name`` and the path.
+        """
+        data = read_settings(path, name)
+        try:
+            check_finite_tree("gains", data)
+            return cls.from_dict(data)
+        except ValueError as exc:
+            raise ValueError(f"{name} {str(path)!r}: {exc}") from None
 
     def replace(self: _G, **changes: Any) -> _G:
-        """A copy with some gains changed (validated again)."""
+        """A copy with some gains changed (validated again; unknown names raise ValueError)."""
+        check_fields(type(self).__name__, changes, self.names())
         return dataclasses.replace(self, **changes)
 
 

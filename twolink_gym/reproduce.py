@@ -17,9 +17,12 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from ._validation import check_real
+from .files import atomic_output, atomic_write_text, ensure_dir
 from .metrics import metrics_table, metrics_to_jsonable
 from .params import Gains
-from .rollout import Rollout, simulate
+from .rollout import Rollout, _check_t_start, _n_steps, simulate
+from .scenarios import SCENARIO_NAMES, Scenario, get_scenario
 
 __all__ = ["reproduce", "ReproductionResult", "PAPER_CONTROLLERS", "BASELINES", "TUNED"]
 
@@ -41,17 +44,19 @@ class ReproductionResult:
     tables: dict[str, str]
 
 
-def _run_all(scenarios: Sequence[str], controllers: Sequence[str], duration: float,
+def _run_all(scenarios: dict[str, Scenario], controllers: Sequence[str], duration: float,
              t_start: float, log: Callable[[str], None], gains: Gains | None = None
              ) -> dict[tuple[str, str], Rollout]:
     runs: dict[tuple[str, str], Rollout] = {}
     jobs = [(s, c) for s in scenarios for c in controllers]
     for i, (s, c) in enumerate(jobs, 1):
         t0 = time.perf_counter()
+        scen = scenarios[s]
         if c == TUNED:
-            r = simulate("ncsmc", gains=gains, scenario=s, duration=duration, t_start=t_start)
+            r = simulate("ncsmc", gains=gains, scenario=scen, duration=duration,
+                         t_start=t_start)
         else:
-            r = simulate(c, scenario=s, duration=duration, t_start=t_start)
+            r = simulate(c, scenario=scen, duration=duration, t_start=t_start)
         flag = f"  DIVERGED at {r.diverged_at:.3f} s" if r.diverged else ""
         log(f"[{i:2d}/{len(jobs)}] {s:>6s} / {_LABELS.get(c, c):<15s} "
             f"{time.perf_counter() - t0:6.2f} s{flag}")
@@ -98,7 +103,7 @@ def _figures(runs: dict[str, Rollout], out: Path, zoom: tuple[float, float]) -> 
         fig.suptitle("Fig. 7 analogue: joint tracking under SMC, NSMC and NCSMC (paper scenario)")
         fig.tight_layout()
         files.append(out / "fig7_tracking.png")
-        fig.savefig(files[-1], dpi=130)
+        _savefig(fig, files[-1])
         plt.close(fig)
 
         # Fig. 8: tracking error
@@ -114,7 +119,7 @@ def _figures(runs: dict[str, Rollout], out: Path, zoom: tuple[float, float]) -> 
         fig.suptitle("Fig. 8 analogue: tracking error $e = q_d - q$")
         fig.tight_layout()
         files.append(out / "fig8_error.png")
-        fig.savefig(files[-1], dpi=130)
+        _savefig(fig, files[-1])
         plt.close(fig)
 
         # Fig. 9: control input (torque) per controller and joint
@@ -132,9 +137,37 @@ def _figures(runs: dict[str, Rollout], out: Path, zoom: tuple[float, float]) -> 
         fig.suptitle("Fig. 9 analogue: control torques (after the actuator limit)")
         fig.tight_layout()
         files.append(out / "fig9_torque.png")
-        fig.savefig(files[-1], dpi=130)
+        _savefig(fig, files[-1])
         plt.close(fig)
     return files
+
+
+def _savefig(fig, path: Path) -> None:
+    with atomic_output(path, name="--out") as tmp:
+        fig.savefig(tmp, dpi=130)
+
+
+def _check_scenarios(scenarios: object) -> dict[str, Scenario]:
+    """``{file label: scenario}``: built-in names keep their name, .toml files their stem."""
+    if isinstance(scenarios, (str, Path)):
+        scenarios = (scenarios,)
+    if not isinstance(scenarios, Sequence) or not scenarios:
+        raise ValueError(f"scenarios must be a non-empty list of names in "
+                         f"{list(SCENARIO_NAMES)} or .toml files, got {scenarios!r}")
+    out: dict[str, Scenario] = {}
+    for spec in scenarios:
+        if isinstance(spec, Path) or (isinstance(spec, str) and spec.endswith(".toml")):
+            label = Path(spec).stem
+        elif isinstance(spec, str) and spec in SCENARIO_NAMES:
+            label = spec
+        else:
+            raise ValueError(f"scenarios: each must be one of {list(SCENARIO_NAMES)} or a .toml "
+                             f"file, got {spec!r}")
+        if label in out:
+            raise ValueError(f"scenarios: {spec!r} given twice (or two files named "
+                             f"{label}.toml): the tables would overwrite each other")
+        out[label] = get_scenario(spec)
+    return out
 
 
 def reproduce(
@@ -150,6 +183,11 @@ def reproduce(
 ) -> ReproductionResult:
     """Run the paper comparison and write figures and tables into ``out``.
 
+    Every argument is checked first (``ValueError`` naming it), then ``out`` is created (a
+    folder that cannot be created fails here, before any simulation); every file is written
+    atomically (a temporary file renamed over the target). ``scenarios`` are built-in names or
+    .toml files (their tables are named after the file's stem).
+
     Writes ``fig7_tracking.png``, ``fig8_error.png``, ``fig9_torque.png`` (the first scenario)
     and, per scenario, ``metrics_<scenario>.md`` / ``.csv`` / ``.json``. Metrics use the window
     ``t >= t_start`` (default: the whole run). ``log`` receives progress lines (None: quiet).
@@ -159,12 +197,24 @@ def reproduce(
     if gains is not None and not isinstance(gains, Gains):
         raise ValueError(f"gains must be NCSMC Gains (k1, k2, Kr, mu1, mu2), got "
                          f"{type(gains).__name__}")
+    scen = _check_scenarios(scenarios)
+    scenarios = list(scen)
+    for s in scen.values():  # every input is checked before the output folder is touched
+        _check_t_start(t_start, _n_steps(duration, s.control_period), s.control_period)
+    if not isinstance(baselines, bool):
+        raise ValueError(f"baselines must be True or False, got {baselines!r}")
+    if isinstance(zoom, (str, bytes)) or not isinstance(zoom, Sequence) or len(zoom) != 2:
+        raise ValueError(f"zoom must be a window (t0, t1) in seconds, got {zoom!r}")
+    zoom = (check_real("zoom[0]", zoom[0], low=0.0), check_real("zoom[1]", zoom[1], low=0.0))
+    if zoom[1] <= zoom[0]:
+        raise ValueError(f"zoom must be a window (t0, t1) with t0 < t1, got {zoom!r}")
+    if log is not None and not callable(log):
+        raise ValueError(f"log must be a function of one string or None, got {log!r}")
     say = log if log is not None else (lambda _msg: None)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = ensure_dir(out, "--out")
     controllers = list(PAPER_CONTROLLERS) + ([TUNED] if gains is not None else []) + (
         list(BASELINES) if baselines else [])
-    runs = _run_all(scenarios, controllers, duration, t_start, say, gains)
+    runs = _run_all(scen, controllers, duration, t_start, say, gains)
     files = _figures({c: runs[(scenarios[0], c)] for c in (*PAPER_CONTROLLERS, TUNED)
                       if c in controllers}, out, zoom)
     tables = {}
@@ -175,13 +225,13 @@ def reproduce(
         for ext, text in (("md", f"### Scenario `{s}`\n\n{md}\n"),
                           ("csv", metrics_table(rows, fmt="csv"))):
             files.append(out / f"metrics_{s}.{ext}")
-            files[-1].write_text(text)
+            atomic_write_text(files[-1], text, name="--out")
         files.append(out / f"metrics_{s}.json")
         data = {"scenario": s, "duration": duration, "t_start": t_start,
                 "metrics": {c: metrics_to_jsonable(runs[(s, c)].metrics) for c in controllers}}
         if gains is not None:
             data["tuned_gains"] = gains.to_dict()
-        files[-1].write_text(json.dumps(data, indent=1) + "\n")
+        atomic_write_text(files[-1], json.dumps(data, indent=1) + "\n", name="--out")
     for s in scenarios:
         say(f"\nScenario '{s}' (window t >= {t_start:g} s of {duration:g} s):\n{tables[s]}")
     say("\nwrote " + ", ".join(str(f) for f in files))

@@ -17,7 +17,7 @@ import numpy as np
 
 from . import _kernel as K
 from . import _layout as L
-from ._validation import check_finite_array, check_int, check_real
+from ._validation import check_finite_array, check_int, check_real, check_seed
 from .controllers import Controller, KernelController, PythonController, make_controller
 from .metrics import METRIC_KEYS, compute_metrics, min_samples
 from .params import GainSet
@@ -45,6 +45,15 @@ def _per_arm(name: str, value: Any, n: int) -> list[Any]:
     return [value] * n
 
 
+def _seed_list(seeds: Any, n: int) -> list[int | None]:
+    """One checked seed per arm (``check_seed``: integers in [0, 2**63) or None)."""
+    if isinstance(seeds, np.ndarray):
+        seeds = seeds.tolist()
+    if isinstance(seeds, (list, tuple)):
+        return [check_seed(f"seeds[{i}]", s) for i, s in enumerate(_per_arm("seeds", seeds, n))]
+    return [check_seed("seeds", seeds)] * n
+
+
 class BatchSimulator:
     """N independent arms stepped together through the compiled kernel.
 
@@ -61,7 +70,8 @@ class BatchSimulator:
     n_arms
         Number of arms when every argument above is a single item.
     seeds
-        The seed each arm's scenario is realised with: one for all arms, or a list of N.
+        The seed each arm's scenario is realised with: one for all arms, or a list of N; each an
+        integer in [0, 2**63) (or None: fresh entropy, not reproducible).
     parallel
         Spread arms over numba's threads (default: when there are more than 4 arms).
     """
@@ -86,7 +96,7 @@ class BatchSimulator:
             if not isinstance(c, KernelController):
                 raise ValueError("BatchSimulator runs compiled controllers only; use simulate() "
                                  "for a PythonController")
-        seed_list = _per_arm("seeds", seeds, n)
+        seed_list = _seed_list(seeds, n)
         self.base_scenarios: list[Scenario] = [get_scenario(s)
                                                for s in _per_arm("scenarios", scenarios, n)]
         scen = [s.realize(sd) for s, sd in zip(self.base_scenarios, seed_list, strict=True)]
@@ -176,7 +186,7 @@ class BatchSimulator:
             specs = (self.base_scenarios[i] for i in idx) if scenarios is None else (
                 get_scenario(s) for s in _per_arm("scenarios", scenarios, k))
             specs = list(specs)
-            seed_list = _per_arm("seeds", 0 if seeds is None else seeds, k)
+            seed_list = _seed_list(0 if seeds is None else seeds, k)
             new = [s.realize(sd) for s, sd in zip(specs, seed_list, strict=True)]
             for s in new:
                 f, i = s.kernel_config()
@@ -397,6 +407,7 @@ def simulate(
     ``scenario`` is realised with ``seed``. The plant starts at ``q0``/``dq0`` (default: on the
     reference, ``q_d(0)``, ``dq_d(0)``). ``t_start`` leaves a transient out of the metrics.
     """
+    seed = check_seed("seed", seed)
     ctrl = make_controller(controller, gains, **controller_options)
     scen = get_scenario(scenario)
     traj = make_trajectory(trajectory)
@@ -500,7 +511,10 @@ def evaluate(
     if not gain_list:
         raise ValueError("gains must hold at least one gain set")
     ctrls = [base.with_gains(g) if g is not None else base for g in gain_list]
-    seeds = [check_int("seeds[i]", s, low=0) for s in seeds]
+    if isinstance(seeds, (str, bytes)) or not isinstance(seeds, (Sequence, np.ndarray, range)):
+        raise ValueError(f"seeds must be a sequence of integers in [0, 2**63), got "
+                         f"{type(seeds).__name__}")
+    seeds = [check_seed(f"seeds[{i}]", s, allow_none=False) for i, s in enumerate(seeds)]
     if not seeds:
         raise ValueError("seeds must hold at least one seed")
     block = check_int("block", block, low=1)

@@ -22,23 +22,26 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-import sys
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import tomllib
 
 from . import _layout as L
-from ._validation import check_choice, check_int, check_per_joint, check_real
+from ._validation import (
+    check_choice,
+    check_fields,
+    check_int,
+    check_per_joint,
+    check_real,
+    check_seed,
+)
+from .files import atomic_write_text, check_finite_tree, read_settings
 from .params import ArmParams, PerJoint
 from .sensing import biquad_steady_state, design_lowpass, hall_resolution
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
 
 __all__ = [
     "ActuatorParams",
@@ -348,17 +351,28 @@ class Scenario:
     # --- copies, randomisation, I/O ----------------------------------------------------------
 
     def replace(self, **changes: Any) -> Scenario:
-        """A copy with top-level fields changed; sections may be given as dicts of changes."""
-        for sec in _SECTIONS:
+        """A copy with top-level fields changed; sections may be given as dicts of changes.
+
+        Unknown field names raise ``ValueError`` (as do bad values, from the sections' checks).
+        """
+        check_fields("Scenario", changes, [f.name for f in dataclasses.fields(self)])
+        for sec, sec_cls in _SECTIONS.items():
             if isinstance(changes.get(sec), dict):
-                changes[sec] = dataclasses.replace(getattr(self, sec), **changes[sec])
+                check_fields(f"[{sec}]", changes[sec],
+                             [f.name for f in dataclasses.fields(sec_cls)])
+                changes[sec] = _in_section(sec, lambda s=sec: dataclasses.replace(
+                    getattr(self, s), **changes[s]))
         return dataclasses.replace(self, **changes)
 
     def realize(self, seed: int | np.random.Generator | None) -> Scenario:
         """A concrete scenario with the uncertainty drawn from ``seed`` (no-op without one).
 
-        The draw order is fixed, so the same seed gives the same world, bit for bit.
+        The draw order is fixed, so the same seed gives the same world, bit for bit. ``seed``
+        is an integer in [0, 2**63), a ``numpy.random.Generator`` or None (fresh entropy from
+        the OS: a different world each call); it is checked even when nothing is drawn.
         """
+        if not isinstance(seed, np.random.Generator):
+            seed = check_seed("seed", seed)
         u = self.uncertainty
         if u.is_zero:
             return self
@@ -405,7 +419,13 @@ class Scenario:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], base: Scenario | None = None) -> Scenario:
-        """Build from plain data; missing fields keep the values of ``base`` (default: paper)."""
+        """Build from plain data; missing fields keep the values of ``base`` (default: paper).
+
+        Unknown sections or fields, wrong types, NaN/inf and out-of-range values raise
+        ``ValueError``; a field's message starts with its section, e.g. ``[arm] m1 must be``.
+        """
+        if not isinstance(data, dict):
+            raise ValueError(f"scenario data must be a table, got {type(data).__name__}")
         base = base if base is not None else cls()
         unknown = set(data) - set(_SECTIONS) - {"name", "payload"}
         if unknown:
@@ -424,22 +444,35 @@ class Scenario:
                 raise ValueError(f"unknown field(s) {sorted(bad)} in [{sec}]; allowed: "
                                  f"{sorted(allowed)}")
             vals = {k: tuple(v) if isinstance(v, list) else v for k, v in sub.items()}
-            changes[sec] = dataclasses.replace(getattr(base, sec), **vals)
+            changes[sec] = _in_section(sec, lambda s=sec, v=vals: dataclasses.replace(
+                getattr(base, s), **v))
         return dataclasses.replace(base, **changes)
 
     @classmethod
-    def load(cls, path: str | Path) -> Scenario:
-        """Read a scenario from TOML. An ``extends = "paper"`` key starts from a built-in."""
-        data = tomllib.loads(Path(path).read_text())
-        base_name = data.pop("extends", None)
-        base = get_scenario(base_name) if base_name else None
-        return cls.from_dict(data, base=base)
+    def load(cls, path: str | Path, name: str = "scenario") -> Scenario:
+        """Read a scenario from TOML. An ``extends = "paper"`` key starts from a built-in.
+
+        ``name`` is how messages refer to the file (``"--scenario"`` on the command line): a
+        missing or malformed file and every bad value raise ``ValueError`` starting with it and
+        the path.
+        """
+        data = read_settings(path, name, formats=("toml",))
+        try:
+            check_finite_tree("scenario", data)
+            base_name = data.pop("extends", None)
+            if base_name is not None and base_name not in SCENARIO_NAMES:
+                raise ValueError(f"extends must be one of {list(SCENARIO_NAMES)}, got "
+                                 f"{base_name!r}")
+            base = _builtin(base_name) if base_name else None
+            return cls.from_dict(data, base=base)
+        except ValueError as exc:
+            raise ValueError(f"{name} {str(path)!r}: {exc}") from None
 
     def save(self, path: str | Path) -> None:
-        """Write the scenario as TOML."""
+        """Write the scenario as TOML, atomically (a temporary file renamed over ``path``)."""
         import tomli_w
 
-        Path(path).write_text(tomli_w.dumps(self.to_dict()))
+        atomic_write_text(path, tomli_w.dumps(self.to_dict()), name="scenario file")
 
     # --- packing for the kernel ----------------------------------------------------------------
 
@@ -498,6 +531,16 @@ class Scenario:
         i[L.I_FILT_ANG] = int(s.filter_angle and not exact)
         i[L.I_ELEC] = int(self.current_loop)
         return f, i
+
+
+def _in_section(sec: str, build: Any) -> Any:
+    """``build()``, with a ValueError's message prefixed by the section, ``[sec]``."""
+    try:
+        return build()
+    except ValueError as exc:
+        raise ValueError(f"[{sec}] {exc}") from None
+    except TypeError as exc:  # dataclasses.replace with a field that cannot be set
+        raise ValueError(f"[{sec}] {exc}") from None
 
 
 def _builtin_dir() -> Any:

@@ -18,7 +18,7 @@ from gymnasium.error import ResetNeeded
 
 from .. import _layout as L
 from .._numba import njit
-from .._validation import check_finite_array, check_int
+from .._validation import check_finite_array, check_seed
 from ..params import GainSet
 from ..rollout import STATUS_REASONS
 from ..trajectories import RandomSinusoid, Trajectory
@@ -104,7 +104,7 @@ def check_reset_options(options: Mapping[str, Any] | None, extra: tuple[str, ...
 
 
 def scenario_seed_option(value: Any) -> int:
-    return check_int("options['scenario_seed']", value, low=0)
+    return check_seed("options['scenario_seed']", value, allow_none=False)  # type: ignore[return-value]
 
 
 def trajectory_reset_option(value: Any) -> Trajectory:
@@ -219,8 +219,11 @@ class TwoLinkEnv(EngineAttributes, gym.Env, abc.ABC):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[np.ndarray, dict[str, Any]]:
-        """Start an episode in a world drawn from ``np_random`` (see the class docstring)."""
-        super().reset(seed=seed)
+        """Start an episode in a world drawn from ``np_random`` (see the class docstring).
+
+        ``seed``: None or an integer in [0, 2**63) (``ValueError`` otherwise).
+        """
+        super().reset(seed=check_seed("seed", seed))
         opts = check_reset_options(options)
         if "scenario_seed" in opts:
             k = scenario_seed_option(opts["scenario_seed"])

@@ -35,7 +35,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from .. import _layout as L
-from .._validation import check_finite_array, check_int
+from .._validation import check_finite_array, check_int, check_seed
 from ..metrics import min_samples
 from ..rollout import STATUS_REASONS
 from ..trajectories import RandomSinusoid, Trajectory
@@ -194,7 +194,8 @@ class TwoLinkVectorEnv(EngineAttributes, VectorEnv):
             idx = np.flatnonzero(mask)
         for i in idx:
             if seeds[i] is not None:
-                self._rngs[i], _ = seeding.np_random(check_int("seed", seeds[i], low=0))
+                self._rngs[i], _ = seeding.np_random(check_seed(f"seed (arm {i})", seeds[i],
+                                                                allow_none=False))
         inner: dict[str, Any] = {}
         if "scenario_seed" in opts:
             inner["_seeds"] = self._per_arm_ints(opts["scenario_seed"], idx)
