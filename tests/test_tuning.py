@@ -101,14 +101,29 @@ def test_rerun_with_other_settings_is_refused(tmp_path, capsys):
         capsys.readouterr().err
 
 
-def test_same_seed_same_study(tmp_path):
-    runs = []
-    for k in range(2):
+def _bits(study):
+    """Every trial's state, parameters and values, floats as their exact bits (hex)."""
+    return [(t.number, t.state.name, {k: float(v).hex() for k, v in t.params.items()},
+             [float(v).hex() for v in t.values or []],
+             json.dumps(t.user_attrs[SCORE_ATTR] | {"worker": None}, sort_keys=True))
+            for t in sorted(study.get_trials(deepcopy=False), key=lambda t: t.number)]
+
+
+def test_same_seed_same_study_bit_for_bit(tmp_path):
+    """Issue 9 item 3: the same seed with one worker gives the same study, bit for bit (12
+    trials: the 10 random start-up ones and 2 from TPE's model), and byte-identical gains and
+    trials files; another seed gives another study (so the comparison can tell them apart)."""
+    runs, files = [], []
+    for k, seed in enumerate((3, 3, 4)):
         out = tmp_path / f"r{k}"
-        assert tune_main(["--trials", "8", "--out", str(out), *TINY, "--no-report",
-                          "--seed", "3"]) == 0
-        runs.append([(t.params, t.value) for t in _complete(_study(out))])
+        assert tune_main(["--trials", "12", "--out", str(out), *TINY, "--no-figures",
+                          "--seed", str(seed)]) == 0
+        runs.append(_bits(_study(out)))
+        files.append({n: (out / n).read_bytes() for n in ("best_gains.json", "trials.csv")})
+    assert len(runs[0]) == 12 and {r[1] for r in runs[0]} == {"COMPLETE"}
     assert runs[0] == runs[1]
+    assert files[0] == files[1]
+    assert [r[2] for r in runs[2][1:]] != [r[2] for r in runs[0][1:]]  # trial 0: paper's gains
 
 
 def test_multi_objective_study_writes_the_pareto_set(tmp_path):

@@ -1,7 +1,9 @@
 """``twolink tune``: tune a controller's gains with the controller in the loop (Optuna).
 
 Run it again with the same options to resume the same study: ``--trials N`` is the number of
-finished trials the study should have in all. Bad options exit with code 2 and a message.
+finished trials the study should have in all. Bad options (flags, files, storages, an
+``--out`` that cannot be created, a rerun with other settings) exit with code 2 and one line on
+stderr; a study whose trials keep failing (:class:`tuning.study.TrialsFailing`) exits with 1.
 """
 
 from __future__ import annotations
@@ -10,7 +12,6 @@ import argparse
 import sys
 import warnings
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 __all__ = ["main", "build_parser", "settings_from_args"]
@@ -158,6 +159,8 @@ def _run(args: argparse.Namespace) -> int:
     import optuna
     from tqdm.auto import tqdm
 
+    from twolink_gym.files import ensure_dir
+
     from .heartbeat import Heartbeat
     from .report import write_report
     from .storage import open_storage, resolve_storage
@@ -174,8 +177,7 @@ def _run(args: argparse.Namespace) -> int:
     warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
     warnings.filterwarnings("ignore", message="Heartbeat of storage is supposed")
     settings = settings_from_args(args)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = ensure_dir(args.out, "--out")
     spec = resolve_storage(args.storage, out)
     name = args.study_name or f"{settings.controller}-{settings.objective.kind}"
     storage = open_storage(spec, heartbeat=args.heartbeat, max_retry=args.max_retry)
@@ -239,11 +241,21 @@ def main(argv: list[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # argparse: --help (0) or a bad option (2, message printed)
         return exc.code if isinstance(exc.code, int) else 2
+    from .study import TrialsFailing
+
     try:
         return _run(args)
     except ValueError as exc:
-        print(f"twolink tune: error: {exc}", file=sys.stderr)
+        print(f"twolink tune: error: {_one_line(exc)}", file=sys.stderr)
         return 2
+    except TrialsFailing as exc:
+        print(f"twolink tune: error: {_one_line(exc)}", file=sys.stderr)
+        return 1
+
+
+def _one_line(exc: BaseException) -> str:
+    """The message on one line (TOML and driver errors can span several)."""
+    return " ".join(str(exc).split())
 
 
 if __name__ == "__main__":  # pragma: no cover

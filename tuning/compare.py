@@ -21,14 +21,22 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from twolink_gym.files import atomic_write_text, ensure_dir, read_settings
+
 __all__ = ["main", "CONTROLLERS"]
 
 CONTROLLERS = ("ncsmc", "nsmc", "smc", "blsmc", "sta", "pd")
 
 
 def _chosen(out: Path) -> tuple[dict[str, Any], dict[str, Any]]:
-    data = json.loads((out / "summary.json").read_text())
-    row = next((r for r in data["rows"] if r["trial"] == data["chosen_trial"]), None)
+    path = out / "summary.json"
+    data = read_settings(path, "summary", formats=("json",))
+    try:
+        row = next((r for r in data["rows"] if r["trial"] == data["chosen_trial"]), None)
+        data["settings"]  # noqa: B018 - checked here, read by the callers
+    except (KeyError, TypeError) as exc:
+        raise ValueError(f"summary {str(path)!r} was not written by twolink tune (missing "
+                         f"{exc})") from None
     if row is None:
         raise ValueError(f"{out}: the study chose no gains (every trial diverged?)")
     return data, row
@@ -36,6 +44,7 @@ def _chosen(out: Path) -> tuple[dict[str, Any], dict[str, Any]]:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point: returns the exit code (2 for bad options)."""
+    from .cli import _positive_int
     from .cli import main as tune_main
 
     argv = sys.argv[1:] if argv is None else list(argv)
@@ -46,7 +55,8 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m tuning.compare", description=__doc__.split(
         "\n")[0])
     p.add_argument("--out", default="docs/tuning", help="output folder (default docs/tuning)")
-    p.add_argument("--trials", type=int, default=200, help="trials per study (default 200)")
+    p.add_argument("--trials", type=_positive_int, default=200,
+                   help="trials per study (default 200)")
     p.add_argument("--controllers", nargs="+", choices=CONTROLLERS, default=list(CONTROLLERS))
     p.add_argument("--no-multi", action="store_true", help="skip the multi-objective study")
     try:
@@ -54,6 +64,11 @@ def main(argv: list[str] | None = None) -> int:
     except SystemExit as exc:
         return exc.code if isinstance(exc.code, int) else 2
     out = Path(args.out)
+    try:
+        ensure_dir(out, "--out")
+    except ValueError as exc:
+        print(f"tuning.compare: error: {exc}", file=sys.stderr)
+        return 2
     commands = []
     for c in args.controllers:
         cmd = ["--controller", c, "--trials", str(args.trials), "--out", str(out / c), *extra]
@@ -113,14 +128,14 @@ def _compare(out: Path, controllers: list[str], commands: list[str]) -> int:
         md.append(f"- {r.label} (trial {r.trial}): `{json.dumps(r.gains.to_dict())}`")
     md.append("")
     text = "\n".join(md)
-    (out / "tuned_vs_tuned.md").write_text(text)
+    atomic_write_text(out / "tuned_vs_tuned.md", text)
     rows_csv(rows, scen, out / "tuned_vs_tuned.csv")
-    (out / "tuned_vs_tuned.json").write_text(json.dumps({
+    atomic_write_text(out / "tuned_vs_tuned.json", json.dumps({
         "commands": commands, "settings": settings.to_dict(),
         "rows": [{"label": r.label, "controller": r.controller, "trial": r.trial,
                   "gains": r.gains.to_dict(), "study": r.study.summary(),
                   "holdout": r.holdout.summary()} for r in rows]}, indent=1) + "\n")
-    (out / "README.md").write_text(_index(out, controllers, commands, rows, scen))
+    atomic_write_text(out / "README.md", _index(out, controllers, commands, rows, scen))
     print(text)
     return 0
 

@@ -28,8 +28,10 @@ T_w = C_w = 1 on every world).
 **Divergence.** A world whose run was stopped (``EvaluationResult.status`` != 0: blew up, lost
 the reference by more than the scenario's ``limits.max_error`` or spun faster than
 ``limits.max_speed``) makes the trial *penalised*: every objective value is ``penalty``
-(default 1000, far above any stable cost) and the reasons are recorded; a NaN never reaches
-the sampler.
+(default 1000, far above any stable cost) and the reasons are recorded. A world that was
+*not* stopped but has a non-finite metric is not a divergence but a fault: the score carries
+an ``error`` and NaN values, and the study fails the trial instead of telling it (a NaN never
+reaches the sampler).
 """
 
 from __future__ import annotations
@@ -213,7 +215,8 @@ class Score:
     ``tracking`` / ``chattering``: aggregated T and C (inf if diverged); ``rms_error`` /
     ``tv_rate`` (W, 2) per world and joint [rad], [N m/s]; ``scenario_means``: per scenario,
     the mean over worlds and joints of rms_error [rad] and tv_rate [N m/s]; ``diverged`` with
-    ``reasons`` [(world label, reason)].
+    ``reasons`` [(world label, reason)]; ``error``: why the score is not usable at all (a
+    world not stopped by the simulator has a non-finite metric; ``values`` are then NaN).
     """
 
     values: tuple[float, ...]
@@ -225,6 +228,7 @@ class Score:
     scenario_means: dict[str, dict[str, float]]
     diverged: bool
     reasons: list[tuple[str, str]] = field(default_factory=list)
+    error: str | None = None
 
     def summary(self) -> dict[str, Any]:
         """Plain data for a trial's user attributes and reports (no arrays, no inf)."""
@@ -236,7 +240,8 @@ class Score:
                 "scenarios": {s: {k: fin(v) for k, v in m.items()}
                               for s, m in self.scenario_means.items()},
                 "diverged_worlds": [{"world": w, "reason": r} for w, r in self.reasons[:10]],
-                "n_diverged_worlds": len(self.reasons)}
+                "n_diverged_worlds": len(self.reasons),
+                **({"error": self.error} if self.error is not None else {})}
 
 
 class Objective:
@@ -303,17 +308,25 @@ class Objective:
 
     def _score_one(self, rms: np.ndarray, tv: np.ndarray, status: np.ndarray) -> Score:
         cfg = self.config
-        reasons = []
+        reasons, unflagged = [], []
         for w, s in enumerate(status):
             finite = np.all(np.isfinite(rms[w])) and np.all(np.isfinite(tv[w]))
-            if s != 0 or not finite:
-                why = STATUS_REASONS.get(int(s), f"status {int(s)}") if s != 0 else \
-                    "a non-finite metric"
-                reasons.append((self.worlds[w].label, why))
+            if s != 0:
+                reasons.append((self.worlds[w].label,
+                                STATUS_REASONS.get(int(s), f"status {int(s)}")))
+            elif not finite:
+                unflagged.append(self.worlds[w].label)
         means: dict[str, dict[str, float]] = {}
         for scen, _ in self.groups:
             idx = [i for i, w in enumerate(self.worlds) if w.scenario == scen]
             means[scen] = {"rms_error": float(rms[idx].mean()), "tv_rate": float(tv[idx].mean())}
+        if unflagged:
+            nan = math.nan
+            return Score(values=(nan,) * cfg.n_objectives, cost=nan, tracking=nan,
+                         chattering=nan, rms_error=rms, tv_rate=tv, scenario_means=means,
+                         diverged=bool(reasons), reasons=reasons,
+                         error=f"non-finite metrics on worlds {unflagged[:10]} that the "
+                               "simulator did not flag as lost")
         if reasons:
             return Score(values=(cfg.penalty,) * cfg.n_objectives, cost=math.inf,
                          tracking=math.inf, chattering=math.inf, rms_error=rms, tv_rate=tv,

@@ -13,11 +13,15 @@ controller's own defaults on the same worlds. It writes into the output folder:
 - ``trials.csv``: every trial (state, values, parameters, divergence);
 - ``history.png``, ``importances.png`` and, multi-objective, ``pareto_front.png``
   (``optuna.visualization.matplotlib``, inside a matplotlib style context and the Agg backend).
+
+Every file is written atomically (:mod:`twolink_gym.files`: a temporary file beside it, then a
+rename): a report that fails or is killed half-way leaves each file whole, old or new.
 """
 
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 import warnings
@@ -30,9 +34,10 @@ import optuna
 from optuna.trial import TrialState
 
 from twolink_gym import CONTROLLERS, Gains, GainSet
+from twolink_gym.files import atomic_output, atomic_write_text, ensure_dir
 
 from .objective import REFERENCE, Objective, Score
-from .study import SCORE_ATTR, StudySettings, finished_trials, study_counts
+from .study import FAIL_REASON_ATTR, SCORE_ATTR, StudySettings, finished_trials, study_counts
 
 __all__ = ["Row", "ReportResult", "LABELS", "choose", "rescore", "score_table", "write_report",
            "trials_table"]
@@ -169,10 +174,17 @@ def _row_json(r: Row) -> dict[str, Any]:
     return out
 
 
+def save_gains(gains: GainSet, path: Path) -> Path:
+    """``gains.save(path)`` (JSON or TOML by suffix), atomically."""
+    with atomic_output(path, "gains file") as tmp:
+        gains.save(tmp)
+    return path
+
+
 def rows_csv(rows: list[Row], scenarios: list[str], path: Path) -> None:
     """The rows' scores, in-study and held out, one line per scenario, as CSV at ``path``."""
     scen = scenarios
-    with path.open("w", newline="") as f:
+    with io.StringIO(newline="") as f:
         wr = csv.writer(f)
         wr.writerow(["worlds", "label", "controller", "trial", "cost", "tracking",
                      "chattering", "scenario", "rms_error_rad", "tv_rate_Nm_per_s",
@@ -185,25 +197,29 @@ def rows_csv(rows: list[Row], scenarios: list[str], path: Path) -> None:
                     wr.writerow([which, r.label, r.controller, r.trial, sc.cost, sc.tracking,
                                  sc.chattering, s, m["rms_error"], m["tv_rate"],
                                  len(sc.reasons)])
+        atomic_write_text(path, f.getvalue())
 
 
 def trials_table(study: Any, path: Path) -> None:
-    """Every trial as CSV: number, state, values, the score's summary, parameters."""
+    """Every trial as CSV: number, state, values, the score's summary, why it failed (a
+    simulation error or a NaN score), parameters."""
     trials = study.get_trials(deepcopy=False)
     names = sorted({p for t in trials for p in t.params})
     n_obj = len(study.directions)
-    with path.open("w", newline="") as f:
+    with io.StringIO(newline="") as f:
         wr = csv.writer(f)
         wr.writerow(["number", "state"] + [f"value_{i}" for i in range(n_obj)]
-                    + ["cost", "tracking", "chattering", "diverged", "diverged_reason"] + names)
+                    + ["cost", "tracking", "chattering", "diverged", "diverged_reason",
+                       "fail_reason"] + names)
         for t in sorted(trials, key=lambda t: t.number):
             s = t.user_attrs.get(SCORE_ATTR, {})
             why = "; ".join(f"{d['world']}: {d['reason']}" for d in s.get("diverged_worlds", []))
             vals = list(t.values) if t.values is not None else [""] * n_obj
             wr.writerow([t.number, t.state.name] + vals
                         + [s.get("cost"), s.get("tracking"), s.get("chattering"),
-                           s.get("diverged", ""), why]
+                           s.get("diverged", ""), why, t.user_attrs.get(FAIL_REASON_ATTR, "")]
                         + [t.params.get(n, "") for n in names])
+        atomic_write_text(path, f.getvalue())
 
 
 def _figures(study: Any, settings: StudySettings, out: Path) -> list[Path]:
@@ -277,8 +293,11 @@ def _save(ax: Any, path: Path) -> Path:
     fig = ax.figure
     fig.set_size_inches(8, 5)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    try:
+        with atomic_output(path, "figure") as tmp:
+            fig.savefig(tmp, dpi=110)
+    finally:
+        plt.close(fig)
     return path
 
 
@@ -286,8 +305,7 @@ def write_report(study: Any, settings: StudySettings, out: str | Path, *,
                  storage: str = "", figures: bool = True, extra: dict[str, Any] | None = None,
                  log: Any = print) -> ReportResult:
     """Write the tables, gains files and figures of ``study`` into ``out`` (module doc)."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = ensure_dir(out, "out")
     say = log if log is not None else (lambda _m: None)
     ctrl = settings.controller
     gtype = CONTROLLERS[ctrl].gains_type
@@ -307,14 +325,12 @@ def write_report(study: Any, settings: StudySettings, out: str | Path, *,
     chosen = next((r for r in rows if best is not None and r.trial == best.number), None)
     files: list[Path] = []
     if chosen is not None:
-        files.append(out / "best_gains.json")
-        chosen.gains.save(files[-1])
+        files.append(save_gains(chosen.gains, out / "best_gains.json"))
         if settings.objective.kind == "multi":
             (out / "pareto").mkdir(exist_ok=True)
             for r in rows:
                 if r.trial is not None:
-                    files.append(out / "pareto" / f"trial_{r.trial:04d}.json")
-                    r.gains.save(files[-1])
+                    files.append(save_gains(r.gains, out / "pareto" / f"trial_{r.trial:04d}.json"))
     scen = list(settings.ensemble.scenarios)
     counts = study_counts(study)
     ens = settings.ensemble
@@ -332,7 +348,10 @@ def write_report(study: Any, settings: StudySettings, out: str | Path, *,
           f"held-out: {', '.join(f'{s} seeds {sd[0]}..{sd[-1]}' for s, sd in ens.groups(True))}"
           f"; {ens.duration:g} s runs, metrics on t >= {ens.t_start:g} s",
           f"- trials: {counts['complete']} complete, {counts['failed']} failed (stale, "
-          f"retried: {retried}), {counts['surplus']} surplus, {counts['running']} running",
+          f"retried: {retried}"
+          + (f"; simulation error or NaN score: {counts['errors']}, see fail_reason in "
+             "trials.csv" if counts["errors"] else "")
+          + f"), {counts['surplus']} surplus, {counts['running']} running",
           "",
           "T and C are the mean over joints of rms_error and tv_rate relative to the paper's "
           "NCSMC on the same world, aggregated over worlds; rms_error and tv_rate columns are "
@@ -354,14 +373,12 @@ def write_report(study: Any, settings: StudySettings, out: str | Path, *,
     else:
         md += ["No trial finished without diverging: no gains were chosen.", ""]
     markdown = "\n".join(md)
-    files.append(out / "summary.md")
-    files[-1].write_text(markdown)
-    files.append(out / "summary.json")
-    files[-1].write_text(json.dumps({
+    files.append(atomic_write_text(out / "summary.md", markdown))
+    files.append(atomic_write_text(out / "summary.json", json.dumps({
         "study": study.study_name, "storage": storage, "settings": settings.to_dict(),
         "counts": counts, "retried": retried, "chosen_trial": None if chosen is None
         else chosen.trial, "beats_paper_ncsmc": verdict,
-        "rows": [_row_json(r) for r in rows], **(extra or {})}, indent=1) + "\n")
+        "rows": [_row_json(r) for r in rows], **(extra or {})}, indent=1) + "\n"))
     files.append(out / "summary.csv")
     rows_csv(rows, scen, files[-1])
     files.append(out / "trials.csv")

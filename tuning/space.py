@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from twolink_gym import CONTROLLERS, GainSet
+from twolink_gym.files import read_settings
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -173,6 +174,9 @@ def _parse(data: Any, source: str, controller: str | None) -> SearchSpace:
     name = data.get("controller", controller)
     if name is None:
         raise ValueError(f"{source}: 'controller' is missing (one of {list(BUILTIN_SPACES)})")
+    if "description" in data and not isinstance(data["description"], str):
+        raise ValueError(f"{source}: description must be a string, got "
+                         f"{data['description']!r}")
     if not isinstance(name, str) or name not in CONTROLLERS or \
             CONTROLLERS[name].gains_type is None:
         tunable = sorted(n for n, c in CONTROLLERS.items() if c.gains_type is not None)
@@ -222,6 +226,7 @@ def _parse(data: Any, source: str, controller: str | None) -> SearchSpace:
             raise ValueError(f"{where}: a log-uniform range needs low > 0, got low = {low:g} "
                              "(set log = false for a uniform range)")
         _check_domain(gtype, gname, low, f"{where}.low")
+        _check_domain(gtype, gname, high, f"{where}.high")
         ranges.append(GainRange(gname, low, high, log=log, per_joint=pj))
     return SearchSpace(controller=name, ranges=tuple(ranges), source=source)
 
@@ -245,14 +250,14 @@ def load_space(spec: str | Path | dict, controller: str | None = None) -> Search
     if isinstance(spec, str) and spec in BUILTIN_SPACES:
         return builtin_space(spec) if controller in (None, spec) else _parse(
             {"controller": spec}, f"built-in space {spec!r}", controller)
+    if not isinstance(spec, (str, Path)):
+        raise ValueError(f"space must be a TOML file, a dict or one of {list(BUILTIN_SPACES)}, "
+                         f"got {type(spec).__name__}")
     path = Path(spec)
-    if not path.is_file():
+    if not path.exists() and path.suffix.lower() != ".toml":
         raise ValueError(f"space must be a TOML file or one of {list(BUILTIN_SPACES)}, got "
                          f"{str(spec)!r} (no such file)")
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"{path}: not valid TOML: {exc}") from None
+    data = read_settings(path, "space", formats=("toml",))  # ValueError naming the file
     return _parse(data, str(path), controller)
 
 

@@ -9,20 +9,45 @@ embedded, nothing to start). ``postgresql://`` and ``postgres://`` are read as
 Database storages get Optuna's heartbeat (``heartbeat_interval``, ``grace_period``) and its
 retry of stale trials (:class:`optuna.storages.RetryHeartbeatStaleTrialCallback`); journal
 files have no heartbeat in Optuna 5.1, so :mod:`tuning.heartbeat` keeps one for them.
+
+Bad storages fail up front with a ``ValueError`` that names ``storage`` (passwords shown as
+``***``): a URL that does not parse, a missing driver, a database server that does not answer
+within :data:`CONNECT_TIMEOUT` seconds (tried once, not retried), an SQLite or journal file
+whose folder cannot be created or that is not a database.
 """
 
 from __future__ import annotations
 
 import importlib.util
+import re
 import sqlite3
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-__all__ = ["StorageSpec", "resolve_storage", "open_storage", "DEFAULT_DB"]
+__all__ = ["StorageSpec", "resolve_storage", "open_storage", "DEFAULT_DB", "CONNECT_TIMEOUT"]
 
 DEFAULT_DB = "study.db"
+CONNECT_TIMEOUT = 10
+"""Seconds to wait for a database server (PostgreSQL, MySQL) before giving up."""
+
+
+def _shown(url: str) -> str:
+    """``url`` with its password hidden, for messages."""
+    try:
+        from sqlalchemy.engine import make_url
+
+        return make_url(url).render_as_string(hide_password=True)
+    except Exception:  # noqa: BLE001 - an unparsable URL: hide what follows "user:"
+        return re.sub(r"(://[^:/@]*:)[^@]*@", r"\1***@", url)
+
+
+def _one_line(exc: BaseException) -> str:
+    """The first line of a driver's error (they add hints and links on further lines)."""
+    orig = getattr(exc, "orig", None) or exc
+    text = str(orig).strip()
+    return text.splitlines()[0] if text else type(orig).__name__
 
 
 @dataclass(frozen=True)
@@ -56,10 +81,20 @@ def resolve_storage(storage: str | None, out: str | Path) -> StorageSpec:
             driver = "postgresql" if importlib.util.find_spec("psycopg2") else \
                 "postgresql+psycopg"
             storage = f"{driver}://{rest}"
-        if not scheme.replace("+", "").replace("_", "").isalnum():
-            raise ValueError(f"storage: not a database URL: {storage!r}")
+        if not scheme or not scheme.replace("+", "").replace("_", "").isalnum():
+            raise ValueError(f"storage: not a database URL: {_shown(storage)!r}")
+        from sqlalchemy.engine import make_url
+
+        try:
+            make_url(storage)
+        except Exception as exc:  # noqa: BLE001 - sqlalchemy raises ArgumentError or ValueError
+            raise ValueError(f"storage: not a usable database URL {_shown(storage)!r}: "
+                             f"{_one_line(exc)}") from None
         return StorageSpec(url=storage)
-    return StorageSpec(journal=str(Path(storage).resolve()))
+    path = Path(storage)
+    if path.exists() and not path.is_file():
+        raise ValueError(f"storage: journal file {storage!r} exists and is not a file")
+    return StorageSpec(journal=str(path.resolve()))
 
 
 def _sqlite_path(url: str) -> Path | None:
@@ -75,12 +110,49 @@ def _prepare_sqlite(url: str) -> None:
     path = _sqlite_path(url)
     if path is None:
         return
-    path.parent.mkdir(parents=True, exist_ok=True)
-    con = sqlite3.connect(path, timeout=60)
+    _make_parent(path, "SQLite file")
+    if path.exists() and not path.is_file():
+        raise ValueError(f"storage: SQLite file {str(path)!r} exists and is not a file")
     try:
-        con.execute("PRAGMA journal_mode=WAL")
+        con = sqlite3.connect(path, timeout=60)
+        try:
+            con.execute("PRAGMA journal_mode=WAL")
+        finally:
+            con.close()
+    except sqlite3.Error as exc:  # e.g. "file is not a database"
+        raise ValueError(f"storage: cannot use {str(path)!r} as an SQLite database: {exc}"
+                         ) from None
+
+
+def _make_parent(path: Path, what: str) -> None:
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"storage: cannot create the folder of the {what} {str(path)!r}: "
+                         f"{exc.strerror or exc}") from None
+
+
+def _check_server(url: str, connect_args: dict[str, Any]) -> None:
+    """Connect once to a database server: a clear error now instead of retries and a
+    traceback later (a wrong host, port, user or database name)."""
+    from sqlalchemy import create_engine
+    from sqlalchemy import exc as sa_exc
+
+    engine = create_engine(url, connect_args=connect_args, poolclass=_null_pool())
+    try:
+        with engine.connect():
+            pass
+    except sa_exc.DBAPIError as exc:
+        raise ValueError(f"storage {_shown(url)!r}: cannot connect (waited up to "
+                         f"{CONNECT_TIMEOUT} s): {_one_line(exc)}") from None
     finally:
-        con.close()
+        engine.dispose()
+
+
+def _null_pool() -> Any:
+    from sqlalchemy.pool import NullPool
+
+    return NullPool
 
 
 def _sqlite_normal_sync(engine: Any) -> None:
@@ -103,7 +175,8 @@ def open_storage(spec: StorageSpec, *, heartbeat: int = 10, max_retry: int = 3,
     Database storages get ``heartbeat_interval = heartbeat`` [s], ``grace_period = 3 x
     heartbeat`` and a retry of stale trials (up to ``max_retry`` times each). Connecting is
     retried ``attempts`` times with a growing pause, because several machines that create the
-    tables of a new database at once can collide.
+    tables of a new database at once can collide; a server that does not answer at all fails
+    at once (``ValueError``, after at most :data:`CONNECT_TIMEOUT` seconds).
     """
     import optuna
     from optuna.storages import RDBStorage, RetryHeartbeatStaleTrialCallback
@@ -114,15 +187,30 @@ def open_storage(spec: StorageSpec, *, heartbeat: int = 10, max_retry: int = 3,
     if spec.journal is not None:
         from optuna.storages.journal import JournalFileBackend, JournalStorage
 
-        Path(spec.journal).parent.mkdir(parents=True, exist_ok=True)
-        return JournalStorage(JournalFileBackend(spec.journal))
+        path = Path(spec.journal)
+        _make_parent(path, "journal file")
+        try:
+            return JournalStorage(JournalFileBackend(spec.journal))
+        except OSError as exc:
+            raise ValueError(f"storage: cannot open journal file {spec.journal!r}: "
+                             f"{exc.strerror or exc}") from None
     assert spec.url is not None
     from sqlalchemy import exc as sa_exc
 
     kwargs: dict[str, Any] = {}
+    shown = _shown(spec.url)
     if spec.is_sqlite:
         _prepare_sqlite(spec.url)
         kwargs = {"connect_args": {"timeout": 60}}
+    elif spec.url.split(":", 1)[0].split("+", 1)[0] in ("postgresql", "mysql", "mariadb"):
+        kwargs = {"connect_args": {"connect_timeout": CONNECT_TIMEOUT}}
+        try:
+            _check_server(spec.url, kwargs["connect_args"])
+        except ImportError as exc:
+            raise ValueError(f"storage {shown!r} needs a database driver that is not "
+                             f"installed: {exc}") from None
+        except (sa_exc.ArgumentError, sa_exc.NoSuchModuleError) as exc:
+            raise ValueError(f"storage: not a usable database URL {shown!r}: {exc}") from None
     last: Exception | None = None
     for i in range(attempts):
         try:
@@ -136,13 +224,13 @@ def open_storage(spec: StorageSpec, *, heartbeat: int = 10, max_retry: int = 3,
                 _sqlite_normal_sync(storage.engine)
             return storage
         except ImportError as exc:
-            raise ValueError(f"storage {spec.url!r} needs a database driver that is not "
+            raise ValueError(f"storage {shown!r} needs a database driver that is not "
                              f"installed: {exc}") from None
         except (sa_exc.ArgumentError, sa_exc.NoSuchModuleError) as exc:
-            raise ValueError(f"storage: not a usable database URL {spec.url!r}: {exc}") from None
+            raise ValueError(f"storage: not a usable database URL {shown!r}: {exc}") from None
         except (sa_exc.OperationalError, sa_exc.IntegrityError, sa_exc.ProgrammingError,
                 optuna.exceptions.StorageInternalError) as exc:
             last = exc  # e.g. two machines creating the tables of a new database at once
             time.sleep(0.2 * 2 ** i)
-    raise ValueError(f"storage {spec.url!r}: could not connect after {attempts} attempts: "
-                     f"{last}")
+    raise ValueError(f"storage {shown!r}: could not connect after {attempts} attempts: "
+                     f"{_one_line(last) if last else ''}")

@@ -15,6 +15,13 @@ untold (user attribute ``tuning:surplus``). Trial numbers only grow, so a trial'
 rises: no completed trial is ever beyond the limit. FAIL trials (surplus, or stale ones that
 were retried) hold no slot.
 
+**Faults.** A trial whose simulation raises (or whose score is not finite: a NaN never
+reaches the sampler) is failed with its reason in the user attribute ``tuning:fail_reason``
+and the worker goes on: when a batch raises, its trials are scored one by one, so only the
+faulty ones fail. Failed trials hold no slot, so the study still ends with ``n_trials``
+finished trials. ``max_errors`` such failures in a row (a systematic error, not one bad
+trial) stop the worker with :class:`TrialsFailing`.
+
 **What the study records.** Its user attributes ``tuning:settings`` (controller, search
 space, ensemble, objective: a rerun with other settings is refused) and
 ``tuning:references``; each trial's ``tuning:score`` (cost, tracking, chattering, per-scenario
@@ -24,6 +31,8 @@ means, divergence reasons, the worker that ran it).
 from __future__ import annotations
 
 import json
+import logging
+import math
 import os
 import socket
 import time
@@ -43,12 +52,22 @@ from .space import SearchSpace, load_space
 
 __all__ = ["StudySettings", "Timing", "TimedSampler", "open_study", "run_worker",
            "study_counts", "make_sampler", "finished_trials", "SAMPLERS", "SETTINGS_ATTR",
-           "REFERENCES_ATTR", "SCORE_ATTR", "SURPLUS_ATTR"]
+           "REFERENCES_ATTR", "SCORE_ATTR", "SURPLUS_ATTR", "FAIL_REASON_ATTR", "TrialsFailing",
+           "MAX_ERRORS"]
 
 SETTINGS_ATTR = "tuning:settings"
 REFERENCES_ATTR = "tuning:references"
 SCORE_ATTR = "tuning:score"
 SURPLUS_ATTR = "tuning:surplus"
+FAIL_REASON_ATTR = "tuning:fail_reason"
+MAX_ERRORS = 10
+"""Default of ``run_worker(max_errors=...)``: failed trials in a row that stop a worker."""
+_log = logging.getLogger("tuning")
+
+
+class TrialsFailing(RuntimeError):
+    """Raised by :func:`run_worker` when ``max_errors`` trials in a row failed (raised in the
+    simulation, or scored NaN): the error is systematic, retrying more trials would not help."""
 SAMPLERS = ("tpe", "random", "cmaes", "nsga2")
 
 
@@ -70,10 +89,15 @@ class StudySettings:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> StudySettings:
-        ens = dict(data["ensemble"])
-        ens["scenarios"] = tuple(ens["scenarios"])
-        return cls(space=load_space(data["space"]), ensemble=Ensemble(**ens),
-                   objective=ObjectiveConfig(**data["objective"]))
+        """The settings of :meth:`to_dict` (``ValueError`` for missing or unknown keys)."""
+        try:
+            ens = dict(data["ensemble"])
+            ens["scenarios"] = tuple(ens["scenarios"])
+            return cls(space=load_space(data["space"]), ensemble=Ensemble(**ens),
+                       objective=ObjectiveConfig(**data["objective"]))
+        except (KeyError, TypeError) as exc:
+            raise ValueError(f"study settings: not the settings of a tuning study ({exc})"
+                             ) from None
 
 
 @dataclass
@@ -214,8 +238,9 @@ def finished_trials(study: Any) -> list[Any]:
 
 
 def study_counts(study: Any) -> dict[str, int]:
-    """Trials by state: complete, running, waiting, failed (surplus counted apart)."""
-    c = {"complete": 0, "running": 0, "waiting": 0, "failed": 0, "surplus": 0}
+    """Trials by state: complete, running, waiting, failed (surplus counted apart; ``errors``:
+    the failed ones whose simulation raised or scored NaN, a part of ``failed``)."""
+    c = {"complete": 0, "running": 0, "waiting": 0, "failed": 0, "surplus": 0, "errors": 0}
     for t in study.get_trials(deepcopy=False):
         if t.state == TrialState.COMPLETE:
             c["complete"] += 1
@@ -225,6 +250,7 @@ def study_counts(study: Any) -> dict[str, int]:
             c["waiting"] += 1
         elif t.state == TrialState.FAIL:
             c["surplus" if t.user_attrs.get(SURPLUS_ATTR) else "failed"] += 1
+            c["errors"] += FAIL_REASON_ATTR in t.user_attrs
     return c
 
 
@@ -256,9 +282,28 @@ def _drop_surplus(study: Any, trials: list[Any], n_trials: int) -> list[Any]:
     return keep
 
 
-def _tell(study: Any, trial: Any, score: Score, worker: str) -> bool:
-    """Record a trial's score and tell it; False if it was finished meanwhile (stale)."""
+def _fail_reason(score: Score | str) -> str | None:
+    """Why a trial must be failed rather than told (None: tell it)."""
+    if isinstance(score, str):
+        return score
+    if score.error is not None:
+        return score.error
+    if not all(math.isfinite(v) for v in score.values):
+        return f"non-finite objective value(s) {list(score.values)}"
+    return None
+
+
+def _tell(study: Any, trial: Any, score: Score | str, worker: str) -> bool | None:
+    """Record a trial's score and tell it (True), or fail it with its reason (None) when its
+    simulation raised or its score is not finite; False if it was finished meanwhile."""
+    why = _fail_reason(score)
     try:
+        if why is not None:
+            trial.set_user_attr(FAIL_REASON_ATTR, why)
+            trial.set_user_attr(SCORE_ATTR, {"worker": worker, "error": why})
+            study.tell(trial, state=TrialState.FAIL)
+            return None
+        assert not isinstance(score, str)
         trial.set_user_attr(SCORE_ATTR, {**score.summary(), "worker": worker})
         study.tell(trial, list(score.values))
     except optuna.exceptions.UpdateFinishedTrialError:
@@ -266,15 +311,40 @@ def _tell(study: Any, trial: Any, score: Score, worker: str) -> bool:
     return True
 
 
+def _describe(exc: Exception) -> str:
+    text = " ".join(str(exc).split())
+    text = f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+    return text if len(text) <= 500 else text[:497] + "..."
+
+
+def _score_batch(objective: Objective, gains: list[Any]) -> list[Score | str]:
+    """Score a batch; if it raises, score its gain sets one by one, so that only the faulty
+    ones fail (their entry is the error's description)."""
+    try:
+        return list(objective.score(gains))
+    except Exception as exc:  # noqa: BLE001 - any error of a trial is recorded, not fatal
+        if len(gains) == 1:
+            return [_describe(exc)]
+    out: list[Score | str] = []
+    for g in gains:
+        try:
+            out.append(objective.score([g])[0])
+        except Exception as exc:  # noqa: BLE001
+            out.append(_describe(exc))
+    return out
+
+
 def run_worker(study: Any, objective: Objective, space: SearchSpace, n_trials: int, *,
                heartbeat: Heartbeat, batch: int = 10, poll: float = 0.5,
                on_batch: Callable[[int], None] | None = None,
-               worker: str | None = None) -> Timing:
+               worker: str | None = None, max_errors: int = MAX_ERRORS) -> Timing:
     """Run batches on ``study`` until it has ``n_trials`` finished trials (see module doc).
 
     ``on_batch(n_finished)`` is called after every batch (for a progress bar). ``poll`` [s]:
     the pause while all free slots are held by other workers' running trials. ``worker``
-    labels the trials this worker tells (default ``host:pid``). Returns where
+    labels the trials this worker tells (default ``host:pid``). A trial whose simulation raises
+    or scores NaN is failed with its reason and the worker goes on; ``max_errors`` of them in a
+    row raise :class:`TrialsFailing` (module doc). Returns where
     the time went (the sampler's share is measured when the study's sampler is a
     :class:`TimedSampler`; storage is the rest: ask/tell, attributes, heartbeats, counts).
     """
@@ -282,7 +352,10 @@ def run_worker(study: Any, objective: Objective, space: SearchSpace, n_trials: i
         raise ValueError(f"n_trials must be an integer >= 1, got {n_trials!r}")
     if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
         raise ValueError(f"batch must be an integer >= 1, got {batch!r}")
+    if isinstance(max_errors, bool) or not isinstance(max_errors, int) or max_errors < 1:
+        raise ValueError(f"max_errors must be an integer >= 1, got {max_errors!r}")
     timing = Timing()
+    errors_in_row, last_error = 0, ""
     worker = worker or f"{socket.gethostname()}:{os.getpid()}"
     dists = space.distributions()
     sampler = study.sampler if isinstance(study.sampler, TimedSampler) else None
@@ -305,11 +378,20 @@ def run_worker(study: Any, objective: Objective, space: SearchSpace, n_trials: i
                 trials.append(study.ask(dists))
             with heartbeat.beating([t._trial_id for t in trials]):
                 trials = _drop_surplus(study, trials, n_trials)
-                scores = objective.score([space.gains(t.params) for t in trials])
+                scores = _score_batch(objective, [space.gains(t.params) for t in trials])
                 kept = {t.number for t in _drop_surplus(study, trials, n_trials)}
                 for t, s in zip(trials, scores, strict=True):
-                    if t.number in kept and _tell(study, t, s, worker):
+                    if t.number not in kept:
+                        continue
+                    told = _tell(study, t, s, worker)
+                    if told:
                         timing.told += 1
+                        errors_in_row = 0
+                    elif told is None:
+                        errors_in_row += 1
+                        last_error = f"trial {t.number}: {_fail_reason(s)}"
+                        _log.warning("tuning: %s (failed, not told to the sampler)",
+                                     last_error)
         except BaseException:
             for t in trials:  # leave no RUNNING trial behind (Ctrl-C, a bug)
                 try:
@@ -318,6 +400,9 @@ def run_worker(study: Any, objective: Objective, space: SearchSpace, n_trials: i
                     pass
             raise
         timing.batches += 1
+        if errors_in_row >= max_errors:
+            raise TrialsFailing(f"{errors_in_row} trials in a row failed (max_errors = "
+                                f"{max_errors}); the last, {last_error}")
         if on_batch is not None:
             on_batch(len(finished_trials(study)))
     timing.simulation = objective.sim_seconds - sim0

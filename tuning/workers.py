@@ -41,13 +41,25 @@ class WorkerSpec:
     threads: int
 
     def save(self, path: str | Path) -> Path:
-        path = Path(path)
-        path.write_text(json.dumps(asdict(self), indent=1) + "\n")
-        return path
+        """Write the spec as JSON, atomically (a worker never reads half a file)."""
+        from twolink_gym.files import atomic_write_text
+
+        return atomic_write_text(path, json.dumps(asdict(self), indent=1) + "\n",
+                                 name="worker spec")
 
     @classmethod
     def load(cls, path: str | Path) -> WorkerSpec:
-        return cls(**json.loads(Path(path).read_text()))
+        """Read a spec written by :meth:`save` (``ValueError`` if it is missing or bad)."""
+        from dataclasses import fields
+
+        from twolink_gym.files import read_settings
+
+        data = read_settings(path, "worker spec", formats=("json",))
+        names = {f.name for f in fields(cls)}
+        if set(data) != names:
+            raise ValueError(f"worker spec {str(path)!r}: keys must be {sorted(names)}, got "
+                             f"{sorted(data)}")
+        return cls(**data)
 
 
 def sampler_seed(seed: int, index: int, n_existing: int) -> int:
@@ -129,7 +141,13 @@ def main(argv: list[str] | None = None) -> int:
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
     warnings.filterwarnings("ignore", message="Heartbeat of storage is supposed")
-    result = run_spec(WorkerSpec.load(args[0]), int(args[1]))
+    from .study import TrialsFailing
+
+    try:
+        result = run_spec(WorkerSpec.load(args[0]), int(args[1]))
+    except (ValueError, TrialsFailing) as exc:
+        print(f"tuning.workers: error: {' '.join(str(exc).split())}", file=sys.stderr)
+        return 2 if isinstance(exc, ValueError) else 1
     print(json.dumps(result), flush=True)
     return 0
 
