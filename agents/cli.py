@@ -227,8 +227,8 @@ def _evaluate(args: argparse.Namespace) -> int:
     record_seed = seeds[0] if args.figure_seed is None else args.figure_seed
     if record_seed not in seeds:
         raise ValueError(f"--figure-seed must be one of --seeds, got {record_seed}")
-    if args.duration is not None and not args.duration > 0:
-        raise ValueError(f"--duration must be > 0 s, got {args.duration}")
+    if args.duration is not None and not 0 < args.duration < float("inf"):
+        raise ValueError(f"--duration must be a finite number > 0 s, got {args.duration}")
 
     entries: list[PolicyEntry] = []
     notes: list[str] = []
@@ -321,7 +321,11 @@ def _check_layout(settings: Any, kwargs: dict[str, Any], path: Path) -> None:
     """The env rebuilt from the saved settings must observe what the model was trained on."""
     from .evaluate import make_env
 
-    env = make_env(settings.env_id, kwargs)
+    try:
+        env = make_env(settings.env_id, kwargs)
+    except ValueError as exc:
+        raise ValueError(f"--model {path}: its settings (with --scenario, --duration "
+                         f"applied) do not make a {settings.env_id} env ({exc})") from None
     try:
         now = env.observation_layout.to_dict()
         act = int(env.action_space.shape[0])
