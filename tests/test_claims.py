@@ -142,12 +142,13 @@ def _settings_loaders():
     import twolink_gym as tg
 
     return [
-        ("gains-json", "gains.json", tg.Gains.load),
-        ("gains-toml", "gains.toml", tg.Gains.load),
-        ("scenario-toml", "scenario.toml", tg.Scenario.load),
-        ("space-toml", "space.toml", tuning.space.load_space),
-        ("train-config-toml", "config.toml", lambda p: agents.config.load_config(p)),
-        ("agent-settings-json", "agent.json", agents.model_io.load_settings),
+        ("gains-json", "gains.json", tg.Gains.load, "gains"),
+        ("gains-toml", "gains.toml", tg.Gains.load, "gains"),
+        ("scenario-toml", "scenario.toml", tg.Scenario.load, "scenario"),
+        ("space-toml", "space.toml", tuning.space.load_space, "space"),
+        ("train-config-toml", "config.toml", lambda p: agents.config.load_config(path=p),
+         "--config"),
+        ("agent-settings-json", "agent.json", agents.model_io.load_settings, "--model"),
     ]
 
 
@@ -161,7 +162,7 @@ _LOADER_IDS = ["gains-json", "gains-toml", "scenario-toml", "space-toml", "train
 def test_settings_loaders_never_unpickle_a_pickle_payload(i, protocol, tmp_path):
     import pickle
 
-    case, fname, load = _settings_loaders()[i]
+    case, fname, load, name = _settings_loaders()[i]
     marker = tmp_path / "ran"
     path = tmp_path / fname
     path.write_bytes(pickle.dumps(_Payload(marker), protocol=protocol))
@@ -169,8 +170,9 @@ def test_settings_loaders_never_unpickle_a_pickle_payload(i, protocol, tmp_path)
     marker.unlink()
     if fname == "agent.json":
         (tmp_path / "agent.zip").write_bytes(b"PK\x05\x06" + bytes(18))  # an empty zip
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=name) as exc:
         load(path)
+    assert fname in str(exc.value)  # names the argument and the file
     assert not marker.exists(), case
 
 
