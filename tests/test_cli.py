@@ -17,6 +17,7 @@ import pytest
 
 from twolink_gym import Gains, simulate
 from twolink_gym.cli import main
+from twolink_gym.scenarios import Scenario
 
 
 def test_reproduce_writes_figures_and_tables(tmp_path, capsys):
@@ -41,6 +42,17 @@ def test_reproduce_writes_figures_and_tables(tmp_path, capsys):
     direct = simulate("ncsmc", scenario="paper", duration=1.0).metrics["tv_rate"]
     stored = json.loads((out / "metrics_paper.json").read_text())["metrics"]["ncsmc"]["tv_rate"]
     np.testing.assert_allclose(stored, direct, rtol=0, atol=0)
+
+
+def test_reproduce_takes_a_scenario_file_and_names_its_tables_after_it(tmp_path):
+    Scenario().replace(name="heavy", payload=0.2).save(tmp_path / "heavy.toml")
+    out = tmp_path / "res"
+    assert main(["reproduce", "--out", str(out), "--duration", "0.3", "--no-baselines",
+                 "--scenarios", str(tmp_path / "heavy.toml")]) == 0
+    data = json.loads((out / "metrics_heavy.json").read_text())
+    ref = simulate("ncsmc", scenario=str(tmp_path / "heavy.toml"), duration=0.3)
+    assert data["metrics"]["ncsmc"]["tv_rate"] == ref.metrics["tv_rate"].tolist()
+    assert not (tmp_path / "heavy.toml.md").exists()  # the tables stay in --out
 
 
 def test_simulate_command_with_gains_file(tmp_path, capsys):
@@ -95,3 +107,18 @@ def test_console_script_is_installed_and_runs(tmp_path):
     assert "Traceback" not in bad.stderr
     assert bad.stderr.splitlines() == ["twolink simulate: error: --gains: no such file "
                                        "'missing.toml'"]
+
+
+def test_bench_forwards_its_checked_flags_to_the_benchmark(tmp_path, monkeypatch):
+    seen = {}
+
+    def fake_run_path(path, run_name):
+        seen["argv"], seen["path"], seen["run_name"] = list(sys.argv), path, run_name
+
+    monkeypatch.setattr("twolink_gym.cli.runpy.run_path", fake_run_path)
+    monkeypatch.setattr(sys, "argv", ["twolink"])
+    assert main(["bench", "--quick", "--json", str(tmp_path / "b.json"), "--wait-quiet",
+                 "2.5"]) == 0
+    assert seen["path"].endswith("benchmarks/bench_speed.py") and seen["run_name"] == "__main__"
+    assert seen["argv"][1:] == ["--quick", "--json", str(tmp_path / "b.json"), "--wait-quiet",
+                                "2.5"]

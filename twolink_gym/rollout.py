@@ -404,7 +404,10 @@ def simulate(
     :class:`~twolink_gym.controllers.PythonController` runs the same loop, one control step at a
     time). ``gains`` replace the controller's (a gain set of its type, or a dict);
     ``controller_options`` go to a named controller (``alpha``, ``switch_on``, ``model``).
-    ``scenario`` is realised with ``seed``. The plant starts at ``q0``/``dq0`` (default: on the
+    ``scenario`` is realised with ``seed``, an integer in [0, 2**63) (None: fresh entropy, a
+    different world each call; checked even when the scenario draws nothing). Every argument
+    is checked before anything runs (``ValueError`` naming it). The plant starts at
+    ``q0``/``dq0`` (default: on the
     reference, ``q_d(0)``, ``dq_d(0)``). ``t_start`` leaves a transient out of the metrics.
     """
     seed = check_seed("seed", seed)
