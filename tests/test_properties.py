@@ -24,7 +24,8 @@ Property (test, examples per run):
    settings and actions, episodes ended by divergence included
    (``test_vector_env_equals_single_envs``, 20).
 
-Run time: 7.5 s on 2 cores with a warm numba cache (`pytest -q tests/test_properties.py`).
+Run time (`pytest -q tests/test_properties.py`, 2 cores, warm numba cache): 7.5 s alone, up to
+19 s while other test runs shared the cores.
 """
 
 from __future__ import annotations
