@@ -31,7 +31,7 @@ import pytest
 from twolink_gym import BatchSimulator, Gains, evaluate, simulate
 from twolink_gym.cli import main
 from twolink_gym.controllers import make_controller
-from twolink_gym.envs import ResidualVectorEnv
+from twolink_gym.envs import ResidualEnv, ResidualVectorEnv
 from twolink_gym.params import ArmParams
 from twolink_gym.reproduce import reproduce
 from twolink_gym.scenarios import Scenario, Timing, get_scenario
@@ -409,6 +409,37 @@ API_CASES: list[Case] = [
     Case("env-torque-scale-zero", lambda d: gym.make(TORQUE, torque_scale=0.0), "torque_scale"),
     Case("env-q0-wrong-shape", lambda d: gym.make(RES, q0=[0.0, 0.0, 0.0]), "q0"),
     Case("env-num-envs-zero", lambda d: ResidualVectorEnv(num_envs=0), "num_envs"),
+    Case("env-scenario-table-bad", lambda d: gym.make(RES, scenario={"arm": {"m1": -1.0}}),
+         "[arm] m1"),
+    Case("env-gain-ranges-reversed", lambda d: gym.make(GAINS_ENV, gain_ranges={"k1": (10, 1)}),
+         "gain_ranges['k1']"),
+    Case("env-gain-ranges-unknown-gain",
+         lambda d: gym.make(GAINS_ENV, gain_ranges={"k3": (1, 2)}), "gain_ranges"),
+    Case("env-gain-ranges-nan",
+         lambda d: gym.make(GAINS_ENV, gain_ranges={"k1": (math.nan, 2.0)}), "gain_ranges"),
+    Case("env-reward-weight-nan", lambda d: gym.make(RES, reward_weights={"track": math.nan}),
+         "reward_weights.track"),
+    Case("env-reward-weight-negative", lambda d: gym.make(RES, reward_weights={"effort": -1}),
+         "reward_weights.effort"),
+    Case("env-reward-refs-unknown", lambda d: gym.make(RES, reward_refs={"rms": 1.0}),
+         "reward_refs"),
+    Case("env-trajectory-table-bad-value",
+         lambda d: gym.make(RES, trajectory={"kind": "sinusoid", "frequency": -1.0}),
+         "trajectory: frequency"),
+    Case("env-trajectory-random-range-scalar",
+         lambda d: gym.make(RES, trajectory={"kind": "random", "frequency": 3.0}),
+         "trajectory: frequency"),
+    Case("env-episode-metrics-string", lambda d: gym.make(RES, episode_metrics="yes"),
+         "episode_metrics"),
+    Case("env-shared-gains-int", lambda d: gym.make(GAINS_ENV, shared_gains=1), "shared_gains"),
+    Case("env-action-filter-nan", lambda d: gym.make(RES, action_filter_hz=math.nan),
+         "action_filter_hz"),
+    Case("env-render-mode-unknown", lambda d: ResidualEnv(render_mode="video"), "render_mode"),
+    Case("env-torque-scale-three", lambda d: gym.make(TORQUE, torque_scale=[1.0, 2.0, 3.0]),
+         "torque_scale"),
+    Case("env-preview-string", lambda d: gym.make(RES, preview="0.1"), "preview"),
+    Case("env-residual-gains-of-another-controller",
+         lambda d: gym.make(RES, controller="smc", gains={"k1": 1.0}), "k1"),
     # environments: reset and step
     Case("env-reset-seed-negative", lambda d: gym.make(RES).reset(seed=-1), "seed"),
     Case("env-reset-seed-float", lambda d: gym.make(RES).reset(seed=1.5), "seed"),
@@ -416,6 +447,9 @@ API_CASES: list[Case] = [
          lambda d: gym.make(RES).reset(options={"scenario_seed": -1}), "scenario_seed"),
     Case("env-reset-option-unknown", lambda d: gym.make(RES).reset(options={"seed": 1}),
          "options"),
+    Case("env-reset-trajectory-unknown",
+         lambda d: gym.make(RES).reset(options={"trajectory": "spiral"}), "options['trajectory']"),
+    Case("env-reset-options-not-a-dict", lambda d: gym.make(RES).reset(options=[1]), "options"),
     Case("env-reset-q0-nan", lambda d: gym.make(RES).reset(options={"q0": [math.nan, 0.0]}),
          "q0"),
     Case("env-step-nan-action", lambda d: _step(RES, np.array([math.nan, 0.0])), "action"),

@@ -122,3 +122,23 @@ def test_bench_forwards_its_checked_flags_to_the_benchmark(tmp_path, monkeypatch
     assert seen["path"].endswith("benchmarks/bench_speed.py") and seen["run_name"] == "__main__"
     assert seen["argv"][1:] == ["--quick", "--json", str(tmp_path / "b.json"), "--wait-quiet",
                                 "2.5"]
+
+
+def test_a_failing_figure_write_leaves_the_old_results_whole(tmp_path, monkeypatch):
+    """Fault injection: savefig dies half-way; the old figure stays, no temporary is left."""
+    from matplotlib.figure import Figure
+
+    out = tmp_path / "res"
+    args = ["reproduce", "--out", str(out), "--duration", "0.3", "--no-baselines",
+            "--scenarios", "ideal"]
+    assert main(args) == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+
+    def dies_half_way(self, fname, **kwargs):
+        Path(fname).write_bytes(b"\x89PNG half a fig")
+        raise OSError("disk full (injected)")
+
+    monkeypatch.setattr(Figure, "savefig", dies_half_way)
+    with pytest.raises(OSError, match="injected"):
+        main(args)
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before

@@ -429,10 +429,15 @@ def _trajectory_option(name: str, spec: Any) -> Trajectory | RandomSinusoid:
         return RandomSinusoid()
     if isinstance(spec, Mapping):
         d = dict(spec)
-        if d.get("kind") == RandomSinusoid.name:
-            d.pop("kind")
-            return _from_mapping(RandomSinusoid, name, {k: tuple(v) for k, v in d.items()})
-        return trajectory_from_dict(d)
+        try:
+            if d.get("kind") == RandomSinusoid.name:
+                d.pop("kind")
+                return _from_mapping(RandomSinusoid, name, {
+                    k: tuple(v) if isinstance(v, (list, tuple)) else v for k, v in d.items()})
+            return trajectory_from_dict(d)
+        except ValueError as exc:
+            msg = str(exc)
+            raise ValueError(msg if msg.startswith(name) else f"{name}: {msg}") from None
     if spec is None or isinstance(spec, (str, Trajectory)):
         try:
             return make_trajectory(spec)
