@@ -123,13 +123,14 @@ def _check_one_failed(out: Path, told: list, reason: str) -> None:
 
 
 def test_a_trial_whose_simulation_raises_fails_and_the_study_goes_on(tmp_path, monkeypatch,
-                                                                   told):
+                                                                   told, capsys):
     poison = Poison("raise")
     monkeypatch.setattr(tuning.objective.tg, "evaluate", poison)
     out = tmp_path / "run"
     assert tune_main(["--out", str(out), *ARGS, "--no-figures"]) == 0
     assert poison.poison is not None
     _check_one_failed(out, told, "RuntimeError: injected fault in the simulation")
+    assert "warning: 1 trial(s) of the study failed with an error" in capsys.readouterr().err
 
 
 def test_a_trial_with_unflagged_nan_metrics_fails_and_is_never_told_as_a_value(

@@ -228,6 +228,11 @@ def _run(args: argparse.Namespace) -> int:
           f"{timing.told} by this process, in {t['total_s']:.1f} s = simulation "
           f"{t['simulation_s']:.1f} + sampler {t['sampler_s']:.1f} + storage "
           f"{t['storage_s']:.1f} + waiting {t['waiting_s']:.1f})", file=sys.stderr)
+    if after["errors"]:
+        print(f"warning: {after['errors']} trial(s) of the study failed with an error in the "
+              "simulation or a NaN score, and were not told to the sampler (their reasons: "
+              f"user attribute tuning:fail_reason, column fail_reason of {out / 'trials.csv'})",
+              file=sys.stderr)
     if not args.no_report:
         write_report(study, settings, out, storage=spec.display, figures=not args.no_figures,
                      extra={"timing_this_process": t, "workers": args.workers})
