@@ -8,6 +8,7 @@ The public entry is the ``twolink`` command (``twolink train``, ``twolink evalua
 - :mod:`agents.algorithms`, :mod:`agents.policy_init`: the SB3 model, started at zero output;
 - :mod:`agents.train`, :mod:`agents.callbacks`, :mod:`agents.selection`,
   :mod:`agents.curves`: training with validation and model selection;
+- :mod:`agents.checkpoints`: resumable checkpoints (``twolink train --resume OUT``);
 - :mod:`agents.evaluate`, :mod:`agents.report`: the evaluation function and its outputs;
 - :mod:`agents.model_io`: a model saved with its env settings (loading runs pickled code:
   trusted files only);

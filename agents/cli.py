@@ -1,7 +1,9 @@
 """``twolink train`` and ``twolink evaluate`` (forwarded here by ``twolink_gym.cli``).
 
-Both return an exit code: 0 on success, 2 on bad flags or values (with a message naming the
-flag on stderr), 1 when an evaluated policy diverged.
+Both return an exit code: 0 on success, 2 on bad flags, values or files (one line on stderr
+naming the flag, after argparse's usage line for argparse's own errors; no traceback), 1 when
+an evaluated policy diverged. ``twolink train --resume OUT`` continues the killed run in OUT
+from its newest complete checkpoint (:mod:`agents.checkpoints`).
 """
 
 from __future__ import annotations
