@@ -270,6 +270,10 @@ API_CASES = [
     ("api-settings-from-dict-empty", lambda t: StudySettings.from_dict({}),
      "study settings: not the settings of a tuning study"),
     ("api-storage-not-a-string", lambda t: resolve_storage(5, t), "storage must be a URL"),
+    ("api-storage-connect-timeout-zero",
+     lambda t: open_storage(StorageSpec(url="postgresql+psycopg://u@127.0.0.1:1/x"),
+                            connect_timeout=0),
+     "connect_timeout must be an integer number of seconds >= 1, got 0"),
     ("api-storage-heartbeat-zero",
      lambda t: open_storage(StorageSpec(journal=str(t / "j.log")), heartbeat=0),
      "heartbeat must be an integer number of seconds >= 1"),
@@ -335,6 +339,21 @@ def test_bad_compare_input_exits_2(files, capsys, monkeypatch, argv, message):
     assert compare_main([_fill(a, files, 0) for a in argv]) == 2
     err = capsys.readouterr().err
     assert "Traceback" not in err and _fill(message, files, 0) in err.strip().splitlines()[-1]
+
+
+def test_a_database_server_that_never_answers_times_out(tmp_path):
+    """A port that accepts connections but never speaks (a hung server, a firewall that
+    swallows packets): the connect timeout ends it with a ValueError, no hang, no retries."""
+    with socket.socket() as silent:
+        silent.bind(("127.0.0.1", 0))
+        silent.listen(8)
+        port = silent.getsockname()[1]
+        spec = resolve_storage(f"postgresql://me:secret@127.0.0.1:{port}/optuna", tmp_path)
+        t0 = time.monotonic()
+        with pytest.raises(ValueError, match=r"me:\*\*\*@127\.0\.0\.1:\d+/optuna': cannot "
+                                             r"connect \(waited up to 2 s\)"):
+            open_storage(spec, connect_timeout=2)
+        assert time.monotonic() - t0 < 8
 
 
 def test_the_installed_script_prints_one_line_for_a_missing_space(tmp_path):

@@ -144,7 +144,7 @@ def _check_server(url: str, connect_args: dict[str, Any]) -> None:
             pass
     except sa_exc.DBAPIError as exc:
         raise ValueError(f"storage {_shown(url)!r}: cannot connect (waited up to "
-                         f"{CONNECT_TIMEOUT} s): {_one_line(exc)}") from None
+                         f"{connect_args['connect_timeout']} s): {_one_line(exc)}") from None
     finally:
         engine.dispose()
 
@@ -169,14 +169,15 @@ def _sqlite_normal_sync(engine: Any) -> None:
 
 
 def open_storage(spec: StorageSpec, *, heartbeat: int = 10, max_retry: int = 3,
-                 attempts: int = 6) -> Any:
+                 attempts: int = 6, connect_timeout: int = CONNECT_TIMEOUT) -> Any:
     """An Optuna storage object for ``spec``.
 
     Database storages get ``heartbeat_interval = heartbeat`` [s], ``grace_period = 3 x
     heartbeat`` and a retry of stale trials (up to ``max_retry`` times each). Connecting is
     retried ``attempts`` times with a growing pause, because several machines that create the
     tables of a new database at once can collide; a server that does not answer at all fails
-    at once (``ValueError``, after at most :data:`CONNECT_TIMEOUT` seconds).
+    at once (``ValueError``, after at most ``connect_timeout`` seconds; PostgreSQL's libpq
+    counts at least 2).
     """
     import optuna
     from optuna.storages import RDBStorage, RetryHeartbeatStaleTrialCallback
@@ -203,7 +204,11 @@ def open_storage(spec: StorageSpec, *, heartbeat: int = 10, max_retry: int = 3,
         _prepare_sqlite(spec.url)
         kwargs = {"connect_args": {"timeout": 60}}
     elif spec.url.split(":", 1)[0].split("+", 1)[0] in ("postgresql", "mysql", "mariadb"):
-        kwargs = {"connect_args": {"connect_timeout": CONNECT_TIMEOUT}}
+        if isinstance(connect_timeout, bool) or not isinstance(connect_timeout, int) or \
+                connect_timeout < 1:
+            raise ValueError(f"connect_timeout must be an integer number of seconds >= 1, got "
+                             f"{connect_timeout!r}")
+        kwargs = {"connect_args": {"connect_timeout": connect_timeout}}
         try:
             _check_server(spec.url, kwargs["connect_args"])
         except ImportError as exc:
