@@ -230,7 +230,7 @@ def _run(args: argparse.Namespace) -> int:
           f"{t['storage_s']:.1f} + waiting {t['waiting_s']:.1f})", file=sys.stderr)
     if after["errors"]:
         print(f"warning: {after['errors']} trial(s) of the study failed with an error in the "
-              "simulation or a NaN score, and were not told to the sampler (their reasons: "
+              "simulation or a NaN score; no value of theirs was told to the sampler (reasons: "
               f"user attribute tuning:fail_reason, column fail_reason of {out / 'trials.csv'})",
               file=sys.stderr)
     if not args.no_report:

@@ -390,7 +390,7 @@ def run_worker(study: Any, objective: Objective, space: SearchSpace, n_trials: i
                     elif told is None:
                         errors_in_row += 1
                         last_error = f"trial {t.number}: {_fail_reason(s)}"
-                        _log.warning("tuning: %s (failed, not told to the sampler)",
+                        _log.warning("tuning: %s (failed; no value told to the sampler)",
                                      last_error)
         except BaseException:
             for t in trials:  # leave no RUNNING trial behind (Ctrl-C, a bug)
