@@ -119,7 +119,8 @@ def _check_one_failed(out: Path, told: list, reason: str) -> None:
     rows = (out / "trials.csv").read_text().splitlines()
     assert rows[0].split(",")[8] == "fail_reason"
     assert sum(reason in r for r in rows) == 1
-    assert "simulation error or NaN score: 1" in (out / "summary.md").read_text()
+    assert f"{N} complete, 1 failed (1 by a simulation error or a NaN score, see fail_reason " \
+        "in trials.csv; the others stale, retried: 0)" in (out / "summary.md").read_text()
 
 
 def test_a_trial_whose_simulation_raises_fails_and_the_study_goes_on(tmp_path, monkeypatch,

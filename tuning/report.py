@@ -347,11 +347,11 @@ def write_report(study: Any, settings: StudySettings, out: str | Path, *,
           f"- worlds: {', '.join(f'{s} seeds {list(sd)}' for s, sd in ens.groups())}; "
           f"held-out: {', '.join(f'{s} seeds {sd[0]}..{sd[-1]}' for s, sd in ens.groups(True))}"
           f"; {ens.duration:g} s runs, metrics on t >= {ens.t_start:g} s",
-          f"- trials: {counts['complete']} complete, {counts['failed']} failed (stale, "
-          f"retried: {retried}"
-          + (f"; simulation error or NaN score: {counts['errors']}, see fail_reason in "
-             "trials.csv" if counts["errors"] else "")
-          + f"), {counts['surplus']} surplus, {counts['running']} running",
+          f"- trials: {counts['complete']} complete, {counts['failed']} failed ("
+          + (f"{counts['errors']} by a simulation error or a NaN score, see fail_reason in "
+             "trials.csv; the others " if counts["errors"] else "")
+          + f"stale, retried: {retried}), {counts['surplus']} surplus, "
+          f"{counts['running']} running",
           "",
           "T and C are the mean over joints of rms_error and tv_rate relative to the paper's "
           "NCSMC on the same world, aggregated over worlds; rms_error and tv_rate columns are "
