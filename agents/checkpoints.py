@@ -202,11 +202,12 @@ def newest_complete(folder: Path, off_policy: bool) -> tuple[int, dict[str, Any]
                      f"train.checkpoint_freq env steps; train.checkpoint_freq = 0 writes none)")
 
 
-def prune(folder: Path, keep: int) -> None:
-    """Delete the resume files of the checkpoints older than ``keep`` (their agents stay)."""
-    for f in folder.glob("step_*.resume.json"):
+def prune(folder: Path, keep: int | None) -> None:
+    """Delete the resume files of the checkpoints older than ``keep`` (their agents stay);
+    ``keep=None``: of all checkpoints (a new run in the folder: the old one cannot resume)."""
+    for f in folder.glob("step_*.resume.json") if folder.is_dir() else []:
         m = _STEP.match(f.name)
-        if m and int(m.group(1)) < keep:
+        if m and (keep is None or int(m.group(1)) < keep):
             p = checkpoint_paths(folder, int(m.group(1)))
             for k in ("state", "replay", "best_zip", "best_json"):  # state first: incomplete
                 p[k].unlink(missing_ok=True)

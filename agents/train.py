@@ -160,7 +160,8 @@ def train(cfg: AgentConfig, out: str | Path, *, command: str | None = None,
     worlds = WorldLogCallback()
     cfg_dict = cfg.to_dict()
     resumes: list[dict[str, Any]] = []
-    if start is None:
+    if start is None:  # a new run: an earlier run's checkpoints in OUT cannot be resumed
+        ck.prune(ckdir, None)
         atomic_write_text(out / "config.toml", _toml(cfg_dict), "--out")
     else:
         resumes = [*start[1].get("resumes", []), {"from_step": start[0], "command": command}]
@@ -178,6 +179,7 @@ def train(cfg: AgentConfig, out: str | Path, *, command: str | None = None,
 
     curve_path = out / "curve.csv"
     fig_path = out / "training_curve.png"
+
     def checkpoint(model: Any, n: int) -> None:
         save(model, ckdir / f"step_{n}", {"timesteps": n})
         state = {"command": command, "resumes": resumes, "rng": ck.get_rng_state(),

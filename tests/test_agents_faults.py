@@ -188,3 +188,26 @@ def test_same_seed_gives_bit_identical_first_updates(algo: str, tmp_path: Path) 
     assert start.keys() == a.keys()
     moved = [k for k in a if not np.array_equal(a[k], start[k])]
     assert len(moved) >= len(a) // 2, moved
+
+
+def test_checkpoint_completeness_and_pruning(tmp_path: Path) -> None:
+    from agents.checkpoints import FORMAT, checkpoint_paths, prune
+
+    def make(n: int, skip: str = "") -> None:
+        for k, p in checkpoint_paths(tmp_path, n).items():
+            if k != skip:
+                p.write_text(json.dumps({"format": FORMAT, "best_row": {"timesteps": 0}})
+                             if k == "state" else "x")
+
+    make(100)
+    make(200, skip="replay")  # killed before its replay buffer: incomplete for SAC, not PPO
+    make(300, skip="state")  # killed before its state file: incomplete
+    assert newest_complete(tmp_path, off_policy=True)[0] == 100
+    assert newest_complete(tmp_path, off_policy=False)[0] == 200
+    prune(tmp_path, 200)
+    assert newest_complete(tmp_path, off_policy=False)[0] == 200
+    assert checkpoint_paths(tmp_path, 100)["zip"].is_file()  # the agent stays
+    assert not checkpoint_paths(tmp_path, 100)["replay"].exists()
+    prune(tmp_path, None)  # a new run in the folder
+    with pytest.raises(ValueError, match="no complete checkpoint"):
+        newest_complete(tmp_path, off_policy=False)
