@@ -70,6 +70,14 @@ def test_ensure_dir_in_a_read_only_file_system():
     # CI runs as root, which ignores folder permissions; /proc refuses new folders to anyone
     with pytest.raises(ValueError, match="--out: cannot create folder '/proc/twolink'"):
         ensure_dir("/proc/twolink")
+    # /proc exists and os.access calls it writable for root, but it takes no new files
+    with pytest.raises(ValueError, match="--out: cannot write in folder '/proc'"):
+        ensure_dir("/proc")
+
+
+def test_ensure_dir_leaves_no_probe_behind(tmp_path):
+    ensure_dir(tmp_path / "out")
+    assert os.listdir(tmp_path / "out") == []
 
 
 def test_atomic_write_replaces_and_leaves_no_temporaries(tmp_path):

@@ -55,6 +55,9 @@ def _output_file(path: str | None, name: str, suffix: str | None = None) -> Path
         raise ValueError(f"{name}: {path!r} is a folder, not a file name")
     if not p.parent.is_dir():
         raise ValueError(f"{name}: folder {str(p.parent)!r} does not exist (create it first)")
+    from .files import ensure_dir
+
+    ensure_dir(p.parent, name)  # the folder exists: this only checks that it takes files
     return p
 
 

@@ -96,7 +96,7 @@ def ensure_dir(path: str | os.PathLike[str], name: str = "--out") -> Path:
     """Create folder ``path`` (and parents) if needed and check it is writable.
 
     Raises ``ValueError`` naming ``name`` when the path is a file, cannot be created or cannot
-    be written to.
+    be written to (checked by creating and removing an empty hidden file in it).
     """
     if not isinstance(path, (str, os.PathLike)) or str(path) == "":
         raise ValueError(f"{name} must be a folder path, got {path!r}")
@@ -110,6 +110,13 @@ def ensure_dir(path: str | os.PathLike[str], name: str = "--out") -> Path:
             from None
     if not os.access(p, os.W_OK | os.X_OK):
         raise ValueError(f"{name}: folder {str(p)!r} is not writable")
+    probe = p / f".twolink-probe-{os.getpid()}-{secrets.token_hex(4)}"
+    try:  # os.access says yes to root everywhere; /proc, /sys or a read-only mount still refuse
+        probe.touch(exist_ok=False)
+    except OSError as exc:
+        raise ValueError(f"{name}: cannot write in folder {str(p)!r}: {exc.strerror or exc}") \
+            from None
+    probe.unlink(missing_ok=True)
     return p
 
 

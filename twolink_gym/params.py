@@ -134,7 +134,11 @@ class GainSet:
             text = tomli_w.dumps(self.to_dict())
         else:
             text = json.dumps(self.to_dict(), indent=2) + "\n"
-        atomic_write_text(path, text, name="gains file")
+        try:
+            atomic_write_text(path, text, name="gains file")
+        except OSError as exc:  # e.g. a folder that takes no files (/proc, a read-only mount)
+            raise ValueError(f"gains file: cannot write {str(path)!r}: {exc.strerror or exc}") \
+                from None
 
     @classmethod
     def load(cls: type[_G], path: str | Path, name: str = "gains file") -> _G:

@@ -472,7 +472,11 @@ class Scenario:
         """Write the scenario as TOML, atomically (a temporary file renamed over ``path``)."""
         import tomli_w
 
-        atomic_write_text(path, tomli_w.dumps(self.to_dict()), name="scenario file")
+        try:
+            atomic_write_text(path, tomli_w.dumps(self.to_dict()), name="scenario file")
+        except OSError as exc:  # e.g. a folder that takes no files (/proc, a read-only mount)
+            raise ValueError(f"scenario file: cannot write {str(path)!r}: "
+                             f"{exc.strerror or exc}") from None
 
     # --- packing for the kernel ----------------------------------------------------------------
 
