@@ -36,7 +36,7 @@ import warnings
 import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AutoresetMode
-from hypothesis import HealthCheck, event, given, settings
+from hypothesis import HealthCheck, event, example, given, settings
 from hypothesis import strategies as st
 
 import twolink_gym as tg
@@ -185,6 +185,44 @@ def test_evaluate_is_finite_or_flagged_and_equals_simulate(data):
             assert run.diverged is div and run.diverged_reason == res.reason(b, s)
             for k in tg.METRIC_KEYS:  # bit for bit
                 np.testing.assert_array_equal(m[k], run.metrics[k], err_msg=f"{k} [{b}, {s}]")
+
+
+@st.composite
+def any_valid_gains(draw, controller: str):
+    """Gains the validation accepts, far outside the documented ranges: log-uniform over
+    1e-300 .. 1e308 per joint, its ends favoured (and zero where allowed)."""
+    gt = tg.CONTROLLERS[controller].gains_type
+    if gt is None:
+        return None
+    exp = st.sampled_from([-300.0, 0.0, 300.0, 308.0]) | st.floats(-300.0, 308.0)
+    out = {}
+    for name in gt.names():
+        zero_ok = name not in gt._strict
+        pick = st.sampled_from([0.0]) if zero_ok else st.nothing()
+        out[name] = (draw(pick | exp.map(lambda x: 10.0 ** x)),
+                     draw(pick | exp.map(lambda x: 10.0 ** x)))
+    return gt(**out)
+
+
+@st.composite
+def absurd_case(draw):
+    controller = draw(st.sampled_from(CONTROLLER_NAMES))
+    return (controller, draw(any_valid_gains(controller)),
+            draw(st.sampled_from(["paper", "ideal"])), draw(st.none() | _pair(1.0)))
+
+
+@settings(max_examples=40, **SETTINGS)
+@given(case=absurd_case())
+@example(case=("ncsmc", tg.Gains(k2=1e308), "paper", None))  # k2 de overflows: inf - inf
+@example(case=("nsmc", tg.Gains(k1=1e308, k2=1e308), "ideal", (0.1, 0.1)))
+def test_absurd_but_valid_gains_are_finite_or_flagged(case):
+    """Any gains the validation accepts (not only the documented ranges) on ``paper`` and
+    the unlimited ``ideal``: a finite run or a flagged one -- never a NaN torque silently
+    clamped to the limit, a NaN sliding variable in the record, or an inf torque."""
+    controller, gains, scenario, q0 = case
+    run = tg.simulate(controller, gains, scenario=scenario, duration=0.5, q0=q0)
+    _check_rollout(run, 0.5)
+    event(f"diverged: {run.diverged_reason}")
 
 
 # --- envs -----------------------------------------------------------------------------------------

@@ -8,7 +8,10 @@ loops. Time advances on an integer grid of plant ticks (``F_DT`` seconds each; d
    reference at ``t``, computes its torque, adds the injected residual and saturates it;
    the record row for this step is written (true state at ``t``, reference, torque, sensed
    state, sliding variable). Before that, an arm whose true tracking error exceeds
-   ``F_EMAX`` on a joint stops with ``STATUS_LOST_TRACKING`` (no row is written);
+   ``F_EMAX`` on a joint stops with ``STATUS_LOST_TRACKING``, and after the law one whose
+   torque command is NaN, whose saturated torque is infinite or whose controller state or
+   sliding variable is not finite (gains or models that overflow float64) stops with
+   ``STATUS_DIVERGED`` (no row is written either way);
 2. ``I_CTRL_TICKS`` plant ticks follow, the torque held (ZOH). Each tick runs the current loop
    when enabled (PI on the filtered current, voltage held over the tick), one RK4 step of the
    plant, the divergence checks (non-finite or beyond the numerical guards:
@@ -160,8 +163,15 @@ def _run_arm(n, n_steps, plant, model, cid, cparams, tkind, tparams, fcfg, icfg,
             cid[n], cp, mp, ss[L.S_QOUT], ss[L.S_QOUT + 1], ss[L.S_DQOUT],
             ss[L.S_DQOUT + 1], qd1, qd2, dqd1, dqd2, ddqd1, ddqd2,
             cs[0], cs[1], cs[2], cs[3], tc_dt)
-        tau1 = min(tmax1, max(-tmax1, tau1 + r1))
-        tau2 = min(tmax2, max(-tmax2, tau2 + r2))
+        u1 = tau1 + r1
+        u2 = tau2 + r2
+        tau1 = min(tmax1, max(-tmax1, u1))  # min/max would turn a NaN into a limit
+        tau2 = min(tmax2, max(-tmax2, u2))
+        if not (u1 == u1 and u2 == u2 and abs(tau1) < np.inf and abs(tau2) < np.inf
+                and abs(f1) < np.inf and abs(f2) < np.inf and abs(cs[0]) < np.inf
+                and abs(cs[1]) < np.inf and abs(cs[2]) < np.inf and abs(cs[3]) < np.inf):
+            status[n] = L.STATUS_DIVERGED  # the controller's output or state overflowed
+            break
         if record == L.REC_COMPACT:
             row = rec[n, k]
             row[L.RC_Q], row[L.RC_Q + 1] = xs[0], xs[1]
