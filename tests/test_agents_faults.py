@@ -211,3 +211,36 @@ def test_checkpoint_completeness_and_pruning(tmp_path: Path) -> None:
     prune(tmp_path, None)  # a new run in the folder
     with pytest.raises(ValueError, match="no complete checkpoint"):
         newest_complete(tmp_path, off_policy=False)
+
+
+def test_a_failing_model_save_leaves_the_previous_agent(tmp_path: Path) -> None:
+    """A writer that dies half-way (here: raises after writing part of the zip) leaves the
+    previous model and settings untouched and no temporary file (atomic_output)."""
+    from agents.algorithms import build_model
+    from agents.model_io import AgentSettings, save_agent
+    from twolink_gym.envs.sb3 import make_sb3_vec_env
+
+    cfg = load_config("sac", "residual", overrides=["policy.net_arch=[8,8]"])
+    venv = make_sb3_vec_env(cfg.env_id, 1, seed=0)
+    try:
+        model = build_model(cfg, venv)
+    finally:
+        venv.close()
+    names = [f"x{i}" for i in range(20)]
+    settings = AgentSettings(algo="sac", env="residual", env_id=cfg.env_id, env_kwargs={},
+                             observation_layout={"names": names}, action_dim=2)
+    save_agent(model, tmp_path / "best_model", settings)
+    before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
+
+    class Dies:
+        def __getattr__(self, name):
+            return getattr(model, name)
+
+        def save(self, path):
+            Path(path).write_bytes(b"PK\x03\x04 half a zip")
+            raise KeyboardInterrupt  # what a kill looks like to Python code
+
+    with pytest.raises(KeyboardInterrupt):
+        save_agent(Dies(), tmp_path / "best_model", settings)
+    assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before
+    load_agent(tmp_path / "best_model")

@@ -247,6 +247,11 @@ def _agent_copy(tmp: Path, shipped: Path, *, zip_bytes: bytes | None = None,
     return tmp / "agent"
 
 
+def _text(tmp: Path, name: str, text: str) -> Path:
+    (tmp / name).write_text(text)
+    return tmp / name
+
+
 def _seen_world(shipped: Path) -> int:
     return json.loads(shipped.with_suffix(".json").read_text())["train"]["training_worlds"][0]
 
@@ -316,6 +321,21 @@ EVAL_CASES = [
      "--baseline", False),
     ("evaluate-gains-missing-file",
      lambda t, s: ["--baseline", f"pd={t / 'missing.json'}"], "no such file", False),
+    ("evaluate-gains-malformed-toml",
+     lambda t, s: ["--baseline", "pd=" + str(_text(t, "g.toml", "Kp = "))], "not valid TOML",
+     False),
+    ("evaluate-gains-unknown-name",
+     lambda t, s: ["--baseline", "pd=" + str(_text(t, "g.toml", "Kp = 1.0\nKd = 1.0\nKi = 1.0"))],
+     "Ki", False),
+    ("evaluate-gains-nan",
+     lambda t, s: ["--baseline", "pd=" + str(_text(t, "g.toml", "Kp = nan\nKd = 1.0"))], "Kp",
+     False),
+    ("evaluate-scenario-unknown",
+     lambda t, s: ["--baseline", "ncsmc", "--scenario", "nope", "--seeds", "5"], "scenario",
+     False),
+    ("evaluate-model-scenario-unknown",
+     lambda t, s: ["--model", "shipped", "--scenario", "nope", "--seeds", "100"], "--scenario",
+     False),
     ("evaluate-gains-without-one-baseline", lambda t, s: ["--gains", "g.json"], "--baseline",
      False),
     ("evaluate-figure-seed-not-evaluated",
