@@ -23,8 +23,16 @@ Property (test, examples per run):
 4. The vector env equals N single envs step for step: random N, env, autoreset mode, seeds,
    settings and actions, episodes ended by divergence included
    (``test_vector_env_equals_single_envs``, 20).
+5. ``simulate`` with any gains the validation accepts (1e-300 .. 1e308, far outside the
+   documented ranges) on ``paper`` and the unlimited ``ideal``: finite or flagged, its arrays
+   finite (``test_absurd_but_valid_gains_are_finite_or_flagged``, 40 + 2 explicit examples
+   that failed before the kernel flagged a NaN torque command).
+6. ``compute_metrics`` on finite signals of any magnitude: finite metrics with their
+   invariants, a batch equal to its arms one by one bit for bit, or a ValueError naming the
+   signal where float64 overflows, never NaN (``test_compute_metrics_is_finite_or_a_value_
+   error``, 40).
 
-Run time (`pytest -q tests/test_properties.py`, 2 cores, warm numba cache): 7.5 s alone, up to
+Run time (`pytest -q tests/test_properties.py`, 2 cores, warm numba cache): 8.8 s alone, up to
 19 s while other test runs shared the cores.
 """
 
@@ -35,6 +43,7 @@ import warnings
 
 import gymnasium as gym
 import numpy as np
+import pytest
 from gymnasium.vector import AutoresetMode
 from hypothesis import HealthCheck, event, example, given, settings
 from hypothesis import strategies as st
@@ -223,6 +232,60 @@ def test_absurd_but_valid_gains_are_finite_or_flagged(case):
     run = tg.simulate(controller, gains, scenario=scenario, duration=0.5, q0=q0)
     _check_rollout(run, 0.5)
     event(f"diverged: {run.diverged_reason}")
+
+
+# --- metrics --------------------------------------------------------------------------------------
+
+
+@st.composite
+def signals(draw):
+    """A batch (B, n, 2) of q, q_des, tau: smooth, noisy or bang-bang, of any finite scale."""
+    b = draw(st.integers(1, 3))
+    n = draw(st.integers(20, 200))  # the window (t >= 0.004 s: 4 samples fewer) holds >= 16
+    rng = np.random.default_rng(draw(st.integers(0, 2**16)))
+    out = []
+    for _ in range(3):
+        scale = 10.0 ** draw(st.sampled_from([-300.0, 0.0, 2.0, 150.0, 200.0, 308.0])
+                             | st.floats(-10.0, 10.0))
+        kind = draw(st.sampled_from(["noise", "bang", "sine", "const"]))
+        k = np.arange(n)[None, :, None]
+        x = {"noise": rng.standard_normal((b, n, 2)),
+             "bang": np.where(rng.random((b, n, 2)) < 0.5, -1.0, 1.0),
+             "sine": np.sin(0.1 * k + rng.uniform(0, 6, (b, 1, 2))) * np.ones((b, n, 2)),
+             "const": np.ones((b, n, 2))}[kind]
+        out.append(x * scale)
+    return out
+
+
+@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")
+@settings(max_examples=40, **SETTINGS)
+@given(sig=signals(), limit=st.sampled_from([None, 40.0, 1e300]),
+       t_start=st.sampled_from([0.0, 0.004]))
+def test_compute_metrics_is_finite_or_a_value_error(sig, limit, t_start):
+    """``compute_metrics`` on finite signals of any magnitude: finite metrics with their
+    invariants (rms <= max error, fractions in [0, 1], every metric >= 0), each arm of a batch
+    equal to that arm alone, bit for bit -- or, where float64 overflows, a ValueError naming
+    the signal; never NaN or inf (metrics.py docstring)."""
+    q, q_des, tau = sig
+    n = q.shape[1]
+    t = np.arange(n) * PERIOD
+    try:
+        m = tg.compute_metrics(t, q, q_des, tau, tau_limit=limit, t_start=t_start)
+    except ValueError as exc:
+        msg = str(exc)
+        event("ValueError")
+        assert "overflow" in msg and any(nm in msg for nm in ("q", "q_des", "tau")), msg
+        assert max(np.abs(x).max() for x in sig) > 1e100  # only for absurd magnitudes
+        return
+    event("finite")
+    for k in tg.METRIC_KEYS:
+        assert np.isfinite(m[k]).all() and (m[k] >= 0).all(), k
+    assert (m["rms_error"] <= m["max_error"] * (1 + 1e-12)).all()
+    assert (m["saturation_fraction"] <= 1).all()
+    for i in range(q.shape[0]):
+        one = tg.compute_metrics(t, q[i], q_des[i], tau[i], tau_limit=limit, t_start=t_start)
+        for k in tg.METRIC_KEYS:
+            assert np.array_equal(one[k], m[k][i]), (k, i)
 
 
 # --- envs -----------------------------------------------------------------------------------------

@@ -41,7 +41,8 @@ the memory, about 0.5 s for 1024 arms × 8000 samples on a laptop core).
 
 The metrics never contain NaN: a non-finite sample inside the window raises
 :class:`ValueError` naming the argument (the simulator flags a divergence itself and truncates
-the record before calling :func:`compute_metrics`).
+the record before calling :func:`compute_metrics`), and so do finite samples so large that a
+metric overflows float64 (|x| beyond about 1e150: the squares of the rms).
 """
 
 from __future__ import annotations
@@ -317,10 +318,29 @@ def compute_metrics(
             sat = np.count_nonzero(np.abs(tq) >= thr[sl, :, None], axis=-1)
             out["saturation_fraction"][sl] = sat / n_w
 
+    _check_no_overflow(out, windows)
     result: dict[str, Any] = {key: out[key].reshape(batch + (2,)) for key in METRIC_KEYS}
     result["t_start"] = float(t_arr[k0])
     result["duration"] = float(duration)
     return result
+
+
+_ERROR_KEYS = ("rms_error", "max_error")
+
+
+def _check_no_overflow(out: dict[str, np.ndarray], windows: dict[str, np.ndarray]) -> None:
+    """Finite inputs whose squares or sums overflow float64 (|x| near 1e154 and beyond) give
+    inf or NaN metrics: a ValueError naming the signal instead (the metrics never hold NaN)."""
+    bad = [k for k in METRIC_KEYS if not np.isfinite(out[k]).all()]
+    if not bad:
+        return
+    names = ["q", "q_des"] if any(k in _ERROR_KEYS for k in bad) else []
+    if any(k not in _ERROR_KEYS for k in bad):
+        names.append("tau")
+    big = max(float(np.abs(windows[n]).max()) for n in names)
+    raise ValueError(f"{' and '.join(names)}: values up to {big:g} in magnitude overflow float64 "
+                     f"in the metrics {bad}; rescale the signals (a simulated run never gets "
+                     "there: it is flagged as diverged first)")
 
 
 def _row_value(controller: str, metrics: Mapping[str, Any], key: str) -> np.ndarray:
