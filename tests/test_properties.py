@@ -215,21 +215,27 @@ def any_valid_gains(draw, controller: str):
 
 @st.composite
 def absurd_case(draw):
+    """(controller, gains, scenario, q0, the controller's arm model or None)."""
     controller = draw(st.sampled_from(CONTROLLER_NAMES))
+    big = st.sampled_from([1e-300, 1e300]) | st.floats(-100.0, 100.0).map(lambda x: 10.0 ** x)
+    model = draw(st.none() | st.builds(tg.ArmParams, L1=big, L2=big, m1=big, m2=big,
+                                       g=st.sampled_from([0.0, 9.81, 1e300])))
     return (controller, draw(any_valid_gains(controller)),
-            draw(st.sampled_from(["paper", "ideal"])), draw(st.none() | _pair(1.0)))
+            draw(st.sampled_from(["paper", "ideal"])), draw(st.none() | _pair(1.0)), model)
 
 
 @settings(max_examples=40, **SETTINGS)
 @given(case=absurd_case())
-@example(case=("ncsmc", tg.Gains(k2=1e308), "paper", None))  # k2 de overflows: inf - inf
-@example(case=("nsmc", tg.Gains(k1=1e308, k2=1e308), "ideal", (0.1, 0.1)))
+@example(case=("ncsmc", tg.Gains(k2=1e308), "paper", None, None))  # k2 de overflows: inf - inf
+@example(case=("nsmc", tg.Gains(k1=1e308, k2=1e308), "ideal", (0.1, 0.1), None))
 def test_absurd_but_valid_gains_are_finite_or_flagged(case):
-    """Any gains the validation accepts (not only the documented ranges) on ``paper`` and
-    the unlimited ``ideal``: a finite run or a flagged one -- never a NaN torque silently
+    """Any gains the validation accepts (not only the documented ranges), and sometimes an
+    absurd arm model for the controller, on ``paper`` and the unlimited ``ideal``: a finite run
+    or a flagged one -- never a NaN torque silently
     clamped to the limit, a NaN sliding variable in the record, or an inf torque."""
-    controller, gains, scenario, q0 = case
-    run = tg.simulate(controller, gains, scenario=scenario, duration=0.5, q0=q0)
+    controller, gains, scenario, q0, model = case
+    opts = {} if model is None or controller == "passive" else {"model": model}
+    run = tg.simulate(controller, gains, scenario=scenario, duration=0.5, q0=q0, **opts)
     _check_rollout(run, 0.5)
     event(f"diverged: {run.diverged_reason}")
 
