@@ -20,6 +20,9 @@ Property (test, examples per run):
    state unless terminated (the observation's NaN-to-0 clip cannot hide one); a termination
    has a reason, a finite penalty <= 0 and ``inf`` metrics; a truncation finite metrics
    (``test_env_random_actions_finite_or_terminated``, 30).
+   An episode whose action reproduces a fixed controller (zero residual, a held gains
+   action, zero torque) equals ``simulate`` of it on the episode's world, bit for bit, lost
+   arms included (``test_env_episode_with_a_held_baseline_action_equals_simulate``, 20).
 4. The vector env equals N single envs step for step: random N, env, autoreset mode, seeds,
    settings and actions, episodes ended by divergence included
    (``test_vector_env_equals_single_envs``, 20).
@@ -32,7 +35,7 @@ Property (test, examples per run):
    signal where float64 overflows, never NaN (``test_compute_metrics_is_finite_or_a_value_
    error``, 40).
 
-Run time (`pytest -q tests/test_properties.py`, 2 cores, warm numba cache): 8.8 s alone, up to
+Run time (`pytest -q tests/test_properties.py`, 2 cores, warm numba cache): 7-9 s alone, up to
 19 s while other test runs shared the cores.
 """
 
@@ -383,6 +386,53 @@ def test_env_random_actions_finite_or_terminated(case, seed, mode, action_seed, 
         assert te or tr  # every episode ends within max_steps
         event(f"{env_id} " + ("terminated: " + info["diverged_reason"] if te else "truncated"))
         assert (te or k == n - 1)
+
+
+@settings(max_examples=20, **SETTINGS)
+@given(kind=st.sampled_from(sorted(ENV_KINDS)), data=st.data())
+def test_env_episode_with_a_held_baseline_action_equals_simulate(kind, data):
+    """An episode whose action reproduces a fixed controller -- Residual-v0 with zero residual
+    on any compiled controller, Gains-v0 holding any action a (the gains ``gains_from_action
+    (a)``), Torque-v0 with zero torque (``passive``) -- equals ``simulate`` of that controller
+    on the episode's world (scenario seed, trajectory, start), bit for bit: the record ``t, q,
+    q_des, tau`` and the metrics, whether the run ends by truncation or by losing the arm."""
+    scenario = data.draw(st.sampled_from(SCENARIOS), "scenario")
+    traj = data.draw(st.sampled_from([None, "circle", "step", "min_jerk"]), "trajectory")
+    k_period = data.draw(st.sampled_from([1, 8, 16, 40]), "decision_period")
+    n_dec = data.draw(st.integers(max(1, -(-16 // k_period)), 400 // k_period), "decisions")
+    duration = n_dec * k_period * PERIOD  # whole decisions: the episode is simulate's run
+    seed = data.draw(SEEDS, "scenario_seed")
+    q0 = data.draw(st.none() | _pair(4.0), "q0")  # far off the reference: some arms lost
+    kw = dict(scenario=scenario, trajectory=traj, decision_period=k_period, duration=duration)
+    if kind == "Residual":
+        controller = data.draw(st.sampled_from(CONTROLLER_NAMES), "controller")
+        env = gym.make(ENV_KINDS[kind], controller=controller, **kw)
+        action, gains = np.zeros(2, dtype=np.float32), None
+    elif kind == "Gains":
+        controller = data.draw(st.sampled_from(sorted(GAIN_RANGE_FACTORS)), "controller")
+        env = gym.make(ENV_KINDS[kind], controller=controller, **kw)
+        action = np.array(data.draw(st.lists(st.floats(-1.0, 1.0, width=32),
+                                             min_size=env.action_space.shape[0],
+                                             max_size=env.action_space.shape[0]), "action"),
+                          dtype=np.float32)
+        gains = env.unwrapped.gains_from_action(action)
+    else:
+        controller = "passive"
+        env = gym.make(ENV_KINDS[kind], **kw)
+        action, gains = np.zeros(2, dtype=np.float32), None
+    env.reset(seed=0, options={"scenario_seed": seed, **({} if q0 is None else {"q0": q0})})
+    while True:
+        _, _, te, tr, info = env.step(action)
+        if te or tr:
+            break
+    run = tg.simulate(controller, gains, scenario=scenario, seed=seed, duration=duration,
+                      trajectory=traj, q0=q0)
+    assert te == run.diverged
+    rec = env.unwrapped.episode_record()
+    for key in ("t", "q", "q_des", "tau"):
+        assert np.array_equal(rec[key], getattr(run, key)), key
+    assert _same(info["metrics"], run.metrics)
+    event(f"{kind}: " + ("terminated" if te else "truncated"))
 
 
 def _same(x, y) -> bool:
