@@ -53,7 +53,7 @@ from hypothesis import strategies as st
 
 import twolink_gym as tg
 from twolink_gym.envs import ENV_IDS
-from twolink_gym.envs._core import OBS_CLIP
+from twolink_gym.envs._core import MAX_PENALTY, MAX_WEIGHT, MIN_REF, OBS_CLIP
 from twolink_gym.envs.gain_ranges import GAIN_RANGE_FACTORS, gain_ranges
 
 SETTINGS = dict(deadline=None, derandomize=True, database=None,
@@ -318,6 +318,13 @@ def env_case(draw):
     elif kind == "Gains":
         kw["controller"] = draw(st.sampled_from(sorted(GAIN_RANGE_FACTORS)))
         kw["shared_gains"] = draw(st.booleans())
+    if draw(st.booleans()):  # the largest weights and smallest references accepted
+        kw["reward_weights"] = dict(track=MAX_WEIGHT, chatter=MAX_WEIGHT, effort=MAX_WEIGHT,
+                                    chatter_norm=draw(st.sampled_from(["l1", "l2"])),
+                                    divergence_penalty=draw(st.sampled_from([None,
+                                                                             MAX_PENALTY])))
+    if draw(st.booleans()):
+        kw["reward_refs"] = dict(error=MIN_REF, tv_rate=MIN_REF, dtau_sq=MIN_REF, torque=MIN_REF)
     return ENV_KINDS[kind], kw
 
 

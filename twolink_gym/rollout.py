@@ -28,8 +28,8 @@ __all__ = ["BatchSimulator", "Rollout", "simulate", "evaluate", "EvaluationResul
            "STATUS_REASONS"]
 
 STATUS_REASONS: dict[int, str] = {
-    L.STATUS_DIVERGED: "the state became non-finite or blew up (|q| >= 1e4 rad or "
-                       "|dq| >= 1e3 rad/s)",
+    L.STATUS_DIVERGED: "the state, or the controller's torque command or state, became "
+                       "non-finite, or the state blew up (|q| >= 1e4 rad or |dq| >= 1e3 rad/s)",
     L.STATUS_LOST_TRACKING: "tracking error beyond the scenario's limits.max_error",
     L.STATUS_OVERSPEED: "joint speed beyond the scenario's limits.max_speed",
 }

@@ -458,7 +458,9 @@ class Scenario:
         """
         data = read_settings(path, name, formats=("toml",))
         try:
-            check_finite_tree("scenario", data)
+            # NaN and inf are mistakes everywhere except [limits], where inf switches a bound
+            # off (Limits' docstring); Limits itself rejects NaN and values <= 0
+            check_finite_tree("scenario", {k: v for k, v in data.items() if k != "limits"})
             base_name = data.pop("extends", None)
             if base_name is not None and base_name not in SCENARIO_NAMES:
                 raise ValueError(f"extends must be one of {list(SCENARIO_NAMES)}, got "

@@ -91,13 +91,23 @@ _TRAJ_STREAM = 0x7472616A  # "traj": the random trajectory's stream, next to the
 # --- reward -----------------------------------------------------------------------------------
 
 
+MAX_WEIGHT = 1e6
+"""Largest reward weight w_e, w_c, w_u accepted."""
+MAX_PENALTY = 1e12
+"""Largest divergence penalty P per decision step left accepted."""
+MIN_REF = 1e-9
+"""Smallest normalising reference accepted (and 1 / MIN_REF the largest)."""
+
+
 @dataclass(frozen=True)
 class RewardWeights:
     """Weights of the reward's terms (module docstring) and the divergence penalty.
 
-    ``track`` (w_e), ``chatter`` (w_c), ``effort`` (w_u) >= 0; ``chatter_norm`` ``"l1"``
-    (|dtau|, whose episode sum per second is ``tv_rate``) or ``"l2"`` (dtau squared);
-    ``divergence_penalty`` P >= 0 per decision step left, or None for the default rule.
+    ``track`` (w_e), ``chatter`` (w_c), ``effort`` (w_u) in [0, 1e6]; ``chatter_norm``
+    ``"l1"`` (|dtau|, whose episode sum per second is ``tv_rate``) or ``"l2"`` (dtau squared);
+    ``divergence_penalty`` P in [0, 1e12] per decision step left, or None for the default rule.
+    The upper bounds keep every reward finite in float64 (with :class:`RewardRefs`' lower
+    bound and the kernel's state guards; tests/test_properties.py).
     """
 
     track: float = 1.0
@@ -109,11 +119,12 @@ class RewardWeights:
     def __post_init__(self) -> None:
         for n in ("track", "chatter", "effort"):
             object.__setattr__(self, n, check_real(f"reward_weights.{n}", getattr(self, n),
-                                                   low=0.0))
+                                                   low=0.0, high=MAX_WEIGHT))
         check_choice("reward_weights.chatter_norm", self.chatter_norm, ("l1", "l2"))
         if self.divergence_penalty is not None:
             object.__setattr__(self, "divergence_penalty", check_real(
-                "reward_weights.divergence_penalty", self.divergence_penalty, low=0.0))
+                "reward_weights.divergence_penalty", self.divergence_penalty, low=0.0,
+                high=MAX_PENALTY))
 
 
 @dataclass(frozen=True)
@@ -123,7 +134,8 @@ class RewardRefs:
     ``error`` e_ref [rad] = sqrt(mean_j rms_error_j^2); ``tv_rate`` TV_ref [N m/s] =
     mean_j tv_rate_j; ``dtau_sq`` [N^2 m^2] = mean over joints and control steps of the squared
     torque change; ``torque`` tau_ref [N m] = sqrt(mean_j rms_torque_j^2). Means are also over
-    the seeds the references were measured on.
+    the seeds the references were measured on. Each in [1e-9, 1e9] (the lower bound keeps a
+    normalised term finite: 1e-200 would overflow).
     """
 
     error: float
@@ -134,7 +146,7 @@ class RewardRefs:
     def __post_init__(self) -> None:
         for n in ("error", "tv_rate", "dtau_sq", "torque"):
             object.__setattr__(self, n, check_real(f"reward_refs.{n}", getattr(self, n),
-                                                   low=0.0, low_open=True))
+                                                   low=MIN_REF, high=1.0 / MIN_REF))
 
 
 REWARD_REFS: dict[str, RewardRefs] = {
