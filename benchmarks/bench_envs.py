@@ -480,7 +480,8 @@ def main(argv: list[str] | None = None) -> int:
               f"{os.getloadavg()[0]:.2f}")
         print_breakdown(res)
         if args.json:
-            Path(args.json).write_text(json.dumps(_jsonable(res), indent=2) + "\n")
+            from twolink_gym.files import atomic_write_text  # a kill leaves no half file
+            atomic_write_text(args.json, json.dumps(_jsonable(res), indent=2) + "\n")
         return 0
     snap0 = BS._cpu_snapshot()
     results: dict[str, Any] = {"envs": {}, "peers": {}}
@@ -545,7 +546,8 @@ def main(argv: list[str] | None = None) -> int:
                "machine": info, "loadavg_start": load_start, "loadavg_end": load_end,
                "other_cores_whole_run": other, "noisy_items": noisy, "wait_quiet": BS.QUIET,
                "results": results, "table": rows, "targets": tgt, "measured_s": measured_s}
-        Path(args.json).write_text(json.dumps(_jsonable(doc), indent=2) + "\n")
+        from twolink_gym.files import atomic_write_text  # a kill leaves no half file
+        atomic_write_text(args.json, json.dumps(_jsonable(doc), indent=2) + "\n")
         print(f"wrote {args.json}")
     return 0
 

@@ -790,7 +790,8 @@ def main(argv: list[str] | None = None) -> int:
                "warmup": wu,
                "cold_compile": cold, "single": single, "batch": batch, "peers": peers,
                "table": rows, "targets": tg_res, "measured_s": measured_s}
-        Path(args.json).write_text(json.dumps(_jsonable(doc), indent=2) + "\n")
+        from twolink_gym.files import atomic_write_text  # a kill leaves no half file
+        atomic_write_text(args.json, json.dumps(_jsonable(doc), indent=2) + "\n")
         print(f"wrote {args.json}")
     return 0
 

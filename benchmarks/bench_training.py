@@ -224,9 +224,10 @@ def main(argv: list[str] | None = None) -> int:
 
         info = {**BS.machine_info(), "torch": torch.__version__,
                 "torch_threads": torch.get_num_threads()}
-        Path(args.json).write_text(json.dumps({"rows": rows, "machine": info,
-                                               "other_cores_whole_run": other,
-                                               "wait_quiet": BS.QUIET}, indent=1) + "\n")
+        from twolink_gym.files import atomic_write_text  # a kill leaves no half file
+        atomic_write_text(args.json, json.dumps({"rows": rows, "machine": info,
+                                                 "other_cores_whole_run": other,
+                                                 "wait_quiet": BS.QUIET}, indent=1) + "\n")
     return 0
 
 

@@ -239,7 +239,8 @@ def main(argv: list[str] | None = None) -> int:
                "plain_optimize": plain, "report": {"wall_s": rep.wall, "other_cores": rep.other},
                "per_trial_ms": {"batched": 1e3 * per_batched, "plain": 1e3 * per_plain},
                "target_pass": ok, "wait_quiet": QUIET}
-        Path(args.json).write_text(json.dumps(doc, indent=1, default=str) + "\n")
+        from twolink_gym.files import atomic_write_text  # a kill leaves no half file
+        atomic_write_text(args.json, json.dumps(doc, indent=1, default=str) + "\n")
         print(f"wrote {args.json}")
     return 0
 
