@@ -94,36 +94,31 @@ def restore_rng_state(state: dict[str, Any]) -> None:
     torch.set_rng_state(torch.from_numpy(raw))
 
 
-def _arms(venv: Any) -> list[Any]:
-    """The per-arm generator list of the twolink native vector env under SB3 wrappers."""
+def _arms(venv: Any) -> Any:
+    """The twolink native vector env under SB3's wrappers (VecMonitor -> SB3VecEnv -> it)."""
     env = venv
-    while hasattr(env, "venv"):  # VecMonitor -> SB3VecEnv -> gymnasium vector env
+    while hasattr(env, "venv"):
         env = env.venv
     env = getattr(env, "unwrapped", env)
-    rngs = getattr(env, "_rngs", None)
-    if not isinstance(rngs, list) or len(rngs) != env.num_envs:
+    if not hasattr(env, "arm_rng_states"):
         raise ValueError(f"{type(env).__name__} does not keep one generator per arm: a resumed "
                          "run could not continue its world stream")
-    return rngs
+    return env
 
 
 def env_generators(venv: Any) -> list[dict[str, Any] | None]:
     """Each training arm's world generator state (None before its first reset)."""
-    return [None if g is None else g.bit_generator.state for g in _arms(venv)]
+    return _arms(venv).arm_rng_states()
 
 
 def restore_env_generators(venv: Any, states: list[dict[str, Any] | None]) -> None:
     """Give each arm the generator of :func:`env_generators`; its next reset (without a seed)
     draws the world the saved run would have drawn next."""
-    rngs = _arms(venv)
-    if len(states) != len(rngs):
+    env = _arms(venv)
+    if len(states) != env.num_envs:
         raise ValueError(f"the checkpoint has {len(states)} arms' generators, the env "
-                         f"{len(rngs)} arms")
-    for i, st in enumerate(states):
-        if st is not None:
-            g = np.random.Generator(getattr(np.random, st["bit_generator"])())
-            g.bit_generator.state = st
-            rngs[i] = g
+                         f"{env.num_envs} arms")
+    env.set_arm_rng_states(list(states))
 
 
 # --- state file (JSON; non-finite floats kept as {"nonfinite": "inf"}) -------------------------

@@ -226,3 +226,31 @@ def test_vector_rgb_array_render():
     frames = venv.render()
     assert len(frames) == N and all(f.dtype == np.uint8 and f.ndim == 3 for f in frames)
     venv.close()
+
+
+def test_arm_rng_states_continue_the_stream_of_worlds():
+    """Saving the arms' generators and restoring them in a new env replays the next worlds."""
+    kw = dict(scenario="uncertain", trajectory="random", duration=0.2)
+    a = ResidualVectorEnv(3, **kw)
+    a.reset(seed=11)
+    saved = a.arm_rng_states()
+    assert all(isinstance(s, dict) for s in saved)
+    a.reset()  # unseeded: every arm draws its next world from its generator
+    nxt = (a.scenario_seeds, [t.to_dict() if hasattr(t, "to_dict") else repr(t)
+                              for t in a.trajectories])
+    b = ResidualVectorEnv(3, **kw)
+    b.reset(seed=999)  # another stream ...
+    b.set_arm_rng_states(saved)  # ... replaced by the saved one
+    b.reset()
+    assert np.array_equal(b.scenario_seeds, nxt[0])
+    assert [t.to_dict() if hasattr(t, "to_dict") else repr(t) for t in b.trajectories] == nxt[1]
+    c = ResidualVectorEnv(3, **kw)
+    c.reset(seed=999)
+    c.reset()
+    assert not np.array_equal(c.scenario_seeds, nxt[0])  # the comparison can fail
+    with pytest.raises(ValueError, match="states must be a list of 3"):
+        b.set_arm_rng_states(saved[:2])
+    with pytest.raises(ValueError, match=r"states\[1\] is not a numpy bit generator state"):
+        b.set_arm_rng_states([None, {"bit_generator": "Nope"}, None])
+    with pytest.raises(ValueError, match=r"states\[0\] is not a valid PCG64 state"):
+        b.set_arm_rng_states([{"bit_generator": "PCG64", "state": 3}, None, None])

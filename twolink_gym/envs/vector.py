@@ -124,6 +124,33 @@ class TwoLinkVectorEnv(EngineAttributes, VectorEnv):
         """Each arm's current reference trajectory."""
         return list(self._engine.sim.trajectories)
 
+    def arm_rng_states(self) -> list[dict[str, Any] | None]:
+        """Each arm's episode generator state (``bit_generator.state``; None before the arm's
+        first reset). Every world an arm draws comes from its generator, so saving these and
+        :meth:`set_arm_rng_states` later continues the same stream of worlds (resumed
+        training, ``agents/checkpoints.py``)."""
+        return [None if g is None else g.bit_generator.state for g in self._rngs]
+
+    def set_arm_rng_states(self, states: list[dict[str, Any] | None]) -> None:
+        """Restore the generators of :meth:`arm_rng_states` (None leaves an arm's as it is);
+        each arm's next unseeded reset draws the world the saved env would have drawn next."""
+        if not isinstance(states, (list, tuple)) or len(states) != self.num_envs:
+            raise ValueError(f"states must be a list of {self.num_envs} generator states (one "
+                             f"per arm), got {type(states).__name__} of length "
+                             f"{len(states) if isinstance(states, (list, tuple)) else '?'}")
+        for i, st in enumerate(states):
+            if st is None:
+                continue
+            name = st.get("bit_generator") if isinstance(st, dict) else None
+            if not isinstance(name, str) or not hasattr(np.random, name):
+                raise ValueError(f"states[{i}] is not a numpy bit generator state")
+            g = np.random.Generator(getattr(np.random, name)())
+            try:
+                g.bit_generator.state = st
+            except (TypeError, ValueError, KeyError) as exc:
+                raise ValueError(f"states[{i}] is not a valid {name} state ({exc})") from None
+            self._rngs[i] = g
+
     def episode_record(self, i: int) -> dict[str, np.ndarray]:
         """Arm ``i``'s episode so far: ``t``, true ``q``, ``q_des``, ``tau`` per control step."""
         return self._engine.record(check_int("i", i, low=0, high=self.num_envs - 1))
