@@ -24,10 +24,28 @@ def _trials(db):
     return study.get_trials(deepcopy=True)
 
 
+# The victim is `twolink tune` whose third batch takes a minute (a long simulation), so that
+# the test always finds finished trials AND running ones to kill it among: without it the 24
+# short trials can all finish between two polls (seen on a fast, idle CI machine: 1.1 s).
+VICTIM = """
+import sys, time
+from tuning import objective
+score, calls = objective.Objective.score, []
+def slow(self, gains):
+    calls.append(1)
+    if len(calls) >= 3:
+        time.sleep(60)
+    return score(self, gains)
+objective.Objective.score = slow
+from tuning.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
 def test_sigkill_mid_trial_loses_nothing_and_the_study_goes_on(tmp_path):
     out = tmp_path / "run"
     db = out / "study.db"
-    victim = subprocess.Popen([sys.executable, "-m", "tuning.cli", "--out", str(out), *ARGS],
+    victim = subprocess.Popen([sys.executable, "-c", VICTIM, "--out", str(out), *ARGS],
                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         deadline = time.monotonic() + 120
