@@ -9,6 +9,7 @@ in chunks of K control steps from a saved state.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -292,7 +293,7 @@ class BatchSimulator:
         if mode == L.REC_NONE:
             rec = self._empty_rec
         elif out is None:
-            rec = np.empty(shape)
+            rec = _record_buffer(shape, "n_steps", n_steps)
         elif (isinstance(out, np.ndarray) and out.shape == shape and out.dtype == np.float64
               and out.flags.c_contiguous and out.flags.writeable):
             rec = out
@@ -366,6 +367,32 @@ def _metrics_or_inf(t, q, q_des, tau, tau_limit, t_start, diverged) -> dict[str,
     return m
 
 
+def _physical_memory() -> int | None:
+    """This machine's memory [bytes], or None where the OS does not say."""
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE")) * int(os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def _record_buffer(shape: tuple[int, ...], name: str, value: Any) -> np.ndarray:
+    """``np.empty(shape)`` for a record, or a ``ValueError`` naming ``name`` (the argument that
+    asked for it) when it is larger than this machine's memory or cannot be allocated -- rather
+    than numpy's MemoryError from deep inside, or the OOM killer later."""
+    need = 8 * int(np.prod(shape, dtype=np.float64))
+    phys = _physical_memory()
+    hint = ("a shorter run, fewer arms, or BatchSimulator.step in chunks with record='compact' "
+            "or False")
+    what = (f"{name} = {value!r}: the record of {shape[0]} arm(s) x {shape[1]} control steps x "
+            f"{shape[2]} values needs {need / 2**30:.3g} GiB")
+    if phys is not None and need > phys:
+        raise ValueError(f"{what}, more than this machine's {phys / 2**30:.3g} GiB; use {hint}")
+    try:
+        return np.empty(shape)
+    except MemoryError:
+        raise ValueError(f"{what}, which cannot be allocated; use {hint}") from None
+
+
 def _n_steps(duration: float, period: float) -> int:
     """Control steps in ``duration``; at least as many as the metrics need."""
     duration = check_real("duration", duration, low=0.0, low_open=True)
@@ -417,11 +444,12 @@ def simulate(
     n = _n_steps(duration, scen.control_period)
     t_start = _check_t_start(t_start, n, scen.control_period)
     python_ctrl = isinstance(ctrl, PythonController)
+    buffer = _record_buffer((1, n, L.N_REC), "duration", duration)
     sim = BatchSimulator("passive" if python_ctrl else ctrl, scen, traj, n_arms=1, seeds=seed,
                          parallel=False)
     sim.reset(q0, dq0)
     if not python_ctrl:
-        rec, done = sim.step(n)
+        rec, done = sim.step(n, out=buffer)
         rec = rec[0, : done[0]]
     else:
         rec = _run_python_controller(sim, ctrl, n)  # type: ignore[arg-type]
@@ -525,10 +553,11 @@ def evaluate(
     n = _n_steps(duration, scen.control_period)
     t_start = _check_t_start(t_start, n, scen.control_period)
     pairs = [(b, s) for b in range(len(ctrls)) for s in range(len(seeds))]
+    # reused across blocks
+    buffer = _record_buffer((min(block, len(pairs)), n, L.N_REC_COMPACT), "duration", duration)
     out = {k: np.empty((len(ctrls), len(seeds), 2)) for k in METRIC_KEYS}
     div = np.zeros((len(ctrls), len(seeds)), dtype=bool)
     status = np.zeros((len(ctrls), len(seeds)), dtype=np.int64)
-    buffer = np.empty((min(block, len(pairs)), n, L.N_REC_COMPACT))  # reused across blocks
     fcfg, icfg = scen.kernel_config()  # timing is not part of what realize() draws
     t = (np.arange(n) * icfg[L.I_CTRL_TICKS]) * fcfg[L.F_DT]  # as the kernel computes it: tick*h
     for lo in range(0, len(pairs), block):
