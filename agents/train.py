@@ -64,8 +64,12 @@ class TrainResult:
 
 def env_settings(env_id: str, env_kwargs: dict[str, Any]) -> tuple[dict[str, Any], Any]:
     """The env's own plain-data settings (``EnvConfig.to_dict()`` without ``episode_metrics``)
-    and a probe env (unwrapped single env; close it)."""
-    probe = make_env(env_id, env_kwargs)
+    and a probe env (unwrapped single env; close it). A setting the env refuses is a
+    ``ValueError`` prefixed with ``env_kwargs`` (the config table it came from)."""
+    try:
+        probe = make_env(env_id, env_kwargs)
+    except ValueError as exc:
+        raise ValueError(f"env_kwargs: {exc}") from None
     settings = probe.config.to_dict()
     settings.pop("episode_metrics", None)
     return settings, probe
