@@ -110,30 +110,22 @@ def train_main(argv: list[str] | None = None) -> int:
 
 
 def _resume(args: argparse.Namespace, command: str) -> int:
-    """``twolink train --resume OUT``."""
+    """``twolink train --resume OUT`` (called inside :func:`train_main`'s error handling)."""
     import dataclasses
 
     given = [f"--{k.replace('_', '-')}" for k in ("env", "algo", "config", "steps", "seed",
                                                   "n_envs", "out")
              if getattr(args, k) is not None] + (["--set"] if args.overrides else [])
-    try:
-        if given:
-            raise _UsageError(f"{build_train_parser().format_usage()}twolink train: error: "
-                              f"--resume continues a run with its own config.toml; it does not "
-                              f"take {', '.join(given)}")
-        from .train import resume_config, train
+    if given:  # errors go to train_main's handler (one line, exit 2)
+        raise _UsageError(f"{build_train_parser().format_usage()}twolink train: error: "
+                          f"--resume continues a run with its own config.toml; it does not "
+                          f"take {', '.join(given)}")
+    from .train import resume_config, train
 
-        cfg = resume_config(args.resume)
-        if args.no_progress:
-            cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train,
-                                                                     progress_bar=False))
-        res = train(cfg, args.resume, command=command, verbose=args.verbose, resume=True)
-    except _UsageError as exc:
-        print(exc, file=sys.stderr)
-        return 2
-    except ValueError as exc:
-        print(f"twolink train: error: {exc}", file=sys.stderr)
-        return 2
+    cfg = resume_config(args.resume)
+    if args.no_progress:
+        cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, progress_bar=False))
+    res = train(cfg, args.resume, command=command, verbose=args.verbose, resume=True)
     return _report(cfg, res, Path(args.resume))
 
 

@@ -15,12 +15,11 @@ from __future__ import annotations
 import argparse
 import datetime
 import time
-from pathlib import Path
 
 import numpy as np
 
 import twolink_gym as tg
-from twolink_gym.files import atomic_write_text, ensure_dir
+from twolink_gym.files import atomic_write_text, output_file
 
 CONTROLLERS = ("smc", "nsmc", "ncsmc")
 
@@ -79,10 +78,8 @@ def main(argv: list[str] | None = None) -> None:
     if args.seeds < 1:
         ap.error(f"--seeds must be an integer >= 1, got {args.seeds}")
     if args.out is not None:
-        try:  # check the output folder before any work (creating it if needed)
-            if Path(args.out).is_dir():
-                raise ValueError(f"--out: {args.out!r} is a folder; give a .md file path")
-            ensure_dir(Path(args.out).parent, "--out")
+        try:  # check the output file before any work (creating its folder if needed)
+            output_file(args.out, "--out")
         except ValueError as exc:
             ap.error(str(exc))
     t0 = time.perf_counter()

@@ -34,13 +34,12 @@ import math
 import sys
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 import twolink_gym as tg
-from twolink_gym.files import atomic_write_text, ensure_dir
+from twolink_gym.files import atomic_write_text, output_file
 
 NSMC_SATURATES = 0.10       # NSMC's joint-1 saturation fraction above this: "NSMC saturates"
 NCSMC_SATURATES_MAX = 0.01  # NCSMC's saturation fraction below this on both joints: "it does not"
@@ -215,10 +214,8 @@ def main(argv: list[str] | None = None) -> int:
     if not (args.duration > 0 and math.isfinite(args.duration)):
         ap.error(f"--duration must be a finite number > 0, got {args.duration}")
     if args.out is not None:
-        try:  # check the output folder before any work (creating it if needed)
-            if Path(args.out).is_dir():
-                raise ValueError(f"--out: {args.out!r} is a folder; give a .md file path")
-            ensure_dir(Path(args.out).parent, "--out")
+        try:  # check the output file before any work (creating its folder if needed)
+            output_file(args.out, "--out")
         except ValueError as exc:
             ap.error(str(exc))
     t0 = time.perf_counter()

@@ -137,8 +137,9 @@ def _check_server(url: str, connect_args: dict[str, Any]) -> None:
     traceback later (a wrong host, port, user or database name)."""
     from sqlalchemy import create_engine
     from sqlalchemy import exc as sa_exc
+    from sqlalchemy.pool import NullPool
 
-    engine = create_engine(url, connect_args=connect_args, poolclass=_null_pool())
+    engine = create_engine(url, connect_args=connect_args, poolclass=NullPool)
     try:
         with engine.connect():
             pass
@@ -147,12 +148,6 @@ def _check_server(url: str, connect_args: dict[str, Any]) -> None:
                          f"{connect_args['connect_timeout']} s): {_one_line(exc)}") from None
     finally:
         engine.dispose()
-
-
-def _null_pool() -> Any:
-    from sqlalchemy.pool import NullPool
-
-    return NullPool
 
 
 def _sqlite_normal_sync(engine: Any) -> None:

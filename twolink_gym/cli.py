@@ -48,17 +48,9 @@ def _output_file(path: str | None, name: str, suffix: str | None = None) -> Path
     """Check a file we will write (``--json``, ``--npz``) before any work: ValueError."""
     if path is None:
         return None
-    p = Path(path)
-    if suffix is not None and p.suffix.lower() != suffix:
-        raise ValueError(f"{name}: {path!r} must end in {suffix}")
-    if p.is_dir():
-        raise ValueError(f"{name}: {path!r} is a folder, not a file name")
-    if not p.parent.is_dir():
-        raise ValueError(f"{name}: folder {str(p.parent)!r} does not exist (create it first)")
-    from .files import ensure_dir
+    from .files import output_file
 
-    ensure_dir(p.parent, name)  # the folder exists: this only checks that it takes files
-    return p
+    return output_file(path, name, suffix=suffix, create_folder=False)
 
 
 def _scenario_arg(spec: str, name: str) -> object:

@@ -26,8 +26,8 @@ from typing import Any
 
 import tomllib
 
-__all__ = ["read_settings", "ensure_dir", "atomic_write_text", "atomic_write_bytes",
-           "atomic_output", "check_finite_tree"]
+__all__ = ["read_settings", "ensure_dir", "output_file", "atomic_write_text",
+           "atomic_write_bytes", "atomic_output", "check_finite_tree"]
 
 _FORMATS = {".toml": "toml", ".json": "json"}
 
@@ -117,6 +117,22 @@ def ensure_dir(path: str | os.PathLike[str], name: str = "--out") -> Path:
         raise ValueError(f"{name}: cannot write in folder {str(p)!r}: {exc.strerror or exc}") \
             from None
     probe.unlink(missing_ok=True)
+    return p
+
+
+def output_file(path: str | os.PathLike[str], name: str = "--out", *, suffix: str | None = None,
+                create_folder: bool = True) -> Path:
+    """Check a file we will write, before any work is done: not a folder, ending in ``suffix``
+    (if given), in a folder that exists (created if ``create_folder``) and takes files
+    (:func:`ensure_dir`). Raises ``ValueError`` naming ``name``."""
+    p = Path(path)
+    if suffix is not None and p.suffix.lower() != suffix:
+        raise ValueError(f"{name}: {str(path)!r} must end in {suffix}")
+    if p.is_dir():
+        raise ValueError(f"{name}: {str(path)!r} is a folder, not a file name")
+    if not create_folder and not p.parent.is_dir():
+        raise ValueError(f"{name}: folder {str(p.parent)!r} does not exist (create it first)")
+    ensure_dir(p.parent, name)
     return p
 
 
