@@ -69,13 +69,13 @@ def test_simulate_command_with_gains_file(tmp_path, capsys):
 
 
 def test_bad_input_exits_with_message(capsys):
-    with pytest.raises(SystemExit) as info:  # argparse checks the number's range
-        main(["simulate", "ncsmc", "--duration", "-1"])
-    assert info.value.code == 2 and "--duration" in capsys.readouterr().err
+    # argparse checks the number's range; main returns its exit code (one path for every
+    # subcommand, twolink_gym.commands.run_command) instead of raising SystemExit
+    assert main(["simulate", "ncsmc", "--duration", "-1"]) == 2
+    assert "--duration" in capsys.readouterr().err
     assert main(["simulate", "ncsmc", "--scenario", "nope"]) == 2
     assert capsys.readouterr().err.startswith("twolink simulate: error: --scenario")
-    with pytest.raises(SystemExit):  # argparse rejects an unknown controller name
-        main(["simulate", "nope"])
+    assert main(["simulate", "nope"]) == 2  # argparse rejects an unknown controller name
 
 
 def test_outputs_are_written_atomically(tmp_path):

@@ -1,47 +1,22 @@
-"""The ``twolink`` command: reproduce, simulate, bench, tune, train, evaluate.
+"""The twolink command, and its three subcommands that need only the simulator.
 
-Each subcommand dispatches to its package; packages beyond the simulator (``tuning``,
-``agents``) are imported only by the subcommand that needs them (DESIGN.md section 7).
+``twolink NAME ...`` runs the subcommand registered as NAME (:mod:`twolink_gym.commands`:
+entry points of the group ``twolink.commands``). This module defines ``reproduce``,
+``simulate`` and ``bench``; ``tune`` comes from the ``tuning`` package, ``train`` and
+``evaluate`` from ``agents``, each loaded only when it runs.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import runpy
 import sys
-from collections.abc import Callable
 from pathlib import Path
 
-__all__ = ["main"]
+from .commands import Command, available_commands, load_command, new_parser, run_command
+from .validation import real_arg, seed_arg
 
-
-def _finite(low: float, low_open: bool = False) -> Callable[[str], float]:
-    """An argparse ``type=``: a finite number >= ``low`` (> ``low`` if ``low_open``)."""
-
-    def parse(text: str) -> float:
-        from ._validation import check_real
-
-        try:
-            return check_real("value", float(text), low=low, low_open=low_open)
-        except ValueError as exc:
-            raise argparse.ArgumentTypeError(str(exc).removeprefix("value ")) from None
-
-    return parse
-
-
-def _seed(text: str) -> int:
-    from ._validation import check_seed
-
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer in [0, 2**63), got {text!r}") \
-            from None
-    try:
-        return int(check_seed("seed", value, allow_none=False))  # type: ignore[arg-type]
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc).removeprefix("seed ")) from None
+__all__ = ["BENCH", "REPRODUCE", "SIMULATE", "main"]
 
 
 def _output_file(path: str | None, name: str, suffix: str | None = None) -> Path | None:
@@ -113,62 +88,24 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    script = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_speed.py"
-    if not script.exists():
-        raise ValueError("twolink bench runs benchmarks/bench_speed.py from a source checkout; "
-                         f"it was not found at {script}")
-    _output_file(args.json, "--json")
-    argv = [str(script)]
-    if args.quick:
-        argv.append("--quick")
-    if args.json is not None:
-        argv += ["--json", args.json]
-    if args.cold_compile:
-        argv.append("--cold-compile")
-    if args.wait_quiet:
-        argv += ["--wait-quiet", repr(args.wait_quiet)]
-    sys.argv = argv
-    runpy.run_path(str(script), run_name="__main__")
+    from .bench.speed import run_speed_benchmark
+
+    json_path = _output_file(args.json, "--json")
+    run_speed_benchmark(quick=args.quick, json_path=json_path, cold_compile=args.cold_compile,
+                        wait_quiet=args.wait_quiet)
     return 0
 
 
-_AGENT_COMMANDS = {"train": "train_main", "evaluate": "evaluate_main"}
-"""Subcommands forwarded to ``agents.cli`` (imported only when they run: torch and SB3)."""
-
-
-def _cmd_agents(command: str, argv: list[str]) -> int:
-    try:
-        from agents import cli as agents_cli
-    except ImportError as exc:
-        print(f"twolink {command}: cannot import the agents package ({exc}); it needs the RL "
-              "extra: pip install \"twolink-gym[rl]\"", file=sys.stderr)
-        return 2
-    return int(getattr(agents_cli, _AGENT_COMMANDS[command])(argv))
-
-
-def _cmd_tune(argv: list[str]) -> int:
-    try:
-        from tuning import cli as tuning_cli
-    except ImportError as exc:
-        print(f"twolink tune: cannot import the tuning package ({exc}); it needs the tuning "
-              "extra: pip install \"twolink-gym[tuning]\"", file=sys.stderr)
-        return 2
-    return int(tuning_cli.main(argv))
-
-
-def build_parser() -> argparse.ArgumentParser:
-    from .controllers import CONTROLLERS
+def _reproduce_parser() -> argparse.ArgumentParser:
     from .scenarios import SCENARIO_NAMES
-    from .trajectories import TRAJECTORIES
 
-    p = argparse.ArgumentParser(prog="twolink", description=__doc__.splitlines()[0])
-    sub = p.add_subparsers(dest="command", required=True)
-
-    r = sub.add_parser("reproduce", help="the paper comparison: Fig. 7-9 analogues and tables")
+    r = new_parser("reproduce", "The paper comparison: SMC, NSMC and NCSMC (and the field's "
+                   "baselines) on the paper's scenarios; writes the Fig. 7-9 analogues and the "
+                   "metrics tables (Markdown, CSV, JSON) and prints the tables.")
     r.add_argument("--out", default="results", help="output folder (default: results)")
-    r.add_argument("--duration", type=_finite(0.0, low_open=True), default=10.0,
+    r.add_argument("--duration", type=real_arg(0.0, low_open=True), default=10.0,
                    help="seconds (default 10)")
-    r.add_argument("--t-start", type=_finite(0.0), default=0.0,
+    r.add_argument("--t-start", type=real_arg(0.0), default=0.0,
                    help="leave t < T out of the metrics (default 0)")
     r.add_argument("--scenarios", nargs="+", default=["paper", "ideal"],
                    help=f"scenarios for the tables, names in {list(SCENARIO_NAMES)} or .toml "
@@ -178,59 +115,92 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--gains", metavar="FILE",
                    help="NCSMC gains (.json/.toml, e.g. best_gains.json of twolink tune) run as "
                         "'NCSMC (tuned)' beside the paper's gains")
-    r.set_defaults(func=_cmd_reproduce)
+    return r
 
-    s = sub.add_parser("simulate", help="one closed-loop run; prints its metrics")
+
+def _simulate_parser() -> argparse.ArgumentParser:
+    from .controllers import CONTROLLERS
+    from .scenarios import SCENARIO_NAMES
+    from .trajectories import TRAJECTORIES
+
+    s = new_parser("simulate", "One closed-loop run of a controller; prints its metrics.")
     s.add_argument("controller", choices=sorted(CONTROLLERS))
     s.add_argument("--scenario", default="paper",
                    help=f"one of {list(SCENARIO_NAMES)} or a .toml file")
     s.add_argument("--gains", help="a gains file (.json or .toml) for the controller")
     s.add_argument("--trajectory", choices=sorted(TRAJECTORIES), default=None)
-    s.add_argument("--duration", type=_finite(0.0, low_open=True), default=10.0,
+    s.add_argument("--duration", type=real_arg(0.0, low_open=True), default=10.0,
                    help="seconds, > 0 (default 10)")
-    s.add_argument("--seed", type=_seed, default=0,
+    s.add_argument("--seed", type=seed_arg, default=0,
                    help="the scenario's seed, an integer in [0, 2**63) (default 0)")
-    s.add_argument("--t-start", type=_finite(0.0), default=0.0,
+    s.add_argument("--t-start", type=real_arg(0.0), default=0.0,
                    help="leave t < T out of the metrics (default 0)")
     s.add_argument("--json", help="write the metrics as JSON here (the folder must exist)")
     s.add_argument("--npz", help="write the rollout arrays here (a .npz file)")
-    s.set_defaults(func=_cmd_simulate)
+    return s
 
-    b = sub.add_parser("bench", help="speed benchmark (benchmarks/bench_speed.py)")
+
+def _bench_parser() -> argparse.ArgumentParser:
+    b = new_parser("bench", "Speed benchmark of the rollout kernel, beside Gymnasium's "
+                   "Acrobot-v1 and a scipy solve_ivp simulation of the same closed loop.")
     b.add_argument("--quick", action="store_true", help="small sizes for a smoke test")
     b.add_argument("--json", metavar="PATH", help="write every number and machine info here")
     b.add_argument("--cold-compile", action="store_true",
                    help="also time compiling from an empty numba cache")
-    b.add_argument("--wait-quiet", type=_finite(0.0), default=0.0, metavar="SECONDS",
+    b.add_argument("--wait-quiet", type=real_arg(0.0), default=0.0, metavar="SECONDS",
                    help="before each measurement, wait up to SECONDS for a quiet machine")
-    b.set_defaults(func=_cmd_bench)
+    return b
 
-    t = sub.add_parser("tune", help="tune a controller's gains with Optuna: twolink tune --help",
-                       add_help=False)
-    t.add_argument("rest", nargs=argparse.REMAINDER, help="arguments (see --help)")
 
-    for name, text in (("train", "train an SB3 agent (residual RL, gain picking): twolink train "
-                                 "--help"),
-                       ("evaluate", "evaluate agents and baselines on held-out worlds: twolink "
-                                    "evaluate --help")):
-        a = sub.add_parser(name, help=text, add_help=False)
-        a.add_argument("rest", nargs=argparse.REMAINDER, help="arguments (see --help)")
-    return p
+REPRODUCE = Command("reproduce", "the paper comparison: Fig. 7-9 analogues and metrics tables",
+                    _reproduce_parser, _cmd_reproduce)
+SIMULATE = Command("simulate", "one closed-loop run; prints its metrics", _simulate_parser,
+                   _cmd_simulate)
+BENCH = Command("bench", "speed benchmark of the kernel beside Acrobot-v1 and solve_ivp",
+                _bench_parser, _cmd_bench)
+
+
+def _top_help() -> str:
+    from . import __version__
+
+    lines = ["usage: twolink [--version] [--help] COMMAND [ARGS]",
+             "",
+             f"twolink-gym {__version__}: sliding-mode control of a 2-DoF arm with filtered "
+             "Hall sensing, simulated.",
+             "",
+             "commands (twolink COMMAND --help for each):"]
+    for name in available_commands():
+        try:
+            cmd = load_command(name)
+            text = cmd.summary + (f" (needs the {cmd.extra} extra)" if cmd.extra else "")
+        except Exception as exc:  # a broken plugin must not break the listing
+            text = f"(cannot be loaded: {exc})"
+        lines.append(f"  {name:<10}{text}")
+    return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``twolink`` command."""
+    """Entry point of the ``twolink`` command: returns the exit code.
+
+    ``twolink --version``, ``twolink --help``, or ``twolink NAME ARGS`` for a registered
+    command (:func:`twolink_gym.commands.run_command` gives every command the same error path).
+    """
     argv = sys.argv[1:] if argv is None else list(argv)
-    if argv and argv[0] == "tune":  # every flag, --help too, goes to tuning.cli
-        return _cmd_tune(argv[1:])
-    if argv and argv[0] in _AGENT_COMMANDS:  # every flag, --help too, goes to agents.cli
-        return _cmd_agents(argv[0], argv[1:])
-    args = build_parser().parse_args(argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(_top_help())
+        return 0 if argv else 2
+    if argv[0] == "--version":
+        from . import __version__
+
+        print(f"twolink-gym {__version__}")
+        return 0
     try:
-        return int(args.func(args))
-    except ValueError as exc:  # bad input: one line, no traceback (issue 9)
-        print(f"twolink {args.command}: error: {exc}".replace("\n", " "), file=sys.stderr)
+        cmd = load_command(argv[0])
+    except ValueError as exc:
+        print(f"usage: twolink [--version] [--help] COMMAND [ARGS]\ntwolink: error: {exc}",
+              file=sys.stderr)
         return 2
+    return run_command(cmd, argv[1:])
 
 
 if __name__ == "__main__":  # pragma: no cover

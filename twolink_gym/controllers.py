@@ -45,7 +45,7 @@ from numpy.typing import ArrayLike
 
 from . import _layout as L
 from ._numba import jitable, njit
-from ._validation import check_choice, check_finite_array, check_real
+from .validation import check_choice, check_finite_array, check_real
 from .dynamics import gravity_terms, inverse_terms
 from .params import ArmParams, Gains, GainSet, PerJoint
 

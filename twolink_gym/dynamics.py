@@ -26,7 +26,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ._numba import jitable
-from ._validation import check_finite_array
+from .validation import check_finite_array
 from .params import ArmParams
 
 __all__ = [

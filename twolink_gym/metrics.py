@@ -57,7 +57,7 @@ from typing import Any
 import numpy as np
 from scipy import signal
 
-from ._validation import check_choice, check_finite_array, check_per_joint, check_real
+from .validation import check_choice, check_finite_array, check_per_joint, check_real
 
 __all__ = [
     "METRIC_KEYS",

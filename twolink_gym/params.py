@@ -15,7 +15,7 @@ from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 
-from ._validation import check_choice, check_fields, check_per_joint, check_real
+from .validation import check_choice, check_fields, check_per_joint, check_real
 from .files import atomic_write_text, check_finite_tree, read_settings
 
 __all__ = ["ArmParams", "Gains", "GainSet", "PerJoint"]

@@ -17,7 +17,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from ._validation import check_real
+from .validation import check_real
 from .files import atomic_output, atomic_write_text, ensure_dir
 from .metrics import metrics_table, metrics_to_jsonable
 from .params import Gains

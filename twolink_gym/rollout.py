@@ -18,7 +18,7 @@ import numpy as np
 
 from . import _kernel as K
 from . import _layout as L
-from ._validation import check_finite_array, check_int, check_real, check_seed
+from .validation import check_finite_array, check_int, check_real, check_seed
 from .controllers import Controller, KernelController, PythonController, make_controller
 from .metrics import METRIC_KEYS, compute_metrics, min_samples
 from .params import GainSet

@@ -31,7 +31,7 @@ import numpy as np
 import tomllib
 
 from . import _layout as L
-from ._validation import (
+from .validation import (
     check_choice,
     check_fields,
     check_int,

@@ -24,7 +24,7 @@ import numpy as np
 from scipy import signal
 
 from ._numba import jitable
-from ._validation import check_choice, check_int, check_real
+from .validation import check_choice, check_int, check_real
 
 __all__ = ["design_lowpass", "biquad_step", "biquad_steady_state", "quantize", "hall_resolution"]
 

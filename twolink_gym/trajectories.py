@@ -47,7 +47,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from ._numba import njit
-from ._validation import check_choice, check_finite_array, check_per_joint, check_real
+from .validation import check_choice, check_finite_array, check_per_joint, check_real
 from .params import ArmParams, PerJoint
 
 __all__ = [

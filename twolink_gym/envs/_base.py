@@ -18,7 +18,7 @@ from gymnasium.error import ResetNeeded
 
 from .. import _layout as L
 from .._numba import njit
-from .._validation import check_finite_array, check_seed
+from ..validation import check_finite_array, check_seed
 from ..params import GainSet
 from ..rollout import STATUS_REASONS
 from ..trajectories import RandomSinusoid, Trajectory

@@ -51,7 +51,7 @@ import numpy as np
 
 from .. import _layout as L
 from .._numba import njit, njit_parallel, prange
-from .._validation import check_choice, check_finite_array, check_int, check_real
+from ..validation import check_choice, check_finite_array, check_int, check_real
 from ..controllers import CONTROLLERS, KernelController, make_controller
 from ..metrics import min_samples
 from ..params import GainSet
@@ -377,7 +377,7 @@ class EnvConfig:
             fhz = check_real("action_filter_hz", fhz, low=0.0, low_open=True)
         tsc = o.get("torque_scale")
         if tsc is not None:
-            from .._validation import check_per_joint
+            from ..validation import check_per_joint
 
             pair = check_per_joint("torque_scale", tsc, low=0.0, low_open=True)
             tsc = pair if np.ndim(tsc) else pair[0]

@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from .._validation import check_choice, check_finite_array, check_int
+from ..validation import check_choice, check_finite_array, check_int
 from ..dynamics import forward_kinematics
 from ..params import ArmParams
 

@@ -35,7 +35,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from .. import _layout as L
-from .._validation import check_finite_array, check_int, check_seed
+from ..validation import check_finite_array, check_int, check_seed
 from ..metrics import min_samples
 from ..rollout import STATUS_REASONS
 from ..trajectories import RandomSinusoid, Trajectory

@@ -1,18 +1,28 @@
-"""Input checks shared by every public entry point.
+"""Input checks shared by every public entry point of ``twolink_gym``, ``tuning`` and ``agents``.
 
 Every check raises :class:`ValueError` naming the argument and its allowed range, so that a bad
-gain, a NaN or a wrong shape is caught where it enters rather than deep inside the kernel.
+gain, a NaN or a wrong shape is caught where it enters rather than deep inside the kernel. The
+``*_arg`` functions make argparse ``type=`` callables from the same checks, so that a flag and
+the library argument behind it are refused with the same words (argparse adds the flag's name).
+
+>>> check_int("n_arms", 4, low=1)
+4
+>>> check_real("duration", 0.0, low=0.0, low_open=True)
+Traceback (most recent call last):
+    ...
+ValueError: duration must be in (0, inf], got 0.0
 """
 
 from __future__ import annotations
 
+import argparse
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
 __all__ = ["check_finite_array", "check_per_joint", "check_real", "check_choice", "check_int",
-           "check_seed", "check_fields", "SEED_HIGH"]
+           "check_seed", "check_fields", "SEED_HIGH", "int_arg", "real_arg", "seed_arg"]
 
 SEED_HIGH = 2**63
 """Seeds are integers in [0, SEED_HIGH): what numpy's ``SeedSequence`` takes, kept to int64."""
@@ -94,14 +104,20 @@ def check_choice(name: str, value: object, choices: Sequence[str]) -> str:
     return value
 
 
+def _int_range(low: int, high: int | None) -> str:
+    return f">= {low}" if high is None else f"in [{low}, {high}]"
+
+
 def check_int(name: str, value: object, *, low: int = 0, high: int | None = None) -> int:
-    """An integer (not a bool) in ``[low, high]``."""
+    """An integer (not a bool, not a float) in ``[low, high]`` (``high=None``: no upper bound).
+
+    The message gives the range: ``n_trials must be an integer >= 1, got 0``.
+    """
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise ValueError(f"{name} must be an integer, got {value!r}")
+        raise ValueError(f"{name} must be an integer {_int_range(low, high)}, got {value!r}")
     v = int(value)
     if v < low or (high is not None and v > high):
-        hi = "inf" if high is None else str(high)
-        raise ValueError(f"{name} must be an integer in [{low}, {hi}], got {v}")
+        raise ValueError(f"{name} must be an integer {_int_range(low, high)}, got {v}")
     return v
 
 
@@ -127,3 +143,56 @@ def check_fields(name: str, changes: object, allowed: Sequence[str]) -> None:
     bad = sorted(set(changes) - set(allowed))  # type: ignore[call-overload]
     if bad:
         raise ValueError(f"unknown field(s) {bad} for {name}; allowed: {list(allowed)}")
+
+
+def int_arg(low: int = 0, high: int | None = None) -> Callable[[str], int]:
+    """An argparse ``type=``: the text of an integer in ``[low, high]``, checked by
+    :func:`check_int` (argparse prints ``--trials: must be an integer >= 1, got 0``)."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"must be an integer {_int_range(low, high)}, got {text!r}") from None
+        try:
+            return check_int("value", value, low=low, high=high)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc).removeprefix("value ")) from None
+
+    parse.__name__ = f"integer {_int_range(low, high)}"
+    return parse
+
+
+def real_arg(low: float = -math.inf, high: float = math.inf, *, low_open: bool = False,
+             high_open: bool = False) -> Callable[[str], float]:
+    """An argparse ``type=``: a finite number in the interval, checked by :func:`check_real`."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+        try:
+            return check_real("value", value, low=low, high=high, low_open=low_open,
+                              high_open=high_open)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc).removeprefix("value ")) from None
+
+    parse.__name__ = "number"
+    return parse
+
+
+def seed_arg(text: str) -> int:
+    """An argparse ``type=``: a seed, an integer in [0, 2**63) (:func:`check_seed`)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer in [0, 2**63), got {text!r}") \
+            from None
+    try:
+        seed = check_seed("seed", value, allow_none=False)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc).removeprefix("seed ")) from None
+    assert seed is not None
+    return seed
