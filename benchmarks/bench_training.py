@@ -13,8 +13,8 @@ env step), through the SB3 adapter (:func:`twolink_gym.envs.sb3.make_sb3_vec_env
    Gymnasium vector env without the adapter (n_envs 8);
 2. **SAC, shipped config** (``agents/configs/sac_residual.toml``: n_envs 8, train_freq 8,
    gradient_steps 32, batch 256, 2 x 128 units);
-3. **SAC, the issue's probe settings** (n_envs 1, train_freq 64, gradient_steps 32, the rest as
-   the shipped config);
+3. **SAC, probe settings**, those of an early throughput measurement made while planning
+   (n_envs 1, train_freq 64, gradient_steps 32, the rest as the shipped config);
 4. **PPO, shipped config** (``agents/configs/ppo_residual.toml``: n_envs 16, n_steps 256,
    batch 512, 10 epochs).
 
@@ -28,7 +28,8 @@ inference for the actions, replay/rollout buffer, VecMonitor, logging). torch ru
 = 8 x env steps.
 
 ``--wait-quiet S`` waits (up to S s) before each item until other processes use < 0.1 cores
-(``bench_speed.wait_quiet``); every item reports the cores other processes used while it ran.
+(``twolink_gym.bench.common.wait_quiet``); every item reports the cores other processes used
+while it ran.
 Results are recorded in ``benchmarks/TRAINING.md``.
 """
 
@@ -39,14 +40,11 @@ import json
 import sys
 import time
 from datetime import datetime, timezone
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-import bench_speed as BS  # noqa: E402  (the quiet-machine wait and the load measurement)
+from twolink_gym.bench import common as BS  # the quiet-machine wait and the load measurement
 
 ENV_ID = "twolink_gym/Residual-v0"
 
@@ -80,11 +78,11 @@ def _measure(fn: Any) -> tuple[float, float | None]:
     """(wall s, other processes' cores meanwhile) of ``fn()``, after the quiet wait."""
     if BS.QUIET["max_wait_s"] > 0:
         BS.wait_quiet(BS.QUIET["max_wait_s"])
-    a = BS._cpu_snapshot()
+    a = BS.cpu_snapshot()
     t0 = time.perf_counter()
     fn()
     wall = time.perf_counter() - t0
-    return wall, BS._other_cores(a, BS._cpu_snapshot())
+    return wall, BS.other_cores(a, BS.cpu_snapshot())
 
 
 def _adapter(venv: Any) -> Any:
@@ -99,7 +97,7 @@ def bench_env(n_envs: int, steps: int, adapter: bool = True) -> dict[str, Any]:
     """Random actions through the SB3 adapter (or the bare Gymnasium vector env)."""
     import gymnasium as gym
 
-    from twolink_gym.envs.sb3 import make_sb3_vec_env
+    from agents.vec_env import make_sb3_vec_env
 
     kw = {**_env_kwargs(), "episode_metrics": False}
     if adapter:
@@ -132,7 +130,7 @@ def bench_algo(algo: str, overrides: list[str], steps: int, label: str) -> dict[
 
     from agents.algorithms import build_model
     from agents.config import load_config
-    from twolink_gym.envs.sb3 import make_sb3_vec_env
+    from agents.vec_env import make_sb3_vec_env
 
     cfg = load_config(algo, "residual", overrides=overrides)
     torch.set_num_threads(cfg.train.torch_threads)
@@ -194,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
     BS.QUIET["max_wait_s"] = args.wait_quiet
     q = args.quick
     t0 = time.perf_counter()
-    snap = BS._cpu_snapshot()
+    snap = BS.cpu_snapshot()
     rows = [
         bench_env(8, 50 if q else 2000),
         bench_env(8, 50 if q else 2000, adapter=False),
@@ -211,7 +209,7 @@ def main(argv: list[str] | None = None) -> int:
     rows.append(bench_algo("ppo", ppo_small, 1024 if q else 16384,
                            "PPO, shipped config (n_envs 16, n_steps 256, batch 512, 10 epochs)"))
     ref = rows[0]["env_steps_per_s"]
-    other = BS._other_cores(snap, BS._cpu_snapshot())
+    other = BS.other_cores(snap, BS.cpu_snapshot())
     print(f"# Training throughput on {ENV_ID} (residual settings of sac_residual.toml), "
           f"{datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC{' (quick)' if q else ''}\n")
     print(_table(rows, ref))

@@ -5,8 +5,8 @@ Usage::
     python benchmarks/bench_tuning.py [--quick] [--json PATH] [--wait-quiet S]
 
 Everything runs in ONE process, one item after the other (``--wait-quiet S`` waits up to S
-seconds before each for a quiet second, with the helper of ``bench_speed.py``; every item
-reports how many cores other processes used meanwhile):
+seconds before each for a quiet second, with the helper of ``twolink_gym.bench.common``;
+every item reports how many cores other processes used meanwhile):
 
 1. warm-up: importing the packages and the first ``evaluate`` (numba loads its cache);
 2. **the default study**: the settings of ``twolink tune --trials 200`` (NCSMC, the built-in
@@ -20,8 +20,8 @@ reports how many cores other processes used meanwhile):
 4. peer, same run: the same batched study on a journal file instead of SQLite;
 5. the report of the study (held-out re-scoring, tables, figures), timed apart.
 
-The target of issue 6 -- the default 200-trial study in under 30 s on this 2-core machine --
-is printed as PASS/MISS, informational: the script always exits 0.
+The project's tuning target -- the default 200-trial study in under 30 s on this 2-core
+machine -- is printed as PASS/MISS, informational: the script always exits 0.
 """
 
 from __future__ import annotations
@@ -38,14 +38,16 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_speed import (  # noqa: E402 - the quiet-machine helpers, shared, not copied
+_t0 = time.perf_counter()
+from twolink_gym.bench.common import (  # noqa: E402 - the quiet-machine helpers, shared
     QUIET,
-    _cpu_snapshot,
-    _other_cores,
+    cpu_snapshot,
     machine_info,
+    other_cores,
     wait_quiet,
 )
+
+IMPORT_S = time.perf_counter() - _t0  # import twolink_gym (with the helpers): part of warm-up
 
 TARGET_S = 30.0
 
@@ -74,13 +76,13 @@ class Item:
     def __enter__(self) -> Item:
         if QUIET["max_wait_s"] > 0:
             wait_quiet(QUIET["max_wait_s"])
-        self._snap = _cpu_snapshot()
+        self._snap = cpu_snapshot()
         self._t0 = time.perf_counter()
         return self
 
     def __exit__(self, *exc: Any) -> None:
         self.wall = time.perf_counter() - self._t0
-        self.other = _other_cores(self._snap, _cpu_snapshot())
+        self.other = other_cores(self._snap, cpu_snapshot())
 
 
 def _settings(cfg: Config) -> Any:
@@ -170,6 +172,7 @@ def main(argv: list[str] | None = None) -> int:
         optuna.logging.set_verbosity(optuna.logging.WARNING)
         warnings.simplefilter("ignore")
         tg.evaluate("ncsmc", [tg.Gains()], "uncertain", seeds=[0], duration=0.5)
+    wu.wall += IMPORT_S  # twolink_gym itself was imported above, with the shared helpers
 
     tmp = Path(tempfile.mkdtemp(prefix="bench-tuning-"))
     study = run_study(cfg, tmp / "sqlite", journal=False)
