@@ -1,21 +1,53 @@
 """agents: stable-baselines3 agents on the twolink-gym envs (residual RL on top of NCSMC,
 gain-picking agents), and ONE evaluation for agents and baseline controllers.
 
-The public entry is the ``twolink`` command (``twolink train``, ``twolink evaluate``):
-``agents`` is a generic top-level name that other distributions also install. Modules:
+The library API (:mod:`agents.api`)::
+
+    import agents
+
+    run = agents.train(algo="sac", env="residual", steps=2_000, seed=3, out="runs/demo")
+    report = agents.evaluate(models=[run.best], baselines=["pd"], seeds="100-103")
+    print(report.table)
+
+:func:`train` returns a :class:`TrainRun`, :func:`evaluate` an :class:`EvaluationReport`; the
+``twolink train`` and ``twolink evaluate`` commands are these two calls. ``agents`` is a
+generic top-level name that other distributions also install. Modules:
 
 - :mod:`agents.config`: settings as TOML (``agents/configs/<algo>_<env>.toml``) + overrides;
 - :mod:`agents.algorithms`, :mod:`agents.policy_init`: the SB3 model, started at zero output;
-- :mod:`agents.train`, :mod:`agents.callbacks`, :mod:`agents.selection`,
+- :mod:`agents.vec_env`: the SB3 ``VecEnv`` adapter over a Gymnasium vector env;
+- :mod:`agents.training`, :mod:`agents.callbacks`, :mod:`agents.selection`,
   :mod:`agents.curves`: training with validation and model selection;
 - :mod:`agents.checkpoints`: resumable checkpoints (``twolink train --resume OUT``);
-- :mod:`agents.evaluate`, :mod:`agents.report`: the evaluation function and its outputs;
+- :mod:`agents.episodes`, :mod:`agents.report`: the evaluation function and its outputs;
 - :mod:`agents.model_io`: a model saved with its env settings (loading runs pickled code:
   trusted files only);
-- :mod:`agents.cli`: ``train_main(argv)``, ``evaluate_main(argv)``.
+- :mod:`agents.cli`: the commands ``TRAIN`` and ``EVALUATE``, ``train_main(argv)``,
+  ``evaluate_main(argv)``.
 
-Importing ``agents`` imports neither torch nor stable-baselines3; the modules that need them
-do. ``agents`` imports ``twolink_gym`` and never ``tuning``.
+Importing ``agents`` imports neither torch nor stable-baselines3: the names above are loaded
+on first use (PEP 562), and the modules that need SB3 import it. ``agents`` imports
+``twolink_gym`` and never ``tuning``.
 """
 
-__all__: list[str] = []
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+__all__ = ["EvaluationReport", "TrainRun", "evaluate", "train"]
+
+if TYPE_CHECKING:
+    from .api import EvaluationReport, TrainRun, evaluate, train
+
+
+def __getattr__(name: str) -> Any:
+    """The public API, imported from :mod:`agents.api` on first use."""
+    if name in __all__:
+        from . import api
+
+        return getattr(api, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted([*globals(), *__all__])

@@ -9,21 +9,24 @@ addition: ``action_noise_std`` (TD3; SAC and PPO reject it) becomes
 from __future__ import annotations
 
 import inspect
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .config import ALGOS, AgentConfig
+
+if TYPE_CHECKING:  # no stable-baselines3 at import
+    from stable_baselines3.common.base_class import BaseAlgorithm
 from .policy_init import apply_init
 
 __all__ = ["algo_class", "build_model"]
 
 
-def algo_class(name: str) -> type:
+def algo_class(name: str) -> type[BaseAlgorithm]:
     """The SB3 class of ``name`` (``"sac"``, ``"td3"``, ``"ppo"``)."""
     from stable_baselines3 import PPO, SAC, TD3
 
-    classes = {"sac": SAC, "td3": TD3, "ppo": PPO}
+    classes: dict[str, type[BaseAlgorithm]] = {"sac": SAC, "td3": TD3, "ppo": PPO}
     if name not in classes:
         raise ValueError(f"algo must be one of {list(ALGOS)}, got {name!r}")
     return classes[name]
@@ -48,7 +51,7 @@ def build_model(cfg: AgentConfig, env: Any, *, tensorboard_log: str | None = Non
     for k in _RESERVED:
         if k in kwargs:
             raise ValueError(f"model.{k} is set by twolink train, not in [model]")
-    allowed = set(inspect.signature(cls.__init__).parameters) - {"self", *_RESERVED}
+    allowed = set(inspect.signature(cls).parameters) - {"self", *_RESERVED}
     noise_std = kwargs.pop("action_noise_std", None)
     unknown = sorted(set(kwargs) - allowed)
     if unknown:

@@ -2,7 +2,7 @@
 
 :class:`ValidationCallback` evaluates the deterministic policy on the validation worlds
 (``train.eval_seeds``) at the start, every ``train.eval_freq`` env steps and at the end, with
-:func:`agents.evaluate.run_episodes` (the evaluation function of ``twolink evaluate``); it logs
+:func:`agents.episodes.run_episodes` (the evaluation function of ``twolink evaluate``); it logs
 ``val/*`` to TensorBoard, appends a row to the training curve, keeps the best model by
 :func:`agents.selection.selection_key` (``best_model.zip`` + ``.json``) and writes periodic
 checkpoints (``checkpoints/step_<N>.zip`` + ``.json``, and through ``checkpoint`` the resume
@@ -25,7 +25,7 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnvWrapper
 
-from .evaluate import EpisodeResults, run_episodes
+from .episodes import EpisodeResults, run_episodes
 from .selection import is_admissible, selection_key
 
 __all__ = ["CURVE_COLUMNS", "ValidationCallback", "WorldLogCallback"]

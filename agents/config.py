@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import Any
 
 from twolink_gym.files import check_finite_tree, read_settings
+from twolink_gym.validation import check_int
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -47,6 +48,7 @@ else:  # pragma: no cover
 __all__ = [
     "ALGOS", "ENV_IDS", "MODEL_CHECKS", "AgentConfig", "InitSettings", "TrainSettings",
     "check_model_settings", "config_path", "load_config", "parse_override", "parse_seeds",
+    "with_overrides",
 ]
 
 ALGOS: tuple[str, ...] = ("sac", "td3", "ppo")
@@ -105,12 +107,6 @@ def parse_seeds(text: str | int | list[int] | tuple[int, ...], name: str = "seed
     if len(set(items)) != len(items):
         raise ValueError(f"{name} must not repeat a seed, got {text!r}")
     return tuple(items)
-
-
-def _check_int(name: str, value: Any, low: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < low:
-        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
-    return value
 
 
 def _check_float(name: str, value: Any, low: float, high: float) -> float:
@@ -222,14 +218,14 @@ class TrainSettings:
     progress_bar: bool = True
 
     def __post_init__(self) -> None:
-        _check_int("train.steps", self.steps, 1)
-        _check_int("train.n_envs", self.n_envs, 1)
-        _check_int("train.seed", self.seed, 0)
-        _check_int("train.eval_freq", self.eval_freq, 0)
+        check_int("train.steps", self.steps, low=1)
+        check_int("train.n_envs", self.n_envs, low=1)
+        check_int("train.seed", self.seed, low=0)
+        check_int("train.eval_freq", self.eval_freq, low=0)
         object.__setattr__(self, "eval_seeds", parse_seeds(self.eval_seeds, "train.eval_seeds"))
-        _check_int("train.checkpoint_freq", self.checkpoint_freq, 0)
+        check_int("train.checkpoint_freq", self.checkpoint_freq, low=0)
         _check_float("train.tv_margin", self.tv_margin, 0.1, 10.0)
-        _check_int("train.torch_threads", self.torch_threads, 1)
+        check_int("train.torch_threads", self.torch_threads, low=1)
         if not isinstance(self.progress_bar, bool):
             raise ValueError(f"train.progress_bar must be true or false, got "
                              f"{self.progress_bar!r}")
@@ -377,15 +373,30 @@ def load_config(algo: str | None = None, env: str | None = None, path: str | Pat
                              f"{data.get(name)!r})")
         if given is not None:
             data.setdefault(name, given)
+    return _from_data(data, overrides, f"--config {path}")
+
+
+def with_overrides(cfg: AgentConfig, overrides: list[str] | tuple[str, ...] = ()
+                   ) -> AgentConfig:
+    """``cfg`` with ``--set`` overrides (``"table.key=value"``, the value read as TOML)
+    applied, checked as a config file is."""
+    if not overrides:
+        return cfg
+    return _from_data(cfg.to_dict(), overrides, "config")
+
+
+def _from_data(data: dict[str, Any], overrides: list[str] | tuple[str, ...],
+               source: str) -> AgentConfig:
+    """The config of plain ``data`` with ``overrides`` applied (errors prefixed ``source``)."""
     for text in overrides:
         table, key, value = parse_override(text)
         entry = data.setdefault(table, {})
         if not isinstance(entry, dict):
-            raise ValueError(f"--config {path}: [{table}] must be a table")
+            raise ValueError(f"{source}: [{table}] must be a table")
         entry[key] = value
     try:
         for key, value in data.items():
             check_finite_tree(key, value)
     except ValueError as exc:
-        raise ValueError(f"--config {path}: {exc}") from None
-    return AgentConfig.from_dict(data, source=f"--config {path}")
+        raise ValueError(f"{source}: {exc}") from None
+    return AgentConfig.from_dict(data, source=source)

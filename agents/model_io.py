@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from twolink_gym.files import atomic_output, atomic_write_text, read_settings
+from twolink_gym.validation import check_int
 
 __all__ = ["FORMAT", "AgentSettings", "agent_paths", "load_agent", "load_model",
            "load_settings", "save_agent", "shipped_model"]
@@ -82,9 +83,7 @@ class AgentSettings:
             if not isinstance(data[k], dict):
                 raise ValueError(f"{source}: {k} must be a table, got "
                                  f"{type(data[k]).__name__}")
-        a = data["action_dim"]
-        if isinstance(a, bool) or not isinstance(a, int) or a < 1:
-            raise ValueError(f"{source}: action_dim must be an integer >= 1, got {a!r}")
+        a = check_int(f"{source}: action_dim", data["action_dim"], low=1)
         for k in ("train", "versions"):
             if not isinstance(data.get(k, {}), dict):
                 raise ValueError(f"{source}: {k} must be a table")

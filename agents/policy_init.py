@@ -66,7 +66,7 @@ def apply_init(model: Any, init: InitSettings) -> None:
             raise ValueError("init.log_std is for SAC; TD3 explores with model.action_noise_std")
     elif isinstance(model, PPO):
         if init.zero_last_layer:
-            _zero(model.policy.action_net)
+            _zero(last_linear(model.policy.action_net))  # the Linear itself
         if init.log_std is not None:
             raise ValueError("init.log_std is for SAC; PPO uses policy.log_std_init")
     else:

@@ -1,8 +1,8 @@
-"""Tables, JSON and figures of an evaluation (:func:`agents.evaluate.evaluate_policies`).
+"""Tables, JSON and figures of an evaluation (:func:`agents.episodes.evaluate_policies`).
 
 Written into the output folder by :func:`write_report`:
 
-- ``table.md``: per policy and joint the DESIGN.md section 5 metrics averaged over the
+- ``table.md``: per policy and joint the metrics of docs/design.md §5 averaged over the
   held-out episodes, then a summary (mean over joints and episodes of ``rms_error`` and
   ``tv_rate``, their change against the reference row, and the mean env return with its parts);
 - ``table.csv``: the same per-joint means at full precision; ``episodes.csv``: every episode;
@@ -28,7 +28,7 @@ import numpy as np
 from twolink_gym.files import atomic_output, atomic_write_text, ensure_dir
 from twolink_gym.metrics import METRIC_KEYS, METRIC_UNITS, metrics_table
 
-from .evaluate import REWARD_PARTS, EpisodeResults
+from .episodes import REWARD_PARTS, EpisodeResults
 
 __all__ = ["summary_json", "summary_table", "write_report", "plot_episode"]
 

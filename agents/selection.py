@@ -1,9 +1,10 @@
-"""Which checkpoint to keep: the criterion of issue 7's "Done when", on validation worlds.
+"""Which checkpoint to keep: beat the baseline without chattering more, on validation worlds.
 
 An agent *beats* the baseline when its mean ``rms_error`` is lower and its mean ``tv_rate`` is
 no higher (means over the validation episodes and both joints). Validation ``tv_rate`` swings
-widely between checkpoints (issue 7's probe), so selecting on the reward or on tracking alone
-keeps models that chatter. The kept model is the one with the smallest :func:`selection_key`:
+widely between checkpoints (seen in the first residual SAC runs), so selecting on the reward
+or on tracking alone keeps models that chatter. The kept model is the one with the smallest
+:func:`selection_key`:
 
 1. *admissible* checkpoints first: no diverged episode and ``tv <= tv_margin * tv_ref``
    (``tv_margin`` = ``train.tv_margin``, default 1: no higher than the baseline); among them

@@ -163,7 +163,7 @@ def test_same_seed_same_model(tmp_path: Path, sac_run: Path) -> None:
 def test_save_load_round_trip_gives_identical_actions(tmp_path: Path) -> None:
     from agents.algorithms import build_model
     from agents.model_io import AgentSettings, load_agent, load_settings, save_agent
-    from twolink_gym.envs.sb3 import make_sb3_vec_env
+    from agents.vec_env import make_sb3_vec_env
 
     cfg = load_config("td3", "residual", overrides=["policy.net_arch=[16,16]",
                                                     "init.zero_last_layer=false"])

@@ -1,4 +1,4 @@
-"""agents/ faults and determinism (issue 9 items 3 and 4).
+"""agents/ faults and determinism.
 
 - a training run SIGKILLed after its first checkpoint resumes (``twolink train --resume OUT``)
   from its newest complete checkpoint, skipping a half-written newer one, and ends with the
@@ -28,7 +28,7 @@ from agents import cli
 from agents.checkpoints import newest_complete
 from agents.config import load_config
 from agents.model_io import load_agent
-from twolink_gym.envs._base import SCENARIO_SEED_HIGH
+from twolink_gym.envs import SCENARIO_SEED_HIGH
 
 TINY = ["--set", "env_kwargs.duration=1.0", "--set", "train.eval_seeds=[1000,1001]",
         "--set", "policy.net_arch=[16,16]", "--n-envs", "2", "--no-progress"]
@@ -159,8 +159,8 @@ def _train_params(out: Path, algo: str, seed: int) -> dict[str, np.ndarray]:
 def _initial_params(out: Path) -> dict[str, np.ndarray]:
     """The policy the run in ``out`` started from (same config and seed, not trained)."""
     from agents.algorithms import build_model
-    from agents.train import resume_config
-    from twolink_gym.envs.sb3 import make_sb3_vec_env
+    from agents.training import resume_config
+    from agents.vec_env import make_sb3_vec_env
 
     cfg = resume_config(out)
     venv = make_sb3_vec_env(cfg.env_id, cfg.train.n_envs, seed=cfg.train.seed,
@@ -218,7 +218,7 @@ def test_a_failing_model_save_leaves_the_previous_agent(tmp_path: Path) -> None:
     previous model and settings untouched and no temporary file (atomic_output)."""
     from agents.algorithms import build_model
     from agents.model_io import AgentSettings, save_agent
-    from twolink_gym.envs.sb3 import make_sb3_vec_env
+    from agents.vec_env import make_sb3_vec_env
 
     cfg = load_config("sac", "residual", overrides=["policy.net_arch=[8,8]"])
     venv = make_sb3_vec_env(cfg.env_id, 1, seed=0)

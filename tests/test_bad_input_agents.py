@@ -1,4 +1,4 @@
-"""Bad input for the agents (issue 9 item 1): training-config TOML, ``twolink train`` and
+"""Bad input for the agents: training-config TOML, ``twolink train`` and
 ``twolink evaluate`` flags, saved-agent files.
 
 Each case is one kind of bad input with an id saying what is wrong. It must give a
@@ -131,7 +131,7 @@ def test_good_config_is_accepted(tmp_path: Path) -> None:
 @pytest.mark.parametrize("text, names", [c[1:] for c in CONFIG_CASES],
                          ids=[c[0] for c in CONFIG_CASES])
 def test_bad_training_config(text: str | bytes, names: str, tmp_path: Path, capsys) -> None:
-    from agents.train import train
+    from agents.training import train
 
     path = _write(tmp_path, text)
     with pytest.raises(ValueError, match=None) as exc:  # the public functions
@@ -194,7 +194,7 @@ def test_bad_train_flags(make_argv, names: str, tmp_path: Path, capsys) -> None:
 def test_resume_of_a_run_without_checkpoints(tmp_path: Path, capsys) -> None:
     import tomli_w
 
-    from agents.train import resume_config, train
+    from agents.training import resume_config, train
 
     cfg = load_config(path=_write(tmp_path, GOOD))
     (tmp_path / "run").mkdir()

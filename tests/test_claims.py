@@ -1,4 +1,4 @@
-"""The paper's claims as the README states them, pinned (issue 9 item 6).
+"""The paper's claims as the README states them, pinned.
 
 The rows and verdicts come from benchmarks/bench_reversal.py (one code path for the benchmark,
 its REVERSAL.md table, the README's table and these tests; thresholds and their reasons are in
@@ -189,7 +189,7 @@ def test_package_code_calls_no_unsafe_loader():
     unpickling = sorted(str(p.relative_to(_ROOT)) for p in (_ROOT / "agents").rglob("*.py")
                         if re.search(r"load_replay_buffer\(|\bcls\.load\(",
                                      p.read_text(encoding="utf-8")))
-    assert unpickling == ["agents/model_io.py", "agents/train.py"]  # the README's table
+    assert unpickling == ["agents/model_io.py", "agents/training.py"]  # the README's table
 
 
 def test_optuna_cmaes_stores_a_pickle_in_the_study():

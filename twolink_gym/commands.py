@@ -20,12 +20,15 @@ that module keeps its heavy imports (optuna, torch) inside its functions.
 - Ctrl-C: one line, exit code 130 (the shell's code for SIGINT).
 
 Each :attr:`Command.run` returns the exit code of a run that went through (0, or 1 when, for
-example, a simulated arm diverged).
+example, a simulated arm diverged). It receives the parsed flags with one attribute added,
+``command_line``: the command as typed (``twolink train --steps 500``, quoted for a shell), for
+the outputs that record how they were made.
 """
 
 from __future__ import annotations
 
 import argparse
+import shlex
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -124,6 +127,7 @@ def run_command(cmd: Command, argv: Sequence[str] | None = None) -> int:
             args = parser.parse_args(argv)
         except SystemExit as exc:  # --help (0) or a bad flag (2, argparse printed why)
             return exc.code if isinstance(exc.code, int) else EXIT_BAD_INPUT
+        args.command_line = f"{prog} {shlex.join(argv)}"
         return int(cmd.run(args))
     except UsageError as exc:
         usage = parser.format_usage() if parser is not None else ""

@@ -35,7 +35,13 @@ sub-env objects: then an attribute is the vector env's own, the same for every i
 ``set_attr`` needs all indices, and ``env_method`` calls the vector env's method ONCE and
 returns its result for every requested index.
 
-This module imports stable_baselines3 at its top; ``twolink_gym.envs`` does not import it.
+Seeds and options for the next reset are kept by the adapter itself (:meth:`SB3VecEnv.seed`,
+:meth:`SB3VecEnv.set_options`, :attr:`SB3VecEnv.pending_seeds`), with SB3's semantics, and
+:meth:`SB3VecEnv.drop_pending_seeds` forgets the seeds not yet used (``twolink train --resume``:
+SB3's ``load`` seeds the env, the resumed run continues each arm's own generator instead).
+
+This module imports stable_baselines3 at its top (the ``rl`` extra); it lives in ``agents`` so
+that the simulator package ``twolink_gym`` never imports stable-baselines3.
 """
 
 from __future__ import annotations
@@ -114,11 +120,15 @@ class SB3VecEnv(VecEnv):
         super().__init__(vector_env.num_envs, vector_env.single_observation_space,
                          vector_env.single_action_space)
         self.metadata = dict(vector_env.metadata)
+        self.pending_seeds: list[int | None] = [None] * self.num_envs
+        """The seeds of the next :meth:`reset` (env i's; None: continue its generator)."""
+        self.pending_options: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        """The options of the next :meth:`reset` (one dict per env, ``{}``: none)."""
 
     # --- core API -----------------------------------------------------------------------------
 
     def _seed_arg(self) -> int | list[int | None] | None:
-        seeds = list(self._seeds)
+        seeds = list(self.pending_seeds)
         if all(s is None for s in seeds):
             return None
         first = seeds[0]
@@ -127,7 +137,7 @@ class SB3VecEnv(VecEnv):
         return seeds
 
     def _options_arg(self) -> dict[str, Any] | None:
-        opts = self._options
+        opts = self.pending_options
         if not any(opts):
             return None
         if any(o != opts[0] for o in opts[1:]):
@@ -139,10 +149,12 @@ class SB3VecEnv(VecEnv):
         """Reset every env (with the seeds of :meth:`seed` and the options of
         ``set_options``, used once) and return the observations; infos go to
         ``reset_infos``."""
-        obs, infos = self.venv.reset(seed=self._seed_arg(), options=self._options_arg())
+        obs, infos = self.venv.reset(
+            seed=self._seed_arg(),  # type: ignore[arg-type]  # Gymnasium takes a list too
+            options=self._options_arg())
         self.reset_infos = [unbatch_info(infos, i) for i in range(self.num_envs)]
-        self._reset_seeds()
-        self._reset_options()
+        self.drop_pending_seeds()
+        self.pending_options = [{} for _ in range(self.num_envs)]
         self._actions = None
         return np.array(obs, copy=True)
 
@@ -160,7 +172,7 @@ class SB3VecEnv(VecEnv):
         dones = terminated | truncated
         n = self.num_envs
         if self.autoreset_mode == AutoresetMode.SAME_STEP:
-            final_obs = infos.get("final_obs")
+            final_obs = infos.get("final_obs", ())
             final_info = infos.get("final_info", {})
             out = []
             for i in range(n):
@@ -179,7 +191,7 @@ class SB3VecEnv(VecEnv):
             out = [unbatch_info(infos, i) for i in range(n)]
             if dones.any():
                 new_obs, reset_infos = self.venv.reset(options={"reset_mask": dones.copy()})
-                for i in np.flatnonzero(dones):
+                for i in map(int, np.flatnonzero(dones)):
                     out[i]["terminal_observation"] = obs[i].copy()
                     self.reset_infos[i] = unbatch_info(reset_infos, i)
                 obs[dones] = np.asarray(new_obs)[dones]
@@ -193,7 +205,11 @@ class SB3VecEnv(VecEnv):
     # --- attributes and methods ----------------------------------------------------------------
 
     def _indices(self, indices: VecEnvIndices) -> list[int]:
-        idx = [int(i) for i in self._get_indices(indices)]
+        if indices is None:
+            indices = range(self.num_envs)
+        elif isinstance(indices, (int, np.integer)):
+            indices = [int(indices)]
+        idx = [int(i) for i in indices]
         for i in idx:
             if not 0 <= i < self.num_envs:
                 raise ValueError(f"indices must be in [0, {self.num_envs - 1}], got {i}")
@@ -203,6 +219,10 @@ class SB3VecEnv(VecEnv):
         """The sub-env objects of a sync vector env (``venv.envs``), else None."""
         envs = getattr(self.venv, "envs", None)
         return list(envs) if isinstance(envs, (list, tuple)) else None
+
+    def _calls(self) -> Any:
+        """The vector env as one with ``get_attr``/``set_attr``/``call`` (:meth:`_has_call`)."""
+        return self.venv
 
     def _has_call(self) -> bool:
         return all(callable(getattr(self.venv, m, None)) for m in ("get_attr", "set_attr",
@@ -215,7 +235,7 @@ class SB3VecEnv(VecEnv):
         if envs is not None:  # as DummyVecEnv does
             return [envs[i].get_wrapper_attr(attr_name) for i in idx]
         if self._has_call():
-            values = self.venv.get_attr(attr_name)
+            values = self._calls().get_attr(attr_name)
             return [values[i] for i in idx]
         value = getattr(self.venv, attr_name)
         return [value for _ in idx]
@@ -232,7 +252,7 @@ class SB3VecEnv(VecEnv):
             raise ValueError("set_attr: this vector env sets an attribute on all its envs at "
                              "once; indices must select all of them")
         if self._has_call():
-            self.venv.set_attr(attr_name, value)
+            self._calls().set_attr(attr_name, value)
         else:
             setattr(self.venv, attr_name, value)
 
@@ -248,7 +268,7 @@ class SB3VecEnv(VecEnv):
             if len(idx) != self.num_envs:
                 raise ValueError("env_method: this vector env calls a method on all its envs at "
                                  "once; indices must select all of them")
-            return list(self.venv.call(method_name, *method_args, **method_kwargs))
+            return list(self._calls().call(method_name, *method_args, **method_kwargs))
         result = getattr(self.venv, method_name)(*method_args, **method_kwargs)
         return [result for _ in idx]
 
@@ -267,7 +287,7 @@ class SB3VecEnv(VecEnv):
         """One rgb frame per env (from the vector env's ``render()``)."""
         if self.render_mode != "rgb_array":
             return [None for _ in range(self.num_envs)]
-        frames = self.venv.render()
+        frames: Any = self.venv.render()
         if frames is None:
             return [None for _ in range(self.num_envs)]
         if isinstance(frames, np.ndarray) and frames.ndim == 3:  # one frame for all
@@ -275,8 +295,29 @@ class SB3VecEnv(VecEnv):
         return list(frames)
 
     def seed(self, seed: int | None = None) -> Sequence[int | None]:
-        """Seeds for the next :meth:`reset`: env i gets ``seed + i`` (SB3's ``VecEnv.seed``)."""
-        return super().seed(seed)
+        """Seeds for the next :meth:`reset`: env i gets ``seed + i`` (SB3's ``VecEnv.seed``:
+        ``None`` draws the first seed from numpy's global generator). Returns them."""
+        if seed is None:  # as SB3's VecEnv.seed: a fresh first seed, so that envs differ
+            seed = int(np.random.randint(0, np.iinfo(np.uint32).max,  # noqa: NPY002
+                                         dtype=np.uint32))
+        self.pending_seeds = [int(seed) + i for i in range(self.num_envs)]
+        return list(self.pending_seeds)
+
+    def drop_pending_seeds(self) -> None:
+        """Forget the seeds given by :meth:`seed` and not yet used: the next :meth:`reset`
+        continues each env's own generator (what :meth:`reset` does after using them)."""
+        self.pending_seeds = [None] * self.num_envs
+
+    def set_options(self, options: list[dict[str, Any]] | dict[str, Any] | None = None
+                    ) -> None:
+        """Options for the next :meth:`reset` (SB3's ``VecEnv.set_options``: one dict for all
+        envs, or a list of one per env; a Gymnasium vector env takes one for all)."""
+        if options is None:
+            options = {}
+        if isinstance(options, dict):
+            self.pending_options = deepcopy([options] * self.num_envs)
+        else:
+            self.pending_options = deepcopy(list(options))
 
 
 def make_sb3_vec_env(env_id: str, n_envs: int = 1, seed: int | None = None,

@@ -1,4 +1,4 @@
-"""ONE evaluation function for trained agents and baseline controllers alike.
+"""ONE evaluation function for trained agents and baseline controllers alike: the episodes.
 
 :func:`run_episodes` plays a policy -- anything with SB3's ``predict(obs, state,
 episode_start, deterministic)``: an SB3 model or a :class:`twolink_gym.envs.policies
@@ -8,13 +8,14 @@ episodes run side by side in one unwrapped single env per seed, and the policy i
 per decision step for all of them (one batched ``predict``), deterministically.
 
 Per episode it keeps the env's final ``info["metrics"]`` (equal to ``Rollout.metrics``: the
-DESIGN.md section 5 metrics per joint on the true angles, whole window t >= 0), the env return
-and its parts (tracking, chattering, effort, divergence penalty; the reward of
-``twolink_gym.envs._core``), and, for one chosen seed, the episode's record at every control
+metrics of docs/design.md §5 per joint on the true angles, whole window t >= 0), the env return
+and its parts (tracking, chattering, effort, divergence penalty; the reward of the
+twolink envs), and, for one chosen seed, the episode's record at every control
 step (true tracking error and applied torque) for the figure.
 
 :func:`evaluate_policies` runs several :class:`PolicyEntry` (each on its own env) over the
-same seeds; :mod:`agents.report` turns the result into tables, JSON and figures.
+same seeds; :mod:`agents.report` turns the result into tables, JSON and figures, and
+:func:`agents.evaluate` (``twolink evaluate``) puts the two together.
 """
 
 from __future__ import annotations
@@ -39,8 +40,9 @@ reward definition)."""
 REWARD_PARTS = ("track", "chatter", "effort", "penalty")
 
 
-def make_env(env_id: str, env_kwargs: dict[str, Any]) -> gym.Env:
-    """The unwrapped single env ``env_id`` with ``env_kwargs`` (episode metrics on)."""
+def make_env(env_id: str, env_kwargs: dict[str, Any]) -> Any:
+    """The unwrapped single env ``env_id`` with ``env_kwargs`` (episode metrics on): a
+    twolink env (typed ``Any``: its own attributes such as ``observation_layout`` are used)."""
     kwargs = dict(env_kwargs)
     kwargs["episode_metrics"] = True
     return gym.make(env_id, disable_env_checker=True, **kwargs).unwrapped
@@ -128,7 +130,8 @@ def run_episodes(policy: Any, env_id: str, env_kwargs: dict[str, Any], seeds: Se
                         rec = envs[i].episode_record()
                         rec["error"] = rec["q_des"] - rec["q"]
                         record = rec
-        out = {k: np.stack([np.asarray(m[k], dtype=float) for m in metrics])  # type: ignore[index]
+        done = [m for m in metrics if m is not None]  # every episode ended: all set
+        out = {k: np.stack([np.asarray(m[k], dtype=np.float64) for m in done])
                for k in METRIC_KEYS}
         return EpisodeResults(seeds=seeds, metrics=out, returns=returns, parts=parts,
                               diverged=diverged, reasons=reasons, steps=steps, record=record,
