@@ -1,4 +1,4 @@
-"""Bad input to `twolink tune`, search-space files and the tuning API (issue 9, item 1).
+"""Bad input to `twolink tune`, search-space files and the tuning API.
 
 Every case is one row of a table with an id that says what is wrong. From the command line
 (`tuning.cli.main`, in-process) a bad input ends with exit code 2 and one line on stderr (or

@@ -110,7 +110,7 @@ def _bits(study):
 
 
 def test_same_seed_same_study_bit_for_bit(tmp_path):
-    """Issue 9 item 3: the same seed with one worker gives the same study, bit for bit (12
+    """Determinism: the same seed with one worker gives the same study, bit for bit (12
     trials: the 10 random start-up ones and 2 from TPE's model), and byte-identical gains and
     trials files; another seed gives another study (so the comparison can tell them apart)."""
     runs, files = [], []

@@ -1,4 +1,4 @@
-"""Faults during a study and during its report (issue 9, item 4).
+"""Faults during a study and during its report (crash safety).
 
 Injected faults, each in its own test:
 

@@ -17,6 +17,18 @@ retry of each (a WAITING copy of its parameters, up to ``max_retry`` times per t
   has no ``tuning:heartbeat`` and started more than the grace period ago is stale too. (Both
   rules that read wall clocks need the workers' clocks to agree within the grace period, and
   they assume the study's running trials come from ``twolink tune`` workers.)
+
+Only Optuna's public API is used: ``RDBStorage.record_heartbeat`` and
+``get_heartbeat_interval``, :func:`optuna.storages.fail_stale_trials`,
+:class:`~optuna.storages.RetryHeartbeatStaleTrialCallback`, and the storage methods of
+:class:`~optuna.storages.BaseStorage` (``get_study_id_from_name``,
+``get_trial_id_from_study_id_trial_number``, ``set_trial_state_values``,
+``set_trial_system_attr``, ``get_trial``) on the storage object this module is given. A trial
+is named by its number: Optuna's storage id of a trial (``Trial._trial_id``) is private, and
+the storage maps (study, number) to it publicly. What has no public API: the list of a
+storage's stale trials (``BaseHeartbeat._get_stale_trial_ids``, which
+:func:`~optuna.storages.fail_stale_trials` calls for us) and a heartbeat for journal storages
+(none exists), hence the ``tuning:heartbeat`` attribute above.
 """
 
 from __future__ import annotations
@@ -37,23 +49,35 @@ HEARTBEAT_ATTR = "tuning:heartbeat"
 class Heartbeat:
     """Beats for a batch of running trials; fails and retries trials whose beats stopped.
 
-    ``storage`` is the object of :func:`tuning.storage.open_storage`; ``interval`` [s] between
-    beats; a trial is stale after ``grace`` [s] without one (default 3 x interval).
+    ``storage`` is the object of :func:`tuning.storage.open_storage` (the one the study was
+    created or loaded with); ``interval`` [s] between beats; a trial is stale after ``grace``
+    [s] without one (default 3 x interval); a stale trial is retried up to ``max_retry`` times.
     """
 
     def __init__(self, storage: Any, interval: int, grace: int | None = None,
                  max_retry: int = 3) -> None:
-        from optuna.storages import RetryHeartbeatStaleTrialCallback
-        from optuna.storages._heartbeat import BaseHeartbeat, is_heartbeat_enabled
+        from optuna.storages import RDBStorage, RetryHeartbeatStaleTrialCallback
 
         self.storage = storage
         self.interval = float(interval)
         self.grace = float(3 * interval if grace is None else grace)
-        self.native = isinstance(storage, BaseHeartbeat) and is_heartbeat_enabled(storage)
+        # Optuna's heartbeat: database storages opened with a heartbeat interval
+        self.native = isinstance(storage, RDBStorage) and \
+            storage.get_heartbeat_interval() is not None
         self._retry = RetryHeartbeatStaleTrialCallback(max_retry=max_retry)
+        self._study_ids: dict[str, int] = {}
+
+    def trial_ids(self, study: Any, numbers: Sequence[int]) -> list[int]:
+        """The storage's ids of the trials ``numbers`` of ``study``."""
+        name = study.study_name
+        if name not in self._study_ids:
+            self._study_ids[name] = self.storage.get_study_id_from_name(name)
+        sid = self._study_ids[name]
+        return [self.storage.get_trial_id_from_study_id_trial_number(sid, n) for n in numbers]
 
     def beat(self, trial_ids: Sequence[int], first: bool = False) -> None:
-        """Record one heartbeat for each trial (``first``: also mark it as beating)."""
+        """Record one heartbeat for each trial, by storage id (``first``: also mark it as
+        beating)."""
         for tid in trial_ids:
             if self.native:
                 self.storage.record_heartbeat(tid)
@@ -61,9 +85,10 @@ class Heartbeat:
                 self.storage.set_trial_system_attr(tid, HEARTBEAT_ATTR, time.time())
 
     @contextmanager
-    def beating(self, trial_ids: Sequence[int]) -> Iterator[None]:
-        """Beat now and then every ``interval`` seconds until the block ends."""
-        ids = list(trial_ids)
+    def beating(self, study: Any, numbers: Sequence[int]) -> Iterator[None]:
+        """Beat for the trials ``numbers`` of ``study`` now, then every ``interval`` seconds
+        until the block ends."""
+        ids = self.trial_ids(study, numbers)
         self.beat(ids, first=True)
         stop = threading.Event()
         errors: list[BaseException] = []
@@ -97,7 +122,6 @@ class Heartbeat:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
                 optuna.storages.fail_stale_trials(study)
-        storage = study._storage  # as optuna.storages.fail_stale_trials does
         now, wall = time.time(), datetime.now()
         for t in study.get_trials(deepcopy=True, states=(TrialState.RUNNING,)):
             beat = t.system_attrs.get(HEARTBEAT_ATTR)
@@ -107,15 +131,16 @@ class Heartbeat:
                     continue
             elif self.native or now - float(beat) <= self.grace:
                 continue
+            [tid] = self.trial_ids(study, [t.number])
             try:
-                if not storage.set_trial_state_values(t._trial_id, state=TrialState.FAIL):
+                if not self.storage.set_trial_state_values(tid, state=TrialState.FAIL):
                     continue
             except optuna.exceptions.UpdateFinishedTrialError:
                 continue  # another worker failed it first
             failed.append(t.number)
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-                self._retry(study, storage.get_trial(t._trial_id))
+                self._retry(study, self.storage.get_trial(tid))
         now_running = {t.number for t in study.get_trials(deepcopy=False,
                                                           states=(TrialState.RUNNING,))}
         return sorted((running - now_running) | set(failed))

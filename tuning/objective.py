@@ -8,7 +8,7 @@ scenario has no other world: its held-out score is its in-study score).
 
 **Normalisation.** Every world w is scored against the reference gains on that same world,
 the paper's NCSMC gains (k1 = 580, k2 = 50, Kr = 30, mu1 = mu2 = 40) whatever controller is
-tuned, so that costs compare across controllers. With the DESIGN.md section 5 metrics on the
+tuned, so that costs compare across controllers. With the metrics of docs/design.md §5 on the
 window ``t >= t_start``, per joint j:
 
 .. math::
@@ -40,13 +40,14 @@ import math
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
 import twolink_gym as tg
 from twolink_gym import Gains, GainSet, get_scenario
 from twolink_gym.rollout import STATUS_REASONS
+from twolink_gym.validation import check_int
 
 __all__ = ["Ensemble", "ObjectiveConfig", "Objective", "Score", "World", "REFERENCE"]
 
@@ -54,14 +55,11 @@ REFERENCE: tuple[str, Gains] = ("ncsmc", Gains())
 """The reference of the normalisation: NCSMC with the paper's gains (section 5.3)."""
 
 
-def _int(name: str, value: Any, low: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
-        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
-    return int(value)
-
-
 def _real(name: str, value: Any, low: float, high: float = math.inf, low_open: bool = False,
           high_open: bool = False) -> float:
+    """A finite real in the interval, else ``NAME must be a finite number in [low, high], got
+    VALUE``: the wording the tuning messages have always had (the tests and users' scripts
+    match it), which :func:`twolink_gym.validation.check_real` words differently."""
     ok = isinstance(value, (int, float, np.floating)) and not isinstance(value, bool)
     x = float(value) if ok else math.nan
     lo = "(" if low_open else "["
@@ -115,10 +113,10 @@ class Ensemble:
             raise ValueError(f"scenarios must not repeat, got {list(self.scenarios)}")
         for s in self.scenarios:
             get_scenario(s)  # raises ValueError naming a bad scenario
-        _int("n_seeds", self.n_seeds, 1)
-        _int("seed_start", self.seed_start, 0)
-        _int("holdout_seeds", self.holdout_seeds, 1)
-        _int("holdout_start", self.holdout_start, 0)
+        check_int("n_seeds", self.n_seeds, low=1)
+        check_int("seed_start", self.seed_start, low=0)
+        check_int("holdout_seeds", self.holdout_seeds, low=1)
+        check_int("holdout_start", self.holdout_start, low=0)
         a, b = self.seed_start, self.seed_start + self.n_seeds
         c, d = self.holdout_start, self.holdout_start + self.holdout_seeds
         if a < d and c < b:
@@ -137,7 +135,7 @@ class Ensemble:
 
     def groups(self, holdout: bool = False) -> list[tuple[str, tuple[int, ...]]]:
         """(scenario, seeds) per scenario, in order: one ``evaluate`` call each."""
-        out = []
+        out: list[tuple[str, tuple[int, ...]]] = []
         for s in self.scenarios:
             if not self.randomised(s):
                 out.append((s, (0,)))
@@ -187,7 +185,7 @@ class ObjectiveConfig:
         return 1 if self.kind == "single" else 2
 
     @property
-    def directions(self) -> list[str]:
+    def directions(self) -> list[Literal["minimize", "maximize"]]:
         return ["minimize"] * self.n_objectives
 
     def names(self) -> list[str]:

@@ -25,6 +25,7 @@ import io
 import json
 import math
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -34,16 +35,21 @@ import optuna
 from optuna.trial import TrialState
 
 from twolink_gym import CONTROLLERS, Gains, GainSet
+from twolink_gym.controllers import CONTROLLER_LABELS
 from twolink_gym.files import atomic_output, atomic_write_text, ensure_dir
 
 from .objective import REFERENCE, Objective, Score
 from .study import FAIL_REASON_ATTR, SCORE_ATTR, StudySettings, finished_trials, study_counts
 
-__all__ = ["Row", "ReportResult", "LABELS", "choose", "rescore", "score_table", "write_report",
-           "trials_table"]
+__all__ = ["Row", "ReportResult", "choose", "controller_label", "rescore", "score_table",
+           "write_report", "trials_table", "save_gains", "rows_csv"]
 
-LABELS = {"smc": "SMC", "nsmc": "NSMC", "ncsmc": "NCSMC", "blsmc": "BL-SMC",
-           "sta": "super-twisting", "pd": "PD + gravity"}
+
+
+def controller_label(name: str) -> str:
+    """A controller's display label (:data:`twolink_gym.controllers.CONTROLLER_LABELS`; the
+    name itself for one without a label)."""
+    return CONTROLLER_LABELS.get(name, name)
 
 
 @dataclass
@@ -61,10 +67,20 @@ class Row:
 
 @dataclass
 class ReportResult:
+    """What :func:`write_report` computed and wrote: the ``rows`` of its tables (the paper's
+    NCSMC gains, the controller's defaults, the tuned gains: in-study and held-out scores),
+    the ``chosen`` row (None when every trial diverged), the ``files`` written and the
+    ``markdown`` of ``summary.md``."""
+
     rows: list[Row]
     chosen: Row | None
     files: list[Path]
     markdown: str
+
+    def announce(self, log: Callable[[str], None]) -> None:
+        """Pass the markdown, then the line listing the files written, to ``log``."""
+        log(self.markdown)
+        log("wrote " + ", ".join(str(f) for f in self.files))
 
 
 def _diverged(t: Any) -> bool:
@@ -254,7 +270,7 @@ def _figures(study: Any, settings: StudySettings, out: Path) -> list[Path]:
             ax = ovm.plot_optimization_history(study, target=cost, target_name=label)
             ax.set_yscale("log")
             ax.axhline(1 + w, color="k", lw=0.8, ls="--", label="paper's NCSMC gains")
-            _title(ax, f"{LABELS.get(settings.controller, settings.controller)}: optimisation "
+            _title(ax, f"{controller_label(settings.controller)}: optimisation "
                    "history (diverged trials not shown)")
             files.append(_save(ax, out / "history.png"))
             if len(ok) >= 4:
@@ -303,10 +319,10 @@ def _save(ax: Any, path: Path) -> Path:
 
 def write_report(study: Any, settings: StudySettings, out: str | Path, *,
                  storage: str = "", figures: bool = True, extra: dict[str, Any] | None = None,
-                 log: Any = print) -> ReportResult:
-    """Write the tables, gains files and figures of ``study`` into ``out`` (module doc)."""
+                 log: Callable[[str], None] | None = print) -> ReportResult:
+    """Write the tables, gains files and figures of ``study`` into ``out`` (module doc); pass
+    the markdown and the list of files to ``log`` (None: keep quiet)."""
     out = ensure_dir(out, "out")
-    say = log if log is not None else (lambda _m: None)
     ctrl = settings.controller
     gtype = CONTROLLERS[ctrl].gains_type
     assert gtype is not None
@@ -314,11 +330,11 @@ def write_report(study: Any, settings: StudySettings, out: str | Path, *,
     entries: list[tuple[str, str, GainSet, int | None]] = [
         ("NCSMC, paper's gains", REFERENCE[0], Gains(), None)]
     if ctrl != REFERENCE[0]:
-        entries.append((f"{LABELS.get(ctrl, ctrl)}, default gains", ctrl, gtype(), None))
+        entries.append((f"{controller_label(ctrl)}, default gains", ctrl, gtype(), None))
     members = pareto if settings.objective.kind == "multi" else ([best] if best else [])
     for t in members:
         tag = " (chosen)" if settings.objective.kind == "multi" and t is best else ""
-        entries.append((f"{LABELS.get(ctrl, ctrl)}, tuned{tag}", ctrl,
+        entries.append((f"{controller_label(ctrl)}, tuned{tag}", ctrl,
                         settings.space.gains(t.params), t.number))
     refs = study.user_attrs.get("tuning:references")
     rows = rescore(settings, refs, entries)
@@ -336,7 +352,7 @@ def write_report(study: Any, settings: StudySettings, out: str | Path, *,
     ens = settings.ensemble
     retried = sum(1 for t in study.get_trials(deepcopy=False)
                   if "failed_trial" in t.system_attrs and t.state == TrialState.COMPLETE)
-    md = [f"# {LABELS.get(ctrl, ctrl)} tuned: study `{study.study_name}`", "",
+    md = [f"# {controller_label(ctrl)} tuned: study `{study.study_name}`", "",
           f"- storage: `{storage}`",
           f"- objective: {settings.objective.kind}, weight w = {settings.objective.weight:g}, "
           f"aggregate {settings.objective.aggregate}"
@@ -385,7 +401,8 @@ def write_report(study: Any, settings: StudySettings, out: str | Path, *,
     trials_table(study, files[-1])
     if figures:
         files += _figures(study, settings, out)
-    say(markdown)
-    say("wrote " + ", ".join(str(f) for f in files))
-    return ReportResult(rows=rows, chosen=chosen, files=files, markdown=markdown)
+    result = ReportResult(rows=rows, chosen=chosen, files=files, markdown=markdown)
+    if log is not None:
+        result.announce(log)
+    return result
 

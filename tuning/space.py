@@ -38,7 +38,7 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
-__all__ = ["GainRange", "SearchSpace", "load_space", "builtin_space", "BUILTIN_SPACES"]
+__all__ = ["GainSpec", "SearchSpace", "load_space", "builtin_space", "BUILTIN_SPACES"]
 
 _TOP_KEYS = {"controller", "per_joint", "gains", "description"}
 _ENTRY_KEYS = {"low", "high", "log", "per_joint", "value"}
@@ -62,8 +62,10 @@ def _bool(where: str, value: Any) -> bool:
 
 
 @dataclass(frozen=True)
-class GainRange:
+class GainSpec:
     """One gain of the space: searched over [low, high] (log-uniform when ``log``), or fixed.
+
+    (Not :class:`twolink_gym.envs.GainRange`, the range of a gain an RL action moves in.)
 
     ``per_joint``: one parameter per joint (``<name>_1``, ``<name>_2``) or one shared by both
     (``<name>``).
@@ -93,7 +95,7 @@ class SearchSpace:
     """The tuned gains of one controller; built by :func:`load_space`, immutable."""
 
     controller: str
-    ranges: tuple[GainRange, ...]
+    ranges: tuple[GainSpec, ...]
     source: str = "<dict>"
 
     @property
@@ -211,7 +213,7 @@ def _parse(data: Any, source: str, controller: str | None) -> SearchSpace:
                                  f"{sorted(entry)}")
             v = _number(f"{where}.value", entry["value"])
             _check_domain(gtype, gname, v, f"{where}.value")
-            ranges.append(GainRange(gname, v, v, log=False, per_joint=False, value=v))
+            ranges.append(GainSpec(gname, v, v, log=False, per_joint=False, value=v))
             continue
         for key in ("low", "high"):
             if key not in entry:
@@ -227,7 +229,7 @@ def _parse(data: Any, source: str, controller: str | None) -> SearchSpace:
                              "(set log = false for a uniform range)")
         _check_domain(gtype, gname, low, f"{where}.low")
         _check_domain(gtype, gname, high, f"{where}.high")
-        ranges.append(GainRange(gname, low, high, log=log, per_joint=pj))
+        ranges.append(GainSpec(gname, low, high, log=log, per_joint=pj))
     return SearchSpace(controller=name, ranges=tuple(ranges), source=source)
 
 

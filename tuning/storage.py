@@ -26,6 +26,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from twolink_gym.validation import check_int
+
 __all__ = ["StorageSpec", "resolve_storage", "open_storage", "DEFAULT_DB", "CONNECT_TIMEOUT"]
 
 DEFAULT_DB = "study.db"
@@ -41,6 +43,16 @@ def _shown(url: str) -> str:
         return make_url(url).render_as_string(hide_password=True)
     except Exception:  # noqa: BLE001 - an unparsable URL: hide what follows "user:"
         return re.sub(r"(://[^:/@]*:)[^@]*@", r"\1***@", url)
+
+
+def _seconds(name: str, value: object) -> int:
+    """An integer number of seconds >= 1 (:func:`twolink_gym.validation.check_int`, with the
+    unit in the message: ``heartbeat must be an integer number of seconds >= 1, got 0``)."""
+    try:
+        return check_int(name, value, low=1)
+    except ValueError:
+        raise ValueError(f"{name} must be an integer number of seconds >= 1, got {value!r}"
+                         ) from None
 
 
 def _one_line(exc: BaseException) -> str:
@@ -177,9 +189,7 @@ def open_storage(spec: StorageSpec, *, heartbeat: int = 10, max_retry: int = 3,
     import optuna
     from optuna.storages import RDBStorage, RetryHeartbeatStaleTrialCallback
 
-    if isinstance(heartbeat, bool) or not isinstance(heartbeat, int) or heartbeat < 1:
-        raise ValueError(f"heartbeat must be an integer number of seconds >= 1, got "
-                         f"{heartbeat!r}")
+    heartbeat = _seconds("heartbeat", heartbeat)
     if spec.journal is not None:
         from optuna.storages.journal import JournalFileBackend, JournalStorage
 
@@ -199,10 +209,7 @@ def open_storage(spec: StorageSpec, *, heartbeat: int = 10, max_retry: int = 3,
         _prepare_sqlite(spec.url)
         kwargs = {"connect_args": {"timeout": 60}}
     elif spec.url.split(":", 1)[0].split("+", 1)[0] in ("postgresql", "mysql", "mariadb"):
-        if isinstance(connect_timeout, bool) or not isinstance(connect_timeout, int) or \
-                connect_timeout < 1:
-            raise ValueError(f"connect_timeout must be an integer number of seconds >= 1, got "
-                             f"{connect_timeout!r}")
+        connect_timeout = _seconds("connect_timeout", connect_timeout)
         kwargs = {"connect_args": {"connect_timeout": connect_timeout}}
         try:
             _check_server(spec.url, kwargs["connect_args"])

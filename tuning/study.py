@@ -45,6 +45,8 @@ import optuna
 from optuna.trial import TrialState
 
 from twolink_gym import CONTROLLERS
+from twolink_gym.commands import CommandFailed
+from twolink_gym.validation import check_int
 
 from .heartbeat import Heartbeat
 from .objective import Ensemble, Objective, ObjectiveConfig, Score
@@ -65,9 +67,14 @@ MAX_ERRORS = 10
 _log = logging.getLogger("tuning")
 
 
-class TrialsFailing(RuntimeError):
+class TrialsFailing(RuntimeError, CommandFailed):
     """Raised by :func:`run_worker` when ``max_errors`` trials in a row failed (raised in the
-    simulation, or scored NaN): the error is systematic, retrying more trials would not help."""
+    simulation, or scored NaN): the error is systematic, retrying more trials would not help.
+
+    A :class:`twolink_gym.commands.CommandFailed`: ``twolink tune`` prints its one line and
+    exits with 1."""
+
+
 SAMPLERS = ("tpe", "random", "cmaes", "nsga2")
 
 
@@ -348,12 +355,9 @@ def run_worker(study: Any, objective: Objective, space: SearchSpace, n_trials: i
     the time went (the sampler's share is measured when the study's sampler is a
     :class:`TimedSampler`; storage is the rest: ask/tell, attributes, heartbeats, counts).
     """
-    if isinstance(n_trials, bool) or not isinstance(n_trials, int) or n_trials < 1:
-        raise ValueError(f"n_trials must be an integer >= 1, got {n_trials!r}")
-    if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
-        raise ValueError(f"batch must be an integer >= 1, got {batch!r}")
-    if isinstance(max_errors, bool) or not isinstance(max_errors, int) or max_errors < 1:
-        raise ValueError(f"max_errors must be an integer >= 1, got {max_errors!r}")
+    n_trials = check_int("n_trials", n_trials, low=1)
+    batch = check_int("batch", batch, low=1)
+    max_errors = check_int("max_errors", max_errors, low=1)
     timing = Timing()
     errors_in_row, last_error = 0, ""
     worker = worker or f"{socket.gethostname()}:{os.getpid()}"
@@ -376,7 +380,7 @@ def run_worker(study: Any, objective: Objective, space: SearchSpace, n_trials: i
         try:
             for _ in range(k):
                 trials.append(study.ask(dists))
-            with heartbeat.beating([t._trial_id for t in trials]):
+            with heartbeat.beating(study, [t.number for t in trials]):
                 trials = _drop_surplus(study, trials, n_trials)
                 scores = _score_batch(objective, [space.gains(t.params) for t in trials])
                 kept = {t.number for t in _drop_surplus(study, trials, n_trials)}

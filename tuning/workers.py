@@ -16,12 +16,13 @@ import os
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-__all__ = ["WorkerSpec", "sampler_seed", "threads_per_worker", "start_workers", "run_spec",
-           "main"]
+__all__ = ["WorkerSpec", "sampler_seed", "threads_per_worker", "set_numba_threads",
+           "start_workers", "wait_workers", "run_spec", "main"]
 
 
 @dataclass(frozen=True)
@@ -70,13 +71,23 @@ def sampler_seed(seed: int, index: int, n_existing: int) -> int:
 
 
 def available_cores() -> int:
+    """The cores this process may run on."""
     try:
         return len(os.sched_getaffinity(0))
     except AttributeError:  # pragma: no cover - not Linux
         return os.cpu_count() or 1
 
 
+def set_numba_threads(threads: int) -> None:
+    """Run this process's numba kernels on ``threads`` threads (at most numba's maximum)."""
+    import numba
+
+    top = numba.config.NUMBA_NUM_THREADS  # type: ignore[attr-defined]  # set at run time
+    numba.set_num_threads(min(threads, top))
+
+
 def threads_per_worker(workers: int) -> int:
+    """Numba threads of each of ``workers`` workers sharing this machine's cores (>= 1)."""
     return max(1, available_cores() // max(1, workers))
 
 
@@ -106,25 +117,20 @@ def wait_workers(procs: list[tuple[subprocess.Popen, Any]], timeout: float | Non
     return codes
 
 
-def run_spec(spec: WorkerSpec, index: int, on_batch: Any = None) -> dict[str, Any]:
-    """Join the study of ``spec`` as worker ``index`` and work until it is done."""
-    import numba
+def run_spec(spec: WorkerSpec, index: int, on_batch: Callable[[int], None] | None = None
+             ) -> dict[str, Any]:
+    """Join the study of ``spec`` as worker ``index`` and work until it is done; this worker's
+    timing (:meth:`tuning.study.Timing.as_dict`, seconds) with its index."""
+    from .api import open_worker
+    from .storage import StorageSpec
+    from .study import StudySettings
 
-    from .heartbeat import Heartbeat
-    from .storage import StorageSpec, open_storage
-    from .study import StudySettings, make_sampler, open_study, run_worker
-
-    numba.set_num_threads(min(spec.threads, numba.config.NUMBA_NUM_THREADS))
-    settings = StudySettings.from_dict(spec.settings)
-    storage = open_storage(StorageSpec(url=spec.storage_url, journal=spec.storage_journal),
-                           heartbeat=spec.heartbeat, max_retry=spec.max_retry)
-    study, objective = open_study(storage, spec.study_name, settings, create=False)
-    n_existing = len(study.get_trials(deepcopy=False))
-    study.sampler = make_sampler(spec.sampler, sampler_seed(spec.seed, index, n_existing),
-                                 settings.objective, spec.batch)
-    hb = Heartbeat(storage, spec.heartbeat, max_retry=spec.max_retry)
-    timing = run_worker(study, objective, settings.space, spec.trials, heartbeat=hb,
-                        batch=spec.batch, on_batch=on_batch)
+    set_numba_threads(spec.threads)
+    worker = open_worker(StorageSpec(url=spec.storage_url, journal=spec.storage_journal),
+                         spec.study_name, StudySettings.from_dict(spec.settings), index=index,
+                         seed=spec.seed, sampler=spec.sampler, batch=spec.batch,
+                         heartbeat=spec.heartbeat, max_retry=spec.max_retry, create=False)
+    timing = worker.run(spec.trials, batch=spec.batch, on_batch=on_batch)
     return {"worker": index, **timing.as_dict()}
 
 
