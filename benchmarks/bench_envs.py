@@ -23,14 +23,14 @@ is too noisy for absolute figures to compare across runs):
    random actions;
 5. rendering: one 400 x 400 ``rgb_array`` frame of :class:`twolink_gym.envs.rendering.ArmRenderer`.
 
-Targets of issue 5 (PASS/FAIL printed, informational: the script always exits 0):
+Targets of the envs' speed (PASS/FAIL printed, informational: the script always exits 0):
 (a) a single env's ``step()`` through ``gym.make`` costs at most 20 us more than the kernel
 time of the control steps it runs (1 arm, ``record=False``, serial); (b) at N = 1024 the
 vector env delivers at least 60 % of the bare kernel's control steps/s (``record=False``).
 
 ``--wait-quiet S`` waits (up to S s) before each timed item until other processes use < 0.1
-cores (the helper of ``bench_speed.py``); each item reports the cores other processes used
-while it ran (``other``). Results are recorded in ``benchmarks/ENVS.md``.
+cores (:func:`twolink_gym.bench.common.wait_quiet`); each item reports the cores other
+processes used while it ran (``other``). Results are recorded in ``benchmarks/ENVS.md``.
 """
 
 from __future__ import annotations
@@ -44,13 +44,12 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import datetime, timezone
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import bench_speed as BS  # noqa: E402  (the quiet-machine wait and timing helpers)
+from twolink_gym.bench import common  # the quiet-machine wait, timing and machine helpers
+from twolink_gym.bench.speed import warmup
 
 IDS = ("twolink_gym/Gains-v0", "twolink_gym/Residual-v0", "twolink_gym/Torque-v0")
 TARGET_OVERHEAD_US = 20.0  # (a): single env step() minus the kernel time of its control steps
@@ -78,13 +77,13 @@ QUICK = Config(quick=True, repeats=2, single_steps=40, vec_sizes=(1, 8), vec_ste
 
 
 def _time_blocks(step_block: Callable[[], Any], setup: Callable[[], Any], repeats: int
-                 ) -> BS.Times:
+                 ) -> common.Times:
     """Wall times of ``repeats`` calls of ``step_block`` (each after an untimed ``setup``)."""
-    return BS._repeat(step_block, repeats, setup=setup)
+    return common.repeat(step_block, repeats, setup=setup)
 
 
-def _summary(times: BS.Times, env_steps: int, control_steps: int) -> dict[str, Any]:
-    s = BS._summary(times, control_steps)
+def _summary(times: common.Times, env_steps: int, control_steps: int) -> dict[str, Any]:
+    s = common.summary(times, control_steps)
     s["env_steps"] = env_steps
     s["env_rate"] = env_steps / s["median_s"]
     s["us_per_env_step"] = 1e6 * s["median_s"] / env_steps
@@ -275,13 +274,12 @@ def run_render(cfg: Config) -> dict[str, Any]:
 def run_breakdown(n_arms: int, repeats: int = 15) -> dict[str, dict[str, Any]]:
     """Parts of one env step, timed interleaved (each part 3 calls per repeat), per id.
 
-    Reaches into the env core's internals (``_engine``, ``_amap``, ``_post_chunk`` of
-    :mod:`twolink_gym.envs._core`): for profiling only; a part whose internals moved is skipped.
+    Uses the envs' ``engine`` and ``action_map`` and the engine's
+    :meth:`~twolink_gym.envs.engine.Engine.post_chunk` (the compiled pass after each chunk).
     """
     import gymnasium as gym
 
     import twolink_gym as tg
-    from twolink_gym.envs import _core as C
 
     out: dict[str, dict[str, Any]] = {}
     for env_id in IDS:
@@ -299,8 +297,8 @@ def run_breakdown(n_arms: int, repeats: int = 15) -> dict[str, dict[str, Any]]:
             probe.reset(seed=1)
             action = np.tile(_fixed_action(probe.unwrapped), (n_arms, 1))
             step = env.step
-        eng = u._engine
-        sim, amap, k = eng.sim, u._amap, eng.K
+        eng = u.engine
+        sim, amap, k = eng.sim, u.action_map, eng.K
         bare = tg.BatchSimulator(eng.base_controller, "paper", n_arms=n_arms,
                                  parallel=sim.parallel)
         res = np.tile(_kernel_residual(u, action[0] if n_arms > 1 else action), (n_arms, 1))
@@ -312,21 +310,15 @@ def run_breakdown(n_arms: int, repeats: int = 15) -> dict[str, dict[str, Any]]:
         bare_reset()
         checked = amap.check(action, None if n_arms == 1 else n_arms)
 
-        def post(eng=eng, sim=sim):
-            C._post_chunk(eng.active, eng.rec, sim._done, eng._keep, eng.ep, eng.pos,
-                          eng.last_tau, eng.has_prev, eng._coef, eng._l2, eng._weights,
-                          eng.terms, eng.reward, sim.sens, sim.tick, eng._dt, sim.tkind,
-                          sim.tparams, eng._preview, eng._scales, C.OBS_CLIP, eng.obs)
-
         parts: dict[str, Callable[[], Any]] = {
             "bare kernel, record=False": lambda bare=bare, k=k: bare.step(k, record=False),
             "env's simulator, record='compact'":
                 lambda sim=sim, eng=eng, k=k: sim.step(k, record="compact", out=eng.rec),
-            "_post_chunk (reward, obs, episode record)": post,
+            "post_chunk (reward, obs, episode record)": eng.post_chunk,
             "action check": lambda amap=amap, a=action, n=n_arms: amap.check(
                 a, None if n == 1 else n),
             "action apply": lambda amap=amap, eng=eng, c=checked: amap.apply(eng, c),
-            "engine step (simulator + _post_chunk)": eng.step,
+            "engine step (simulator + post_chunk)": eng.step,
             "env step() (through gym.make when N = 1)": lambda step=step, a=action: step(a),
         }
         for f in parts.values():
@@ -336,8 +328,8 @@ def run_breakdown(n_arms: int, repeats: int = 15) -> dict[str, dict[str, Any]]:
             if int(eng.pos.max()) + 14 * k > eng.n_total:  # a repeat takes 12 chunks: stay
                 env.reset(seed=1)  # inside the episode record (untimed)
                 bare_reset()
-            if BS.QUIET["max_wait_s"] > 0:
-                BS.wait_quiet(BS.QUIET["max_wait_s"])
+            if common.QUIET["max_wait_s"] > 0:
+                common.wait_quiet(common.QUIET["max_wait_s"])
             for f in parts.values():  # untimed: warm caches and clocks after the wait
                 f()
             for p, f in parts.items():
@@ -444,10 +436,6 @@ def print_table(rows: list[dict[str, Any]]) -> None:
           "the item ran; > 0.1 means noisy.)")
 
 
-def _jsonable(obj: Any) -> Any:
-    return BS._jsonable(obj)
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true",
@@ -471,8 +459,8 @@ def main(argv: list[str] | None = None) -> int:
 
     import twolink_gym  # noqa: F401  (registers the ids)
 
-    BS.warmup()  # numba caches loaded before anything is timed
-    BS.QUIET["max_wait_s"] = args.wait_quiet
+    warmup()  # numba caches loaded before anything is timed
+    common.QUIET["max_wait_s"] = args.wait_quiet
     if args.breakdown:
         sizes = (1, 64) if cfg.quick else (1, 1024)
         res = {n: run_breakdown(n) for n in sizes}
@@ -481,9 +469,9 @@ def main(argv: list[str] | None = None) -> int:
         print_breakdown(res)
         if args.json:
             from twolink_gym.files import atomic_write_text  # a kill leaves no half file
-            atomic_write_text(args.json, json.dumps(_jsonable(res), indent=2) + "\n")
+            atomic_write_text(args.json, json.dumps(common.jsonable(res), indent=2) + "\n")
         return 0
-    snap0 = BS._cpu_snapshot()
+    snap0 = common.cpu_snapshot()
     results: dict[str, Any] = {"envs": {}, "peers": {}}
     for env_id in IDS:
         single = run_single(env_id, cfg)
@@ -500,10 +488,10 @@ def main(argv: list[str] | None = None) -> int:
     for peer in ("Acrobot-v1", "Pendulum-v1"):
         results["peers"][peer] = run_peer(peer, cfg)
     results["render"] = run_render(cfg)
-    other = BS._other_cores(snap0, BS._cpu_snapshot())
+    other = common.other_cores(snap0, common.cpu_snapshot())
     measured_s = time.perf_counter() - t_all
     load_end = os.getloadavg()
-    info = BS.machine_info()
+    info = common.machine_info()
 
     print(f"machine: {info['cpu']}, {info['cpu_count']} CPUs, {info['platform']}")
     print(f"python {info['python']}, numpy {info['numpy']}, numba {info['numba']} "
@@ -534,20 +522,20 @@ def main(argv: list[str] | None = None) -> int:
               f"diverged: {lost}" + ("  <- the rows of this id time resets or idle arms"
                                      if ended or lost else ""))
     print()
-    print("targets (issue 5):")
+    print("targets:")
     for t in tgt:
         print(f"  {'PASS' if t['pass'] else 'FAIL'}  {t['target']}: {t['value']}")
     print(f"\nmeasured in {measured_s:.1f} s"
-          + (f" (of which {BS.QUIET['waited_s']:.1f} s waiting for a quiet machine, gave up "
-             f"{BS.QUIET['gave_up']} times)" if BS.QUIET["max_wait_s"] > 0 else ""))
+          + (f" (of which {common.QUIET['waited_s']:.1f} s waiting for a quiet machine, gave "
+             f"up {common.QUIET['gave_up']} times)" if common.QUIET["max_wait_s"] > 0 else ""))
     if args.json:
         doc = {"started": started.isoformat(timespec="seconds"),
                "mode": "quick" if cfg.quick else "full", "config": dataclasses.asdict(cfg),
                "machine": info, "loadavg_start": load_start, "loadavg_end": load_end,
-               "other_cores_whole_run": other, "noisy_items": noisy, "wait_quiet": BS.QUIET,
+               "other_cores_whole_run": other, "noisy_items": noisy, "wait_quiet": common.QUIET,
                "results": results, "table": rows, "targets": tgt, "measured_s": measured_s}
         from twolink_gym.files import atomic_write_text  # a kill leaves no half file
-        atomic_write_text(args.json, json.dumps(_jsonable(doc), indent=2) + "\n")
+        atomic_write_text(args.json, json.dumps(common.jsonable(doc), indent=2) + "\n")
         print(f"wrote {args.json}")
     return 0
 

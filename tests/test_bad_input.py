@@ -1,4 +1,4 @@
-"""Bad input for the simulator, the envs and ``twolink simulate|reproduce|bench`` (issue 9).
+"""Bad input for the simulator, the envs and ``twolink simulate|reproduce|bench``.
 
 THE table: every bad input tried, one case each, with an id that says what is wrong. A case
 passes only if the input is refused with a ``ValueError`` whose message names the argument (the
@@ -7,7 +7,7 @@ passes only if the input is refused with a ``ValueError`` whose message names th
 print its usage line before it). Command-line cases run ``main([...])`` in-process;
 tests/test_cli.py spawns the installed ``twolink`` script for one of them.
 
-Choices this table pins (see the report of issue 9):
+Choices this table pins:
 
 - seeds are integers in [0, 2**63) (or None where a fresh, unseeded world is allowed),
   checked everywhere a seed enters, even where the world draws nothing from it;
@@ -500,7 +500,7 @@ API_CASES: list[Case] = [
 def test_case_ids_are_unique():
     ids = CLI_IDS + [c.id for c in API_CASES]
     assert len(ids) == len(set(ids))
-    assert len(ids) >= 100  # the count reported to issue 9
+    assert len(ids) >= 100  # the table stays at least this large
 
 
 @pytest.mark.parametrize("case", API_CASES, ids=[c.id for c in API_CASES])

@@ -112,16 +112,19 @@ def test_console_script_is_installed_and_runs(tmp_path):
 def test_bench_forwards_its_checked_flags_to_the_benchmark(tmp_path, monkeypatch):
     seen = {}
 
-    def fake_run_path(path, run_name):
-        seen["argv"], seen["path"], seen["run_name"] = list(sys.argv), path, run_name
+    def fake_run_speed_benchmark(**kwargs):
+        seen.update(kwargs)
+        return {}
 
-    monkeypatch.setattr("twolink_gym.cli.runpy.run_path", fake_run_path)
-    monkeypatch.setattr(sys, "argv", ["twolink"])
+    monkeypatch.setattr("twolink_gym.bench.speed.run_speed_benchmark", fake_run_speed_benchmark)
     assert main(["bench", "--quick", "--json", str(tmp_path / "b.json"), "--wait-quiet",
                  "2.5"]) == 0
-    assert seen["path"].endswith("benchmarks/bench_speed.py") and seen["run_name"] == "__main__"
-    assert seen["argv"][1:] == ["--quick", "--json", str(tmp_path / "b.json"), "--wait-quiet",
-                                "2.5"]
+    assert seen == {"quick": True, "json_path": tmp_path / "b.json", "cold_compile": False,
+                    "wait_quiet": 2.5}
+    assert isinstance(seen["json_path"], Path)
+    seen.clear()
+    assert main(["bench", "--cold-compile"]) == 0
+    assert seen == {"quick": False, "json_path": None, "cold_compile": True, "wait_quiet": 0.0}
 
 
 def test_a_failing_figure_write_leaves_the_old_results_whole(tmp_path, monkeypatch):

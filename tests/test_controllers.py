@@ -590,7 +590,7 @@ def test_kernel_params_layout():
     assert not tg.Passive().kernel_params().any()
 
 
-# --- bad input to torque (DESIGN.md section 6: a ValueError naming the argument) ----------------
+# --- bad input to torque (docs/design.md §6: a ValueError naming the argument) ----------------
 
 
 @pytest.mark.parametrize("state", [

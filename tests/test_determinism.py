@@ -1,4 +1,4 @@
-"""Determinism (issue 9 item 3, the simulator and env parts): same seed, same result, bit for bit.
+"""Determinism (the simulator and the envs): same seed, same result, bit for bit.
 
 Each claim and the test that pins it (in this file unless a file is named):
 
@@ -62,8 +62,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import twolink_gym as tg
-from twolink_gym import _layout as L
-from twolink_gym.envs import ENV_IDS
+from twolink_gym import layout as L
+from twolink_gym.envs import ENV_ENTRY_POINTS as ENV_IDS
 
 ARRAYS = ("t", "q", "dq", "q_des", "dq_des", "tau", "q_meas", "dq_meas", "sliding")
 

@@ -347,7 +347,7 @@ def test_energy_conserved_by_rk4_over_10s(rk4_fast):
     S = (m1 + m2) g L1 + m2 g L2 is the potential-energy scale (the arm's height times its
     weight); it guards against dividing by a total energy that happens to be near zero.
     Three starts on the paper's arm and on a random arm, each bare, with the reflected rotor
-    inertia of DESIGN.md section 2 (0.135 kg m^2 per joint), and with an uneven pair.
+    inertia of docs/design.md §2 (0.135 kg m^2 per joint), and with an uneven pair.
     Energy is sampled every 10 steps (2.5 ms).
     """
     cases = [(a, j) for a in (PAPER, PARAM_SETS[1]) for j in INERTIAS for _ in START_Q]

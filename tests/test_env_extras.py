@@ -27,7 +27,7 @@ LIMIT = np.array([40.0, 40.0])
 def _sb3():
     """The adapter module (the ``rl`` extra: skipped without stable-baselines3)."""
     pytest.importorskip("stable_baselines3")
-    from twolink_gym.envs import sb3
+    from agents import vec_env as sb3
 
     return sb3
 

@@ -1,4 +1,4 @@
-"""The single Gymnasium envs (issue 5 items 1-5): API checks, exact equivalences, rewards."""
+"""The single Gymnasium envs: API checks, exact equivalences, rewards."""
 
 from __future__ import annotations
 
@@ -12,8 +12,8 @@ import pytest
 from gymnasium.error import ResetNeeded
 
 import twolink_gym as tg
+from twolink_gym.envs import ENV_ENTRY_POINTS as ENV_IDS
 from twolink_gym.envs import (
-    ENV_IDS,
     REWARD_REFS,
     GainsEnv,
     ResidualEnv,

@@ -1,4 +1,4 @@
-"""Physics and timing of the compiled rollout kernel (DESIGN.md sections 1, 2 and 9).
+"""Physics and timing of the compiled rollout kernel (docs/design.md §1, §2 and §9).
 
 These tests look through the public rollout layer (``simulate``, ``BatchSimulator``) at what the
 kernel in :mod:`twolink_gym._kernel` does tick by tick:
@@ -28,8 +28,8 @@ import pytest
 from scipy.integrate import solve_ivp
 
 import twolink_gym as tg
-from twolink_gym import _layout as L
 from twolink_gym import dynamics
+from twolink_gym import layout as L
 from twolink_gym.sensing import biquad_steady_state, design_lowpass
 
 TICK = 250e-6  # default plant step [s]
@@ -414,7 +414,7 @@ BARE_HALL = tg.get_scenario("paper").replace(actuator=dict(enabled=False))
 
 
 @pytest.mark.parametrize("controller, gains, scenario, duration", [
-    # the paper's NSMC behind the velocity filter without the actuator's inertia (DESIGN.md 2)
+    # the paper's NSMC behind the velocity filter without the actuator's inertia (docs/design.md §2)
     ("nsmc", None, BARE_HALL, 3.0),
     # absurd gains with exact sensing: the 800 Hz loop is unstable at once
     ("ncsmc", tg.Gains(k2=1e6), "ideal", 1.0),

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import twolink_gym as tg
-from twolink_gym import _layout as L
+from twolink_gym import layout as L
 
 UNLIMITED = dict(max_error=math.inf, max_speed=math.inf)
 

@@ -1,5 +1,5 @@
 """Checks of :mod:`twolink_gym.params`: the paper's numbers, gain sets, file input-output and
-validation (paper section 5.3; DESIGN.md sections 3 and 6)."""
+validation (paper section 5.3; docs/design.md §3 and §6)."""
 
 from __future__ import annotations
 
@@ -227,7 +227,7 @@ def test_gain_pair_shape(cls, name):
 
 
 def test_paper_named_validation_cases():
-    """The cases DESIGN.md section 6 lists, on the paper's gain set."""
+    """The cases docs/design.md §6 lists, on the paper's gain set."""
     for field, value in (("k1", 0.0), ("k1", -580.0), ("k2", 0.0), ("k2", -50.0),
                          ("Kr", 0.0), ("Kr", -30.0), ("mu1", -40.0), ("mu2", -0.5),
                          ("k1", math.nan), ("k2", math.inf), ("Kr", "30")):

@@ -1,4 +1,4 @@
-"""Property-based tests (issue 9 item 2): finite or flagged, evaluate == simulate, envs.
+"""Property-based tests: finite or flagged, evaluate == simulate, envs.
 
 Each property is checked with hypothesis on a small, *derandomised* set of examples (the same
 examples on every run and on CI; no example database), ``deadline=None`` (the first call of a
@@ -52,9 +52,10 @@ from hypothesis import HealthCheck, event, example, given, settings
 from hypothesis import strategies as st
 
 import twolink_gym as tg
-from twolink_gym.envs import ENV_IDS
-from twolink_gym.envs._core import MAX_PENALTY, MAX_WEIGHT, MIN_REF, OBS_CLIP
+from twolink_gym.envs import ENV_ENTRY_POINTS as ENV_IDS
 from twolink_gym.envs.gain_ranges import GAIN_RANGE_FACTORS, gain_ranges
+from twolink_gym.envs.observation import OBS_CLIP
+from twolink_gym.envs.reward import MAX_PENALTY, MAX_WEIGHT, MIN_REF
 
 SETTINGS = dict(deadline=None, derandomize=True, database=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])

@@ -25,7 +25,7 @@ from twolink_gym.sensing import (
 
 ZETA, OMEGA0, DT = 0.9, 30.0, 1e-3  # the paper's filter at the 1 kHz sensor rate
 
-# (zeta, omega0, dt): the paper's filter, the current-loop filter of DESIGN.md section 2 at
+# (zeta, omega0, dt): the paper's filter, the current-loop filter of docs/design.md §2 at
 # 20 kHz, light damping, critical and over-damping, a slow filter, a long period.
 COMBOS = [
     (0.9, 30.0, 1e-3),

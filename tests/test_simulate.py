@@ -1,4 +1,4 @@
-"""The public rollout API (DESIGN.md section 6): ``simulate``, ``evaluate``, Python controllers
+"""The public rollout API (docs/design.md §6): ``simulate``, ``evaluate``, Python controllers
 and scenarios as data (TOML in and out, ``extends``, seeds, timing checks)."""
 
 from __future__ import annotations

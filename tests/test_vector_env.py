@@ -1,4 +1,4 @@
-"""The native vector envs (issue 5 item 6): one batched kernel call per step, N single envs'
+"""The native vector envs: one batched kernel call per step, N single envs'
 episodes step for step, Gymnasium's autoreset modes and info conventions."""
 
 from __future__ import annotations
@@ -10,7 +10,8 @@ from gymnasium.error import ResetNeeded
 from gymnasium.vector import AutoresetMode
 
 import twolink_gym as tg
-from twolink_gym.envs import ENV_IDS, GainsVectorEnv, ResidualVectorEnv, TorqueVectorEnv
+from twolink_gym.envs import ENV_ENTRY_POINTS as ENV_IDS
+from twolink_gym.envs import GainsVectorEnv, ResidualVectorEnv, TorqueVectorEnv
 
 N = 3
 KW = {"scenario": "uncertain", "trajectory": "random", "duration": 0.2}

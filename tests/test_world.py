@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import twolink_gym as tg
-from twolink_gym import _layout as L
+from twolink_gym import layout as L
 
 
 def _rollout(sim: tg.BatchSimulator, n: int, arms=None) -> np.ndarray:

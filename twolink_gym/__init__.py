@@ -8,7 +8,7 @@ paper's 2nd-order filter, control at 800 Hz, and the chattering metrics. Start w
     run = tg.simulate("ncsmc", scenario="paper", duration=10.0)
     run.metrics["tv_rate"]          # torque total variation per second, per joint [N m/s]
 
-Public API (DESIGN.md section 6): :class:`ArmParams`, :class:`Gains`, :mod:`dynamics`,
+Public API (docs/design.md §6): :class:`ArmParams`, :class:`Gains`, :mod:`dynamics`,
 :func:`simulate`, :func:`evaluate` (many gain sets at once), :class:`BatchSimulator` (N arms in
 chunks, for envs and tuners), the scenarios, controllers, trajectories and metrics.
 """

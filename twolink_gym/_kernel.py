@@ -28,12 +28,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import _layout as L
+from . import layout as L
 from ._numba import njit, njit_parallel, prange
 from .controllers import control_law
 from .dynamics import accel_terms
 from .sensing import biquad_step, quantize
-from .trajectories import _traj_terms_jit as traj_terms
+from .trajectories import traj_terms_jit as traj_terms
 
 
 @njit

@@ -1,7 +1,7 @@
 r"""Controllers: the paper's NSMC and NCSMC, conventional SMC, and stronger baselines.
 
 All sliding-mode laws work in acceleration space and map to torque through the controller's
-*model* of the arm (DESIGN.md section 3), evaluated on the *measured* state:
+*model* of the arm (docs/design.md §3), evaluated on the *measured* state:
 
 .. math::  \tau = \hat M(q)\,U + \hat c(q, \dot q) + \hat G(q)
 
@@ -43,11 +43,11 @@ from typing import Any, ClassVar
 import numpy as np
 from numpy.typing import ArrayLike
 
-from . import _layout as L
+from . import layout as L
 from ._numba import jitable, njit
-from .validation import check_choice, check_finite_array, check_real
 from .dynamics import gravity_terms, inverse_terms
 from .params import ArmParams, Gains, GainSet, PerJoint
+from .validation import check_choice, check_finite_array, check_real
 
 __all__ = [
     "Controller",
@@ -65,6 +65,7 @@ __all__ = [
     "SuperTwistingGains",
     "PDGains",
     "CONTROLLERS",
+    "CONTROLLER_LABELS",
     "make_controller",
     "sig",
 ]
@@ -262,7 +263,7 @@ class KernelController(Controller):
 
     def with_gains(self, gains: Any) -> KernelController:
         """A copy with other gains (a gain set of this controller's type, or a dict)."""
-        return dataclasses.replace(self, gains=gains)  # type: ignore[call-arg]
+        return dataclasses.replace(self, gains=gains)  # type: ignore[call-arg]  # subclasses' field
 
     def torque(self, q: ArrayLike, dq: ArrayLike, q_d: ArrayLike, dq_d: ArrayLike,
                ddq_d: ArrayLike, state: np.ndarray | None = None,
@@ -275,8 +276,7 @@ class KernelController(Controller):
         """
         arrays = [check_finite_array(nm, a, (2,)) for nm, a in
                   (("q", q), ("dq", dq), ("q_d", q_d), ("dq_d", dq_d), ("ddq_d", ddq_d))]
-        arrays = np.broadcast_arrays(*arrays)
-        flat = [a.reshape(-1, 2) for a in arrays]
+        flat = [a.reshape(-1, 2) for a in np.broadcast_arrays(*arrays)]
         n = flat[0].shape[0]
         dt = check_real("dt", dt, low=0.0, low_open=True)
         if state is None:
@@ -392,6 +392,18 @@ CONTROLLERS: dict[str, type[KernelController]] = {
     c.name: c for c in (SMC, NSMC, NCSMC, BoundaryLayerSMC, SuperTwisting, PDGravity, Passive)
 }
 
+CONTROLLER_LABELS: dict[str, str] = {
+    "smc": "SMC",
+    "nsmc": "NSMC",
+    "ncsmc": "NCSMC",
+    "blsmc": "BL-SMC",
+    "sta": "Super-twisting",
+    "pd": "PD + gravity",
+    "passive": "Passive",
+}
+"""Display label of each controller of :data:`CONTROLLERS` (by its name), for tables,
+legends and reports: the one spelling everywhere."""
+
 
 def make_controller(spec: str | Controller, gains: Any = None, **options: Any) -> Controller:
     """A controller from a registry name (see ``CONTROLLERS``) or an instance.
@@ -421,6 +433,6 @@ def make_controller(spec: str | Controller, gains: Any = None, **options: Any) -
                              f"allowed: {sorted(allowed)}")
         if cls.gains_type is None:
             return cls(**options)
-        return cls(gains=gains, **options)  # type: ignore[call-arg]
+        return cls(gains=gains, **options)  # type: ignore[call-arg]  # cls has gains_type: a gains field
     raise ValueError(f"controller must be a name in {sorted(CONTROLLERS)} or a Controller, got "
                      f"{type(spec).__name__}")

@@ -17,21 +17,25 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from .validation import check_real
+from .controllers import CONTROLLER_LABELS
 from .files import atomic_output, atomic_write_text, ensure_dir
 from .metrics import metrics_table, metrics_to_jsonable
 from .params import Gains
-from .rollout import Rollout, _check_t_start, _n_steps, simulate
+from .rollout import Rollout, check_t_start, n_control_steps, simulate
 from .scenarios import SCENARIO_NAMES, Scenario, get_scenario
+from .validation import check_real
 
-__all__ = ["reproduce", "ReproductionResult", "PAPER_CONTROLLERS", "BASELINES", "TUNED"]
+__all__ = ["reproduce", "ReproductionResult", "PAPER_CONTROLLERS", "EXTRA_CONTROLLERS",
+           "TUNED"]
 
 PAPER_CONTROLLERS: tuple[str, ...] = ("smc", "nsmc", "ncsmc")
-BASELINES: tuple[str, ...] = ("blsmc", "sta", "pd")
+"""The paper's three controllers (section 5.3), in every figure and table."""
+EXTRA_CONTROLLERS: tuple[str, ...] = ("blsmc", "sta", "pd")
+"""The further controllers beside them in the tables (``baselines=True``): boundary-layer
+SMC, super-twisting, PD + gravity. Not the env baselines (``twolink_gym.envs.policies``)."""
 TUNED = "ncsmc_tuned"
 """The key of the extra NCSMC run with the ``gains`` given to :func:`reproduce`."""
-_LABELS = {"smc": "SMC", "nsmc": "NSMC", "ncsmc": "NCSMC", "blsmc": "BL-SMC",
-           "sta": "Super-twisting", "pd": "PD + gravity", TUNED: "NCSMC (tuned)"}
+_LABELS = {**CONTROLLER_LABELS, TUNED: "NCSMC (tuned)"}
 _COLORS = {"smc": "tab:blue", "nsmc": "tab:red", "ncsmc": "tab:green", TUNED: "tab:purple"}
 
 
@@ -199,8 +203,8 @@ def reproduce(
                          f"{type(gains).__name__}")
     scen = _check_scenarios(scenarios)
     scenarios = list(scen)
-    for s in scen.values():  # every input is checked before the output folder is touched
-        _check_t_start(t_start, _n_steps(duration, s.control_period), s.control_period)
+    for sc in scen.values():  # every input is checked before the output folder is touched
+        check_t_start(t_start, n_control_steps(duration, sc.control_period), sc.control_period)
     if not isinstance(baselines, bool):
         raise ValueError(f"baselines must be True or False, got {baselines!r}")
     if isinstance(zoom, (str, bytes)) or not isinstance(zoom, Sequence) or len(zoom) != 2:
@@ -213,11 +217,11 @@ def reproduce(
     say = log if log is not None else (lambda _msg: None)
     out = ensure_dir(out, "--out")
     controllers = list(PAPER_CONTROLLERS) + ([TUNED] if gains is not None else []) + (
-        list(BASELINES) if baselines else [])
+        list(EXTRA_CONTROLLERS) if baselines else [])
     runs = _run_all(scen, controllers, duration, t_start, say, gains)
     files = _figures({c: runs[(scenarios[0], c)] for c in (*PAPER_CONTROLLERS, TUNED)
                       if c in controllers}, out, zoom)
-    tables = {}
+    tables: dict[str, str] = {}
     for s in scenarios:
         rows = {_LABELS[c]: runs[(s, c)].metrics for c in controllers}
         md = metrics_table(rows, fmt="markdown")

@@ -17,16 +17,16 @@ from typing import Any
 import numpy as np
 
 from . import _kernel as K
-from . import _layout as L
-from .validation import check_finite_array, check_int, check_real, check_seed
+from . import layout as L
 from .controllers import Controller, KernelController, PythonController, make_controller
 from .metrics import METRIC_KEYS, compute_metrics, min_samples
 from .params import GainSet
 from .scenarios import Scenario, get_scenario
 from .trajectories import Trajectory, make_trajectory
+from .validation import check_finite_array, check_int, check_real, check_seed
 
 __all__ = ["BatchSimulator", "Rollout", "simulate", "evaluate", "EvaluationResult",
-           "STATUS_REASONS"]
+           "STATUS_REASONS", "metrics_or_inf", "n_control_steps", "check_t_start"]
 
 STATUS_REASONS: dict[int, str] = {
     L.STATUS_DIVERGED: "the state, or the controller's torque command or state, became "
@@ -92,17 +92,17 @@ class BatchSimulator:
         n = n_arms if n_arms is not None else (lens[0] if lens else 1)
         n = check_int("n_arms", n, low=1)
         self.n_arms = n
-        ctrl = [make_controller(c) for c in _per_arm("controllers", controllers, n)]
-        for c in ctrl:
-            if not isinstance(c, KernelController):
-                raise ValueError("BatchSimulator runs compiled controllers only; use simulate() "
-                                 "for a PythonController")
+        made = [make_controller(c) for c in _per_arm("controllers", controllers, n)]
+        ctrl = [c for c in made if isinstance(c, KernelController)]
+        if len(ctrl) != len(made):
+            raise ValueError("BatchSimulator runs compiled controllers only; use simulate() "
+                             "for a PythonController")
         seed_list = _seed_list(seeds, n)
         self.base_scenarios: list[Scenario] = [get_scenario(s)
                                                for s in _per_arm("scenarios", scenarios, n)]
         scen = [s.realize(sd) for s, sd in zip(self.base_scenarios, seed_list, strict=True)]
         traj = [make_trajectory(t) for t in _per_arm("trajectories", trajectories, n)]
-        self.controllers: list[KernelController] = ctrl  # type: ignore[assignment]
+        self.controllers: list[KernelController] = ctrl
         self.scenarios: list[Scenario] = scen
         self.trajectories: list[Trajectory] = traj
         self.fcfg, self.icfg = scen[0].kernel_config()
@@ -184,9 +184,8 @@ class BatchSimulator:
         idx = self._arm_indices(arms)
         k = idx.size
         if scenarios is not None or seeds is not None:
-            specs = (self.base_scenarios[i] for i in idx) if scenarios is None else (
-                get_scenario(s) for s in _per_arm("scenarios", scenarios, k))
-            specs = list(specs)
+            specs = [self.base_scenarios[i] for i in idx] if scenarios is None else [
+                get_scenario(s) for s in _per_arm("scenarios", scenarios, k)]
             seed_list = _seed_list(0 if seeds is None else seeds, k)
             new = [s.realize(sd) for s, sd in zip(specs, seed_list, strict=True)]
             for s in new:
@@ -274,7 +273,7 @@ class BatchSimulator:
         (fewer once it has diverged). ``rec`` depends on ``record``:
 
         - ``True`` / ``"full"``: shape (N, n_steps, N_REC), the fields ``R_*`` of
-          :mod:`twolink_gym._layout` (time, true and sensed state, reference, torque, sliding);
+          :mod:`twolink_gym.layout` (time, true and sensed state, reference, torque, sliding);
         - ``"compact"``: shape (N, n_steps, 6) holding q, q_d and tau (``RC_*``), what the
           metrics need, at a third of the memory traffic;
         - ``False``: None.
@@ -355,7 +354,15 @@ def _finite_limit(tau_limit: np.ndarray) -> np.ndarray:
     return np.where(np.isfinite(tau_limit), tau_limit, np.finfo(np.float64).max)
 
 
-def _metrics_or_inf(t, q, q_des, tau, tau_limit, t_start, diverged) -> dict[str, Any]:
+def metrics_or_inf(t: np.ndarray, q: np.ndarray, q_des: np.ndarray, tau: np.ndarray,
+                   tau_limit: np.ndarray, t_start: float, diverged: bool) -> dict[str, Any]:
+    """A run's metrics as :attr:`Rollout.metrics` has them (docs/design.md §5).
+
+    ``t`` [s] (n,), true angle ``q`` and reference ``q_des`` [rad] and applied torque ``tau``
+    [N m] (n, 2), the torque limit ``tau_limit`` [N m] (2,; inf: none), metrics window
+    ``t >= t_start`` [s]. A run that ``diverged`` gets inf for every metric (with its
+    ``t_start`` and ``duration``: n control periods [s]) instead; ``"diverged"`` says which.
+    """
     if not diverged:
         m = compute_metrics(t, q, q_des, tau, tau_limit=_finite_limit(tau_limit),
                             t_start=t_start)
@@ -393,8 +400,10 @@ def _record_buffer(shape: tuple[int, ...], name: str, value: Any) -> np.ndarray:
         raise ValueError(f"{what}, which cannot be allocated; use {hint}") from None
 
 
-def _n_steps(duration: float, period: float) -> int:
-    """Control steps in ``duration``; at least as many as the metrics need."""
+def n_control_steps(duration: float, period: float) -> int:
+    """Control steps in ``duration`` [s] at control period ``period`` [s]: round(duration /
+    period), checked to be at least as many as the metrics need (``ValueError`` naming
+    ``duration`` otherwise)."""
     duration = check_real("duration", duration, low=0.0, low_open=True)
     n = int(round(duration / period))
     n_min = min_samples(period)
@@ -404,8 +413,10 @@ def _n_steps(duration: float, period: float) -> int:
     return n
 
 
-def _check_t_start(t_start: float, n: int, period: float) -> float:
-    """``t_start`` must leave enough samples for the metrics -- checked before simulating."""
+def check_t_start(t_start: float, n: int, period: float) -> float:
+    """``t_start`` [s] checked against a run of ``n`` control steps of ``period`` [s]: it must
+    leave enough samples for the metrics (``ValueError`` naming ``t_start`` otherwise); call it
+    before simulating."""
     n_min = min_samples(period)
     latest = (n - n_min) * period
     return check_real("t_start", t_start, low=0.0, high=latest)
@@ -424,7 +435,7 @@ def simulate(
     t_start: float = 0.0,
     **controller_options: Any,
 ) -> Rollout:
-    """Simulate one closed-loop run and compute its metrics (DESIGN.md §5-6).
+    """Simulate one closed-loop run and compute its metrics (docs/design.md §5-6).
 
     ``controller`` is a name (``"smc"``, ``"nsmc"``, ``"ncsmc"``, ``"blsmc"``, ``"sta"``,
     ``"pd"``, ``"passive"``) or a controller object (a
@@ -441,22 +452,23 @@ def simulate(
     ctrl = make_controller(controller, gains, **controller_options)
     scen = get_scenario(scenario)
     traj = make_trajectory(trajectory)
-    n = _n_steps(duration, scen.control_period)
-    t_start = _check_t_start(t_start, n, scen.control_period)
+    n = n_control_steps(duration, scen.control_period)
+    t_start = check_t_start(t_start, n, scen.control_period)
     python_ctrl = isinstance(ctrl, PythonController)
     buffer = _record_buffer((1, n, L.N_REC), "duration", duration)
     sim = BatchSimulator("passive" if python_ctrl else ctrl, scen, traj, n_arms=1, seeds=seed,
                          parallel=False)
     sim.reset(q0, dq0)
-    if not python_ctrl:
-        rec, done = sim.step(n, out=buffer)
-        rec = rec[0, : done[0]]
+    if isinstance(ctrl, PythonController):
+        rec = _run_python_controller(sim, ctrl, n)
     else:
-        rec = _run_python_controller(sim, ctrl, n)  # type: ignore[arg-type]
+        full, done = sim.step(n, out=buffer)
+        assert full is not None  # record=True returns the record
+        rec = full[0, : done[0]]
     diverged = bool(sim.diverged[0])
     f = lambda i: rec[:, i:i + 2]  # noqa: E731
     t = rec[:, L.R_T]
-    m = _metrics_or_inf(t, f(L.R_Q), f(L.R_QD), f(L.R_TAU), sim.torque_limit[0], t_start,
+    m = metrics_or_inf(t, f(L.R_Q), f(L.R_QD), f(L.R_TAU), sim.torque_limit[0], t_start,
                         diverged)
     return Rollout(
         t=t, q=f(L.R_Q), dq=f(L.R_DQ), q_des=f(L.R_QD), dq_des=f(L.R_DQD), tau=f(L.R_TAU),
@@ -480,6 +492,7 @@ def _run_python_controller(sim: BatchSimulator, ctrl: PythonController, n: int) 
                              "of shape (n_arms, 2) = (1, 2)")
         sim.set_residual(tau)
         rec, done = sim.step(1)
+        assert rec is not None  # record=True returns the record
         if done[0] == 0:
             break
         rows.append(rec[0, 0])
@@ -501,7 +514,7 @@ class EvaluationResult:
 
     metrics: dict[str, np.ndarray]
     diverged: np.ndarray
-    gains: list[GainSet]
+    gains: list[GainSet | None]  # None for a controller without gains (passive)
     seeds: list[int]
     status: np.ndarray
 
@@ -545,13 +558,14 @@ def evaluate(
     if isinstance(seeds, (str, bytes)) or not isinstance(seeds, (Sequence, np.ndarray, range)):
         raise ValueError(f"seeds must be a sequence of integers in [0, 2**63), got "
                          f"{type(seeds).__name__}")
-    seeds = [check_seed(f"seeds[{i}]", s, allow_none=False) for i, s in enumerate(seeds)]
+    checked = [check_seed(f"seeds[{i}]", s, allow_none=False) for i, s in enumerate(seeds)]
+    seeds = [s for s in checked if s is not None]  # allow_none=False: never None
     if not seeds:
         raise ValueError("seeds must hold at least one seed")
     block = check_int("block", block, low=1)
     scen = get_scenario(scenario)
-    n = _n_steps(duration, scen.control_period)
-    t_start = _check_t_start(t_start, n, scen.control_period)
+    n = n_control_steps(duration, scen.control_period)
+    t_start = check_t_start(t_start, n, scen.control_period)
     pairs = [(b, s) for b in range(len(ctrls)) for s in range(len(seeds))]
     # reused across blocks
     buffer = _record_buffer((min(block, len(pairs)), n, L.N_REC_COMPACT), "duration", duration)
@@ -566,6 +580,7 @@ def evaluate(
                              seeds=[seeds[s] for _, s in chunk], parallel=parallel)
         sim.reset(q0, dq0)
         rec, done = sim.step(n, record="compact", out=buffer[: len(chunk)])
+        assert rec is not None  # record="compact" returns the record
         ok = ~sim.diverged
         bi = np.array([b for b, _ in chunk])
         si = np.array([s for _, s in chunk])

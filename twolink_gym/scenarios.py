@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 import tomllib
 
-from . import _layout as L
+from . import layout as L
 from .validation import (
     check_choice,
     check_fields,

@@ -1,6 +1,6 @@
 r"""Desired joint trajectories with analytic :math:`q_d`, :math:`\dot q_d`, :math:`\ddot q_d`.
 
-The paper does not give the trajectory of its experiments (DESIGN.md section 4), so the project
+The paper does not give the trajectory of its experiments (docs/design.md §4), so the project
 provides four smooth-enough references, all in joint space, in rad, rad/s and rad/s^2:
 
 - :class:`Sinusoid` -- an independent sine per joint (the default reference);
@@ -9,7 +9,7 @@ provides four smooth-enough references, all in joint space, in rad, rad/s and ra
 - :class:`MinimumJerk` -- a point-to-point move with the quintic minimum-jerk profile;
 - :class:`Step` -- a jump between two postures (:math:`\dot q_d = \ddot q_d = 0`).
 
-Conventions (DESIGN.md section 1, :func:`twolink_gym.dynamics.forward_kinematics`): angles are
+Conventions (docs/design.md §1, :func:`twolink_gym.dynamics.forward_kinematics`): angles are
 measured from the **upward** vertical, and the end point of the arm is
 :math:`x = L_1\sin q_1 + L_2\sin(q_1+q_2)`, :math:`y = L_1\cos q_1 + L_2\cos(q_1+q_2)` [m]
 (y up, origin at the shoulder). Per-joint values have shape (2,).
@@ -17,9 +17,9 @@ measured from the **upward** vertical, and the end point of the arm is
 One copy of the math
 --------------------
 :func:`traj_terms` holds every formula exactly once. It is plain scalar Python that numba
-compiles in nopython mode: the rollout kernel compiles it (``_numba.njit(traj_terms)``) and
-calls it per step, and the public numpy API (:meth:`Trajectory.evaluate`) runs the same
-compiled function through :func:`_eval_many`. A trajectory enters the kernel as an integer
+compiles in nopython mode: the rollout kernel calls its compiled form (:data:`traj_terms_jit`)
+per step, and the public numpy API (:meth:`Trajectory.evaluate`) runs the same compiled
+function through :func:`_eval_many`. A trajectory enters the kernel as an integer
 ``kind`` (``KIND_*``) and a float64 vector of :data:`N_TRAJ_PARAMS` packed parameters
 (:meth:`Trajectory.params`); unused slots are zero:
 
@@ -47,8 +47,8 @@ from typing import Any, ClassVar
 import numpy as np
 
 from ._numba import njit
-from .validation import check_choice, check_finite_array, check_per_joint, check_real
 from .params import ArmParams, PerJoint
+from .validation import check_choice, check_finite_array, check_per_joint, check_real
 
 __all__ = [
     "KIND_SINUSOID",
@@ -58,6 +58,7 @@ __all__ = [
     "N_TRAJ_PARAMS",
     "MIN_SIN_Q2",
     "traj_terms",
+    "traj_terms_jit",
     "Trajectory",
     "Sinusoid",
     "CartesianCircle",
@@ -191,7 +192,10 @@ def traj_terms(
     return nan, nan, nan, nan, nan, nan
 
 
-_traj_terms_jit = njit(traj_terms)
+traj_terms_jit = njit(traj_terms)
+""":func:`traj_terms` compiled by numba, for compiled callers (the rollout kernel, the envs'
+observation builder): the same ``(qd1, qd2, dqd1, dqd2, ddqd1, ddqd2)`` [rad, rad/s,
+rad/s^2] at ``t`` [s] for ``kind`` and packed parameters ``p``, bit for bit."""
 
 
 @njit
@@ -200,7 +204,7 @@ def _eval_many(kind, p, t_flat):
     n = t_flat.shape[0]
     out = np.empty((n, 6))
     for i in range(n):
-        r = _traj_terms_jit(kind, p, t_flat[i])
+        r = traj_terms_jit(kind, p, t_flat[i])
         out[i, 0] = r[0]
         out[i, 1] = r[1]
         out[i, 2] = r[2]
@@ -214,7 +218,7 @@ def _eval_many(kind, p, t_flat):
 
 
 def _pair(v: PerJoint) -> tuple[float, float]:
-    return (v, v) if np.ndim(v) == 0 else (v[0], v[1])  # type: ignore[index,return-value]
+    return (v, v) if np.ndim(v) == 0 else (v[0], v[1])  # type: ignore[index,return-value]  # float or pair
 
 
 def _set_per_joint(obj: Any, name: str, **bounds: Any) -> None:
@@ -385,7 +389,7 @@ class CartesianCircle(Trajectory):
             raise ValueError(f"arm must be an ArmParams, got {type(arm).__name__}")
         if "L1" in kwargs or "L2" in kwargs:
             raise ValueError("L1/L2 are taken from arm; do not pass them to for_arm")
-        return _build(cls, {**kwargs, "L1": arm.L1, "L2": arm.L2})  # type: ignore[return-value]
+        return _build(cls, {**kwargs, "L1": arm.L1, "L2": arm.L2})  # type: ignore[return-value]  # a cls
 
     @property
     def omega(self) -> float:
@@ -513,7 +517,7 @@ def make_trajectory(spec: str | Trajectory | None = None, **kwargs: Any) -> Traj
             )
         return spec
     check_choice("trajectory", spec, tuple(TRAJECTORIES))
-    return _build(TRAJECTORIES[spec], kwargs)  # type: ignore[index]
+    return _build(TRAJECTORIES[spec], kwargs)
 
 
 def trajectory_from_dict(data: Mapping[str, Any]) -> Trajectory:

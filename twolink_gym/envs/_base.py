@@ -1,7 +1,7 @@
 """The single-env base class and the action maps' common checks.
 
 :class:`TwoLinkEnv` is the ``gymnasium.Env`` API (reset, step, render) over an
-:class:`~twolink_gym.envs._core.Engine` of one arm; the subclasses in ``gains.py``,
+:class:`~twolink_gym.envs.engine.Engine` of one arm; the subclasses in ``gains.py``,
 ``residual.py`` and ``torque.py`` only choose the action map (what an action does to the
 simulator). The vector envs (``vector.py``) use the same engine and action maps with N arms.
 """
@@ -10,26 +10,21 @@ from __future__ import annotations
 
 import abc
 from collections.abc import Mapping
-from typing import Any, ClassVar
+from typing import Any, ClassVar, cast
 
 import gymnasium as gym
 import numpy as np
 from gymnasium.error import ResetNeeded
 
-from .. import _layout as L
+from .. import layout as L
 from .._numba import njit
-from ..validation import check_finite_array, check_seed
 from ..params import GainSet
 from ..rollout import STATUS_REASONS
 from ..trajectories import RandomSinusoid, Trajectory
-from ._core import (
-    OBS_CLIP,
-    Engine,
-    EnvConfig,
-    ObservationLayout,
-    _trajectory_option,
-    trajectory_for_seed,
-)
+from ..validation import check_finite_array, check_seed
+from .config import EnvConfig, trajectory_for_seed, trajectory_option
+from .engine import Engine
+from .observation import OBS_CLIP, ObservationLayout
 
 __all__ = ["ActionMap", "EngineAttributes", "TwoLinkEnv", "SCENARIO_SEED_HIGH", "RESET_OPTIONS",
            "check_reset_options"]
@@ -104,11 +99,12 @@ def check_reset_options(options: Mapping[str, Any] | None, extra: tuple[str, ...
 
 
 def scenario_seed_option(value: Any) -> int:
-    return check_seed("options['scenario_seed']", value, allow_none=False)  # type: ignore[return-value]
+    seed = check_seed("options['scenario_seed']", value, allow_none=False)
+    return cast(int, seed)  # allow_none=False: never None
 
 
 def trajectory_reset_option(value: Any) -> Trajectory:
-    t = _trajectory_option("options['trajectory']", value)
+    t = trajectory_option("options['trajectory']", value)
     if isinstance(t, RandomSinusoid):
         raise ValueError("options['trajectory'] must be one trajectory, not a random family "
                          "(give the family as the env's trajectory= instead)")
@@ -132,6 +128,18 @@ class EngineAttributes:
     single envs and the vector envs."""
 
     _engine: Engine
+    _amap: ActionMap
+
+    @property
+    def engine(self) -> Engine:
+        """The batched :class:`~twolink_gym.envs.engine.Engine` under the env (its simulator,
+        episode state and last outputs); for profiling and inspection, read it only."""
+        return self._engine
+
+    @property
+    def action_map(self) -> ActionMap:
+        """The env's :class:`ActionMap`: its action Box, ``check`` and ``apply``."""
+        return self._amap
 
     @property
     def controller_name(self) -> str:
@@ -162,8 +170,7 @@ class EngineAttributes:
 class TwoLinkEnv(EngineAttributes, gym.Env, abc.ABC):
     """Base of GainsEnv, ResidualEnv and TorqueEnv (their docstrings describe them)."""
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"],
-                                          "render_fps": 50}
+    metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
     kind: ClassVar[str] = ""
 
     def __init__(self, render_mode: str | None = None, **options: Any) -> None:
@@ -172,7 +179,7 @@ class TwoLinkEnv(EngineAttributes, gym.Env, abc.ABC):
                              f"{self.metadata['render_modes']}, got {render_mode!r}")
         self.config: EnvConfig = EnvConfig.build(self.kind, options)
         self._engine = Engine(self.config, 1, parallel=False)
-        self._amap = self._make_action_map(self.config, self._engine)
+        self._amap = self.make_action_map(self.config, self._engine)
         self.action_space = self._amap.space
         n_obs = self._engine.layout.size
         self.observation_space = gym.spaces.Box(-OBS_CLIP, OBS_CLIP, (n_obs,), dtype=np.float32)
@@ -186,7 +193,7 @@ class TwoLinkEnv(EngineAttributes, gym.Env, abc.ABC):
 
     @classmethod
     @abc.abstractmethod
-    def _make_action_map(cls, cfg: EnvConfig, engine: Engine) -> ActionMap:
+    def make_action_map(cls, cfg: EnvConfig, engine: Engine) -> ActionMap:
         """The env's action map (its Box and how an action reaches the simulator)."""
 
     # --- public attributes ---------------------------------------------------------------------
@@ -263,7 +270,7 @@ class TwoLinkEnv(EngineAttributes, gym.Env, abc.ABC):
         truncated = not terminated and int(eng.pos[0]) >= eng.n_total
         info: dict[str, Any] = {"r_track": float(terms[0]), "r_chatter": float(terms[1]),
                                 "r_effort": float(terms[2]), "r_penalty": 0.0,
-                                "t": float(sim.tick[0]) * eng._dt}
+                                "t": float(sim.tick[0]) * eng.dt}
         if terminated:
             pen = eng.penalty_for(0)
             reward -= pen
@@ -279,7 +286,7 @@ class TwoLinkEnv(EngineAttributes, gym.Env, abc.ABC):
         return eng.obs[0].copy(), reward, terminated, truncated, info
 
     def render(self) -> np.ndarray | None:
-        """A frame of the TRUE arm, the reference tip and the torques (ENV-B's ArmRenderer)."""
+        """A frame of the TRUE arm, the reference tip and the torques (an ``ArmRenderer``)."""
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; pass render_mode="
                             "'rgb_array' or 'human' to gym.make")
@@ -293,7 +300,7 @@ class TwoLinkEnv(EngineAttributes, gym.Env, abc.ABC):
                              eng.torque_scale)
             self._renderer = ArmRenderer(sim.scenarios[0].arm, limit, self.render_mode,
                                          self.metadata["render_fps"])
-        t = float(sim.tick[0]) * eng._dt
+        t = float(sim.tick[0]) * eng.dt
         q_des = sim.trajectories[0].evaluate(t)[0]
         return self._renderer.render(sim.q[0], q_des, eng.last_tau[0].copy(), t)
 

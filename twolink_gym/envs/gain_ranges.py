@@ -94,7 +94,7 @@ def gain_ranges(controller: str, overrides: Mapping[str, tuple[float, float]] | 
     if controller not in GAIN_RANGE_FACTORS:
         raise ValueError(f"controller must be one of {sorted(GAIN_RANGE_FACTORS)} for the gains "
                          f"env, got {controller!r}")
-    gt: type[GainSet] = CONTROLLERS[controller].gains_type  # type: ignore[assignment]
+    gt: type[GainSet] = CONTROLLERS[controller].gains_type  # type: ignore[assignment]  # has gains
     default = gt()
     names = TUNED_GAINS[controller]
     overrides = dict(overrides or {})
@@ -131,7 +131,7 @@ def scan(controller: str, scenario: str = "paper", factors: np.ndarray | None = 
 
     if factors is None:
         factors = np.geomspace(0.01, 100.0, 41)
-    gt: type[GainSet] = CONTROLLERS[controller].gains_type  # type: ignore[assignment]
+    gt: type[GainSet] = CONTROLLERS[controller].gains_type  # type: ignore[assignment]  # has gains
     g0 = gt()
     out: dict[str, np.ndarray] = {"factors": np.asarray(factors)}
     for n in TUNED_GAINS[controller]:

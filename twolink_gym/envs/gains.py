@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -10,7 +10,8 @@ from .._numba import njit
 from ..controllers import CONTROLLERS
 from ..params import GainSet
 from ._base import ActionMap, TwoLinkEnv
-from ._core import Engine, EnvConfig
+from .config import EnvConfig
+from .engine import Engine
 from .gain_ranges import GainRange, gain_ranges
 
 __all__ = ["GainsAction", "GainsEnv", "GainsMethods"]
@@ -53,7 +54,10 @@ class GainsAction(ActionMap):
         self.controller = controller
         self.shared = shared
         self.ranges: tuple[GainRange, ...] = gain_ranges(controller, overrides)
-        self.gains_type: type[GainSet] = CONTROLLERS[controller].gains_type  # type: ignore
+        gt = CONTROLLERS[controller].gains_type
+        if gt is None:  # EnvConfig.build refuses those for the gains env
+            raise ValueError(f"controller {controller!r} has no gains to tune")
+        self.gains_type: type[GainSet] = gt
         names = self.gains_type.names()
         slots = np.array([names.index(r.name) for r in self.ranges], dtype=np.int64)
         ng = len(self.ranges)
@@ -90,7 +94,7 @@ class GainsAction(ActionMap):
         if not isinstance(gains, self.gains_type):
             raise ValueError(f"gains must be a {self.gains_type.__name__} for controller "
                              f"{self.controller!r}, got {type(gains).__name__}")
-        vals = []
+        vals: list[float] = []
         for r in self.ranges:
             v = gains.per_joint(r.name)
             if self.shared:
@@ -104,36 +108,41 @@ class GainsAction(ActionMap):
                     raise ValueError(f"gains.{r.name} must lie in this env's range "
                                      f"[{lo:g}, {hi:g}], got {x:g}")
             vals.extend(v)
-        vals = np.array(vals)
+        arr = np.array(vals)
         c = self._c
         with np.errstate(divide="ignore", invalid="ignore"):
-            a = np.where(self._r > 1.0, np.log(vals / c) / np.log(self._r), 0.0)
+            a = np.where(self._r > 1.0, np.log(arr / c) / np.log(self._r), 0.0)
         return np.clip(a, -1.0, 1.0)
 
 
 class GainsMethods:
     """Gains-v0's conversions, shared by the single and the vector env."""
 
-    _amap: GainsAction
+    _amap: ActionMap
+
+    @property
+    def _gains_map(self) -> GainsAction:
+        return cast(GainsAction, self._amap)  # the gains envs' action map is a GainsAction
 
     @property
     def gain_ranges(self) -> tuple[GainRange, ...]:
         """The tuned gains' ranges, in action order."""
-        return self._amap.ranges
+        return self._gains_map.ranges
 
     def gains_from_action(self, action: Any) -> GainSet:
         """The gain set one action (in the single action space) selects."""
-        return self._amap.to_gains(self._amap.check(action)[0])
+        amap = self._gains_map
+        return amap.to_gains(amap.check(action)[0])
 
     def action_from_gains(self, gains: GainSet) -> np.ndarray:
         """The action (float64, shape of the single action space) selecting ``gains``."""
-        return self._amap.from_gains(gains)
+        return self._gains_map.from_gains(gains)
 
     @property
     def base_gains(self) -> GainSet:
         """The gains of action zero: the centres of the ranges (the paper's gains unless
         ``gain_ranges`` moves them)."""
-        return self.gains_from_action(np.zeros(self._amap.dim))
+        return self.gains_from_action(np.zeros(self._gains_map.dim))
 
 
 class GainsEnv(GainsMethods, TwoLinkEnv):
@@ -250,5 +259,5 @@ class GainsEnv(GainsMethods, TwoLinkEnv):
     kind = "gains"
 
     @classmethod
-    def _make_action_map(cls, cfg: EnvConfig, engine: Engine) -> ActionMap:
+    def make_action_map(cls, cfg: EnvConfig, engine: Engine) -> ActionMap:
         return GainsAction(cfg.controller, cfg.shared_gains, cfg.gain_ranges)

@@ -43,7 +43,9 @@ from ..params import GainSet
 __all__ = ["BASELINES", "BaselinePolicy", "baseline_policy"]
 
 BASELINES = ("ncsmc", "nsmc", "smc", "pd")
-"""The baselines of issue 5; every compiled controller with gains works the same way."""
+"""The env baselines: the paper's three sliding-mode controllers and PD + gravity (every
+other compiled controller with gains works the same way). Not ``reproduce``'s extra
+controllers (``twolink_gym.reproduce.EXTRA_CONTROLLERS``)."""
 
 
 class BaselinePolicy:
@@ -106,10 +108,10 @@ def _core(env: Any) -> Any:
         if isinstance(u, single):
             return u
     elif isinstance(env, VectorEnv):
-        u = env.unwrapped if hasattr(env, "unwrapped") else env
-        if isinstance(u, vector):
-            return u
-        subs = getattr(u, "envs", None)
+        vu = env.unwrapped if hasattr(env, "unwrapped") else env
+        if isinstance(vu, vector):
+            return vu
+        subs = getattr(vu, "envs", None)
         if subs:
             return _core(subs[0])
     else:
@@ -124,7 +126,8 @@ def _core(env: Any) -> Any:
                      f"{type(env).__name__}")
 
 
-def _spaces(u: Any) -> tuple[gym.spaces.Box, gym.spaces.Box]:
+def _spaces(u: Any) -> tuple[Any, Any]:
+    """One env's (observation space, action space) of a single or a native vector env."""
     if isinstance(u, VectorEnv):
         return u.single_observation_space, u.single_action_space
     return u.observation_space, u.action_space
@@ -135,6 +138,8 @@ def _gains_for(name: str, gains: Any) -> GainSet | None:
     if gains is None:
         return None
     gt = CONTROLLERS[name].gains_type
+    if gt is None:  # baseline_policy refuses those names first
+        raise ValueError(f"name: controller {name!r} has no gains")
     if isinstance(gains, (str, Path)):
         return gt.load(gains)
     if isinstance(gains, dict):

@@ -4,7 +4,7 @@
 and the applied torque ``tau``:
 
 - the arm: two dark links from the shoulder (a grey base block) through the elbow to the tip,
-  with angles from the UPWARD vertical (DESIGN.md section 1), so the tip is at
+  with angles from the UPWARD vertical (docs/design.md §1), so the tip is at
   ``x = L1 sin q1 + L2 sin(q1 + q2)``, ``y = L1 cos q1 + L2 cos(q1 + q2)``
   (:func:`twolink_gym.dynamics.forward_kinematics`; y up, origin at the shoulder);
 - the reference: the arm at ``q_des`` as thin light-grey links and a red ring at its tip
@@ -29,9 +29,9 @@ from typing import Any
 
 import numpy as np
 
-from ..validation import check_choice, check_finite_array, check_int
 from ..dynamics import forward_kinematics
 from ..params import ArmParams
+from ..validation import check_choice, check_finite_array, check_int
 
 __all__ = ["ArmRenderer", "DEFAULT_TORQUE_SCALE", "RENDER_MODES"]
 

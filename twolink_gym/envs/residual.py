@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import math
+from typing import cast
 
 import numpy as np
 
 from ._base import ActionMap, TwoLinkEnv
-from ._core import Engine, EnvConfig
+from .config import EnvConfig
+from .engine import Engine
 
 __all__ = ["ResidualAction", "ResidualEnv", "DEFAULT_RESIDUAL_SCALE"]
 
@@ -67,8 +69,8 @@ class ResidualEnv(TwoLinkEnv):
 
     With ``action_filter_hz=f_c`` the residual is the action through a first-order low-pass
     sampled at the decision instants (``ResidualAction``); zero actions stay exactly zero.
-    Default: off. Issue 7's probe found a cutoff near 5 Hz useful: without it the residual's
-    own 100 Hz steps raised ``tv_rate`` by 40-60 %.
+    Default: off. A short training probe found a cutoff near 5 Hz useful: without it the
+    residual's own 100 Hz steps raised ``tv_rate`` by 40-60 %.
 
     ## Observation Space
 
@@ -114,11 +116,11 @@ class ResidualEnv(TwoLinkEnv):
     kind = "residual"
 
     @classmethod
-    def _make_action_map(cls, cfg: EnvConfig, engine: Engine) -> ActionMap:
+    def make_action_map(cls, cfg: EnvConfig, engine: Engine) -> ActionMap:
         return ResidualAction(cfg.residual_scale, cfg.action_filter_hz, engine.n_arms,
                               engine.K * engine.control_period)
 
     @property
     def residual_scale(self) -> float:
         """N m of residual torque at action 1."""
-        return self._amap.scale  # type: ignore[attr-defined]
+        return cast(ResidualAction, self._amap).scale

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+from typing import cast
+
 import numpy as np
 
 from ._base import ActionMap, TwoLinkEnv
-from ._core import Engine, EnvConfig
+from .config import EnvConfig
+from .engine import Engine
 
 __all__ = ["TorqueAction", "TorqueEnv"]
 
@@ -79,10 +82,10 @@ class TorqueEnv(TwoLinkEnv):
     kind = "torque"
 
     @classmethod
-    def _make_action_map(cls, cfg: EnvConfig, engine: Engine) -> ActionMap:
+    def make_action_map(cls, cfg: EnvConfig, engine: Engine) -> ActionMap:
         return TorqueAction(engine.torque_scale)
 
     @property
     def torque_scale(self) -> np.ndarray:
         """N m per joint at action 1."""
-        return self._amap.scale.copy()  # type: ignore[attr-defined]
+        return cast(TorqueAction, self._amap).scale.copy()

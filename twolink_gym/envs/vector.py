@@ -25,7 +25,7 @@ Autoreset (``metadata["autoreset_mode"]``, https://farama.org/Vector-Autoreset-M
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any, ClassVar
+from typing import Any, ClassVar, cast
 
 import gymnasium as gym
 import numpy as np
@@ -34,11 +34,11 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .. import _layout as L
-from ..validation import check_finite_array, check_int, check_seed
+from .. import layout as L
 from ..metrics import min_samples
 from ..rollout import STATUS_REASONS
 from ..trajectories import RandomSinusoid, Trajectory
+from ..validation import check_finite_array, check_int, check_seed
 from ._base import (
     SCENARIO_SEED_HIGH,
     EngineAttributes,
@@ -48,22 +48,41 @@ from ._base import (
     scenario_seed_option,
     trajectory_reset_option,
 )
-from ._core import OBS_CLIP, Engine, EnvConfig, trajectory_for_seed
+from .config import EnvConfig, trajectory_for_seed
+from .engine import Engine
 from .gains import GainsEnv, GainsMethods
-from .residual import ResidualEnv
-from .torque import TorqueEnv
+from .observation import OBS_CLIP
+from .residual import ResidualAction, ResidualEnv
+from .torque import TorqueAction, TorqueEnv
 
 __all__ = ["TwoLinkVectorEnv", "GainsVectorEnv", "ResidualVectorEnv", "TorqueVectorEnv"]
 
 _STEP_KEYS = ("r_track", "r_chatter", "r_effort", "r_penalty", "t")
 
 
+def _arm_info(infos: dict[str, Any], i: int) -> dict[str, Any]:
+    """Arm ``i``'s entries of a vector info dict (as a single env's info)."""
+    out: dict[str, Any] = {}
+    for k, v in infos.items():
+        if k.startswith("_"):
+            continue
+        m = infos.get(f"_{k}")
+        if m is None or not m[i]:
+            continue
+        if isinstance(v, dict):
+            out[k] = _arm_info(v, i)
+        else:
+            x = v[i]
+            out[k] = x.item() if isinstance(x, np.generic) else x
+    return out
+
+
 class TwoLinkVectorEnv(EngineAttributes, VectorEnv):
     """Base of the native vector envs (module docstring)."""
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 50,
-                                          "autoreset_mode": AutoresetMode.NEXT_STEP}
-    single_env_class: ClassVar[type[TwoLinkEnv]] = TwoLinkEnv
+    metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 50,
+                                "autoreset_mode": AutoresetMode.NEXT_STEP}
+    single_env_class: ClassVar[type[TwoLinkEnv]] = TwoLinkEnv  # type: ignore[type-abstract]  # subclasses set a concrete one
 
     def __init__(self, num_envs: int = 1, *,
                  autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
@@ -89,7 +108,7 @@ class TwoLinkVectorEnv(EngineAttributes, VectorEnv):
                                  f"{min_samples(eng.control_period)} control steps (for the "
                                  f"metrics), got {max_episode_steps}")
         self.max_episode_steps = max_episode_steps
-        self._amap = self.single_env_class._make_action_map(self.config, eng)
+        self._amap = self.single_env_class.make_action_map(self.config, eng)
         self.num_envs = n
         self.autoreset_mode = mode
         self.render_mode = render_mode
@@ -129,7 +148,7 @@ class TwoLinkVectorEnv(EngineAttributes, VectorEnv):
         first reset). Every world an arm draws comes from its generator, so saving these and
         :meth:`set_arm_rng_states` later continues the same stream of worlds (resumed
         training, ``agents/checkpoints.py``)."""
-        return [None if g is None else g.bit_generator.state for g in self._rngs]
+        return [None if g is None else dict(g.bit_generator.state) for g in self._rngs]
 
     def set_arm_rng_states(self, states: list[dict[str, Any] | None]) -> None:
         """Restore the generators of :meth:`arm_rng_states` (None leaves an arm's as it is);
@@ -158,9 +177,11 @@ class TwoLinkVectorEnv(EngineAttributes, VectorEnv):
     # --- reset -------------------------------------------------------------------------------
 
     def _rng(self, i: int) -> np.random.Generator:
-        if self._rngs[i] is None:
-            self._rngs[i], _ = seeding.np_random(None)
-        return self._rngs[i]  # type: ignore[return-value]
+        g = self._rngs[i]
+        if g is None:
+            g, _ = seeding.np_random(None)
+            self._rngs[i] = g
+        return g
 
     def _reset_arms(self, idx: np.ndarray, opts: dict[str, Any]) -> dict[str, Any]:
         """Reset arms ``idx``; returns the vector info of the reset (masked to ``idx``)."""
@@ -293,7 +314,7 @@ class TwoLinkVectorEnv(EngineAttributes, VectorEnv):
         terms = eng.terms
         infos: dict[str, Any] = {"r_track": terms[:, 0].copy(), "r_chatter": terms[:, 1].copy(),
                                  "r_effort": terms[:, 2].copy(), "r_penalty": penalty,
-                                 "t": sim.tick * eng._dt}
+                                 "t": sim.tick * eng.dt}
         for k in _STEP_KEYS:
             infos[f"_{k}"] = stepping.copy()
         for i in np.flatnonzero(ended):
@@ -312,7 +333,7 @@ class TwoLinkVectorEnv(EngineAttributes, VectorEnv):
                          "final_info": {}, "_final_info": ended.copy()}
                 for i in idx:
                     final["final_obs"][i] = obs[i].copy()
-                    self._add_info(final["final_info"], self._arm_info(infos, int(i)), int(i))
+                    self._add_info(final["final_info"], _arm_info(infos, int(i)), int(i))
                 for k in list(infos):
                     if k.startswith("_"):
                         infos[k] = infos[k] & ~ended
@@ -332,23 +353,6 @@ class TwoLinkVectorEnv(EngineAttributes, VectorEnv):
             out["diverged_reason"] = STATUS_REASONS.get(status, "unknown")
         if self.config.episode_metrics:  # as the single env: inf metrics however early it ended
             out["metrics"] = eng.metrics(i)
-        return out
-
-    @staticmethod
-    def _arm_info(infos: dict[str, Any], i: int) -> dict[str, Any]:
-        """Arm ``i``'s entries of a vector info dict (as a single env's info)."""
-        out: dict[str, Any] = {}
-        for k, v in infos.items():
-            if k.startswith("_"):
-                continue
-            m = infos.get(f"_{k}")
-            if m is None or not m[i]:
-                continue
-            if isinstance(v, dict):
-                out[k] = TwoLinkVectorEnv._arm_info(v, i)
-            else:
-                x = v[i]
-                out[k] = x.item() if isinstance(x, np.generic) else x
         return out
 
     @staticmethod
@@ -373,7 +377,7 @@ class TwoLinkVectorEnv(EngineAttributes, VectorEnv):
 
     # --- render and close --------------------------------------------------------------------
 
-    def render(self) -> tuple[np.ndarray | None, ...] | None:
+    def render(self) -> tuple[Any, ...] | None:
         """One rgb_array frame per arm (``render_mode="rgb_array"``), as SyncVectorEnv does."""
         if self.render_mode is None:
             gym.logger.warn("render() called without render_mode='rgb_array'")
@@ -389,7 +393,7 @@ class TwoLinkVectorEnv(EngineAttributes, VectorEnv):
                                eng.torque_scale)
                 self._renderers[i] = ArmRenderer(sim.scenarios[i].arm, lim, "rgb_array",
                                                  self.metadata["render_fps"])
-            t = float(sim.tick[i]) * eng._dt
+            t = float(sim.tick[i]) * eng.dt
             q_des = sim.trajectories[i].evaluate(t)[0]
             frames.append(self._renderers[i].render(sim.q[i], q_des, eng.last_tau[i].copy(), t))
         return tuple(frames)
@@ -414,7 +418,7 @@ class ResidualVectorEnv(TwoLinkVectorEnv):
 
     @property
     def residual_scale(self) -> float:
-        return self._amap.scale  # type: ignore[attr-defined]
+        return cast(ResidualAction, self._amap).scale
 
 
 class TorqueVectorEnv(TwoLinkVectorEnv):
@@ -424,4 +428,4 @@ class TorqueVectorEnv(TwoLinkVectorEnv):
 
     @property
     def torque_scale(self) -> np.ndarray:
-        return self._amap.scale.copy()  # type: ignore[attr-defined]
+        return cast(TorqueAction, self._amap).scale.copy()

@@ -1,9 +1,14 @@
-"""Index constants of the flat arrays the rollout kernel works on.
+"""Index constants of the flat arrays the rollout kernel works on (public: record columns).
 
 The kernel (:mod:`twolink_gym._kernel`) takes per-arm parameters and state as rows of float64
 arrays so that numba compiles one signature for every scenario and controller. These constants
-name the columns; numba treats module-level integers as compile-time constants. Nothing outside
-the package should depend on them: build the arrays with :mod:`twolink_gym.rollout`.
+name the columns; numba treats module-level integers as compile-time constants.
+
+Public for reading records: ``R_*`` are the columns of ``BatchSimulator.step``'s full record
+(``record=True``, also ``Rollout``'s arrays), ``RC_*`` those of the compact record
+(``record="compact"``), ``STATUS_*`` the codes of ``BatchSimulator.status``. The other
+constants (plant, configuration and state rows) are the kernel's own: build those arrays with
+:mod:`twolink_gym.rollout`, not by hand.
 """
 
 # --- per-arm plant, actuator and disturbance parameters: plant[n, P_*] ------------------------

@@ -1,0 +1,217 @@
+"""The shape of the code, checked: the command registry, one-way imports, no private names
+across packages, words a reader can follow.
+
+- Every ``twolink`` subcommand is a :class:`twolink_gym.commands.Command` registered through the
+  entry-point group ``twolink.commands``; ``twolink --help`` lists them, ``--version`` prints
+  the installed distribution's version.
+- Imports run one way (docs/design.md §7): ``twolink_gym`` imports nothing of ``tuning`` or
+  ``agents`` (anywhere, function bodies included); ``tuning`` and ``agents`` do not import each
+  other.
+- No module of ``twolink_gym``, ``tuning``, ``agents`` or ``benchmarks`` imports a private
+  name (a leading underscore: a module or an attribute) from another package, its own
+  sub-packages and parent included, or from a third-party library; none reaches into a private
+  attribute of an object it did not make (``obj._name`` on anything but ``self`` / ``cls``).
+- Code, tests and docs cite the design notes inside the repository (``docs/design.md``), and no
+  tracker a reader cannot see.
+"""
+
+from __future__ import annotations
+
+import ast
+import re
+import subprocess
+import sys
+from importlib.metadata import version
+from pathlib import Path
+
+import pytest
+
+from twolink_gym.cli import main
+from twolink_gym.commands import Command, available_commands, load_command
+
+ROOT = Path(__file__).resolve().parents[1]
+CODE_DIRS = ("twolink_gym", "tuning", "agents", "benchmarks")
+COMMANDS = {"reproduce", "simulate", "bench", "tune", "train", "evaluate"}
+
+
+def _modules(*dirs: str) -> list[Path]:
+    return sorted(p for d in dirs for p in (ROOT / d).rglob("*.py"))
+
+
+def _package_of(path: Path) -> str:
+    """The dotted package a module file belongs to (``twolink_gym.envs``, ``benchmarks``)."""
+    return ".".join(path.relative_to(ROOT).parent.parts)
+
+
+def _imports(path: Path) -> list[tuple[int, str, list[str]]]:
+    """(line, absolute module, imported names) of every import statement of a module file."""
+    tree = ast.parse(path.read_text(), filename=str(path))
+    pkg = _package_of(path)
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for alias in node.names:
+                found.append((node.lineno, alias.name, []))
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = pkg.split(".")
+                base = base[:len(base) - node.level + 1]
+                module = ".".join(base + ([node.module] if node.module else []))
+            else:
+                module = node.module or ""
+            found.append((node.lineno, module, [a.name for a in node.names]))
+    return found
+
+
+def test_every_command_is_a_registered_plugin():
+    eps = available_commands()
+    assert COMMANDS <= set(eps), sorted(eps)
+    for name in COMMANDS:
+        cmd = load_command(name)
+        assert isinstance(cmd, Command) and cmd.name == name and cmd.summary
+        parser = cmd.build_parser()
+        assert parser.prog == f"twolink {name}"
+        assert "``" not in parser.format_help(), f"reST markup in twolink {name} --help"
+
+
+def test_top_level_help_and_version(capsys):
+    assert main(["--help"]) == 0
+    out = capsys.readouterr().out
+    assert "``" not in out and "cannot be loaded" not in out
+    for name in COMMANDS:
+        assert re.search(rf"^  {name}\s", out, re.M), out
+    assert main(["--version"]) == 0
+    assert capsys.readouterr().out.strip() == f"twolink-gym {version('twolink-gym')}"
+    assert main(["no-such-command"]) == 2
+    assert "unknown command 'no-such-command'" in capsys.readouterr().err
+
+
+def test_a_new_package_adds_a_command_without_touching_the_core(tmp_path):
+    """A distribution of its own, with only an entry point, adds ``twolink hello``."""
+    pkg = tmp_path / "hello_plugin"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text(
+        "from twolink_gym.commands import Command, new_parser\n"
+        "def _parser():\n"
+        "    p = new_parser('hello', 'Say hello.')\n"
+        "    p.add_argument('--times', type=int, default=1)\n"
+        "    return p\n"
+        "def _run(args):\n"
+        "    if args.times < 1:\n"
+        "        raise ValueError(f'--times must be >= 1, got {args.times}')\n"
+        "    print('hello ' * args.times)\n"
+        "    return 0\n"
+        "COMMAND = Command('hello', 'says hello', _parser, _run)\n")
+    dist = tmp_path / "hello_plugin-1.0.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: hello-plugin\nVersion: 1.0\n")
+    (dist / "entry_points.txt").write_text("[twolink.commands]\nhello = hello_plugin:COMMAND\n")
+    code = ("import sys\nfrom twolink_gym.cli import main\n"
+            "sys.exit(main(sys.argv[1:]))\n")
+    env_path = f"{tmp_path}"
+    run = [sys.executable, "-c", code]
+    ok = subprocess.run([*run, "hello", "--times", "2"], capture_output=True, text=True,
+                        env={"PYTHONPATH": env_path, "PATH": ""}, check=False)
+    assert ok.returncode == 0 and ok.stdout.strip() == "hello hello", ok.stderr
+    bad = subprocess.run([*run, "hello", "--times", "0"], capture_output=True, text=True,
+                         env={"PYTHONPATH": env_path, "PATH": ""}, check=False)
+    assert bad.returncode == 2 and bad.stderr.strip() == \
+        "twolink hello: error: --times must be >= 1, got 0"
+    listing = subprocess.run([*run, "--help"], capture_output=True, text=True,
+                             env={"PYTHONPATH": env_path, "PATH": ""}, check=False)
+    assert re.search(r"^  hello\s+says hello", listing.stdout, re.M), listing.stdout
+
+
+def test_interrupted_command_exits_130(capsys):
+    from twolink_gym.commands import new_parser, run_command
+
+    def run(args):
+        raise KeyboardInterrupt
+
+    assert run_command(Command("x", "x", lambda: new_parser("x", "x"), run), []) == 130
+    assert capsys.readouterr().err.strip() == "twolink x: interrupted"
+
+
+def test_missing_extra_is_named(capsys):
+    from twolink_gym.commands import new_parser, run_command
+
+    def run(args):
+        import twolink_no_such_module  # noqa: F401
+
+        return 0
+
+    cmd = Command("x", "x", lambda: new_parser("x", "x"), run, extra="demo",
+                  requires=("twolink_no_such_module",))
+    assert run_command(cmd, []) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("twolink x: error: it needs the demo extra") and \
+        'pip install "twolink-gym[demo]"' in err
+
+
+@pytest.mark.parametrize("package,forbidden", [("twolink_gym", ("tuning", "agents")),
+                                               ("tuning", ("agents",)),
+                                               ("agents", ("tuning",))])
+def test_imports_run_one_way(package, forbidden):
+    bad = [f"{p.relative_to(ROOT)}:{line} imports {mod}"
+           for p in _modules(package) for line, mod, _ in _imports(p)
+           if mod.split(".")[0] in forbidden]
+    assert not bad, "\n".join(bad)
+
+
+def _private(name: str) -> bool:
+    return name.startswith("_") and not (name.startswith("__") and name.endswith("__"))
+
+
+def test_no_private_name_imported_across_packages():
+    bad = []
+    for path in _modules(*CODE_DIRS):
+        pkg = _package_of(path)
+        for line, module, names in _imports(path):
+            parts = module.split(".")
+            if module.startswith("__future__"):
+                continue
+            # the package the imported module lives in (a module of pkg itself is fine)
+            target_pkg = ".".join(parts[:-1])
+            mod_private = [p for p in parts if _private(p)]
+            if target_pkg != pkg and mod_private:
+                bad.append(f"{path.relative_to(ROOT)}:{line} imports private module {module}")
+            if module != pkg and not (target_pkg == pkg and not mod_private):
+                for n in names:
+                    if _private(n):
+                        bad.append(f"{path.relative_to(ROOT)}:{line} imports {n} from {module}")
+            elif module == pkg:  # ``from . import _mod`` inside pkg: a module of pkg, fine
+                pass
+    assert not bad, "\n".join(bad)
+
+
+def test_no_private_attribute_of_a_foreign_object():
+    """``obj._name`` only on ``self``/``cls`` (an object's own state), nowhere else."""
+    bad = []
+    for path in _modules(*CODE_DIRS):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Attribute) and _private(node.attr):
+                base = node.value
+                if isinstance(base, ast.Name) and base.id in ("self", "cls"):
+                    continue
+                bad.append(f"{path.relative_to(ROOT)}:{node.lineno} .{node.attr}")
+    assert not bad, "\n".join(bad)
+
+
+_TEXT_FILES = ("*.py", "*.md", "*.toml", "*.ipynb", "*.cfg", "*.txt")
+_TRACKER = re.compile(r"\b(?:issue|issues|ticket)\s*#?\d+|\bissue's\b|\bthe issue\b"
+                      r"|(?-i:DESIGN\.md)", re.I)
+
+
+def test_no_citation_a_reader_cannot_follow():
+    files = [p for pat in _TEXT_FILES for p in ROOT.rglob(pat)
+             if not any(part.startswith(".") or part in ("build", "__pycache__")
+                        or part.endswith(".egg-info") for part in p.relative_to(ROOT).parts)]
+    bad = []
+    for path in files:
+        if path == Path(__file__).resolve():
+            continue
+        for i, line in enumerate(path.read_text(errors="replace").splitlines(), 1):
+            if _TRACKER.search(line):
+                bad.append(f"{path.relative_to(ROOT)}:{i}: {line.strip()[:100]}")
+    assert not bad, "\n".join(bad)
+    assert (ROOT / "docs" / "design.md").is_file()
