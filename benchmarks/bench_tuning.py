@@ -77,11 +77,11 @@ class Item:
         if QUIET["max_wait_s"] > 0:
             wait_quiet(QUIET["max_wait_s"])
         self._snap = cpu_snapshot()
-        self._t0 = time.perf_counter()
+        self.t0 = time.perf_counter()
         return self
 
     def __exit__(self, *exc: Any) -> None:
-        self.wall = time.perf_counter() - self._t0
+        self.wall = time.perf_counter() - self.t0
         self.other = other_cores(self._snap, cpu_snapshot())
 
 
@@ -108,7 +108,7 @@ def run_study(cfg: Config, folder: Path, journal: bool) -> dict[str, Any]:
         study, objective = open_study(storage, "ncsmc-single", settings)
         study.sampler = make_sampler("tpe", sampler_seed(0, 0, len(study.get_trials())),
                                      settings.objective, 10)
-        t_created = time.perf_counter() - it._t0
+        t_created = time.perf_counter() - it.t0
         t0 = time.perf_counter()
         timing = run_worker(study, objective, settings.space, cfg.trials,
                             heartbeat=Heartbeat(storage, 10),

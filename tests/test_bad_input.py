@@ -200,15 +200,10 @@ CLI_IDS = [f"cli-{c[0]}" for c in CLI_CASES]
 @pytest.mark.parametrize("argv,needle", [c[1:] for c in CLI_CASES], ids=CLI_IDS)
 def test_cli_bad_input_exits_2_with_one_line(d, capsys, argv, needle):
     argv = [a.format(d=d) for a in argv]
-    try:
-        code = main(argv)
-    except SystemExit as exc:  # argparse: usage line + error line, exit 2
-        code = exc.code
-        argparse_error = True
-    else:
-        argparse_error = False
+    code = main(argv)  # every subcommand returns its exit code (commands.run_command)
     captured = capsys.readouterr()
     err = captured.err.strip().splitlines()
+    argparse_error = bool(err) and err[0].startswith("usage: ")  # usage line + error line
     assert code == 2, captured.err
     assert "Traceback" not in captured.err
     assert err and err[-1].startswith("twolink") and ": error: " in err[-1], err

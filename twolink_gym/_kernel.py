@@ -29,9 +29,9 @@ from __future__ import annotations
 import numpy as np
 
 from . import layout as L
-from ._numba import njit, njit_parallel, prange
 from .controllers import control_law
 from .dynamics import accel_terms
+from .jit import njit, njit_parallel, prange
 from .sensing import biquad_step, quantize
 from .trajectories import traj_terms_jit as traj_terms
 

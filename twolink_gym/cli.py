@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 from .commands import Command, available_commands, load_command, new_parser, run_command
+from .scenarios import Scenario
 from .validation import real_arg, seed_arg
 
 __all__ = ["BENCH", "REPRODUCE", "SIMULATE", "main"]
@@ -28,7 +29,7 @@ def _output_file(path: str | None, name: str, suffix: str | None = None) -> Path
     return output_file(path, name, suffix=suffix, create_folder=False)
 
 
-def _scenario_arg(spec: str, name: str) -> object:
+def _scenario_arg(spec: str, name: str) -> Scenario:
     """A built-in name or a .toml file, with ``name`` (the flag) in file errors."""
     from .scenarios import SCENARIO_NAMES, Scenario, get_scenario
 

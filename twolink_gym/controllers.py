@@ -44,8 +44,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from . import layout as L
-from ._numba import jitable, njit
 from .dynamics import gravity_terms, inverse_terms
+from .jit import jitable, njit
 from .params import ArmParams, Gains, GainSet, PerJoint
 from .validation import check_choice, check_finite_array, check_real
 

@@ -25,9 +25,9 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ._numba import jitable
-from .validation import check_finite_array
+from .jit import jitable
 from .params import ArmParams
+from .validation import check_finite_array
 
 __all__ = [
     "mass_matrix",
@@ -79,7 +79,7 @@ def accel_terms(q1, q2, dq1, dq2, tau1, tau2, L1, L2, m1, m2, g, mode, J1, J2):
     """Joint accelerations solving (M + diag(J1, J2)) ddq = tau - c - G [rad/s^2].
 
     ``J1``, ``J2`` [kg·m^2] are extra inertias on the diagonal (an actuator's reflected rotor
-    inertia, DESIGN.md section 2); zero for the bare arm.
+    inertia, docs/design.md §2); zero for the bare arm.
     """
     m11, m12, m22 = mass_terms(q2, L1, L2, m1, m2)
     c1, c2 = coriolis_terms(q2, dq1, dq2, L1, L2, m2, mode)

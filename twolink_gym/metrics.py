@@ -1,4 +1,4 @@
-r"""Tracking-error and torque-chattering metrics (DESIGN.md §5).
+r"""Tracking-error and torque-chattering metrics (docs/design.md §5).
 
 All metrics are computed on the **true** joint angles ``q`` (not the Hall-sensor readings) at
 the controller samples, per joint ``j`` (joint 1 = index 0, joint 2 = index 1).
@@ -152,7 +152,7 @@ def _check_tau_limit(tau_limit: object, batch_shape: tuple[int, ...]) -> np.ndar
     """``tau_limit`` broadcast to ``batch_shape + (2,)``, or None."""
     if tau_limit is None:
         return None
-    if isinstance(tau_limit, str) or np.ndim(tau_limit) <= 1:
+    if isinstance(tau_limit, str) or np.ndim(tau_limit) <= 1:  # type: ignore[arg-type]  # any object: np.ndim of a non-array is 0
         pair = check_per_joint("tau_limit", tau_limit, low=0.0, low_open=True)
         lim = np.asarray(pair, dtype=np.float64)
     else:
@@ -202,7 +202,7 @@ def compute_metrics(
     t_start: float = 0.0,
     cutoff_hz: float = 10.0,
 ) -> dict[str, Any]:
-    """Tracking-error and chattering metrics of one or many runs (DESIGN.md §5).
+    """Tracking-error and chattering metrics of one or many runs (docs/design.md §5).
 
     Parameters
     ----------

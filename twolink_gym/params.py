@@ -15,8 +15,8 @@ from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 
-from .validation import check_choice, check_fields, check_per_joint, check_real
 from .files import atomic_write_text, check_finite_tree, read_settings
+from .validation import check_choice, check_fields, check_per_joint, check_real
 
 __all__ = ["ArmParams", "Gains", "GainSet", "PerJoint"]
 
@@ -32,7 +32,7 @@ class ArmParams:
 
     Point masses ``m1``, ``m2`` [kg] sit at the ends of links of length ``L1``, ``L2`` [m]; the
     arm moves in the vertical plane under gravity ``g`` [m/s^2]. Angles are measured from the
-    upward vertical (DESIGN.md section 1), so ``q = 0`` is the arm straight up.
+    upward vertical (docs/design.md §1), so ``q = 0`` is the arm straight up.
 
     ``coriolis`` selects the velocity-product vector: ``"lagrange"`` (default, the
     Euler-Lagrange result, energy-consistent) or ``"appendix"`` (the paper's Appendix A as

@@ -7,7 +7,7 @@ ones live as TOML files in ``twolink_gym/scenario_files/`` (see :func:`get_scena
 
 - ``"ideal"``: the Appendix A arm alone (no actuator inertia, friction, torque limit or current
   loop), the exact state fed to the controller at 800 Hz;
-- ``"paper"``: the paper's rig as modelled in DESIGN.md section 2 (reflected rotor inertia,
+- ``"paper"``: the paper's rig as modelled in docs/design.md §2 (reflected rotor inertia,
   friction, torque limit, Hall quantisation at 1 kHz, backward-difference velocity through the
   zeta = 0.9, omega0 = 30 rad/s filter, control at 800 Hz);
 - ``"uncertain"``: ``"paper"`` plus mass/length mismatch, a payload and an external torque
@@ -31,6 +31,9 @@ import numpy as np
 import tomllib
 
 from . import layout as L
+from .files import atomic_write_text, check_finite_tree, read_settings
+from .params import ArmParams, PerJoint
+from .sensing import biquad_steady_state, design_lowpass, hall_resolution
 from .validation import (
     check_choice,
     check_fields,
@@ -39,9 +42,6 @@ from .validation import (
     check_real,
     check_seed,
 )
-from .files import atomic_write_text, check_finite_tree, read_settings
-from .params import ArmParams, PerJoint
-from .sensing import biquad_steady_state, design_lowpass, hall_resolution
 
 __all__ = [
     "ActuatorParams",
@@ -68,7 +68,7 @@ def _arr(v: PerJoint) -> np.ndarray:
 
 @dataclass(frozen=True)
 class ActuatorParams:
-    """Maxon EC 45 flat motor + harmonic drive per joint, seen from the joint (DESIGN.md §2).
+    """Maxon EC 45 flat motor + harmonic drive per joint, seen from the joint (docs/design.md §2).
 
     The paper names only "Maxon EC45 + harmonic drive"; the defaults are the EC 45 flat 50 W,
     24 V winding (maxon catalogue page "EC 45 flat, 50 W") behind a Harmonic Drive CSF-17-100
@@ -134,7 +134,7 @@ class ActuatorParams:
 
 @dataclass(frozen=True)
 class SensingParams:
-    """What the controller measures (DESIGN.md §2, paper section 5.2).
+    """What the controller measures (docs/design.md §2, paper section 5.2).
 
     ``mode="hall"``: the joint angle quantised to ``resolution`` (default 2 pi/(6 p N) with
     ``pole_pairs`` p = 8 -- the EC 45 flat's, docs/hardware.md -- and the actuator's gear ratio
@@ -173,7 +173,7 @@ class SensingParams:
 
 @dataclass(frozen=True)
 class Timing:
-    """The integer tick grid (DESIGN.md §2). The plant is integrated by RK4 at ``plant_step_us``
+    """The integer tick grid (docs/design.md §2). The plant is integrated by RK4 at ``plant_step_us``
     (default 250 us; 50 us when the current loop is on), which must divide the sensor and the
     control periods; the controller runs every ``control_period_us`` (1250 us = 800 Hz, the
     paper's NI PXIe rate) on the latest sensor sample and holds its torque in between."""
@@ -238,14 +238,14 @@ class Uncertainty:
     @property
     def is_zero(self) -> bool:
         """True when nothing is drawn."""
-        return (self.mass_rel == 0 and self.length_rel == 0 and self.payload_max == 0
+        return bool(self.mass_rel == 0 and self.length_rel == 0 and self.payload_max == 0
                 and self.friction_rel == 0 and np.all(_arr(self.disturbance_constant) == 0)
                 and np.all(_arr(self.disturbance_amplitude) == 0))
 
 
 @dataclass(frozen=True)
 class Limits:
-    """When a run has lost the arm: it then stops, flagged as diverged (DESIGN.md section 6).
+    """When a run has lost the arm: it then stops, flagged as diverged (docs/design.md §6).
 
     - ``max_error`` [rad]: a joint's true tracking error |q_d - q| above this, checked at every
       control step (``STATUS_LOST_TRACKING``). Default pi: half a turn off the reference, the

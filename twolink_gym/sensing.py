@@ -1,4 +1,4 @@
-r"""Hall-sensor sensing and the paper's 2nd-order filter (paper section 5.2, DESIGN.md section 2).
+r"""Hall-sensor sensing and the paper's 2nd-order filter (paper section 5.2, docs/design.md §2).
 
 The arm's only position sensors are the motors' built-in Hall sensors, read every 1 ms. The
 simulator models them as:
@@ -23,7 +23,7 @@ import functools
 import numpy as np
 from scipy import signal
 
-from ._numba import jitable
+from .jit import jitable
 from .validation import check_choice, check_int, check_real
 
 __all__ = ["design_lowpass", "biquad_step", "biquad_steady_state", "quantize", "hall_resolution"]

@@ -46,7 +46,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ._numba import njit
+from .jit import njit
 from .params import ArmParams, PerJoint
 from .validation import check_choice, check_finite_array, check_per_joint, check_real
 

@@ -17,7 +17,7 @@ import numpy as np
 from gymnasium.error import ResetNeeded
 
 from .. import layout as L
-from .._numba import njit
+from ..jit import njit
 from ..params import GainSet
 from ..rollout import STATUS_REASONS
 from ..trajectories import RandomSinusoid, Trajectory

@@ -17,8 +17,8 @@ from typing import Any
 import numpy as np
 
 from .. import layout as L
-from .._numba import njit, njit_parallel, prange
 from ..controllers import KernelController, make_controller
+from ..jit import njit, njit_parallel, prange
 from ..rollout import BatchSimulator, metrics_or_inf
 from ..trajectories import RandomSinusoid, Trajectory
 from ..validation import check_int

@@ -6,8 +6,8 @@ from typing import Any, cast
 
 import numpy as np
 
-from .._numba import njit
 from ..controllers import CONTROLLERS
+from ..jit import njit
 from ..params import GainSet
 from ._base import ActionMap, TwoLinkEnv
 from .config import EnvConfig

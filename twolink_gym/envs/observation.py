@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from .. import layout as L
-from .._numba import njit
+from ..jit import njit
 from ..trajectories import traj_terms_jit
 
 __all__ = [
