@@ -13,7 +13,6 @@ This module imports neither optuna nor tqdm at import time: ``twolink --help`` l
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 import warnings
 from typing import TYPE_CHECKING, Any
@@ -180,28 +179,12 @@ COMMAND = Command("tune", "tune a controller's gains with Optuna, the controller
 """``twolink tune`` (the entry point ``tune`` of the group ``twolink.commands``)."""
 
 
-class _Interrupted(BaseException):
-    """Carries a Ctrl-C through :func:`run_command` (which would turn it into exit code 130)
-    to the caller of :func:`main`."""
-
-
-def _run_passing_interrupt(args: argparse.Namespace) -> int:
-    try:
-        return _run(args)
-    except KeyboardInterrupt as exc:
-        raise _Interrupted from exc
-
-
 def main(argv: list[str] | None = None) -> int:
     """``twolink tune`` in-process (tests, notebooks, ``python -m tuning.cli``): the exit code,
     by :func:`twolink_gym.commands.run_command` (2 for bad options, 1 for failing trials or
     workers). Unlike ``twolink tune``, a Ctrl-C is not turned into exit code 130 but raised
-    to the caller as KeyboardInterrupt (as it always was), so that a notebook cell stops."""
-    try:
-        return run_command(dataclasses.replace(COMMAND, run=_run_passing_interrupt), argv)
-    except _Interrupted as exc:
-        assert exc.__cause__ is not None
-        raise exc.__cause__ from None
+    to the caller as KeyboardInterrupt, so that a notebook cell stops."""
+    return run_command(COMMAND, argv, catch_interrupt=False)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -115,9 +115,12 @@ def _missing_extra(cmd: Command, exc: ModuleNotFoundError) -> bool:
     return bool(cmd.extra) and (exc.name or "").split(".")[0] in cmd.requires
 
 
-def run_command(cmd: Command, argv: Sequence[str] | None = None) -> int:
+def run_command(cmd: Command, argv: Sequence[str] | None = None, *,
+                catch_interrupt: bool = True) -> int:
     """Parse ``argv`` with the command's parser and run it; return the exit code (module
-    docstring: 2 for bad input, 130 when interrupted). Never raises for those cases."""
+    docstring: 2 for bad input, 130 when interrupted). Never raises for those cases, except a
+    Ctrl-C with ``catch_interrupt=False`` (in-process callers such as a notebook cell, which
+    should stop), which is raised as ``KeyboardInterrupt``."""
     prog = f"twolink {cmd.name}"
     argv = list(sys.argv[1:] if argv is None else argv)
     parser: argparse.ArgumentParser | None = None
@@ -146,5 +149,7 @@ def run_command(cmd: Command, argv: Sequence[str] | None = None) -> int:
               f"\"twolink-gym[{cmd.extra}]\"", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
+        if not catch_interrupt:
+            raise
         print(f"{prog}: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED

@@ -276,7 +276,8 @@ class KernelController(Controller):
         """
         arrays = [check_finite_array(nm, a, (2,)) for nm, a in
                   (("q", q), ("dq", dq), ("q_d", q_d), ("dq_d", dq_d), ("ddq_d", ddq_d))]
-        flat = [a.reshape(-1, 2) for a in np.broadcast_arrays(*arrays)]
+        arrays = list(np.broadcast_arrays(*arrays))
+        flat = [a.reshape(-1, 2) for a in arrays]
         n = flat[0].shape[0]
         dt = check_real("dt", dt, low=0.0, low_open=True)
         if state is None:
