@@ -22,7 +22,7 @@ from tuning import (
     TrialsFailing,
     TuneResult,
     builtin_space,
-    compare,
+    compare_controllers,
     tune,
 )
 from tuning.report import ReportResult
@@ -125,13 +125,13 @@ def test_trials_failing_is_a_command_failure():
 
 
 def test_compare_runs_each_study_through_tune(tmp_path, monkeypatch):
-    def no_argv(argv):  # compare() must not go through the command line
+    def no_argv(argv):  # compare_controllers() must not go through the command line
         raise AssertionError(f"tuning.cli.main called with {argv}")
 
     monkeypatch.setattr(tuning.cli, "main", no_argv)
     out = tmp_path / "cmp"
-    r = compare(out, trials=3, controllers=("smc", "pd"), multi=False, ensemble=ENS, batch=3,
-                figures=False)
+    r = compare_controllers(out, trials=3, controllers=("smc", "pd"), multi=False, ensemble=ENS,
+                            batch=3, figures=False)
     assert set(r.studies) == {"smc", "pd"}
     assert all(isinstance(s, TuneResult) and s.complete == 3 for s in r.studies.values())
     assert [row.label for row in r.rows] == ["NCSMC, paper's gains", "SMC, tuned",
@@ -149,10 +149,10 @@ def test_compare_runs_each_study_through_tune(tmp_path, monkeypatch):
 
 
 def test_recorded_compare_command_gives_the_same_study(tmp_path):
-    """The command compare() records for a study is that study: run through `twolink tune`
-    (a resume), it is accepted as the same settings and adds no trial."""
+    """The command compare_controllers() records for a study is that study: run through
+    `twolink tune` (a resume), it is accepted as the same settings and adds no trial."""
     out = tmp_path / "cmp"
-    r = compare(out, trials=2, controllers=("pd",), multi=False, ensemble=ENS, batch=2,
+    r = compare_controllers(out, trials=2, controllers=("pd",), multi=False, ensemble=ENS, batch=2,
                 figures=False, log=lambda _line: None)
     argv = r.commands[0].split()[2:]
     assert tuning.cli.main([*argv, "--no-report", "--no-progress"]) == 0

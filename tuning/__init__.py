@@ -15,7 +15,8 @@ project that has twolink-gym installed). The modules, one job each:
 - :mod:`tuning.workers`: N worker processes on one study;
 - :mod:`tuning.report`: tables, figures, held-out re-scoring, gains files;
 - :mod:`tuning.compare`: every controller tuned, then compared tuned against tuned
-  (:func:`compare`);
+  (:func:`compare_controllers`; the function is not called ``compare``, which is
+  the modules name);
 - :mod:`tuning.cli`: ``twolink tune``.
 
 It imports :mod:`twolink_gym` and nothing else of this project. The names below are loaded
@@ -30,14 +31,14 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from .api import TuneResult, tune
-    from .compare import CompareResult, compare
+    from .compare import CompareResult, compare_controllers
     from .objective import Ensemble, Objective, ObjectiveConfig, Score, World
     from .space import BUILTIN_SPACES, GainSpec, SearchSpace, builtin_space, load_space
     from .study import StudySettings, TrialsFailing, open_study, run_worker
 
 _WHERE = {
     "tune": "api", "TuneResult": "api",
-    "compare": "compare", "CompareResult": "compare",
+    "compare_controllers": "compare", "CompareResult": "compare",
     "Ensemble": "objective", "Objective": "objective", "ObjectiveConfig": "objective",
     "Score": "objective", "World": "objective",
     "BUILTIN_SPACES": "space", "GainSpec": "space", "SearchSpace": "space",
@@ -48,8 +49,8 @@ _WHERE = {
 
 __all__ = ["BUILTIN_SPACES", "CompareResult", "Ensemble", "GainSpec", "Objective",
            "ObjectiveConfig", "Score", "SearchSpace", "StudySettings", "TrialsFailing",
-           "TuneResult", "World", "builtin_space", "compare", "load_space", "open_study",
-           "run_worker", "tune"]
+           "TuneResult", "World", "builtin_space", "compare_controllers", "load_space",
+           "open_study", "run_worker", "tune"]
 
 
 def __getattr__(name: str) -> Any:

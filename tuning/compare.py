@@ -35,7 +35,7 @@ if TYPE_CHECKING:
     from .objective import Ensemble, ObjectiveConfig
     from .report import Row
 
-__all__ = ["CONTROLLERS", "CompareResult", "compare", "main"]
+__all__ = ["CONTROLLERS", "CompareResult", "compare_controllers", "main"]
 
 CONTROLLERS = ("ncsmc", "nsmc", "smc", "blsmc", "sta", "pd")
 
@@ -129,7 +129,7 @@ def _run_all(out: Path, plans: list[_Plan], run: Callable[[_Plan], int],
     return 0
 
 
-def compare(out: str | Path = "docs/tuning", *, trials: int = 200,
+def compare_controllers(out: str | Path = "docs/tuning", *, trials: int = 200,
             controllers: Sequence[str] = CONTROLLERS, multi: bool = True,
             ensemble: Ensemble | None = None, objective: ObjectiveConfig | None = None,
             workers: int = 1, seed: int = 0, batch: int = 10, sampler: str = "tpe",
@@ -146,8 +146,8 @@ def compare(out: str | Path = "docs/tuning", *, trials: int = 200,
     (default: stderr). Raises ``ValueError`` for bad options or a study that chose no gains,
     :class:`tuning.study.TrialsFailing` when a study's trials keep failing. Example::
 
-        from tuning import Ensemble, compare
-        r = compare("cmp", trials=50, controllers=("ncsmc", "pd"), multi=False,
+        from tuning import Ensemble, compare_controllers
+        r = compare_controllers("cmp", trials=50, controllers=("ncsmc", "pd"), multi=False,
                     ensemble=Ensemble(n_seeds=4))
         print(r.markdown)
     """

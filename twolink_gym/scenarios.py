@@ -173,10 +173,11 @@ class SensingParams:
 
 @dataclass(frozen=True)
 class Timing:
-    """The integer tick grid (docs/design.md §2). The plant is integrated by RK4 at ``plant_step_us``
-    (default 250 us; 50 us when the current loop is on), which must divide the sensor and the
-    control periods; the controller runs every ``control_period_us`` (1250 us = 800 Hz, the
-    paper's NI PXIe rate) on the latest sensor sample and holds its torque in between."""
+    """The integer tick grid (docs/design.md §2). The plant is integrated by RK4 at
+    ``plant_step_us`` (default 250 us; 50 us when the current loop is on), which must divide
+    the sensor and the control periods; the controller runs every ``control_period_us``
+    (1250 us = 800 Hz, the paper's NI PXIe rate) on the latest sensor sample and holds its
+    torque in between."""
 
     control_period_us: int = 1250
     plant_step_us: int | None = None
