@@ -215,3 +215,13 @@ def test_no_citation_a_reader_cannot_follow():
                 bad.append(f"{path.relative_to(ROOT)}:{i}: {line.strip()[:100]}")
     assert not bad, "\n".join(bad)
     assert (ROOT / "docs" / "design.md").is_file()
+
+
+def test_every_type_ignore_names_its_error_and_says_why():
+    """mypy runs in .ci/run with warn_unused_ignores; an ignore left must say what and why."""
+    bad = []
+    for path in _modules("twolink_gym", "tuning", "agents"):
+        for i, line in enumerate(path.read_text().splitlines(), 1):
+            if "type: ignore" in line and not re.search(r"type: ignore\[[a-z,-]+\]  # \S", line):
+                bad.append(f"{path.relative_to(ROOT)}:{i}: {line.strip()}")
+    assert not bad, "\n".join(bad)

@@ -100,7 +100,7 @@ class SearchSpace:
 
     @property
     def gains_type(self) -> type[GainSet]:
-        return CONTROLLERS[self.controller].gains_type  # type: ignore[return-value]
+        return CONTROLLERS[self.controller].gains_type  # type: ignore[return-value]  # a space is only made for a controller with gains
 
     def distributions(self) -> dict[str, Any]:
         """The Optuna distributions, by parameter name (in a fixed order)."""

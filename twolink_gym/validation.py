@@ -44,7 +44,7 @@ def check_real(
     if isinstance(value, (str, bytes, bool, np.bool_)):
         raise ValueError(f"{name} must be a real number, got {value!r}")
     try:
-        x = float(value)  # type: ignore[arg-type]
+        x = float(value)  # type: ignore[arg-type]  # any object: float() itself refuses
     except (TypeError, ValueError):
         raise ValueError(f"{name} must be a real number, got {value!r}") from None
     lo = "(" if low_open else "["
@@ -140,7 +140,7 @@ def check_seed(name: str, value: object, *, allow_none: bool = True) -> int | No
 
 def check_fields(name: str, changes: object, allowed: Sequence[str]) -> None:
     """``changes`` (keyword names) must all be in ``allowed`` (the fields of ``name``)."""
-    bad = sorted(set(changes) - set(allowed))  # type: ignore[call-overload]
+    bad = sorted(set(changes) - set(allowed))  # type: ignore[call-overload]  # an iterable of names
     if bad:
         raise ValueError(f"unknown field(s) {bad} for {name}; allowed: {list(allowed)}")
 

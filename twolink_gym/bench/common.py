@@ -189,9 +189,9 @@ def machine_info() -> dict[str, Any]:
         "numba": numba.__version__, "scipy": scipy.__version__,
         "gymnasium": gymnasium.__version__, "twolink_gym": twolink_gym.__version__,
         # numba.config sets its settings at import time, from the environment
-        "NUMBA_NUM_THREADS": numba.config.NUMBA_NUM_THREADS,  # type: ignore[attr-defined]
+        "NUMBA_NUM_THREADS": numba.config.NUMBA_NUM_THREADS,  # type: ignore[attr-defined]  # set at run time
         "numba_num_threads_used": numba.get_num_threads(), "numba_threading_layer": layer,
         "NUMBA_CACHE_DIR": os.environ.get("NUMBA_CACHE_DIR") or None,
-        "NUMBA_DISABLE_JIT": bool(numba.config.DISABLE_JIT),  # type: ignore[attr-defined]
+        "NUMBA_DISABLE_JIT": bool(numba.config.DISABLE_JIT),  # type: ignore[attr-defined]  # set at run time
         "git_commit": git_commit(),
     }
