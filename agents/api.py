@@ -12,7 +12,8 @@ these two functions, so a script gets the same runs, files and printed tables::
 
 Bad input is a ``ValueError`` before any episode; its message names the ``twolink`` flag of
 the argument (``--seeds``, ``--model`` ...), as the command prints it. Loading a model runs
-pickled code (SB3's ``load``): trusted files only.
+pickled code (SB3's ``load``): trusted files only; an agent in the portable format
+(:mod:`agents.portable`) loads from JSON and safetensors without unpickling anything.
 """
 
 from __future__ import annotations
@@ -164,11 +165,16 @@ class EvaluationReport:
 
 
 def model_path(text: str | Path) -> Path:
-    """The agent a ``--model`` value names: a path, or ``shipped`` / ``shipped:NAME`` for an
-    agent shipped in ``agents/models/``."""
+    """The agent a ``--model`` value names: a path, ``shipped`` / ``shipped:NAME`` for an
+    agent shipped in ``agents/models/`` (the SB3 zip, which can also resume training), or
+    ``shipped-portable`` / ``shipped-portable:NAME`` for the same agent in the portable format
+    (``agents/models/NAME/``: JSON and safetensors, loaded without unpickling anything)."""
     from .model_io import shipped_model
+    from .portable import shipped_portable
 
     text = str(text)
+    if text == "shipped-portable" or text.startswith("shipped-portable:"):
+        return shipped_portable(text.split(":", 1)[1] if ":" in text else "residual_sac")
     if text == "shipped" or text.startswith("shipped:"):
         return shipped_model(text.split(":", 1)[1] if ":" in text else "residual_sac")
     return Path(text)
@@ -239,7 +245,10 @@ def evaluate(models: Sequence[str | Path] = (),
     ----------
     models
         Trained agents: ``NAME.zip`` (with ``NAME.json`` beside it), its folder, or
-        ``"shipped"`` / ``"shipped:NAME"``. Loading runs pickled code: trusted files only.
+        ``"shipped"`` / ``"shipped:NAME"``: loading runs pickled code, trusted files only.
+        Or portable agents (:func:`agents.portable.export_agent`): a folder with
+        ``agent.json`` and ``agent.safetensors``, ``NAME.safetensors`` (with ``NAME.json``),
+        or ``"shipped-portable"``: plain data, nothing is unpickled.
     baselines
         Controllers with gains: ``"pd"``, ``"smc"`` ... (default gains), ``"pd=FILE"`` or
         ``("pd", FILE)`` for a gains file; ``gains``: the gains file of a single baseline.
@@ -269,6 +278,7 @@ def evaluate(models: Sequence[str | Path] = (),
     """
     from .episodes import COMMON_ENV_KEYS, baseline_entry, evaluate_policies
     from .model_io import load_agent, load_settings
+    from .portable import is_portable, portable_label
     from .report import summary_json as summary_data
     from .report import summary_table, write_report
 
@@ -313,8 +323,9 @@ def evaluate(models: Sequence[str | Path] = (),
             raise ValueError(f"--seeds: worlds {clash} were used in training or validation of "
                              f"{path}; choose others (or --allow-training-worlds)")
         check_layout(settings, kwargs, path)
-        model, _ = load_agent(path)
-        name = f"{settings.algo.upper()} {settings.env} ({path.name})"
+        model, _ = load_agent(path)  # a portable agent: JSON and safetensors, no pickle
+        label = portable_label(path) if is_portable(path) else path.name
+        name = f"{settings.algo.upper()} {settings.env} ({label})"
         agent_entries.append(PolicyEntry(name=name, policy=model, env_id=settings.env_id,
                                          env_kwargs=kwargs, kind="agent",
                                          source=str(path)))

@@ -20,7 +20,9 @@ one, so a model is always evaluated on the env it was trained on.
 
 **Security**: ``load_agent`` calls SB3's ``load``, which unpickles parts of the zip: loading a
 file runs code from it. Load only files you trust (the one shipped in ``agents/models/`` and
-your own).
+your own). The portable format of :mod:`agents.portable` (``agent.json`` +
+``agent.safetensors``, made by :func:`agents.portable.export_agent`) is plain data: ``load_agent``
+and :func:`load_settings` read it without unpickling anything.
 """
 
 from __future__ import annotations
@@ -109,9 +111,10 @@ def versions() -> dict[str, str]:
 
 def agent_paths(path: str | Path) -> tuple[Path, Path]:
     """(zip, json) of an agent given as ``name``, ``name.zip``, ``name.json`` or a folder
-    holding exactly one agent (``best_model`` preferred)."""
+    holding exactly one agent (``best_model`` preferred). ``name`` wins over a folder of that
+    name: ``agents/models/residual_sac`` is ``residual_sac.zip``, not the folder beside it."""
     p = Path(path)
-    if p.is_dir():
+    if p.is_dir() and not p.with_name(p.name + ".zip").is_file():
         best = p / "best_model.zip"
         zips = [best] if best.exists() else sorted(p.glob("*.zip"))
         if len(zips) != 1:
@@ -135,7 +138,12 @@ def save_agent(model: Any, path: str | Path, settings: AgentSettings) -> tuple[P
 
 
 def load_settings(path: str | Path) -> AgentSettings:
-    """The settings of the agent at ``path`` (no pickled code is run)."""
+    """The settings of the agent at ``path`` (no pickled code is run): an SB3 agent's JSON, or
+    a portable agent's ``agent.json`` (:mod:`agents.portable`)."""
+    from .portable import is_portable, load_portable_settings
+
+    if is_portable(path):
+        return load_portable_settings(path)[0]
     zpath, jpath = agent_paths(path)
     if not jpath.is_file():
         raise ValueError(f"--model {path}: no settings file {jpath.name} beside the model; a "
@@ -145,7 +153,16 @@ def load_settings(path: str | Path) -> AgentSettings:
 
 
 def load_agent(path: str | Path, device: str = "cpu") -> tuple[Any, AgentSettings]:
-    """Load a saved agent: (SB3 model, settings). Runs pickled code: trusted files only."""
+    """Load a saved agent: (SB3 model, settings). Runs pickled code: trusted files only.
+
+    A portable agent (a folder with ``agent.json`` and ``agent.safetensors``, or
+    ``NAME.safetensors``; :mod:`agents.portable`) loads as (:class:`~agents.portable
+    .PortablePolicy`, settings) instead, from JSON and raw arrays: nothing is unpickled."""
+    from .portable import is_portable, load_portable
+
+    if is_portable(path):
+        portable = load_portable(path)
+        return portable, portable.settings
     settings = load_settings(path)
     zpath, _ = agent_paths(path)
     if not zpath.is_file():

@@ -1,0 +1,471 @@
+"""Trained agents as files anyone can load: weights, settings and an ONNX graph, no pickle.
+
+:func:`export_agent` turns a saved SB3 agent (``NAME.zip`` + ``NAME.json``, see
+:mod:`agents.model_io`) into a folder of three plain-data files::
+
+    out/agent.safetensors   the actor's deterministic policy, an MLP
+                            (:class:`twolink_gym.export.policy.MLPPolicy`: raw float32 arrays)
+    out/agent.json          the settings of the zip's JSON (algo, env, env_id, env_kwargs,
+                            observation_layout with names and scales, action_dim, train,
+                            versions) with format "twolink-portable-agent/1", plus "policy"
+                            (layer sizes, activation, squash, the ONNX file's input and
+                            output names) and "export" (the exporting package versions, the
+                            source zip's name and sha256)
+    out/policy.onnx         the torch actor as an ONNX graph: input "obs" (batch, obs_dim)
+                            float32 with a dynamic batch axis, first output "action"
+                            (batch, action_dim) in [-1, 1]
+
+The action is that of SB3's deterministic ``predict``: SAC ``tanh(mu(latent_pi(obs)))``, TD3
+``mu(obs)`` (its last layer a ``tanh``), PPO ``clip(action_net(policy_net(obs)), -1, 1)``;
+on the twolink envs (action space [-1, 1]) SB3's rescaling to the action space is the
+identity up to float32 rounding, which :class:`PortablePolicy` repeats. Before it writes
+anything, ``export_agent`` plays one episode with the SB3 model and checks on every
+observation of it that the numpy MLP gives SB3's actions to 1e-6 and onnxruntime gives the
+torch actor's to 1e-5 (``ValueError`` otherwise). Agents with gSDE or a features extractor
+other than SB3's ``FlattenExtractor`` are refused (they are no plain MLP).
+
+:func:`load_portable` reads ``agent.json`` and ``agent.safetensors`` back into a
+:class:`PortablePolicy`, with SB3's ``predict`` signature, so ``twolink evaluate --model
+DIR`` (or ``DIR/agent.safetensors``) and :func:`agents.evaluate` run it as they run a zip.
+Loading it runs no code from the files: JSON and safetensors are parsed, nothing is
+unpickled, and neither torch nor stable-baselines3 is needed. Exporting loads the zip with
+SB3 (pickled code: trusted files only). The shipped residual agent is also shipped this way,
+in ``agents/models/residual_sac/`` (``--model shipped-portable``, or
+``--model agents/models/residual_sac/agent.safetensors``; the folder's bare name
+``agents/models/residual_sac`` still means the zip ``residual_sac.zip`` beside it).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from twolink_gym.export.policy import MLPPolicy, load_policy, save_policy
+from twolink_gym.files import atomic_write_bytes, atomic_write_text, ensure_dir, read_settings
+
+from .model_io import FORMAT as ZIP_FORMAT
+from .model_io import MODELS_DIR, AgentSettings
+
+if TYPE_CHECKING:  # torch only when exporting
+    from torch import nn
+
+__all__ = ["FORMAT", "ONNX_INPUT", "ONNX_OUTPUT", "ONNX_TOLERANCE", "NUMPY_TOLERANCE",
+           "PortablePolicy", "export_agent", "is_portable", "load_portable",
+           "load_portable_settings", "policy_from_model", "portable_paths", "shipped_portable",
+           "torch_actor"]
+
+FORMAT = "twolink-portable-agent/1"
+"""The ``format`` entry of a portable agent's ``agent.json``."""
+
+ONNX_INPUT = "obs"
+ONNX_OUTPUT = "action"
+ONNX_OPSET = 17
+ONNX_TOLERANCE = 1e-5
+"""Largest |onnxruntime - torch actor| allowed on the actions of the checked episode."""
+NUMPY_TOLERANCE = 1e-6
+"""Largest |numpy MLP - SB3 predict| allowed on the actions of the checked episode."""
+
+CHECK_SEED = 100
+"""The world (``scenario_seed``) of the episode :func:`export_agent` checks on by default."""
+
+_SQUASHED_ALGOS = {"sac": True, "td3": True, "ppo": False}
+
+
+# --- where the files are ----------------------------------------------------------------------
+
+
+def portable_paths(path: str | Path) -> tuple[Path, Path] | None:
+    """(agent.json, agent.safetensors) of a portable agent given as its folder (holding
+    ``agent.json`` or ``agent.safetensors``), ``NAME.safetensors`` or ``NAME.json`` with
+    ``NAME.safetensors`` beside it; None when ``path`` names something else (an SB3 zip).
+    A folder ``NAME`` with ``NAME.zip`` beside it names the zip (as
+    :func:`agents.model_io.agent_paths` reads it): give ``NAME/agent.safetensors`` then."""
+    p = Path(path)
+    if p.is_dir() and not p.with_name(p.name + ".zip").is_file():
+        if (p / "agent.json").exists() or (p / "agent.safetensors").exists():
+            return p / "agent.json", p / "agent.safetensors"
+        return None
+    if p.suffix == ".safetensors":
+        return p.with_suffix(".json"), p
+    if p.suffix == ".json" and p.with_suffix(".safetensors").exists():
+        return p, p.with_suffix(".safetensors")
+    return None
+
+
+def is_portable(path: str | Path) -> bool:
+    """Whether ``path`` names a portable agent (see :func:`portable_paths`)."""
+    return portable_paths(path) is not None
+
+
+def shipped_portable(name: str = "residual_sac") -> Path:
+    """The weights of a shipped agent in the portable format,
+    ``agents/models/NAME/agent.safetensors`` (its ``agent.json`` beside it). The file, not the
+    folder: ``agents/models/NAME`` names the SB3 zip ``NAME.zip``."""
+    weights = MODELS_DIR / name / "agent.safetensors"
+    if not (weights.is_file() and weights.with_suffix(".json").is_file()):
+        have = sorted(p.parent.name for p in MODELS_DIR.glob("*/agent.json"))
+        raise ValueError(f"no shipped portable model {name!r}; shipped: {have}")
+    return weights
+
+
+def portable_label(path: str | Path) -> str:
+    """A short name of the agent at ``path`` for tables: its folder's name for ``DIR`` or
+    ``DIR/agent.*``, else the file's stem, and ``portable``."""
+    p = Path(path)
+    stem = p.name if p.is_dir() else (p.parent.name if p.stem == "agent" else p.stem)
+    return f"{stem}, portable"
+
+
+# --- the policy of an SB3 model ---------------------------------------------------------------
+
+
+def _check_alternating(modules: list[Any], where: str) -> None:
+    """``modules`` must be ``(Linear, act)*`` (hidden layers) exactly."""
+    from torch import nn
+
+    for k, m in enumerate(modules):
+        want = nn.Linear if k % 2 == 0 else (nn.ReLU, nn.Tanh)
+        if not isinstance(m, want):
+            raise ValueError(f"{where}: expected Linear and activation layers in turn, got "
+                             f"{[type(x).__name__ for x in modules]}")
+    if len(modules) % 2:
+        raise ValueError(f"{where}: a hidden Linear layer without its activation")
+
+
+def _parts(model: Any) -> tuple[Any, list[Any], Any, bool]:
+    """(features extractor, hidden modules, output Linear, squash) of an SB3 actor."""
+    from gymnasium import spaces
+    from stable_baselines3 import PPO, SAC, TD3
+    from stable_baselines3.common.distributions import (
+        DiagGaussianDistribution,
+        SquashedDiagGaussianDistribution,
+    )
+    from torch import nn
+
+    obs_space, act_space = model.observation_space, model.action_space
+    if not (isinstance(obs_space, spaces.Box) and len(obs_space.shape) == 1):
+        raise ValueError(f"the model observes {obs_space}, not a 1-d Box")
+    if not (isinstance(act_space, spaces.Box) and len(act_space.shape) == 1
+            and np.all(act_space.low == -1.0) and np.all(act_space.high == 1.0)):
+        raise ValueError(f"the model acts in {act_space}, not Box(-1, 1, (n,)) as the twolink "
+                         "envs do")
+    if isinstance(model, SAC):
+        actor = model.actor
+        if not isinstance(actor.action_dist, SquashedDiagGaussianDistribution):
+            raise ValueError("SAC with gSDE (use_sde=True) has a clipped mean: not exported")
+        hidden, out, squash, fx = list(actor.latent_pi), actor.mu, True, actor.features_extractor
+    elif isinstance(model, TD3):
+        mods = list(model.actor.mu)
+        if not mods or not isinstance(mods[-1], nn.Tanh):
+            raise ValueError("TD3 actor: its mu does not end in Tanh")
+        hidden, out, squash, fx = mods[:-2], mods[-2], True, model.actor.features_extractor
+    elif isinstance(model, PPO):
+        pol = model.policy
+        if not isinstance(pol.action_dist, DiagGaussianDistribution) or pol.squash_output:
+            raise ValueError("PPO with gSDE or squash_output: not exported")
+        hidden, out, squash = list(pol.mlp_extractor.policy_net), pol.action_net, False
+        fx = pol.pi_features_extractor
+    else:
+        raise ValueError(f"model must be a SAC, TD3 or PPO model, got {type(model).__name__}")
+    from stable_baselines3.common.torch_layers import FlattenExtractor
+
+    if not isinstance(fx, FlattenExtractor):
+        raise ValueError(f"features extractor {type(fx).__name__} is not SB3's "
+                         "FlattenExtractor: not a plain MLP")
+    if not isinstance(out, nn.Linear):
+        raise ValueError(f"the actor's output layer is {type(out).__name__}, not Linear")
+    _check_alternating(hidden, f"{type(model).__name__} actor")
+    return fx, hidden, out, squash
+
+
+def policy_from_model(model: Any) -> MLPPolicy:
+    """The deterministic policy of an SB3 SAC, TD3 or PPO ``MlpPolicy`` model as numpy data.
+
+    ``ValueError`` for a model that is no plain MLP (gSDE, another features extractor, an
+    action space other than [-1, 1])."""
+    from torch import nn
+
+    _, hidden, out, squash = _parts(model)
+    linears = [m for m in hidden if isinstance(m, nn.Linear)] + [out]
+    acts = {"relu" if isinstance(m, nn.ReLU) else "tanh" for m in hidden
+            if isinstance(m, (nn.ReLU, nn.Tanh))}
+    if len(acts) > 1:
+        raise ValueError(f"the actor mixes activations {sorted(acts)}")
+    weights, biases = [], []
+    for lin in linears:
+        w = lin.weight.detach().cpu().numpy().astype(np.float32)
+        b = (np.zeros(w.shape[0], np.float32) if lin.bias is None
+             else lin.bias.detach().cpu().numpy().astype(np.float32))
+        weights.append(w)
+        biases.append(b)
+    activation = acts.pop() if acts else ("relu" if squash else "tanh")  # no hidden layer
+    return MLPPolicy(weights=tuple(weights), biases=tuple(biases), activation=activation,
+                     squash=squash)
+
+
+def torch_actor(model: Any) -> nn.Module:
+    """The actor of an SB3 model as a torch module ``obs (batch, obs_dim) -> action (batch,
+    act_dim)`` in [-1, 1]: the deterministic action SB3's ``predict`` computes (before its
+    rescaling to the action space, the identity on [-1, 1]). Shares the model's layers."""
+    import torch
+    from torch import nn
+
+    fx, hidden, out, squash = _parts(model)
+
+    class Actor(nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.features = fx
+            self.hidden = nn.Sequential(*hidden)
+            self.out = out
+
+        def forward(self, obs: torch.Tensor) -> torch.Tensor:
+            y = self.out(self.hidden(self.features(obs.float())))
+            return torch.tanh(y) if squash else torch.clamp(y, -1.0, 1.0)
+
+    return Actor().train(False)  # inference mode
+
+
+def _as_action(y: np.ndarray, squash: bool) -> np.ndarray:
+    """SB3's last step of ``predict`` on Box(-1, 1): ``low + 0.5 (a + 1) (high - low)`` for a
+    squashed policy, ``clip(a, low, high)`` otherwise, in float32 as SB3 does."""
+    low, high = np.float32(-1.0), np.float32(1.0)
+    if squash:
+        return np.asarray(low + (0.5 * (y + 1.0) * (high - low)), dtype=np.float32)
+    return np.clip(y, low, high).astype(np.float32)
+
+
+# --- the loaded policy ------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PortablePolicy:
+    """A portable agent: its :class:`MLPPolicy` and its settings, with SB3's ``predict``.
+
+    ``policy(obs)`` is the action in [-1, 1]; ``predict`` adds SB3's float32 rescaling to
+    the action space (Box(-1, 1)), so it gives SB3's deterministic ``predict`` of the model it
+    was exported from (to float32 rounding of the matrix products, ~1e-7).
+    """
+
+    policy: MLPPolicy
+    settings: AgentSettings
+    source: Path
+
+    @property
+    def observation_shape(self) -> tuple[int]:
+        """One observation's shape (obs_dim,)."""
+        return (self.policy.n_in,)
+
+    def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> tuple[np.ndarray, None]:
+        """The action for one observation (obs_dim,) -> (act_dim,) or a batch (n, obs_dim) ->
+        (n, act_dim), and None (the policy has no state; ``episode_start`` is ignored).
+        Only deterministic actions: the file holds the mean action, not the noise."""
+        if not deterministic:
+            raise ValueError("deterministic: a portable agent holds the deterministic policy "
+                             "only (the mean action); deterministic must be True")
+        obs = np.asarray(observation, dtype=np.float32)
+        n = self.policy.n_in
+        if obs.shape != (n,) and not (obs.ndim == 2 and obs.shape[1] == n):
+            raise ValueError(f"observation must have shape ({n},) or (n_envs, {n}), got "
+                             f"{obs.shape}")
+        return _as_action(self.policy(obs), self.policy.squash), None
+
+
+def load_portable_settings(path: str | Path, name: str = "--model"
+                           ) -> tuple[AgentSettings, dict[str, Any], Path]:
+    """(settings, the "policy" table, the weights file) of the portable agent at ``path``,
+    from ``agent.json`` (JSON only; ``ValueError`` naming ``name`` and the file)."""
+    paths = portable_paths(path)
+    if paths is None:
+        raise ValueError(f"{name} {path}: not a portable agent (a folder with agent.json and "
+                         "agent.safetensors, or NAME.safetensors with NAME.json)")
+    jpath, wpath = paths
+    if not jpath.is_file():
+        raise ValueError(f"{name} {path}: no settings file {jpath} beside the weights")
+    data = read_settings(jpath, name, formats=("json",))
+    if data.get("format") != FORMAT:
+        raise ValueError(f"{name} {jpath}: not a portable agent settings file (format must be "
+                         f"{FORMAT!r}, got {data.get('format')!r})")
+    settings = AgentSettings.from_dict({**data, "format": ZIP_FORMAT}, source=f"{name} {jpath}")
+    table = data.get("policy")
+    if not isinstance(table, dict):
+        raise ValueError(f"{name} {jpath}: missing the table 'policy' (sizes, activation, "
+                         "squash)")
+    sizes = table.get("sizes")
+    if not (isinstance(sizes, list) and len(sizes) >= 2 and all(
+            isinstance(s, int) and not isinstance(s, bool) and s >= 1 for s in sizes)):
+        raise ValueError(f"{name} {jpath}: policy.sizes must be a list of >= 2 integers >= 1, "
+                         f"got {sizes!r}")
+    if table.get("activation") not in ("relu", "tanh") or not isinstance(table.get("squash"),
+                                                                         bool):
+        raise ValueError(f"{name} {jpath}: policy.activation must be 'relu' or 'tanh' and "
+                         f"policy.squash true or false, got {table.get('activation')!r}, "
+                         f"{table.get('squash')!r}")
+    if table["squash"] != _SQUASHED_ALGOS[settings.algo]:
+        raise ValueError(f"{name} {jpath}: policy.squash {table['squash']} does not fit algo "
+                         f"{settings.algo!r} (SAC and TD3 squash, PPO clips)")
+    names = settings.observation_layout.get("names")
+    scales = settings.observation_layout.get("scales")
+    if not (isinstance(names, list) and isinstance(scales, list) and len(names) == len(scales)):
+        raise ValueError(f"{name} {jpath}: observation_layout must hold names and scales of "
+                         "one length")
+    if sizes[0] != len(names) or sizes[-1] != settings.action_dim:
+        raise ValueError(f"{name} {jpath}: policy.sizes {sizes} takes {sizes[0]} inputs and "
+                         f"gives {sizes[-1]}, but the observation has {len(names)} entries "
+                         f"and action_dim is {settings.action_dim}")
+    return settings, table, wpath
+
+
+def load_portable(path: str | Path, name: str = "--model") -> PortablePolicy:
+    """Load a portable agent (``DIR``, ``DIR/agent.safetensors`` or ``DIR/agent.json``):
+    JSON and safetensors only, nothing unpickled. ``ValueError`` naming ``name`` and the file
+    for a missing or truncated file, or settings that do not fit the weights."""
+    settings, table, wpath = load_portable_settings(path, name)
+    if not wpath.is_file():
+        raise ValueError(f"{name} {path}: no weights file {wpath}")
+    try:
+        policy = load_policy(wpath)
+    except ValueError as exc:
+        raise ValueError(f"{name} {wpath}: {str(exc).removeprefix('path: ')}") from None
+    want = (list(policy.sizes), policy.activation, policy.squash)
+    got = (table["sizes"], table["activation"], table["squash"])
+    if want != got:
+        raise ValueError(f"{name} {wpath}: the weights are sizes {want[0]}, activation "
+                         f"{want[1]!r}, squash {want[2]}, but its settings say {got[0]}, "
+                         f"{got[1]!r}, {got[2]}: the .safetensors and .json are not one agent")
+    return PortablePolicy(policy=policy, settings=settings, source=wpath)
+
+
+# --- export -----------------------------------------------------------------------------------
+
+
+class _Recorder:
+    """An SB3 model's ``predict`` that keeps every observation and action it sees."""
+
+    def __init__(self, model: Any) -> None:
+        self.model = model
+        self.obs: list[np.ndarray] = []
+        self.actions: list[np.ndarray] = []
+
+    def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> tuple[Any, Any]:
+        action, state = self.model.predict(observation, state=state,
+                                           episode_start=episode_start,
+                                           deterministic=deterministic)
+        obs = np.array(observation, dtype=np.float32)
+        self.obs.append(obs.reshape(-1, obs.shape[-1]))
+        self.actions.append(np.array(action, dtype=np.float32).reshape(len(self.obs[-1]), -1))
+        return action, state
+
+
+def _onnx_bytes(actor: nn.Module, n_in: int) -> bytes:
+    """``actor`` as ONNX (TorchScript exporter: the dynamo one needs onnxscript)."""
+    import tempfile
+    import warnings
+
+    import torch
+
+    with tempfile.TemporaryDirectory() as tmp, warnings.catch_warnings(), torch.no_grad():
+        warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation notice
+        f = Path(tmp) / "policy.onnx"
+        torch.onnx.export(actor, (torch.zeros(1, n_in),), f, input_names=[ONNX_INPUT],
+                          output_names=[ONNX_OUTPUT], opset_version=ONNX_OPSET,
+                          dynamic_axes={ONNX_INPUT: {0: "batch"}, ONNX_OUTPUT: {0: "batch"}},
+                          dynamo=False)
+        return f.read_bytes()
+
+
+def onnx_actions(onnx_model: bytes | str | Path, obs: np.ndarray) -> np.ndarray:
+    """The first output of the ONNX graph (onnxruntime, CPU) for observations (n, obs_dim)."""
+    import onnxruntime as ort
+
+    src = str(onnx_model) if isinstance(onnx_model, Path) else onnx_model
+    sess = ort.InferenceSession(src, providers=["CPUExecutionProvider"])
+    out = sess.run(None, {ONNX_INPUT: np.ascontiguousarray(obs, dtype=np.float32)})
+    return np.asarray(out[0])
+
+
+def _export_versions() -> dict[str, str]:
+    import onnx
+    import onnxruntime
+    import safetensors
+    import torch
+
+    import twolink_gym
+
+    return {"twolink_gym": twolink_gym.__version__, "torch": torch.__version__,
+            "onnx": onnx.__version__, "onnxruntime": onnxruntime.__version__,
+            "safetensors": safetensors.__version__, "numpy": np.__version__}
+
+
+def export_agent(model_path: str | Path, out: str | Path, *, check_seed: int = CHECK_SEED
+                 ) -> dict[str, Path]:
+    """Write the saved SB3 agent at ``model_path`` (``NAME.zip`` with ``NAME.json``, or its
+    folder) into folder ``out`` as ``agent.safetensors``, ``agent.json`` and ``policy.onnx``
+    (the module docstring says what each holds).
+
+    Before writing, one episode is played with the SB3 model on world ``check_seed`` (the
+    env of the agent's settings, its full duration) and, on every observation of it, the numpy
+    policy must give SB3's actions to :data:`NUMPY_TOLERANCE` and onnxruntime the torch
+    actor's to :data:`ONNX_TOLERANCE`. Loads the zip with SB3: pickled code, trusted files
+    only. Returns ``{"safetensors": ..., "json": ..., "onnx": ...}``. ``ValueError`` naming
+    ``model_path`` or ``out`` for a missing or foreign model file, a model that is no plain
+    MLP, or a folder that takes no files.
+    """
+    import torch
+
+    from .episodes import run_episodes
+    from .model_io import agent_paths, load_agent
+
+    folder = ensure_dir(out, "out")
+    if is_portable(model_path):
+        raise ValueError(f"model_path {model_path}: already a portable agent; export_agent "
+                         "reads an SB3 agent (NAME.zip with NAME.json)")
+    try:
+        model, settings = load_agent(model_path)
+        zpath, _ = agent_paths(model_path)
+        policy = policy_from_model(model)
+    except ValueError as exc:
+        raise ValueError(f"model_path {model_path}: {str(exc).removeprefix('--model ')}"
+                         ) from None
+    recorder = _Recorder(model)
+    run_episodes(recorder, settings.env_id, settings.env_kwargs, [check_seed])
+    obs = np.concatenate(recorder.obs)
+    sb3 = np.concatenate(recorder.actions)
+    ours = _as_action(policy(obs), policy.squash)
+    err_np = float(np.max(np.abs(ours - sb3)))
+    if not err_np <= NUMPY_TOLERANCE:
+        raise ValueError(f"model_path {zpath}: the numpy policy differs from SB3's predict by "
+                         f"{err_np:.3g} > {NUMPY_TOLERANCE:g} on world {check_seed}")
+    actor = torch_actor(model)
+    with torch.no_grad():
+        ref = actor(torch.as_tensor(obs)).numpy()
+    onnx_model = _onnx_bytes(actor, policy.n_in)
+    got = onnx_actions(onnx_model, obs)
+    err_onnx = float(np.max(np.abs(got - ref))) if got.shape == ref.shape else np.inf
+    if not err_onnx <= ONNX_TOLERANCE:
+        raise ValueError(f"model_path {zpath}: the ONNX graph differs from the torch actor by "
+                         f"{err_onnx:.3g} > {ONNX_TOLERANCE:g} on world {check_seed}")
+    data = {**settings.to_dict(), "format": FORMAT,
+            "policy": {"file": "agent.safetensors", "sizes": list(policy.sizes),
+                       "activation": policy.activation, "squash": policy.squash,
+                       "action_space": {"low": -1.0, "high": 1.0},
+                       "onnx": {"file": "policy.onnx", "input": ONNX_INPUT,
+                                "output": ONNX_OUTPUT, "opset": ONNX_OPSET}},
+            "export": {"source": zpath.name,
+                       "source_sha256": hashlib.sha256(zpath.read_bytes()).hexdigest(),
+                       "check": {"seed": check_seed, "steps": int(len(obs)),
+                                 "max_abs_numpy_vs_sb3": err_np,
+                                 "max_abs_onnx_vs_torch": err_onnx},
+                       "versions": _export_versions()}}
+    paths = {"safetensors": save_policy(policy, folder / "agent.safetensors"),
+             "onnx": atomic_write_bytes(folder / "policy.onnx", onnx_model, "out"),
+             "json": atomic_write_text(folder / "agent.json",
+                                       json.dumps(data, indent=1) + "\n", "out")}
+    return paths
