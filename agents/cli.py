@@ -112,9 +112,11 @@ def build_evaluate_parser() -> argparse.ArgumentParser:
         "Evaluate trained agents and baseline controllers on held-out worlds, beside NCSMC "
         "with the paper's gains: tables (Markdown, CSV, JSON) and a figure."))
     p.add_argument("--model", action="append", default=[], metavar="PATH",
-                   help="a trained agent (NAME.zip with NAME.json beside it, or its folder); "
-                        "'shipped' is the residual agent shipped with the package. Repeatable. "
-                        "Loading runs pickled code: trusted files only")
+                   help="a trained agent: NAME.zip with NAME.json beside it (loading it runs "
+                        "pickled code: trusted files only), or a portable agent of twolink "
+                        "export (DIR/agent.safetensors or DIR: no pickle); 'shipped' and "
+                        "'shipped-portable' are the residual agent shipped with the package. "
+                        "Repeatable")
     p.add_argument("--baseline", action="append", default=[], metavar="NAME[=GAINS]",
                    help="a baseline controller: ncsmc, nsmc, smc, pd (or blsmc, sta), with its "
                         "default gains or NAME=FILE for a gains file. Repeatable")
