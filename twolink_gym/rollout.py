@@ -37,7 +37,9 @@ STATUS_REASONS: dict[int, str] = {
 """Why an arm stopped, by its status code (``BatchSimulator.status``; 0 means running)."""
 
 
-def _per_arm(name: str, value: Any, n: int) -> list[Any]:
+def per_arm(name: str, value: Any, n: int) -> list[Any]:
+    """``value`` for each of ``n`` arms: a list or tuple of ``n`` items as it is, anything else
+    repeated (``ValueError`` naming ``name`` for a list of another length)."""
     if isinstance(value, (list, tuple)):
         if len(value) != n:
             raise ValueError(f"{name} must be one item or a list of n_arms={n}, got "
@@ -51,7 +53,7 @@ def _seed_list(seeds: Any, n: int) -> list[int | None]:
     if isinstance(seeds, np.ndarray):
         seeds = seeds.tolist()
     if isinstance(seeds, (list, tuple)):
-        return [check_seed(f"seeds[{i}]", s) for i, s in enumerate(_per_arm("seeds", seeds, n))]
+        return [check_seed(f"seeds[{i}]", s) for i, s in enumerate(per_arm("seeds", seeds, n))]
     return [check_seed("seeds", seeds)] * n
 
 
@@ -92,16 +94,16 @@ class BatchSimulator:
         n = n_arms if n_arms is not None else (lens[0] if lens else 1)
         n = check_int("n_arms", n, low=1)
         self.n_arms = n
-        made = [make_controller(c) for c in _per_arm("controllers", controllers, n)]
+        made = [make_controller(c) for c in per_arm("controllers", controllers, n)]
         ctrl = [c for c in made if isinstance(c, KernelController)]
         if len(ctrl) != len(made):
             raise ValueError("BatchSimulator runs compiled controllers only; use simulate() "
                              "for a PythonController")
         seed_list = _seed_list(seeds, n)
         self.base_scenarios: list[Scenario] = [get_scenario(s)
-                                               for s in _per_arm("scenarios", scenarios, n)]
+                                               for s in per_arm("scenarios", scenarios, n)]
         scen = [s.realize(sd) for s, sd in zip(self.base_scenarios, seed_list, strict=True)]
-        traj = [make_trajectory(t) for t in _per_arm("trajectories", trajectories, n)]
+        traj = [make_trajectory(t) for t in per_arm("trajectories", trajectories, n)]
         self.controllers: list[KernelController] = ctrl
         self.scenarios: list[Scenario] = scen
         self.trajectories: list[Trajectory] = traj
@@ -185,7 +187,7 @@ class BatchSimulator:
         k = idx.size
         if scenarios is not None or seeds is not None:
             specs = [self.base_scenarios[i] for i in idx] if scenarios is None else [
-                get_scenario(s) for s in _per_arm("scenarios", scenarios, k)]
+                get_scenario(s) for s in per_arm("scenarios", scenarios, k)]
             seed_list = _seed_list(0 if seeds is None else seeds, k)
             new = [s.realize(sd) for s, sd in zip(specs, seed_list, strict=True)]
             for s in new:
@@ -199,7 +201,7 @@ class BatchSimulator:
                 self.plant[i] = new[r].plant_row()
                 self.torque_limit[i] = new[r].torque_limit
         if trajectories is not None:
-            for r, t in enumerate(_per_arm("trajectories", trajectories, k)):
+            for r, t in enumerate(per_arm("trajectories", trajectories, k)):
                 i = idx[r]
                 traj = make_trajectory(t)
                 self.trajectories[i] = traj

@@ -54,7 +54,7 @@ from typing import Any
 import numpy as np
 
 from .. import layout as L
-from ..rollout import BatchSimulator, check_t_start, metrics_or_inf, n_control_steps
+from ..rollout import BatchSimulator, check_t_start, metrics_or_inf, n_control_steps, per_arm
 from ..scenarios import Scenario, get_scenario
 from ..sensing import quantize
 from .cbuild import CController
@@ -96,15 +96,6 @@ class LoopRun:
     def diverged(self) -> np.ndarray:
         """Boolean (N,): the arm stopped before the end."""
         return self.status != L.STATUS_OK
-
-
-def _per_arm(name: str, value: Any, n: int) -> list[Any]:
-    if isinstance(value, (list, tuple)):
-        if len(value) != n:
-            raise ValueError(f"{name} must be one item or a list of n_arms={n}, got "
-                             f"{len(value)}")
-        return list(value)
-    return [value] * n
 
 
 def _n_arms(n_arms: int | None, *values: Any) -> int:
@@ -157,7 +148,7 @@ def run_in_loop(control: ControlFn, scenarios: Any = "paper", seeds: Any = 0,
         raise ValueError(f"init must be a callable init(q0, dq0) or None, got "
                          f"{type(init).__name__}")
     n = _n_arms(n_arms, scenarios, seeds, trajectories)
-    base = [get_scenario(s) for s in _per_arm("scenarios", scenarios, n)]
+    base = [get_scenario(s) for s in per_arm("scenarios", scenarios, n)]
     fines = [_fine(s) for s in base]
     n_ctrl = fines[0][1]
     period = base[0].control_period
@@ -286,7 +277,7 @@ class CControllerBank:
         n = _n_arms(n_arms, libraries)
         loaded: dict[Any, CController] = {}
         ctrls = []
-        for lib in _per_arm("libraries", libraries, n):
+        for lib in per_arm("libraries", libraries, n):
             if isinstance(lib, CController):
                 ctrls.append(CController(lib.lib))
                 continue
