@@ -327,11 +327,12 @@ def test_traj_terms_unknown_kind_returns_nan() -> None:
 
 
 def test_kind_constants_match_classes() -> None:
-    assert (tr.KIND_SINUSOID, tr.KIND_CIRCLE, tr.KIND_MIN_JERK, tr.KIND_STEP) == (0, 1, 2, 3)
+    assert (tr.KIND_SINUSOID, tr.KIND_CIRCLE, tr.KIND_MIN_JERK, tr.KIND_STEP,
+            tr.KIND_FOURIER) == (0, 1, 2, 3, 4)
     assert tr.N_TRAJ_PARAMS == 16
-    assert [cls.kind for cls in TRAJECTORIES.values()] == [0, 1, 2, 3]
+    assert [cls.kind for cls in TRAJECTORIES.values()] == [0, 1, 2, 3, 4]
     assert {name: cls.name for name, cls in TRAJECTORIES.items()} == {
-        n: n for n in ("sinusoid", "circle", "min_jerk", "step")}
+        n: n for n in ("sinusoid", "circle", "min_jerk", "step", "fourier")}
 
 
 # --- shapes ----------------------------------------------------------------------------------

@@ -15,6 +15,7 @@ from pathlib import Path
 
 from .commands import Command, available_commands, load_command, new_parser, run_command
 from .scenarios import Scenario
+from .trajectories import Trajectory
 from .validation import real_arg, seed_arg
 
 __all__ = ["BENCH", "REPRODUCE", "SIMULATE", "main"]
@@ -42,6 +43,20 @@ def _scenario_arg(spec: str, name: str) -> Scenario:
                          f"{spec!r}") from None
 
 
+def _trajectory_arg(spec: str | None, name: str) -> Trajectory | None:
+    """A trajectory name, or a Fourier-series table (.csv) of twolink identify --design."""
+    from .trajectories import TRAJECTORIES, load_fourier_table, make_trajectory
+
+    if spec is None:
+        return None
+    if spec.lower().endswith(".csv"):
+        return load_fourier_table(spec, name=name)
+    if spec not in TRAJECTORIES:
+        raise ValueError(f"{name} must be one of {sorted(TRAJECTORIES)} or a .csv table of "
+                         f"twolink identify --design, got {spec!r}")
+    return make_trajectory(spec)
+
+
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from .reproduce import reproduce
 
@@ -62,7 +77,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
     json_path = _output_file(args.json, "--json")
     npz_path = _output_file(args.npz, "--npz", ".npz")
+    log_path = _output_file(args.log, "--log", ".csv")
     scenario = _scenario_arg(args.scenario, "--scenario")
+    trajectory = _trajectory_arg(args.trajectory, "--trajectory")
     gains = None
     if args.gains:
         from .controllers import CONTROLLERS
@@ -72,7 +89,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             raise ValueError(f"--gains: controller {args.controller!r} takes no gains")
         gains = gtype.load(args.gains, name="--gains")
     r = simulate(args.controller, gains=gains, scenario=scenario, duration=args.duration,
-                 seed=args.seed, trajectory=args.trajectory, t_start=args.t_start)
+                 seed=args.seed, trajectory=trajectory, t_start=args.t_start)
     if r.diverged:
         print(f"DIVERGED at t = {r.diverged_at:.4f} s", file=sys.stderr)
     print(metrics_table({args.controller: r.metrics}))
@@ -85,6 +102,10 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         with atomic_output(npz_path, name="--npz") as tmp:
             np.savez(tmp, t=r.t, q=r.q, dq=r.dq, q_des=r.q_des, dq_des=r.dq_des, tau=r.tau,
                      q_meas=r.q_meas, dq_meas=r.dq_meas, sliding=r.sliding)
+    if log_path is not None:
+        from .riglog import log_from_rollout, write_log
+
+        write_log(log_path, log_from_rollout(r), name="--log")
     return 1 if r.diverged else 0
 
 
@@ -129,7 +150,9 @@ def _simulate_parser() -> argparse.ArgumentParser:
     s.add_argument("--scenario", default="paper",
                    help=f"one of {list(SCENARIO_NAMES)} or a .toml file")
     s.add_argument("--gains", help="a gains file (.json or .toml) for the controller")
-    s.add_argument("--trajectory", choices=sorted(TRAJECTORIES), default=None)
+    s.add_argument("--trajectory", default=None, metavar="NAME|FILE.csv",
+                   help=f"the reference: one of {sorted(TRAJECTORIES)} (default sinusoid), or "
+                        "a Fourier-series table written by twolink identify --design")
     s.add_argument("--duration", type=real_arg(0.0, low_open=True), default=10.0,
                    help="seconds, > 0 (default 10)")
     s.add_argument("--seed", type=seed_arg, default=0,
@@ -138,6 +161,10 @@ def _simulate_parser() -> argparse.ArgumentParser:
                    help="leave t < T out of the metrics (default 0)")
     s.add_argument("--json", help="write the metrics as JSON here (the folder must exist)")
     s.add_argument("--npz", help="write the rollout arrays here (a .npz file)")
+    s.add_argument("--log", metavar="FILE.csv",
+                   help="write the run as a rig log here (the CSV format twolink identify "
+                        "reads: t, q1, q2 measured, tau1, tau2 applied, q1_des, q2_des, "
+                        "dq1_meas, dq2_meas)")
     return s
 
 

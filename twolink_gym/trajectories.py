@@ -1,13 +1,16 @@
 r"""Desired joint trajectories with analytic :math:`q_d`, :math:`\dot q_d`, :math:`\ddot q_d`.
 
 The paper does not give the trajectory of its experiments (docs/design.md §4), so the project
-provides four smooth-enough references, all in joint space, in rad, rad/s and rad/s^2:
+provides five smooth-enough references, all in joint space, in rad, rad/s and rad/s^2:
 
 - :class:`Sinusoid` -- an independent sine per joint (the default reference);
 - :class:`CartesianCircle` -- the end point runs round a circle, mapped to joint space by
   analytic inverse kinematics ("Cartesian trajectory tracking", paper section 5.3);
 - :class:`MinimumJerk` -- a point-to-point move with the quintic minimum-jerk profile;
-- :class:`Step` -- a jump between two postures (:math:`\dot q_d = \ddot q_d = 0`).
+- :class:`Step` -- a jump between two postures (:math:`\dot q_d = \ddot q_d = 0`);
+- :class:`FourierSeries` -- a periodic sum of three harmonics per joint, the excitation
+  ``twolink_gym.identify.design`` designs for identifying a rig (it also reads back the
+  ``.csv`` tables written there: :func:`load_fourier_table`).
 
 Conventions (docs/design.md §1, :func:`twolink_gym.dynamics.forward_kinematics`): angles are
 measured from the **upward** vertical, and the end point of the arm is
@@ -32,6 +35,8 @@ kind            ``p[0:16]``
                 L1, L2
 ``MIN_JERK``    q_start1, q_start2, q_end1, q_end2, t_start, duration
 ``STEP``        q_start1, q_start2, q_end1, q_end2, t_step
+``FOURIER``     omega = 2*pi/period [rad/s], then per joint j = 1, 2 (slots 1-7 and 8-14):
+                offset c_j, a_j1, b_j1, a_j2, b_j2, a_j3, b_j3 [rad]
 ==============  ===========================================================================
 """
 
@@ -39,9 +44,13 @@ from __future__ import annotations
 
 import abc
 import dataclasses
+import io
+import json
 import math
+import os
 from collections.abc import Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
@@ -55,7 +64,9 @@ __all__ = [
     "KIND_CIRCLE",
     "KIND_MIN_JERK",
     "KIND_STEP",
+    "KIND_FOURIER",
     "N_TRAJ_PARAMS",
+    "N_HARMONICS",
     "MIN_SIN_Q2",
     "traj_terms",
     "traj_terms_jit",
@@ -64,6 +75,11 @@ __all__ = [
     "CartesianCircle",
     "MinimumJerk",
     "Step",
+    "FourierSeries",
+    "FOURIER_TABLE_TAG",
+    "FOURIER_TABLE_COLUMNS",
+    "FOURIER_TABLE_TOLERANCE",
+    "load_fourier_table",
     "TRAJECTORIES",
     "make_trajectory",
     "trajectory_from_dict",
@@ -73,8 +89,11 @@ KIND_SINUSOID = 0
 KIND_CIRCLE = 1
 KIND_MIN_JERK = 2
 KIND_STEP = 3
+KIND_FOURIER = 4
 N_TRAJ_PARAMS = 16
 """Length of the packed parameter vector passed to :func:`traj_terms`."""
+N_HARMONICS = 3
+"""Harmonics per joint of a :class:`FourierSeries` (k = 1, 2, 3)."""
 
 MIN_SIN_Q2 = 0.05
 """A circle must keep ``|sin q2|`` above this everywhere (``det J = -L1 L2 sin q2``)."""
@@ -188,6 +207,30 @@ def traj_terms(
         if t < p[4]:
             return p[0], p[1], 0.0, 0.0, 0.0, 0.0
         return p[2], p[3], 0.0, 0.0, 0.0, 0.0
+    elif kind == KIND_FOURIER:
+        # q_j = c_j + sum_k a_jk sin(k w t) + b_jk cos(k w t), k = 1..3; w = p[0]
+        w = p[0]
+        q1 = p[1]
+        q2 = p[8]
+        dq1 = 0.0
+        dq2 = 0.0
+        ddq1 = 0.0
+        ddq2 = 0.0
+        for k in range(1, 4):
+            wk = k * w
+            sk = math.sin(wk * t)
+            ck = math.cos(wk * t)
+            a1 = p[2 * k]
+            b1 = p[2 * k + 1]
+            a2 = p[2 * k + 7]
+            b2 = p[2 * k + 8]
+            q1 += a1 * sk + b1 * ck
+            q2 += a2 * sk + b2 * ck
+            dq1 += wk * (a1 * ck - b1 * sk)
+            dq2 += wk * (a2 * ck - b2 * sk)
+            ddq1 -= wk * wk * (a1 * sk + b1 * ck)
+            ddq2 -= wk * wk * (a2 * sk + b2 * ck)
+        return q1, q2, dq1, dq2, ddq1, ddq2
     nan = math.nan
     return nan, nan, nan, nan, nan, nan
 
@@ -482,11 +525,77 @@ class Step(Trajectory):
         return p
 
 
+def _set_harmonics(obj: Any, name: str) -> None:
+    """Validate field ``name``: :data:`N_HARMONICS` finite reals, stored as a tuple."""
+    v = getattr(obj, name)
+    if isinstance(v, (str, bytes)) or np.ndim(v) != 1 or np.size(v) != N_HARMONICS:
+        raise ValueError(f"{name} must be a list of {N_HARMONICS} numbers (harmonics k = 1..."
+                         f"{N_HARMONICS}) [rad], got {v!r}")
+    object.__setattr__(obj, name, tuple(check_real(f"{name}[{k}]", x)
+                                        for k, x in enumerate(np.asarray(v, dtype=object))))
+
+
+@dataclass(frozen=True)
+class FourierSeries(Trajectory):
+    r"""A periodic excitation: three harmonics per joint (docs/design.md §4).
+
+    :math:`q_{d,j}(t) = c_j + \sum_{k=1}^{3} a_{jk}\sin(k\omega t) + b_{jk}\cos(k\omega t)`,
+    :math:`\omega = 2\pi/T`, hence :math:`\dot q_{d,j} = \sum_k k\omega(a_{jk}\cos(k\omega t) -
+    b_{jk}\sin(k\omega t))` and :math:`\ddot q_{d,j} = -\sum_k (k\omega)^2(a_{jk}\sin(k\omega t)
+    + b_{jk}\cos(k\omega t))`. The mean of :math:`q_{d,j}` over a period is :math:`c_j`.
+
+    Fields: ``period`` T [s] > 0; ``offset`` :math:`c_j` [rad] (scalar or per-joint pair);
+    ``a1``, ``b1`` -- joint 1's sine and cosine coefficients :math:`(a_{11}, a_{12}, a_{13})`,
+    :math:`(b_{11}, b_{12}, b_{13})` [rad]; ``a2``, ``b2`` the same for joint 2. Each is a list
+    of three numbers, for k = 1, 2, 3.
+
+    ``twolink_gym.identify.design.design_excitation`` chooses the coefficients for identifying
+    a rig and writes them as a table that :func:`load_fourier_table` (and so
+    :func:`make_trajectory` with a ``.csv`` path) reads back. The default is a gentle example
+    about the default reference's posture (q1 = pi/2 from the upward vertical, the elbow
+    straight), period 10 s, excursions below 0.6 rad and speeds below 0.5 rad/s.
+    """
+
+    kind: ClassVar[int] = KIND_FOURIER
+    name: ClassVar[str] = "fourier"
+
+    period: float = 10.0
+    offset: PerJoint = (math.pi / 2, 0.0)
+    a1: tuple[float, float, float] = (0.4, 0.1, 0.0)
+    b1: tuple[float, float, float] = (0.0, 0.0, 0.05)
+    a2: tuple[float, float, float] = (0.3, 0.0, 0.1)
+    b2: tuple[float, float, float] = (0.0, 0.15, 0.0)
+
+    def __post_init__(self) -> None:
+        _set_real(self, "period", low=0.0, low_open=True)
+        _set_per_joint(self, "offset")
+        for nm in ("a1", "b1", "a2", "b2"):
+            _set_harmonics(self, nm)
+
+    @property
+    def omega(self) -> float:
+        """Base angular frequency 2 pi / period [rad/s]."""
+        return _TWO_PI / self.period
+
+    def params(self) -> np.ndarray:
+        p = np.zeros(N_TRAJ_PARAMS)
+        p[0] = self.omega
+        c1, c2 = _pair(self.offset)
+        p[1] = c1
+        p[2:8:2] = self.a1
+        p[3:8:2] = self.b1
+        p[8] = c2
+        p[9:15:2] = self.a2
+        p[10:15:2] = self.b2
+        return p
+
+
 TRAJECTORIES: dict[str, type[Trajectory]] = {
     "sinusoid": Sinusoid,
     "circle": CartesianCircle,
     "min_jerk": MinimumJerk,
     "step": Step,
+    "fourier": FourierSeries,
 }
 """Trajectory classes by name (the ``"kind"`` key of :meth:`Trajectory.to_dict`)."""
 
@@ -500,12 +609,15 @@ def _build(cls: type[Trajectory], kwargs: Mapping[str, Any]) -> Trajectory:
     return cls(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in kwargs.items()})
 
 
-def make_trajectory(spec: str | Trajectory | None = None, **kwargs: Any) -> Trajectory:
+def make_trajectory(spec: str | os.PathLike[str] | Trajectory | None = None,
+                    **kwargs: Any) -> Trajectory:
     """A trajectory from a name in :data:`TRAJECTORIES` and its fields, or passed through.
 
     ``None`` gives :class:`Sinusoid` (built with ``kwargs``, so ``make_trajectory()`` is the
     default sinusoid); a :class:`Trajectory` instance is returned unchanged (``kwargs`` are then
-    not allowed); any other value raises ``ValueError`` listing the allowed names.
+    not allowed); a path ending in ``.csv`` is a Fourier-series table written by ``twolink
+    identify --design`` (:func:`load_fourier_table`; no ``kwargs``); any other value raises
+    ``ValueError`` listing the allowed names.
     """
     if spec is None:
         return _build(Sinusoid, kwargs)
@@ -516,6 +628,14 @@ def make_trajectory(spec: str | Trajectory | None = None, **kwargs: Any) -> Traj
                 "instance; use its .replace(...) instead"
             )
         return spec
+    if isinstance(spec, (str, os.PathLike)) and os.fspath(spec).lower().endswith(".csv"):
+        if kwargs:
+            raise ValueError(f"keyword arguments {sorted(kwargs)} are not allowed with a "
+                             "trajectory table (.csv)")
+        return load_fourier_table(spec)
+    if isinstance(spec, os.PathLike):
+        raise ValueError(f"trajectory: a file must be a .csv table of twolink identify "
+                         f"--design, got {os.fspath(spec)!r}")
     check_choice("trajectory", spec, tuple(TRAJECTORIES))
     return _build(TRAJECTORIES[spec], kwargs)
 
@@ -530,6 +650,95 @@ def trajectory_from_dict(data: Mapping[str, Any]) -> Trajectory:
     rest = dict(data)
     name = check_choice("kind", rest.pop("kind"), tuple(TRAJECTORIES))
     return _build(TRAJECTORIES[name], rest)
+
+
+# --- Fourier-series tables (the excitation files of twolink identify --design) ----------------
+
+FOURIER_TABLE_TAG = "# twolink-fourier:"
+"""First line of a Fourier-series table: this tag, then the JSON of
+:meth:`FourierSeries.to_dict` (the exact coefficients)."""
+
+FOURIER_TABLE_COLUMNS = ("t", "q1_des", "q2_des", "dq1_des", "dq2_des", "ddq1_des", "ddq2_des")
+"""Header of a Fourier-series table: time [s], then ``q_d`` [rad], ``dq_d`` [rad/s] and
+``ddq_d`` [rad/s^2] per joint."""
+
+FOURIER_TABLE_TOLERANCE = 1e-9
+"""How far a table's rows may be from its series (rad, rad/s, rad/s^2)."""
+
+
+def load_fourier_table(path: str | os.PathLike[str], name: str = "trajectory") -> FourierSeries:
+    """The :class:`FourierSeries` of a table written by ``twolink identify --design``.
+
+    The file is CSV: a first line ``# twolink-fourier: {...}`` (:data:`FOURIER_TABLE_TAG`, then
+    the JSON of :meth:`FourierSeries.to_dict`), a header :data:`FOURIER_TABLE_COLUMNS` and rows
+    of ``t`` [s], ``q_d`` [rad], ``dq_d`` [rad/s], ``ddq_d`` [rad/s^2]. The series on the first
+    line is the reference, exactly; the rows are checked to agree with it within
+    :data:`FOURIER_TABLE_TOLERANCE` (so an edited table is refused rather than half-used).
+
+    A documented limit: the kernel evaluates references analytically (it needs ``dq_d`` and
+    ``ddq_d`` at any time), so an arbitrary table of samples -- a CSV without that first line
+    -- is refused; only these Fourier-series tables are accepted. ``ValueError`` naming
+    ``name`` for that, a missing or unreadable file, a wrong header, a non-numeric or
+    non-finite cell, or rows that disagree with the series.
+    """
+    if not isinstance(path, (str, os.PathLike)):
+        raise ValueError(f"{name} must be a file path, got {type(path).__name__}")
+    p = Path(path)
+    where = f"{name}: {str(p)!r}"
+    if not p.exists():
+        raise ValueError(f"{where}: no such file")
+    if not p.is_file():
+        raise ValueError(f"{where} is not a file")
+    try:
+        with open(p, encoding="utf-8-sig", newline="") as f:
+            first = f.readline().strip()
+            header = f.readline().strip()
+            body = f.read()
+    except UnicodeDecodeError:
+        raise ValueError(f"{where} is not UTF-8 text") from None
+    except OSError as exc:
+        raise ValueError(f"{where}: cannot read: {exc.strerror or exc}") from None
+    if not first.startswith(FOURIER_TABLE_TAG):
+        raise ValueError(
+            f"{where} has no first line '{FOURIER_TABLE_TAG} {{...}}': only tables written by "
+            "twolink identify --design (Fourier series) are accepted as references, since the "
+            "kernel needs the reference's analytic derivatives (a table of samples is not "
+            "enough)")
+    try:
+        spec = json.loads(first[len(FOURIER_TABLE_TAG):])
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{where}: the first line's series is not valid JSON: {exc}") from None
+    if not isinstance(spec, Mapping) or spec.get("kind") != FourierSeries.name:
+        raise ValueError(f"{where}: the first line must hold a table with kind "
+                         f"{FourierSeries.name!r}, got {spec!r}"[:300])
+    try:
+        traj = trajectory_from_dict(spec)
+    except ValueError as exc:
+        raise ValueError(f"{where}: the first line's series: {exc}") from None
+    if not isinstance(traj, FourierSeries):  # the kind was checked above
+        raise ValueError(f"{where}: the first line must hold a Fourier series")
+    cols = tuple(c.strip() for c in header.split(","))
+    if cols != FOURIER_TABLE_COLUMNS:
+        raise ValueError(f"{where}: the second line must be the header "
+                         f"{','.join(FOURIER_TABLE_COLUMNS)!r}, got {header[:200]!r}")
+    try:
+        table = np.loadtxt(io.StringIO(body), delimiter=",", ndmin=2, dtype=np.float64)
+    except ValueError as exc:
+        raise ValueError(f"{where}: a row is not {len(cols)} numbers: {exc}") from None
+    if table.shape[0] == 0 or table.shape[1] != len(cols):
+        raise ValueError(f"{where}: needs rows of {len(cols)} numbers, got shape {table.shape}")
+    bad = ~np.all(np.isfinite(table), axis=1)
+    if bad.any():
+        raise ValueError(f"{where}: data row {int(np.argmax(bad)) + 1} is not finite")
+    q, dq, ddq = traj.evaluate(table[:, 0])
+    dev = np.abs(np.concatenate([q, dq, ddq], axis=1) - table[:, 1:])
+    if dev.max() > FOURIER_TABLE_TOLERANCE:
+        row, col = np.unravel_index(int(np.argmax(dev)), dev.shape)
+        raise ValueError(
+            f"{where}: data row {row + 1}, column {cols[col + 1]!r} is {dev[row, col]:.3g} "
+            f"from the series of the first line (allowed {FOURIER_TABLE_TOLERANCE:g}); the "
+            "table must not be edited -- design a new one instead")
+    return traj
 
 
 # --- a seeded random family (the Gymnasium envs draw one per episode) ---------------------------
