@@ -4,26 +4,30 @@ The paper does not give its actuators' friction or inertia, how its velocity fil
 discretised, or which signal the filter acts on. This benchmark changes one of them at a time
 from the default ``paper`` scenario, runs NSMC and NCSMC with the paper's gains (k1 = 580,
 k2 = 50, Kr = 30, mu1 = mu2 = 40) for 10 s on the default sinusoid (metrics on t >= 0), and
-states for each row the three parts of the paper's picture:
+states for each row the three parts of the paper's picture, as defined (with the thresholds
+``NSMC_SATURATES``, ``NCSMC_SATURATES_MAX``, ``TV_CUT`` and their reasons) in
+:mod:`twolink_gym.verdict`:
 
-1. **NSMC saturates**: NSMC keeps the arm and its joint-1 torque sits on the 40 N m limit more
-   than ``NSMC_SATURATES`` (10 %) of the time. Where NSMC falls into its limit cycle between the
-   limits it saturates 24-55 % of the time (benchmarks/CALIBRATION.md); where friction damps
-   the cycle, at most 1 %. 10 % lies between, a factor 2.4 below the one and 10 above the other.
-2. **NCSMC cuts tv_rate**: NCSMC keeps the arm, saturates less than ``NCSMC_SATURATES_MAX`` (1 %)
-   of the time on both joints (the paper: the torque no longer hits the limit), and its
-   ``tv_rate`` is at most ``TV_CUT`` (0.9) times NSMC's on BOTH joints. The 10 % margin keeps a
-   difference that a small change of friction flips (ratios 0.93-1.03 at 0.5 N m) from counting.
-3. **NCSMC tracks better**: NCSMC keeps the arm and its ``rms_error`` is below NSMC's on both
+1. **NSMC saturates**: joint 1 on the 40 N m limit more than 10 % of the time.
+2. **NCSMC cuts tv_rate**: under 1 % saturation and at most 0.9x NSMC's ``tv_rate``, on both
    joints.
+3. **NCSMC tracks better**: lower ``rms_error`` than NSMC on both joints.
 
 A run that loses the arm (the scenario's ``[limits]``) fails every part it enters. The
 filter-on-the-angle rows are also run with the limits switched off, to show what the arm does
 when nothing stops it (peak joint speed in the table).
 
-    python benchmarks/bench_reversal.py [--out benchmarks/REVERSAL.md]
+Each row also runs **PD + gravity** at its default gains, the field's best tracker on the
+default rig, and states whether it tracks better than NCSMC by the ranking's rule
+(:func:`twolink_gym.verdict.tracks_better`: lower mean ``rms_error`` over the joints). Its
+default gains fall into a saturated limit cycle when friction is low; a second table runs PD +
+gravity and NCSMC over Coulomb friction alone (the Coulomb rows of the first table and
+``FRICTION_SWEEP``) to show where.
 
-``compute_row`` / ``CASES`` are shared with tests/test_claims.py, which pins the verdicts.
+    python benchmarks/bench_reversal.py [--out benchmarks/REVERSAL.md] [--duration 10]
+
+``compute_row`` / ``CASES`` are shared with tests/test_claims.py, which pins the verdicts, and
+tests/test_verdict.py pins PD + gravity's dependence on friction.
 """
 
 from __future__ import annotations
@@ -40,10 +44,20 @@ import numpy as np
 
 import twolink_gym as tg
 from twolink_gym.files import atomic_write_text, output_file
+from twolink_gym.verdict import (
+    NCSMC_SATURATES_MAX,
+    NSMC_SATURATES,
+    TV_CUT,
+    Run,
+    Verdict,
+    run_controller,
+    tracks_better,
+)
 
-NSMC_SATURATES = 0.10       # NSMC's joint-1 saturation fraction above this: "NSMC saturates"
-NCSMC_SATURATES_MAX = 0.01  # NCSMC's saturation fraction below this on both joints: "it does not"
-TV_CUT = 0.90               # NCSMC tv_rate <= TV_CUT x NSMC's on both joints: "cuts tv_rate"
+__all__ = ["NSMC_SATURATES", "NCSMC_SATURATES_MAX", "TV_CUT", "NO_LIMITS", "Case", "CASES",
+           "CASE_BY_KEY", "FRICTION_SWEEP", "Run", "Row", "FrictionPoint", "run_case",
+           "compute_row", "friction_sweep", "table", "friction_table", "main"]
+
 NO_LIMITS = {"max_error": math.inf, "max_speed": math.inf}
 
 
@@ -58,6 +72,15 @@ class Case:
 
     def scenario(self) -> tg.Scenario:
         return tg.get_scenario("paper").replace(**{k: dict(v) for k, v in self.changes.items()})
+
+    @property
+    def coulomb(self) -> float | None:
+        """The Coulomb friction [N m] this case sets (the default's for ``default``), or None
+        if it changes something else."""
+        if self.key == "default":
+            return float(np.max(self.scenario().actuator.coulomb))
+        fc = self.changes.get("actuator", {}).get("coulomb")
+        return None if fc is None else float(fc)
 
 
 def _act(**kw: Any) -> dict[str, dict[str, Any]]:
@@ -92,73 +115,83 @@ CASES: tuple[Case, ...] = (
     Case("no_filter", "filtered signal", "no filter (raw Hall angle, raw backward difference)",
          _sens(filter_velocity=False)),
 )
+"""The verdict table's rows (tests/test_claims.py pins a verdict for each)."""
 CASE_BY_KEY = {c.key: c for c in CASES}
 
-
-@dataclass(frozen=True)
-class Run:
-    """One controller's run of a case: per-joint metrics (inf when lost) and the peak speed."""
-
-    rms_error: np.ndarray
-    tv_rate: np.ndarray
-    saturation: np.ndarray
-    peak_speed: float
-    lost: str | None  # None, or "reason at t s"
+FRICTION_SWEEP: tuple[Case, ...] = tuple(
+    Case(f"coulomb_{fc:g}", "Coulomb friction", f"Fc = {fc:g} N m", _act(coulomb=fc))
+    for fc in (0.25, 0.75, 0.8, 1.5))
+"""Further Coulomb friction levels [N m] for the PD + gravity table only: around PD +
+gravity's switch from its limit cycle to smooth tracking (0.75-0.8) and where NCSMC's joint 1
+overtakes it (1.5)."""
 
 
-@dataclass(frozen=True)
-class Row:
-    """A case's NSMC and NCSMC runs and the three verdicts (module docstring)."""
+@dataclass(frozen=True, eq=False)
+class Row(Verdict):
+    """A case's NSMC and NCSMC runs with the verdict's three parts, and PD + gravity's run."""
 
     case: Case
-    nsmc: Run
-    ncsmc: Run
+    pd: Run | None = None
 
     @property
-    def nsmc_saturates(self) -> bool:
-        return self.nsmc.lost is None and bool(self.nsmc.saturation[0] > NSMC_SATURATES)
-
-    @property
-    def tv_ratio(self) -> np.ndarray:
-        with np.errstate(invalid="ignore"):  # lost runs: inf / inf -> nan, shown as "lost"
-            return self.ncsmc.tv_rate / self.nsmc.tv_rate
-
-    @property
-    def rms_ratio(self) -> np.ndarray:
-        with np.errstate(invalid="ignore"):
-            return self.ncsmc.rms_error / self.nsmc.rms_error
-
-    @property
-    def ncsmc_cuts_tv(self) -> bool:
-        both_kept = self.nsmc.lost is None and self.ncsmc.lost is None
-        return (both_kept and bool(np.all(self.ncsmc.saturation < NCSMC_SATURATES_MAX))
-                and bool(np.all(self.tv_ratio <= TV_CUT)))
-
-    @property
-    def ncsmc_tracks_better(self) -> bool:
-        return self.ncsmc.lost is None and (
-            self.nsmc.lost is not None or bool(np.all(self.rms_ratio < 1.0)))
-
-    @property
-    def holds(self) -> bool:
-        """The paper's whole picture: all three verdicts."""
-        return self.nsmc_saturates and self.ncsmc_cuts_tv and self.ncsmc_tracks_better
+    def pd_tracks_better(self) -> bool:
+        """PD + gravity tracks better than NCSMC (lower mean rms_error over the joints)."""
+        return self.pd is not None and tracks_better(self.pd, self.ncsmc)
 
 
 def run_case(controller: str, case: Case, duration: float = 10.0) -> Run:
-    """NSMC or NCSMC with the paper's gains on ``case``'s scenario for ``duration`` [s]."""
-    r = tg.simulate(controller, scenario=case.scenario(), duration=duration)
-    m = r.metrics
-    lost = None if not r.diverged else f"{r.diverged_reason} at {r.diverged_at:.2f} s"
-    return Run(np.asarray(m["rms_error"], float), np.asarray(m["tv_rate"], float),
-               np.asarray(m["saturation_fraction"], float),
-               float(np.max(np.abs(r.dq))) if len(r.dq) else 0.0, lost)
+    """``controller`` at its default gains (the paper's, for NSMC and NCSMC) on ``case``'s
+    scenario for ``duration`` [s], metrics on t >= 0."""
+    return run_controller(controller, case.scenario(), duration)
 
 
 def compute_row(case: Case | str, duration: float = 10.0) -> Row:
-    """Run NSMC and NCSMC on one case (a Case or its key) and return the row with its verdicts."""
-    c = CASE_BY_KEY[case] if isinstance(case, str) else case
-    return Row(c, run_case("nsmc", c, duration), run_case("ncsmc", c, duration))
+    """Run NSMC, NCSMC and PD + gravity on one case (a Case or its key of ``CASES`` or
+    ``FRICTION_SWEEP``) and return the row with its verdicts."""
+    c = _case(case)
+    scen = c.scenario()
+    return Row(run_controller("nsmc", scen, duration), run_controller("ncsmc", scen, duration),
+               c, run_controller("pd", scen, duration))
+
+
+def _case(case: Case | str) -> Case:
+    if isinstance(case, Case):
+        return case
+    by_key = {**CASE_BY_KEY, **{c.key: c for c in FRICTION_SWEEP}}
+    if case not in by_key:
+        raise ValueError(f"case must be one of {sorted(by_key)}, got {case!r}")
+    return by_key[case]
+
+
+@dataclass(frozen=True, eq=False)
+class FrictionPoint:
+    """PD + gravity and NCSMC at default gains at one Coulomb friction ``coulomb`` [N m]."""
+
+    coulomb: float
+    pd: Run
+    ncsmc: Run
+
+    @property
+    def rms_ratio(self) -> float:
+        """PD + gravity's mean rms_error over NCSMC's (inf / nan when a run was lost)."""
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return float(np.float64(self.pd.mean_rms_error) / self.ncsmc.mean_rms_error)
+
+    @property
+    def pd_tracks_better(self) -> bool:
+        return tracks_better(self.pd, self.ncsmc)
+
+
+def friction_sweep(rows: list[Row], duration: float = 10.0) -> list[FrictionPoint]:
+    """PD + gravity against NCSMC over Coulomb friction: the Coulomb rows of ``rows`` (and the
+    default's 1.0 N m) plus the cases of ``FRICTION_SWEEP``, sorted by friction."""
+    points = [FrictionPoint(fc, r.pd, r.ncsmc) for r in rows
+              if r.pd is not None and (fc := r.case.coulomb) is not None]
+    for c in FRICTION_SWEEP:
+        scen = c.scenario()
+        points.append(FrictionPoint(c.coulomb or 0.0, run_controller("pd", scen, duration),
+                                    run_controller("ncsmc", scen, duration)))
+    return sorted(points, key=lambda p: p.coulomb)
 
 
 def _pair(x: np.ndarray, fmt: str) -> str:
@@ -172,9 +205,20 @@ def _yes(b: bool) -> str:
 HEADER = (
     "| unknown | setting | NSMC rms [rad] | NCSMC rms [rad] | NSMC tv [N m/s] "
     "| NCSMC tv [N m/s] | NSMC sat. | NCSMC sat. | peak speed NSMC / NCSMC [rad/s] "
-    "| NSMC saturates | NCSMC cuts tv (both joints) | NCSMC tracks better | paper's picture |\n"
-    "|---|---|---:|---:|---:|---:|---:|---:|---:|:-:|:-:|:-:|:-:|"
+    "| NSMC saturates | NCSMC cuts tv (both joints) | NCSMC tracks better | paper's picture "
+    "| PD rms [rad] | PD tv [N m/s] | PD sat. | PD tracks better than NCSMC (mean rms ratio) |\n"
+    "|---|---|---:|---:|---:|---:|---:|---:|---:|:-:|:-:|:-:|:-:|---:|---:|---:|:-:|"
 )
+
+
+def _pd_cells(row: Row) -> list[str]:
+    if row.pd is None:
+        return ["", "", "", ""]
+    pd = row.pd
+    ratio = FrictionPoint(0.0, pd, row.ncsmc).rms_ratio
+    both_kept = pd.kept and row.ncsmc.kept
+    return [_pair(pd.rms_error, ".3f"), _pair(pd.tv_rate, ".0f"), _pair(pd.saturation, ".2f"),
+            _yes(row.pd_tracks_better) + (f" ({ratio:.2f})" if both_kept else "")]
 
 
 def format_row(row: Row) -> str:
@@ -187,28 +231,51 @@ def format_row(row: Row) -> str:
              _yes(row.ncsmc_cuts_tv) + (f" ({_pair(row.tv_ratio, '.2f')})"
                                         if np.all(np.isfinite(row.tv_ratio)) else ""),
              _yes(row.ncsmc_tracks_better),
-             "holds" if row.holds else "**reversed / lost**"]
+             "holds" if row.holds else "**reversed / lost**", *_pd_cells(row)]
     return "| " + " | ".join(cells) + " |"
 
 
 def lost_notes(rows: list[Row]) -> list[str]:
     out = []
     for r in rows:
-        for name, run in (("NSMC", r.nsmc), ("NCSMC", r.ncsmc)):
-            if run.lost:
+        for name, run in (("NSMC", r.nsmc), ("NCSMC", r.ncsmc), ("PD + gravity", r.pd)):
+            if run is not None and run.lost:
                 out.append(f"- {r.case.label}: {name} lost the arm ({run.lost}).")
     return out
 
 
 def table(rows: list[Row]) -> str:
+    """The verdict table: a header and one row per case, then notes on lost arms."""
     lines = [HEADER, *(format_row(r) for r in rows)]
     notes = lost_notes(rows)
     return "\n".join(lines) + ("\n\n" + "\n".join(notes) if notes else "")
 
 
+# The friction table is written without outer pipes (valid GitHub Markdown), so that the lines
+# starting with "| " are the verdict table's alone.
+FRICTION_HEADER = (
+    "Fc [N m] | PD rms [rad] | PD tv [N m/s] | PD sat. | NCSMC rms [rad] | NCSMC tv [N m/s] "
+    "| NCSMC sat. | PD / NCSMC mean rms | PD tracks better than NCSMC\n"
+    "---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | :-:"
+)
+
+
+def friction_table(points: list[FrictionPoint]) -> str:
+    """PD + gravity against NCSMC over Coulomb friction, one line per level."""
+    lines = [FRICTION_HEADER]
+    for p in points:
+        lines.append(" | ".join([
+            f"{p.coulomb:g}", _pair(p.pd.rms_error, ".3f"), _pair(p.pd.tv_rate, ".0f"),
+            _pair(p.pd.saturation, ".2f"), _pair(p.ncsmc.rms_error, ".3f"),
+            _pair(p.ncsmc.tv_rate, ".0f"), _pair(p.ncsmc.saturation, ".2f"),
+            f"{p.rms_ratio:.2f}" if p.pd.kept and p.ncsmc.kept else "lost",
+            _yes(p.pd_tracks_better)]))
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", help="also write the table (Markdown) to this file")
+    ap.add_argument("--out", help="also write the tables (Markdown) to this file")
     ap.add_argument("--duration", type=float, default=10.0, help="seconds per run (10)")
     args = ap.parse_args(argv)
     if not (args.duration > 0 and math.isfinite(args.duration)):
@@ -220,26 +287,37 @@ def main(argv: list[str] | None = None) -> int:
             ap.error(str(exc))
     t0 = time.perf_counter()
     rows = [compute_row(c, args.duration) for c in CASES]
+    points = friction_sweep(rows, args.duration)
     text = table(rows)
+    sweep = friction_table(points)
     elapsed = time.perf_counter() - t0
-    print(text)
-    print(f"\n({elapsed:.1f} s, {2 * len(rows)} runs)")
+    n_runs = 3 * len(rows) + 2 * len(FRICTION_SWEEP)
+    print(text + "\n\n" + sweep)
+    print(f"\n({elapsed:.1f} s, {n_runs} runs)")
     if args.out:
         cmd = "python benchmarks/bench_reversal.py --out " + args.out
         if args.duration != 10.0:
             cmd += f" --duration {args.duration:g}"
         atomic_write_text(args.out, (
             "# What can reverse the paper's NSMC-versus-NCSMC verdict\n\n"
-            f"Made by `{cmd}` on {datetime.date.today().isoformat()} ({elapsed:.1f} s). "
-            f"NSMC and NCSMC with the paper's gains, default sinusoid, {args.duration:g} s, "
+            f"Made by `{cmd}` on {datetime.date.today().isoformat()} ({elapsed:.1f} s, "
+            f"{n_runs} runs). NSMC and NCSMC with the paper's gains, PD + gravity at its "
+            f"default gains, default sinusoid, {args.duration:g} s, "
             "metrics on t >= 0. One change at a time from the default `paper` scenario. Cells "
             "are joint 1 / joint 2; tv = `tv_rate`, sat. = `saturation_fraction` (40 N m "
             "limit); \"lost\" = the run lost the arm (the scenario's `[limits]`) and its "
-            "metrics are inf. The verdicts (definitions and thresholds in the script's "
-            f"docstring): NSMC saturates = joint-1 saturation > {NSMC_SATURATES}; NCSMC cuts "
-            f"tv = no saturation above {NCSMC_SATURATES_MAX} and tv_rate <= {TV_CUT} x NSMC's "
-            "on both joints (the ratios in brackets); NCSMC tracks better = lower rms_error "
-            "on both joints. The paper's picture is all three.\n\n" + text + "\n"))
+            "metrics are inf. The verdicts (definitions and thresholds in "
+            f"`twolink_gym/verdict.py`): NSMC saturates = joint-1 saturation > {NSMC_SATURATES}; "
+            f"NCSMC cuts tv = no saturation above {NCSMC_SATURATES_MAX} and tv_rate <= {TV_CUT} "
+            "x NSMC's on both joints (the ratios in brackets); NCSMC tracks better = lower "
+            "rms_error on both joints. The paper's picture is all three. PD tracks better than "
+            "NCSMC = lower rms_error averaged over the joints (the ranking's rule; PD / NCSMC "
+            "ratio in brackets).\n\n" + text + "\n\n"
+            "## PD + gravity against NCSMC over Coulomb friction\n\n"
+            "Both at their default gains (NCSMC: the paper's), Coulomb friction changed alone "
+            "(the Coulomb rows above, the default's 1.0 N m, and "
+            + ", ".join(f"{c.coulomb:g}" for c in FRICTION_SWEEP) + " N m).\n\n"
+            + sweep + "\n"))
     return 0
 
 
