@@ -1,0 +1,149 @@
+"""``twolink identify``: calibrate the simulator to a rig from a logged run, or design the run.
+
+    twolink identify LOG.csv --out DIR [--scenario BASE] [--validate LOG2.csv] [--no-refine]
+                     [--no-figures]
+    twolink identify --design OUT.csv [--duration 30] [--scenario S] [--seed N]
+
+The first fits (:func:`twolink_gym.identify.identify`) and writes ``DIR/scenario.toml``,
+``fit.json``, ``report.md`` and the figures; the second writes an excitation reference to run
+on the rig (:mod:`twolink_gym.identify.design`). Bad input is one line and exit code 2
+(:func:`twolink_gym.commands.run_command`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+from ..commands import Command, UsageError, new_parser
+from ..validation import real_arg, seed_arg
+
+__all__ = ["COMMAND"]
+
+_EPILOG = """\
+The log is a CSV with a header row, SI units, one row per control step: t [s], q1, q2 (the
+measured angles [rad]), tau1, tau2 (the applied joint torques [N m]); q1_des, q2_des,
+dq1_meas, dq2_meas are optional. twolink simulate ... --log FILE.csv writes one.
+docs/identify.md describes the method and its limits.
+
+examples:
+  twolink identify --design excitation.csv --duration 30
+  twolink identify rig_log.csv --out my_rig
+  twolink reproduce --scenarios my_rig/scenario.toml --out results_my_rig
+"""
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = new_parser("identify", "Calibrate the simulator to your rig: fit the actuators' rotor "
+                   "inertia, viscous and Coulomb friction per joint and the tip payload to a "
+                   "logged run, check the fit on held-out data, and judge the paper's verdict "
+                   "on the fitted rig. Or (--design) write an excitation to run on the rig.",
+                   _EPILOG)
+    p.add_argument("log", nargs="?", metavar="LOG.csv", help="the logged run to fit")
+    p.add_argument("--out", metavar="DIR", help="output folder (with LOG)")
+    p.add_argument("--scenario", default=None, metavar="BASE",
+                   help="the base scenario, a built-in name or a .toml file (default: paper): "
+                        "the arm's lengths and nominal masses, the sensing and the timing")
+    p.add_argument("--validate", metavar="LOG2.csv",
+                   help="a second log to predict instead of the last 20 %% of LOG")
+    p.add_argument("--no-refine", action="store_true",
+                   help="keep the linear fit (no refinement by simulation)")
+    p.add_argument("--no-figures", action="store_true", help="no PNGs")
+    d = p.add_argument_group("design (instead of LOG)")
+    d.add_argument("--design", metavar="OUT.csv",
+                   help="write an excitation reference here (the folder must exist)")
+    d.add_argument("--duration", type=real_arg(0.0, low_open=True), default=None,
+                   help="its duration and period [s] (default 30)")
+    d.add_argument("--seed", type=seed_arg, default=None,
+                   help="seed of the design's search (default 0)")
+    return p
+
+
+def _check(args: argparse.Namespace) -> None:
+    if (args.log is None) == (args.design is None):
+        raise UsageError("give exactly one of LOG.csv (fit a log) or --design OUT.csv (write an "
+                         "excitation)")
+    if args.design is not None:
+        given = [flag for flag, v in (("--out", args.out), ("--validate", args.validate),
+                                      ("--no-refine", args.no_refine),
+                                      ("--no-figures", args.no_figures)) if v]
+        if given:
+            raise UsageError(f"{', '.join(given)} go with LOG.csv, not with --design")
+    else:
+        if args.out is None:
+            raise UsageError("LOG.csv needs --out DIR (the folder for the fitted scenario and "
+                             "the report)")
+        given = [flag for flag, v in (("--duration", args.duration), ("--seed", args.seed))
+                 if v is not None]
+        if given:
+            raise UsageError(f"{', '.join(given)} go with --design, not with LOG.csv")
+
+
+def _design(args: argparse.Namespace) -> int:
+    from ..files import output_file
+    from .api import resolve_scenario
+    from .design import design_excitation, write_design
+
+    path = output_file(args.design, "--design", suffix=".csv", create_folder=False)
+    scenario = resolve_scenario(args.scenario or "paper")
+    duration = 30.0 if args.duration is None else args.duration
+    traj = design_excitation(duration, scenario=scenario, seed=0 if args.seed is None
+                             else args.seed)
+    write_design(path, traj, duration)
+    print(f"wrote {path}: a {duration:g} s excitation for the '{scenario.name}' arm. Run it on "
+          f"the rig (or: twolink simulate ncsmc --trajectory {path} --duration {duration:g} "
+          f"--log LOG.csv), then: twolink identify LOG.csv --out DIR")
+    return 0
+
+
+def _fmt(v: float) -> str:
+    return f"{v:.4g}" if math.isfinite(v) else "n/a"
+
+
+def _run(args: argparse.Namespace) -> int:
+    _check(args)
+    if args.design is not None:
+        return _design(args)
+    from .api import identify
+
+    res = identify(args.log, args.out, scenario=args.scenario or "paper",
+                   validate=args.validate, refine=not args.no_refine,
+                   figures=not args.no_figures, say=None)
+    units = {n: u for n, u in zip(res.names, _units(res.names), strict=True)}
+    print(f"fitted {res.source} on the base '{res.base.name}' in "
+          f"{res.seconds['total']:.1f} s:")
+    print(f"  {'parameter':<16} {'value':>10}  {'+- stderr':>10}  {'base':>8}  unit")
+    for i, n in enumerate(res.names):
+        mark = "" if res.identified[i] else "  (not identified)"
+        print(f"  {n:<16} {_fmt(res.values[i]):>10}  {_fmt(res.stderr[i]):>10}  "
+              f"{_fmt(res.base_values[i]):>8}  {units[n]}{mark}")
+    print(f"held-out data, {res.held_out_source}: RMS angle error joint 1 / 2 "
+          f"fitted {_mrad(res.rms_fitted)} mrad, base {_mrad(res.rms_base)} mrad")
+    if res.verdict is not None:
+        from .api import verdict_lines
+
+        print("the paper's verdict on your rig:")
+        for line in verdict_lines(res.verdict):
+            print(f"  {line}")
+        if res.ranking:
+            print("best controller at its default gains: " + res.ranking[0].label)
+    for w in res.warnings:
+        print(f"warning: {w}")
+    print("wrote " + ", ".join(str(p) for p in res.files.values()))
+    return 0
+
+
+def _units(names: tuple[str, ...]) -> list[str]:
+    from .report import param_unit
+
+    return [param_unit(n) for n in names]
+
+
+def _mrad(v: object) -> str:
+    import numpy as np
+
+    return " / ".join(f"{x * 1e3:.3g}" for x in np.asarray(v, dtype=float))
+
+
+COMMAND = Command("identify", "calibrate the simulator to your rig from a logged run",
+                  _parser, _run)

@@ -1,0 +1,263 @@
+"""What ``twolink identify`` writes beside the fitted scenario: ``fit.json``, ``report.md`` and
+the two figures.
+
+Everything here works on plain numbers (arrays, dicts, strings) handed over by
+:func:`twolink_gym.identify.api.identify`, so the layout of the files is in one place and
+testable without a fit. Every file is written atomically (:mod:`twolink_gym.files`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..files import atomic_output, atomic_write_text
+from .regressor import PARAM_NAMES
+from .regressor import PARAM_UNITS as REGRESSOR_UNITS
+
+__all__ = ["PARAM_UNITS", "param_unit", "jsonable", "write_json", "render_report",
+           "torque_figure", "validation_figure", "Z95"]
+
+Z95 = 1.959963984540054
+"""The two-sided 95 % quantile of the normal distribution: interval = value +- Z95 stderr."""
+
+PARAM_UNITS: dict[str, str] = dict(zip(PARAM_NAMES, REGRESSOR_UNITS, strict=True))
+"""The unit of each fitted parameter, by name."""
+
+
+def param_unit(name: str) -> str:
+    """The unit of a fitted parameter (``coulomb_1``: ``N m``; '' when unknown)."""
+    return PARAM_UNITS.get(name, "")
+
+
+def jsonable(value: Any) -> Any:
+    """Plain JSON data from numpy values, tuples, dataclasses and paths; NaN and inf (JSON has
+    neither) become None."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: jsonable(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, Mapping):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, np.ndarray):
+        return jsonable(value.tolist())
+    if isinstance(value, (list, tuple)):
+        return [jsonable(v) for v in value]
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        f = float(value)
+        return f if math.isfinite(f) else None
+    if isinstance(value, Path):
+        return str(value)
+    if value is None or isinstance(value, str):
+        return value
+    return str(value)
+
+
+def write_json(path: Path, data: Mapping[str, Any]) -> Path:
+    """``data`` as indented JSON (through :func:`jsonable`), written atomically."""
+    return atomic_write_text(path, json.dumps(jsonable(data), indent=1) + "\n", name="--out")
+
+
+def _num(v: float | None, digits: int = 4) -> str:
+    if v is None or not math.isfinite(v):
+        return "n/a"
+    return f"{v:.{digits}g}"
+
+
+def _param_rows(params: Sequence[Mapping[str, Any]]) -> list[str]:
+    rows = ["| parameter | unit | base | linear fit | refined | 95 % interval | identified |",
+            "|---|---|---:|---:|---:|---|---|"]
+    for p in params:
+        final = p.get("refined") or p["linear"]
+        lo, hi = final["ci95"]
+        refined = _num(p["refined"]["value"]) if p.get("refined") else "-"
+        rows.append(f"| `{p['name']}` | {p['unit']} | {_num(p.get('base'))} "
+                    f"| {_num(p['linear']['value'])} +- {_num(p['linear']['stderr'], 2)} "
+                    f"| {refined} | [{_num(lo)}, {_num(hi)}] "
+                    f"| {_identified(p)} |")
+    return rows
+
+
+def _identified(p: Mapping[str, Any]) -> str:
+    if not p["identified"]:
+        return "**no** (the base's value)" if not p.get("refined") else "**no**"
+    if not p.get("identified_linear", True):
+        return "by the refinement only"
+    return "yes"
+
+
+LIMITS_OF_THE_METHOD = """\
+- The arm's lengths and link masses are taken from the base scenario, not identified: a rig
+  whose links differ from them shows up as a wrong payload and wrong inertias.
+- The model is the simulator's: friction b dq + F_c v / sqrt(v^2 + v_c^2) per joint and a point
+  payload at the tip. Stiction above the Coulomb level (Stribeck friction), backlash, joint
+  elasticity, cogging and position-dependent friction are not in it; their effect lands in the
+  residuals and biases the friction estimates.
+- The linear fit needs accelerations, taken by differentiating the filtered measured angle:
+  samples near a velocity reversal, at the torque limit or at the ends of the log are left out
+  (counted above), and the filter's cut-off sets how fast a motion can be fitted.
+- The 95 % intervals are value +- 1.96 standard errors. The linear fit's standard errors are
+  a block jackknife over 10 stretches of the log, which allows for the correlation the filter
+  puts between neighbouring residuals; the refinement's come from the Jacobian at the solution
+  and assume uncorrelated residuals, so read them as lower bounds. Neither covers a model that
+  is wrong (the points above). A parameter the excitation did not move ("identified: no")
+  keeps a value the data cannot check.
+- The held-out check replays the logged torques through the simulator from the measured state;
+  it shows how well the model predicts this rig on this kind of motion, not on every motion.
+"""
+
+
+def render_report(data: Mapping[str, Any]) -> str:
+    """``report.md``: the fit in plain words, from the dict that becomes ``fit.json``."""
+    val = data["validation"]
+    lines = [f"# Identification of {data['log']['source']}", "",
+             f"Base scenario `{data['base_scenario']}`; the fitted scenario is "
+             f"`{data['files']['scenario']}` (`Scenario.load` reads it, and every `twolink` "
+             f"command that takes `--scenario`/`--scenarios` accepts it).", "",
+             f"The log: {data['log']['samples']} samples over {data['log']['duration_s']:.3g} s "
+             f"(dt = {data['log']['dt_s'] * 1e3:.3g} ms). Fitted on "
+             f"{data['fit_window']['description']}; checked on {val['description']}.", "",
+             "## Parameters", ""]
+    lines += _param_rows(data["parameters"])
+    lin = data["linear"]
+    lines += ["", f"Condition number of the regressor: {_num(lin['condition_number'], 3)}. "
+              f"Torque residual RMS of the linear fit: "
+              f"{' / '.join(_num(r, 3) for r in np.atleast_1d(lin['residual_rms_n_m']))} N m. "
+              f"Derivative filter cut-off: {_num(lin['cutoff_hz'], 3)} Hz.", ""]
+    excluded = lin.get("excluded") or {}
+    if excluded:
+        lines.append("Samples left out of the linear fit, and why:")
+        lines.append("")
+        lines += [f"- {reason}: {count}" for reason, count in excluded.items()]
+        lines.append("")
+    ref = data.get("refinement")
+    if ref:
+        before = " / ".join(f"{1e3 * x:.3g}" for x in ref["cost_before_rad"])
+        after = " / ".join(f"{1e3 * x:.3g}" for x in ref["cost_after_rad"])
+        lines += [f"The refinement replayed the logged torques through the simulator in "
+                  f"{ref['windows']} windows and moved the RMS angle error on them (joint 1 / 2) "
+                  f"from {before} mrad (linear fit) to {after} mrad, in {ref['nfev']} "
+                  f"evaluations ({ref['seconds']:.1f} s).", ""]
+        if ref["excluded_windows"]:
+            lines += [f"{len(ref['excluded_windows'])} windows were left out of it (e.g. "
+                      f"{ref['excluded_windows'][0]['reason']}).", ""]
+    else:
+        lines += ["No refinement was run (`--no-refine`): the values are the linear fit's.", ""]
+    fit_rms, base_rms = val["rms_fitted_rad"], val["rms_base_rad"]
+    lines += ["## What the fit bought on held-out data", "",
+              f"Predicting the angles of {val['description']} from the logged torques, "
+              f"replayed in {val['window_s']:g} s windows each started from the measured state "
+              "(RMS angle error per joint):", "",
+              "| scenario | joint 1 [mrad] | joint 2 [mrad] |", "|---|---:|---:|",
+              f"| fitted | {fit_rms[0] * 1e3:.3g} | {fit_rms[1] * 1e3:.3g} |",
+              f"| base (`{data['base_scenario']}`) | {base_rms[0] * 1e3:.3g} "
+              f"| {base_rms[1] * 1e3:.3g} |"]
+    if val.get("rms_linear_fit_rad") is not None:
+        lin_rms = val["rms_linear_fit_rad"]
+        lines.append(f"| linear fit alone (before the refinement) | {lin_rms[0] * 1e3:.3g} "
+                     f"| {lin_rms[1] * 1e3:.3g} |")
+    lines.append("")
+    better = [f < b for f, b in zip(fit_rms, base_rms, strict=True)]
+    if all(better):
+        lines.append("The fitted scenario predicts both joints better than the base.")
+    elif any(better):
+        lines.append("The fitted scenario predicts one joint better than the base and the other "
+                     "not: read the warnings and the limits below.")
+    else:
+        lines.append("**The fitted scenario does not predict the held-out data better than the "
+                     "base**: the model or the excitation does not fit this rig; do not trust "
+                     "the values.")
+    lines += ["", "## Warnings", ""]
+    warnings = list(data.get("warnings") or [])
+    lines += [f"- {w}" for w in warnings] if warnings else ["None."]
+    verdict = data.get("verdict")
+    lines += ["", "## The verdict on your rig", ""]
+    if verdict:
+        lines += [f"- {line}" for line in verdict["lines"]]
+        lines += ["", "In numbers (NSMC and NCSMC with the paper's gains, 10 s of the default "
+                  "reference on the fitted scenario):", "", verdict["table"]]
+        lines += ["", "**The paper's whole picture holds on your rig.**" if verdict["holds"]
+                  else "**The paper's whole picture does not hold on your rig.**"]
+    else:
+        lines.append("Not computed (`verdict=False`).")
+    lines += ["", "## Controller ranking on your rig", ""]
+    lines.append(data["ranking_table"] if data.get("ranking_table") else "Not computed.")
+    lines += ["", "## Limits of the method", "", LIMITS_OF_THE_METHOD]
+    lines += ["## Files", ""]
+    lines += [f"- `{name}`: {path}" for name, path in data["files"].items()]
+    lines += ["", f"Made by twolink-gym {data['versions']['twolink_gym']} "
+              f"({data['seconds']:.1f} s).", ""]
+    return "\n".join(lines)
+
+
+def _savefig(fig: Any, path: Path) -> None:
+    with atomic_output(path, name="--out") as tmp:
+        fig.savefig(tmp, dpi=110)
+
+
+def torque_figure(path: Path, t: np.ndarray, tau: np.ndarray, tau_fit: np.ndarray,
+                  used: np.ndarray | None = None) -> Path:
+    """Measured vs predicted joint torque [N m] of the linear fit, over time [s]; the
+    prediction is drawn only where the fit used the sample (``used``, (n,) or (n, 2))."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    with plt.style.context("default"):
+        fig, axes = plt.subplots(2, 1, figsize=(10, 5.5), sharex=True)
+        for j, ax in enumerate(axes):
+            ax.plot(t, tau[:, j], color="0.3", lw=0.7, label="measured (filtered)")
+            fit = tau_fit[:, j].astype(float)
+            if used is not None:
+                fit = np.where(used[:, j] if used.ndim == 2 else used, fit, np.nan)
+            ax.plot(t, fit, color="tab:red", lw=0.7, label="linear fit")
+            ax.set_ylabel(rf"$\tau_{j + 1}$ [N m]")
+        axes[0].legend(fontsize=8, ncol=2, loc="upper right")
+        axes[-1].set_xlabel("t [s]")
+        fig.suptitle("Torque: measured and predicted by the linear fit (samples used)")
+        fig.tight_layout()
+        _savefig(fig, path)
+        plt.close(fig)
+    return path
+
+
+def validation_figure(path: Path, t: np.ndarray, q: np.ndarray, q_fit: np.ndarray,
+                      q_base: np.ndarray, base_name: str) -> Path:
+    """Measured angles [rad] on the held-out part beside the predictions of the fitted and the
+    base scenario."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    with plt.style.context("default"):
+        fig, axes = plt.subplots(2, 2, figsize=(11, 5.5), sharex=True,
+                                 gridspec_kw={"width_ratios": [2, 1]})
+        for j in range(2):
+            ax, eax = axes[j]
+            ax.plot(t, q[:, j], color="0.2", lw=1.0, label="measured")
+            ax.plot(t, q_fit[:, j], color="tab:green", lw=0.8, label="fitted")
+            ax.plot(t, q_base[:, j], color="tab:orange", lw=0.8, ls="--",
+                    label=f"base ({base_name})")
+            ax.set_ylabel(f"$q_{j + 1}$ [rad]")
+            eax.plot(t, (q_fit[:, j] - q[:, j]) * 1e3, color="tab:green", lw=0.7)
+            eax.plot(t, (q_base[:, j] - q[:, j]) * 1e3, color="tab:orange", lw=0.7, ls="--")
+            eax.axhline(0.0, color="k", lw=0.5)
+            eax.set_ylabel("error [mrad]")
+        axes[0, 0].legend(fontsize=8, ncol=3, loc="upper right")
+        for a in axes[-1]:
+            a.set_xlabel("t [s]")
+        fig.suptitle("Held-out data: angles predicted from the logged torques")
+        fig.tight_layout()
+        _savefig(fig, path)
+        plt.close(fig)
+    return path
