@@ -31,7 +31,8 @@ from twolink_gym.commands import Command, available_commands, load_command
 
 ROOT = Path(__file__).resolve().parents[1]
 CODE_DIRS = ("twolink_gym", "tuning", "agents", "benchmarks")
-COMMANDS = {"reproduce", "simulate", "bench", "tune", "train", "evaluate", "export"}
+COMMANDS = {"reproduce", "simulate", "bench", "tune", "train", "evaluate", "export",
+            "identify"}
 
 
 def _modules(*dirs: str) -> list[Path]:
