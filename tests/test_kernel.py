@@ -1,7 +1,8 @@
 """Physics and timing of the compiled rollout kernel (docs/design.md §1, §2 and §9).
 
 These tests look through the public rollout layer (``simulate``, ``BatchSimulator``) at what the
-kernel in :mod:`twolink_gym._kernel` does tick by tick:
+kernel in :mod:`twolink_gym._kernel` does tick by tick (``tests/test_kernel_simd.py`` holds it to
+the scalar kernel it replaced and checks that its lanes are independent):
 
 - its RK4 conserves energy without friction (bare arm, and arm plus reflected rotor inertia),
   dissipates it with friction, is 4th order and agrees with an independent ODE solver;
@@ -474,9 +475,10 @@ json.dump({"tau": run.tau.tolist(), "q": run.q.tolist()}, open(sys.argv[1], "w")
 def test_pure_python_path_matches_compiled(tmp_path):
     """``NUMBA_DISABLE_JIT=1`` runs the same functions as plain Python (about 1000x slower).
 
-    Observed on numba 0.68 / x86-64: the pure-Python torques and states are bitwise equal to
-    the compiled ones (numba does not contract a*b+c into FMA without fastmath); the test only
-    asks 1e-9 so that a platform whose libm differs by an ulp in sin/cos still passes.
+    The compiled plant step may fuse a*b+c into one multiply-add (``fastmath={"contract"}``,
+    twolink_gym.jit), plain Python rounds twice, so the two differ in the last bits (observed on
+    numba 0.68 / x86-64: about 1e-15); the controller and the sensing are not fused. The test
+    asks 1e-9 N m and 1e-12 rad.
     """
     out = tmp_path / "pure.json"
     env = {**os.environ, "NUMBA_DISABLE_JIT": "1"}

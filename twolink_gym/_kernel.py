@@ -1,8 +1,8 @@
-"""The compiled rollout kernel: plant, actuators, sensing and controller on one tick grid.
+"""The compiled rollout kernel: arms side by side on SIMD lanes, one tick grid.
 
-Everything that runs per time step is here, compiled by numba, with no allocation inside the
-loops. Time advances on an integer grid of plant ticks (``F_DT`` seconds each; default 250 us);
-``t = tick * dt`` is computed, never accumulated. One *control step* is:
+Everything that runs per time step is here, compiled by numba. Time advances on an integer grid
+of plant ticks (``F_DT`` seconds each; default 250 us); ``t = tick * dt`` is computed, never
+accumulated. One *control step* is:
 
 1. the controller reads the latest sensor output (sampled at or before this tick) and the
    reference at ``t``, computes its torque, adds the injected residual and saturates it;
@@ -12,252 +12,578 @@ loops. Time advances on an integer grid of plant ticks (``F_DT`` seconds each; d
    torque command is NaN, whose saturated torque is infinite or whose controller state or
    sliding variable is not finite (gains or models that overflow float64) stops with
    ``STATUS_DIVERGED`` (no row is written either way);
-2. ``I_CTRL_TICKS`` plant ticks follow, the torque held (ZOH). Each tick runs the current loop
-   when enabled (PI on the filtered current, voltage held over the tick), one RK4 step of the
-   plant, the divergence checks (non-finite or beyond the numerical guards:
+2. ``I_CTRL_TICKS`` plant ticks follow, the torque held (ZOH). Each tick runs one RK4 step of
+   the plant, the divergence checks (non-finite or beyond the numerical guards:
    ``STATUS_DIVERGED``; a joint faster than ``F_VLIM``: ``STATUS_OVERSPEED``), and -- when
    the new tick is a multiple of ``I_SENS_TICKS`` -- a sensor sample.
 
 So a state saved between control steps (plant, sensor, filter, controller integrators, tick)
 is all there is: arms can be stepped in chunks of K control steps and resumed, which is what
-the Gymnasium envs and the tuners do. Arms are independent; :func:`run_parallel` spreads them
-over threads with identical results to :func:`run_serial`.
+the Gymnasium envs and the tuners do.
+
+**How it runs.** Arms are grouped by controller (and, for NSMC/NCSMC, by whether alpha = 1,
+which needs no ``pow``) into blocks of at most :data:`LANES` arms. A block copies its arms into
+a structure of arrays (field after field, ``LANES`` wide, so every offset is a compile-time
+constant), then advances time in the outer loop with the arms in the inner loops, which LLVM
+runs on SIMD lanes (4 doubles per instruction with AVX2): the RK4 tick, the sensor sample and
+the control law. A stopped arm is masked, not branched around. What would stop vectorisation
+stays off the lanes: the plant's sin/cos come from :mod:`twolink_gym.trig` (plain arithmetic,
+within 2 ulp of the C library); the reference (:mod:`twolink_gym.trajectories`), the sines of
+the controller's model and the record rows run in short scalar loops per control step, with the
+C library's ``sin``/``cos`` as before. numba compiles with ``error_model="numpy"`` (a division
+by zero gives inf or NaN, which the checks flag, instead of raising), and without ``fastmath``:
+no operation is contracted or reordered, so an arm's arithmetic is the same on a lane, in the
+scalar remainder of a loop, in any block, on any thread, with any number of arms -- the
+per-arm results are bit for bit independent of the batch, which ``simulate`` = ``evaluate``
+member = vector-env arm rests on.
+
+With the motor electrics and current loop on (``I_ELEC``), arms run on the scalar kernel
+(:mod:`twolink_gym._scalar_kernel`), which is also the reference the tests hold this one to.
 """
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
+from . import _scalar_kernel as S
 from . import layout as L
-from .controllers import control_law
-from .dynamics import accel_terms
-from .jit import njit, njit_parallel, prange
+from .controllers import (
+    CTRL_BLSMC,
+    CTRL_NCSMC,
+    CTRL_NSMC,
+    CTRL_PASSIVE,
+    CTRL_PDG,
+    CTRL_SMC,
+    CTRL_STA,
+    control_law_lane,
+    model_trig,
+)
+from .dynamics import accel_terms_trig
+from .jit import (
+    njit_inline,
+    njit_inline_fma,
+    njit_lanes,
+    njit_lanes_fma,
+    njit_lanes_parallel,
+    prange,
+)
 from .sensing import biquad_step, quantize
-from .trajectories import traj_terms_jit as traj_terms
+from .trajectories import (
+    KIND_FOURIER,
+    KIND_MIN_JERK,
+    KIND_SINUSOID,
+    KIND_STEP,
+    N_TRAJ_PARAMS,
+    traj_terms,
+)
+from .trajectories import traj_terms_jit as traj_terms_scalar
+from .trig import sin as tsin
+from .trig import sincos
+
+init_arms = S.init_arms
+
+LANES = 32  # arms per block: 4 AVX2 vectors, unrolled 8 times; the block's fields fit in L1
+
+# --- fields of a block's structure of arrays: field f of lane l at buf[f * LANES + l] ---------
+_Q1, _Q2, _DQ1, _DQ2 = 0, 1, 2, 3  # true state
+_TICK, _STATUS, _DONE, _OK = 4, 5, 6, 7  # tick, status, steps done, "law passed this step"
+_QPREV, _VZ, _AZ, _QOUT, _DQOUT = 8, 10, 14, 18, 20  # sensor state (as S_* of layout)
+_CS = 22  # 22..25 controller integrators
+_PL = 26  # 26..48 plant: the P_* rows 0..14 and 24..31 (no motor electrics)
+_N_PL = 23
+_MD = 49  # 49..54 the controller's model
+_CP = 55  # 55..66 packed gains
+_RES = 67  # 67, 68 residual torque
+_QD, _DQD, _DDQD = 69, 71, 73  # reference at the control step
+_TRIG = 75  # 75..78 sin qm1, sin(qm1+qm2), sin qm2, cos qm2 of the sensed angles
+_TAU, _F = 79, 81  # saturated torque, sliding variable
+_TP = 83  # 83..98 the reference's packed parameters
+N_FIELDS = _TP + N_TRAJ_PARAMS
+
+# plant row index of each _PL field
+_PL_ROWS = np.array(list(range(15)) + list(range(L.P_D0, L.N_PLANT)), dtype=np.int64)
+# offsets of the plant fields inside _PL
+_L1, _L2, _M1, _M2, _G, _MODE, _J1, _J2 = range(_PL, _PL + 8)
+_B1, _B2, _FC1, _FC2, _VEPS, _TMAX1, _TMAX2 = range(_PL + 8, _PL + 15)
+_D0, _DA, _DW, _DP = _PL + 15, _PL + 17, _PL + 19, _PL + 21
+
+_SLOT = LANES
+
+# the control law and the model's trigonometry inlined into the lane loops (numba's inlining):
+# LLVM's own inliner leaves these calls in place, and a call stops SIMD
+_law_lane = njit_inline(control_law_lane)
+_model_trig_lane = njit_inline(model_trig)
+_traj_lane = njit_inline(traj_terms)
 
 
-@njit
-def _deriv(t, q1, q2, dq1, dq2, i1, i2, tc1, tc2, v1, v2, pp, elec):
-    """Time derivative of the plant state (q, dq, i) under torque command / voltage (held)."""
-    if elec:
-        tm1 = pp[L.P_N1] * pp[L.P_KT] * i1
-        tm2 = pp[L.P_N2] * pp[L.P_KT] * i2
-        di1 = (v1 - pp[L.P_R] * i1 - pp[L.P_KT] * pp[L.P_N1] * dq1) / pp[L.P_LIND]
-        di2 = (v2 - pp[L.P_R] * i2 - pp[L.P_KT] * pp[L.P_N2] * dq2) / pp[L.P_LIND]
-    else:
-        tm1, tm2, di1, di2 = tc1, tc2, 0.0, 0.0
-    ve = pp[L.P_VEPS]
+@njit_inline_fma
+def _deriv(t, q1, q2, dq1, dq2, tc1, tc2, L1, L2, m1, m2, g, mode, J1, J2, b1, b2, fc1, fc2,
+           ve, d01, d02, da1, da2, dw1, dw2, dp1, dp2, disturbed):
+    """Time derivative (dq, ddq) of the plant under the held torque; no motor electrics."""
     # friction b dq + Fc * dq / sqrt(dq^2 + v_eps^2): a smooth Coulomb term
-    f1 = pp[L.P_B1] * dq1 + pp[L.P_FC1] * dq1 / np.sqrt(dq1 * dq1 + ve * ve)
-    f2 = pp[L.P_B2] * dq2 + pp[L.P_FC2] * dq2 / np.sqrt(dq2 * dq2 + ve * ve)
-    d1 = pp[L.P_D0]
-    d2 = pp[L.P_D0 + 1]
-    if pp[L.P_DA] != 0.0:
-        d1 += pp[L.P_DA] * np.sin(pp[L.P_DW] * t + pp[L.P_DP])
-    if pp[L.P_DA + 1] != 0.0:
-        d2 += pp[L.P_DA + 1] * np.sin(pp[L.P_DW + 1] * t + pp[L.P_DP + 1])
-    a1, a2 = accel_terms(q1, q2, dq1, dq2, tm1 - f1 + d1, tm2 - f2 + d2,
-                         pp[L.P_L1], pp[L.P_L2], pp[L.P_M1], pp[L.P_M2], pp[L.P_G],
-                         pp[L.P_MODE], pp[L.P_J1], pp[L.P_J2])
-    return dq1, dq2, a1, a2, di1, di2
+    f1 = b1 * dq1 + fc1 * dq1 / np.sqrt(dq1 * dq1 + ve * ve)
+    f2 = b2 * dq2 + fc2 * dq2 / np.sqrt(dq2 * dq2 + ve * ve)
+    d1 = d01
+    d2 = d02
+    if disturbed:  # the block has a sinusoidal disturbance (per arm: amplitude 0 adds none)
+        d1 = d01 + da1 * tsin(dw1 * t + dp1) if da1 != 0.0 else d01
+        d2 = d02 + da2 * tsin(dw2 * t + dp2) if da2 != 0.0 else d02
+    s1, c1 = sincos(q1)
+    s2, c2 = sincos(q2)
+    s12 = s1 * c2 + c1 * s2  # sin(q1 + q2): one range reduction fewer
+    a1, a2 = accel_terms_trig(s1, s12, s2, c2, dq1, dq2, tc1 - f1 + d1, tc2 - f2 + d2,
+                              L1, L2, m1, m2, g, mode, J1, J2)
+    return dq1, dq2, a1, a2
 
 
-@njit
-def _rk4(t, h, x, tc1, tc2, v1, v2, pp, elec):
-    """One classical RK4 step of length h on the state row x (updated in place)."""
-    q1, q2, dq1, dq2, i1, i2 = x[0], x[1], x[2], x[3], x[4], x[5]
-    hh = 0.5 * h
-    a0, a1, a2, a3, a4, a5 = _deriv(t, q1, q2, dq1, dq2, i1, i2, tc1, tc2, v1, v2, pp, elec)
-    b0, b1, b2, b3, b4, b5 = _deriv(t + hh, q1 + hh * a0, q2 + hh * a1, dq1 + hh * a2,
-                                    dq2 + hh * a3, i1 + hh * a4, i2 + hh * a5,
-                                    tc1, tc2, v1, v2, pp, elec)
-    c0, c1, c2, c3, c4, c5 = _deriv(t + hh, q1 + hh * b0, q2 + hh * b1, dq1 + hh * b2,
-                                    dq2 + hh * b3, i1 + hh * b4, i2 + hh * b5,
-                                    tc1, tc2, v1, v2, pp, elec)
-    d0, d1, d2, d3, d4, d5 = _deriv(t + h, q1 + h * c0, q2 + h * c1, dq1 + h * c2,
-                                    dq2 + h * c3, i1 + h * c4, i2 + h * c5,
-                                    tc1, tc2, v1, v2, pp, elec)
-    s = h / 6.0
-    x[0] = q1 + s * (a0 + 2.0 * (b0 + c0) + d0)
-    x[1] = q2 + s * (a1 + 2.0 * (b1 + c1) + d1)
-    x[2] = dq1 + s * (a2 + 2.0 * (b2 + c2) + d2)
-    x[3] = dq2 + s * (a3 + 2.0 * (b3 + c3) + d3)
-    x[4] = i1 + s * (a4 + 2.0 * (b4 + c4) + d4)
-    x[5] = i2 + s * (a5 + 2.0 * (b5 + c5) + d5)
+@njit_lanes_fma
+def _tick(buf, nb, h, qmax, dqmax, vlim, disturbed):
+    """One RK4 plant tick of every running arm of the block (lanes 0..nb-1) and its checks."""
+    for l in range(nb):
+        q1, q2 = buf[_Q1 * _SLOT + l], buf[_Q2 * _SLOT + l]
+        dq1, dq2 = buf[_DQ1 * _SLOT + l], buf[_DQ2 * _SLOT + l]
+        tick = buf[_TICK * _SLOT + l]
+        tc1, tc2 = buf[_TAU * _SLOT + l], buf[_TAU * _SLOT + _SLOT + l]
+        L1, L2 = buf[_L1 * _SLOT + l], buf[_L2 * _SLOT + l]
+        m1, m2 = buf[_M1 * _SLOT + l], buf[_M2 * _SLOT + l]
+        g, mode = buf[_G * _SLOT + l], buf[_MODE * _SLOT + l]
+        J1, J2 = buf[_J1 * _SLOT + l], buf[_J2 * _SLOT + l]
+        b1, b2 = buf[_B1 * _SLOT + l], buf[_B2 * _SLOT + l]
+        fc1, fc2 = buf[_FC1 * _SLOT + l], buf[_FC2 * _SLOT + l]
+        ve = buf[_VEPS * _SLOT + l]
+        d01, d02 = buf[_D0 * _SLOT + l], buf[_D0 * _SLOT + _SLOT + l]
+        da1, da2 = buf[_DA * _SLOT + l], buf[_DA * _SLOT + _SLOT + l]
+        dw1, dw2 = buf[_DW * _SLOT + l], buf[_DW * _SLOT + _SLOT + l]
+        dp1, dp2 = buf[_DP * _SLOT + l], buf[_DP * _SLOT + _SLOT + l]
+        t = tick * h
+        hh = 0.5 * h
+        a0, a1, a2, a3 = _deriv(t, q1, q2, dq1, dq2, tc1, tc2, L1, L2, m1, m2, g, mode, J1,
+                                J2, b1, b2, fc1, fc2, ve, d01, d02, da1, da2, dw1, dw2, dp1,
+                                dp2, disturbed)
+        b0_, b1_, b2_, b3_ = _deriv(t + hh, q1 + hh * a0, q2 + hh * a1, dq1 + hh * a2,
+                                    dq2 + hh * a3, tc1, tc2, L1, L2, m1, m2, g, mode, J1,
+                                    J2, b1, b2, fc1, fc2, ve, d01, d02, da1, da2, dw1, dw2,
+                                    dp1, dp2, disturbed)
+        c0, c1, c2, c3 = _deriv(t + hh, q1 + hh * b0_, q2 + hh * b1_, dq1 + hh * b2_,
+                                dq2 + hh * b3_, tc1, tc2, L1, L2, m1, m2, g, mode, J1, J2,
+                                b1, b2, fc1, fc2, ve, d01, d02, da1, da2, dw1, dw2, dp1, dp2,
+                                disturbed)
+        d0, d1, d2, d3 = _deriv(t + h, q1 + h * c0, q2 + h * c1, dq1 + h * c2, dq2 + h * c3,
+                                tc1, tc2, L1, L2, m1, m2, g, mode, J1, J2, b1, b2, fc1, fc2,
+                                ve, d01, d02, da1, da2, dw1, dw2, dp1, dp2, disturbed)
+        s = h / 6.0
+        n0 = q1 + s * (a0 + 2.0 * (b0_ + c0) + d0)
+        n1 = q2 + s * (a1 + 2.0 * (b1_ + c1) + d1)
+        n2 = dq1 + s * (a2 + 2.0 * (b2_ + c2) + d2)
+        n3 = dq2 + s * (a3 + 2.0 * (b3_ + c3) + d3)
+        run = buf[_STATUS * _SLOT + l] == L.STATUS_OK
+        ok = (np.abs(n0) < qmax) & (np.abs(n1) < qmax) & (np.abs(n2) < dqmax) & (
+            np.abs(n3) < dqmax)
+        fast = (np.abs(n2) > vlim) | (np.abs(n3) > vlim)
+        st = L.STATUS_OK if ok else L.STATUS_DIVERGED
+        st = L.STATUS_OVERSPEED if (ok & fast) else st
+        buf[_Q1 * _SLOT + l] = n0 if run else q1
+        buf[_Q2 * _SLOT + l] = n1 if run else q2
+        buf[_DQ1 * _SLOT + l] = n2 if run else dq1
+        buf[_DQ2 * _SLOT + l] = n3 if run else dq2
+        buf[_TICK * _SLOT + l] = tick + 1.0 if run else tick
+        buf[_STATUS * _SLOT + l] = st if run else buf[_STATUS * _SLOT + l]
 
 
-@njit
-def _sample(x, ss, fcfg, icfg):
-    """Sensor sample: Hall quantisation, backward-difference velocity, filters (or exact)."""
-    if icfg[L.I_EXACT]:
-        ss[L.S_QOUT], ss[L.S_QOUT + 1] = x[0], x[1]
-        ss[L.S_DQOUT], ss[L.S_DQOUT + 1] = x[2], x[3]
-        return
-    res, ts = fcfg[L.F_RES], fcfg[L.F_TS]
-    for j in range(2):
-        qq = quantize(x[j], res)
-        vraw = (qq - ss[L.S_QPREV + j]) / ts
-        ss[L.S_QPREV + j] = qq
-        if icfg[L.I_FILT_VEL]:
-            k = L.S_VZ + 2 * j
-            y, ss[k], ss[k + 1] = biquad_step(vraw, ss[k], ss[k + 1], fcfg[L.F_VF],
-                                              fcfg[L.F_VF + 1], fcfg[L.F_VF + 2],
-                                              fcfg[L.F_VF + 3], fcfg[L.F_VF + 4])
-            ss[L.S_DQOUT + j] = y
-        else:
-            ss[L.S_DQOUT + j] = vraw
-        if icfg[L.I_FILT_ANG]:
-            k = L.S_AZ + 2 * j
-            y, ss[k], ss[k + 1] = biquad_step(qq, ss[k], ss[k + 1], fcfg[L.F_AF],
-                                              fcfg[L.F_AF + 1], fcfg[L.F_AF + 2],
-                                              fcfg[L.F_AF + 3], fcfg[L.F_AF + 4])
-            ss[L.S_QOUT + j] = y
-        else:
-            ss[L.S_QOUT + j] = qq
+@njit_lanes
+def _sample(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, aligned):
+    """A sensor sample of every running arm whose tick is a multiple of ``n_sens``.
 
-
-@njit
-def _pi_joint(j, x, ss, pp, fcfg, tc, h):
-    """PI current control of joint j on its filtered current; returns the held voltage."""
-    vmax, imax = pp[L.P_VMAX], pp[L.P_IMAX]
-    k = L.S_CZ + 2 * j
-    i_f, ss[k], ss[k + 1] = biquad_step(x[4 + j], ss[k], ss[k + 1], fcfg[L.F_CF],
-                                        fcfg[L.F_CF + 1], fcfg[L.F_CF + 2],
-                                        fcfg[L.F_CF + 3], fcfg[L.F_CF + 4])
-    ss[L.S_IF + j] = i_f
-    i_ref = min(imax, max(-imax, tc / (pp[L.P_KT] * pp[L.P_N1 + j])))
-    err = i_ref - i_f
-    integ = min(vmax, max(-vmax, ss[L.S_IINT + j] + pp[L.P_KI] * err * h))  # anti-windup
-    ss[L.S_IINT + j] = integ
-    return min(vmax, max(-vmax, pp[L.P_KP] * err + integ))
-
-
-@njit
-def _run_arm(n, n_steps, plant, model, cid, cparams, tkind, tparams, fcfg, icfg,
-             x, sens, cstate, tick, status, residual, rec, record, steps_done):
-    """Advance arm ``n`` by up to ``n_steps`` control steps (fewer if it diverges).
-
-    ``record`` is ``REC_NONE``, ``REC_FULL`` (rows of ``N_REC`` fields) or ``REC_COMPACT``
-    (rows of ``N_REC_COMPACT``: q, q_d, tau -- what the metrics need).
+    ``aligned``: the caller knows every running arm is at a sampling tick (no per-arm test).
     """
-    pp, mp, cp, tp = plant[n], model[n], cparams[n], tparams[n]
-    xs, ss, cs = x[n], sens[n], cstate[n]
+    res, ts = fcfg[L.F_RES], fcfg[L.F_TS]
+    vb0, vb1, vb2, va1, va2 = (fcfg[L.F_VF], fcfg[L.F_VF + 1], fcfg[L.F_VF + 2],
+                               fcfg[L.F_VF + 3], fcfg[L.F_VF + 4])
+    ab0, ab1, ab2, aa1, aa2 = (fcfg[L.F_AF], fcfg[L.F_AF + 1], fcfg[L.F_AF + 2],
+                               fcfg[L.F_AF + 3], fcfg[L.F_AF + 4])
+    fns = float(n_sens)
+    for j in range(2):  # joint outside, arms inside: the inner loop is the one on lanes
+        for l in range(nb):
+            tick = buf[_TICK * _SLOT + l]
+            due = buf[_STATUS * _SLOT + l] == L.STATUS_OK
+            if not aligned:
+                due = due & (tick - fns * np.floor(tick / fns) == 0.0)
+            q = buf[(_Q1 + j) * _SLOT + l]
+            qprev = buf[(_QPREV + j) * _SLOT + l]
+            vz1, vz2 = buf[(_VZ + 2 * j) * _SLOT + l], buf[(_VZ + 2 * j + 1) * _SLOT + l]
+            az1, az2 = buf[(_AZ + 2 * j) * _SLOT + l], buf[(_AZ + 2 * j + 1) * _SLOT + l]
+            if exact:
+                qo, dqo = q, buf[(_DQ1 + j) * _SLOT + l]
+            else:
+                qq = quantize(q, res)
+                vraw = (qq - qprev) / ts
+                qprev = qq
+                if filt_vel:
+                    dqo, vz1, vz2 = biquad_step(vraw, vz1, vz2, vb0, vb1, vb2, va1, va2)
+                else:
+                    dqo = vraw
+                if filt_ang:
+                    qo, az1, az2 = biquad_step(qq, az1, az2, ab0, ab1, ab2, aa1, aa2)
+                else:
+                    qo = qq
+            k = (_QPREV + j) * _SLOT + l
+            buf[k] = qprev if due else buf[k]
+            k = (_VZ + 2 * j) * _SLOT + l
+            buf[k] = vz1 if due else buf[k]
+            buf[k + _SLOT] = vz2 if due else buf[k + _SLOT]
+            k = (_AZ + 2 * j) * _SLOT + l
+            buf[k] = az1 if due else buf[k]
+            buf[k + _SLOT] = az2 if due else buf[k + _SLOT]
+            k = (_QOUT + j) * _SLOT + l
+            buf[k] = qo if due else buf[k]
+            k = (_DQOUT + j) * _SLOT + l
+            buf[k] = dqo if due else buf[k]
+
+
+@njit_inline
+def _law(buf, nb, cid, linear, dt):
+    """The control law of the block's controller ``cid`` on every arm cleared to step.
+
+    Inlined where ``cid`` and ``linear`` are constants (:func:`_law_of`), so that the
+    compiler drops the other controllers' branches and runs the loop on SIMD lanes.
+    """
+    for l in range(nb):
+        cp = _CP * _SLOT + l
+        md = _MD * _SLOT + l
+        gains = (buf[cp], buf[cp + _SLOT], buf[cp + 2 * _SLOT], buf[cp + 3 * _SLOT],
+                 buf[cp + 4 * _SLOT], buf[cp + 5 * _SLOT], buf[cp + 6 * _SLOT],
+                 buf[cp + 7 * _SLOT], buf[cp + 8 * _SLOT], buf[cp + 9 * _SLOT],
+                 buf[cp + 10 * _SLOT], buf[cp + 11 * _SLOT])
+        arm = (buf[md], buf[md + _SLOT], buf[md + 2 * _SLOT], buf[md + 3 * _SLOT],
+               buf[md + 4 * _SLOT], buf[md + 5 * _SLOT])
+        meas = (buf[_QOUT * _SLOT + l], buf[(_QOUT + 1) * _SLOT + l], buf[_DQOUT * _SLOT + l],
+                buf[(_DQOUT + 1) * _SLOT + l])
+        trig = (buf[_TRIG * _SLOT + l], buf[(_TRIG + 1) * _SLOT + l],
+                buf[(_TRIG + 2) * _SLOT + l], buf[(_TRIG + 3) * _SLOT + l])
+        ref = (buf[_QD * _SLOT + l], buf[(_QD + 1) * _SLOT + l], buf[_DQD * _SLOT + l],
+               buf[(_DQD + 1) * _SLOT + l], buf[_DDQD * _SLOT + l], buf[(_DDQD + 1) * _SLOT + l])
+        state = (buf[_CS * _SLOT + l], buf[(_CS + 1) * _SLOT + l], buf[(_CS + 2) * _SLOT + l],
+                 buf[(_CS + 3) * _SLOT + l])
+        tau1, tau2, i1, i2, v1, v2, f1, f2 = _law_lane(cid, gains, arm, trig, meas, ref, state,
+                                                       dt, linear)
+        u1 = tau1 + buf[_RES * _SLOT + l]
+        u2 = tau2 + buf[(_RES + 1) * _SLOT + l]
+        tmax1, tmax2 = buf[_TMAX1 * _SLOT + l], buf[_TMAX2 * _SLOT + l]
+        tau1 = min(tmax1, max(-tmax1, u1))  # min/max would turn a NaN into a limit
+        tau2 = min(tmax2, max(-tmax2, u2))
+        # x - x == 0 holds exactly for finite x (inf - inf and NaN - NaN are NaN): the test
+        # |x| < inf compiles to an intrinsic that LLVM does not put on vector lanes
+        fine = ((u1 == u1) & (u2 == u2) & (tau1 - tau1 == 0.0) & (tau2 - tau2 == 0.0)
+                & (f1 - f1 == 0.0) & (f2 - f2 == 0.0) & (i1 - i1 == 0.0) & (i2 - i2 == 0.0)
+                & (v1 - v1 == 0.0) & (v2 - v2 == 0.0))
+        st = _STATUS * _SLOT + l
+        run = buf[st] == L.STATUS_OK
+        go = run & fine
+        buf[st] = L.STATUS_DIVERGED if (run & (not fine)) else buf[st]
+        buf[_OK * _SLOT + l] = 1.0 if go else 0.0
+        p = _DONE * _SLOT + l
+        buf[p] = buf[p] + (1.0 if go else 0.0)
+        # torque and sliding variable are read only where _OK is set (record, ticks of
+        # running arms): stored unmasked
+        buf[_TAU * _SLOT + l] = tau1
+        buf[(_TAU + 1) * _SLOT + l] = tau2
+        buf[_F * _SLOT + l] = f1
+        buf[(_F + 1) * _SLOT + l] = f2
+        p = _CS * _SLOT + l  # the integrators move on even when the law just overflowed
+        buf[p] = i1 if run else buf[p]
+        buf[p + _SLOT] = i2 if run else buf[p + _SLOT]
+        buf[p + 2 * _SLOT] = v1 if run else buf[p + 2 * _SLOT]
+        buf[p + 3 * _SLOT] = v2 if run else buf[p + 3 * _SLOT]
+
+
+@njit_lanes
+def _model_trig(buf, nb):
+    """The sines and cosine of the sensed angles that the controller's model needs, per arm.
+
+    A loop of its own: inside the law's loop these polynomials kept LLVM from vectorising it.
+    Only the arms' sensed angles are read, so stopped arms get values that nothing uses.
+    """
+    for l in range(nb):
+        s1, s12, s2, c2 = _model_trig_lane(buf[_QOUT * _SLOT + l], buf[(_QOUT + 1) * _SLOT + l])
+        buf[_TRIG * _SLOT + l] = s1
+        buf[(_TRIG + 1) * _SLOT + l] = s12
+        buf[(_TRIG + 2) * _SLOT + l] = s2
+        buf[(_TRIG + 3) * _SLOT + l] = c2
+
+
+@njit_lanes
+def _law_of(buf, nb, cid, linear, dt):
+    """:func:`_law` for the block's controller, each case compiled with its constants."""
+    _model_trig(buf, nb)
+    if cid == CTRL_NCSMC:
+        if linear:
+            _law(buf, nb, CTRL_NCSMC, True, dt)
+        else:
+            _law(buf, nb, CTRL_NCSMC, False, dt)
+    elif cid == CTRL_NSMC:
+        if linear:
+            _law(buf, nb, CTRL_NSMC, True, dt)
+        else:
+            _law(buf, nb, CTRL_NSMC, False, dt)
+    elif cid == CTRL_SMC:
+        _law(buf, nb, CTRL_SMC, False, dt)
+    elif cid == CTRL_BLSMC:
+        _law(buf, nb, CTRL_BLSMC, False, dt)
+    elif cid == CTRL_STA:
+        _law(buf, nb, CTRL_STA, False, dt)
+    elif cid == CTRL_PDG:
+        _law(buf, nb, CTRL_PDG, False, dt)
+    else:
+        _law(buf, nb, CTRL_PASSIVE, False, dt)
+
+
+@njit_inline
+def _reference_lanes(buf, nb, kind, h, emax):
+    """The reference of kind ``kind`` at each arm's tick, and the lost-tracking check.
+
+    Inlined where ``kind`` is a constant (:func:`_reference_of`): a loop on SIMD lanes. The
+    reference is written for every lane; only running arms' values are ever read.
+    """
+    for l in range(nb):
+        tp = _TP * _SLOT + l
+        p = (buf[tp], buf[tp + _SLOT], buf[tp + 2 * _SLOT], buf[tp + 3 * _SLOT],
+             buf[tp + 4 * _SLOT], buf[tp + 5 * _SLOT], buf[tp + 6 * _SLOT],
+             buf[tp + 7 * _SLOT], buf[tp + 8 * _SLOT], buf[tp + 9 * _SLOT],
+             buf[tp + 10 * _SLOT], buf[tp + 11 * _SLOT], buf[tp + 12 * _SLOT],
+             buf[tp + 13 * _SLOT], buf[tp + 14 * _SLOT], buf[tp + 15 * _SLOT])
+        qd1, qd2, dqd1, dqd2, ddqd1, ddqd2 = _traj_lane(kind, p, buf[_TICK * _SLOT + l] * h)
+        st = _STATUS * _SLOT + l
+        lost = (np.abs(qd1 - buf[_Q1 * _SLOT + l]) > emax) | (
+            np.abs(qd2 - buf[_Q2 * _SLOT + l]) > emax)
+        buf[st] = L.STATUS_LOST_TRACKING if ((buf[st] == L.STATUS_OK) & lost) else buf[st]
+        buf[_QD * _SLOT + l], buf[(_QD + 1) * _SLOT + l] = qd1, qd2
+        buf[_DQD * _SLOT + l], buf[(_DQD + 1) * _SLOT + l] = dqd1, dqd2
+        buf[_DDQD * _SLOT + l], buf[(_DDQD + 1) * _SLOT + l] = ddqd1, ddqd2
+
+
+@njit_lanes
+def _reference_scalar(buf, nb, arms, tkind, tparams, h, emax):
+    """As :func:`_reference_lanes`, one arm at a time (the circle's inverse kinematics calls
+    atan2, which does not vectorise)."""
+    for l in range(nb):
+        if buf[_STATUS * _SLOT + l] != L.STATUS_OK:
+            continue
+        n = arms[l]
+        t = buf[_TICK * _SLOT + l] * h
+        qd1, qd2, dqd1, dqd2, ddqd1, ddqd2 = traj_terms_scalar(tkind[n], tparams[n], t)
+        if abs(qd1 - buf[_Q1 * _SLOT + l]) > emax or abs(qd2 - buf[_Q2 * _SLOT + l]) > emax:
+            buf[_STATUS * _SLOT + l] = L.STATUS_LOST_TRACKING  # the arm is lost
+            continue
+        buf[_QD * _SLOT + l], buf[(_QD + 1) * _SLOT + l] = qd1, qd2
+        buf[_DQD * _SLOT + l], buf[(_DQD + 1) * _SLOT + l] = dqd1, dqd2
+        buf[_DDQD * _SLOT + l], buf[(_DDQD + 1) * _SLOT + l] = ddqd1, ddqd2
+
+
+@njit_lanes
+def _reference_of(buf, nb, kind, arms, tkind, tparams, h, emax):
+    """The reference of the block's trajectory kind, each case compiled with its constant."""
+    if kind == KIND_SINUSOID:
+        _reference_lanes(buf, nb, KIND_SINUSOID, h, emax)
+    elif kind == KIND_FOURIER:
+        _reference_lanes(buf, nb, KIND_FOURIER, h, emax)
+    elif kind == KIND_MIN_JERK:
+        _reference_lanes(buf, nb, KIND_MIN_JERK, h, emax)
+    elif kind == KIND_STEP:
+        _reference_lanes(buf, nb, KIND_STEP, h, emax)
+    else:  # KIND_CIRCLE
+        _reference_scalar(buf, nb, arms, tkind, tparams, h, emax)
+
+
+@njit_lanes
+def _record(buf, nb, arms, rec, record, k, h):
+    """Write the record row of control step ``k`` of every arm that took it (scalar)."""
+    for l in range(nb):
+        if buf[_OK * _SLOT + l] == 0.0:
+            continue
+        row = rec[arms[l], k]
+        if record == L.REC_COMPACT:
+            row[L.RC_Q], row[L.RC_Q + 1] = buf[_Q1 * _SLOT + l], buf[_Q2 * _SLOT + l]
+            row[L.RC_QD], row[L.RC_QD + 1] = buf[_QD * _SLOT + l], buf[(_QD + 1) * _SLOT + l]
+            row[L.RC_TAU], row[L.RC_TAU + 1] = (buf[_TAU * _SLOT + l],
+                                                buf[(_TAU + 1) * _SLOT + l])
+        else:
+            row[L.R_T] = buf[_TICK * _SLOT + l] * h
+            for j in range(2):
+                row[L.R_Q + j] = buf[(_Q1 + j) * _SLOT + l]
+                row[L.R_DQ + j] = buf[(_DQ1 + j) * _SLOT + l]
+                row[L.R_QD + j] = buf[(_QD + j) * _SLOT + l]
+                row[L.R_DQD + j] = buf[(_DQD + j) * _SLOT + l]
+                row[L.R_TAU + j] = buf[(_TAU + j) * _SLOT + l]
+                row[L.R_QM + j] = buf[(_QOUT + j) * _SLOT + l]
+                row[L.R_DQM + j] = buf[(_DQOUT + j) * _SLOT + l]
+                row[L.R_F + j] = buf[(_F + j) * _SLOT + l]
+
+
+@njit_lanes
+def _run_block(arms, nb, cid, linear, kind, n_steps, plant, model, cparams, tkind, tparams,
+               fcfg, icfg, x, sens, cstate, tick, status, residual, rec, record, steps_done):
+    """Advance the arms ``arms[:nb]`` (one controller, one kind of reference) by up to
+    ``n_steps`` control steps."""
+    buf = np.zeros(N_FIELDS * _SLOT)
+    disturbed = False
+    for l in range(nb):  # copy in
+        n = arms[l]
+        for j in range(4):
+            buf[(_Q1 + j) * _SLOT + l] = x[n, j]
+        buf[_TICK * _SLOT + l] = tick[n]
+        buf[_STATUS * _SLOT + l] = status[n]
+        for j in range(2):
+            buf[(_QPREV + j) * _SLOT + l] = sens[n, L.S_QPREV + j]
+            buf[(_QOUT + j) * _SLOT + l] = sens[n, L.S_QOUT + j]
+            buf[(_DQOUT + j) * _SLOT + l] = sens[n, L.S_DQOUT + j]
+            buf[(_RES + j) * _SLOT + l] = residual[n, j]
+        for j in range(4):
+            buf[(_VZ + j) * _SLOT + l] = sens[n, L.S_VZ + j]
+            buf[(_AZ + j) * _SLOT + l] = sens[n, L.S_AZ + j]
+            buf[(_CS + j) * _SLOT + l] = cstate[n, j]
+        for j in range(_N_PL):
+            buf[(_PL + j) * _SLOT + l] = plant[n, _PL_ROWS[j]]
+        for j in range(6):
+            buf[(_MD + j) * _SLOT + l] = model[n, j]
+        for j in range(12):
+            buf[(_CP + j) * _SLOT + l] = cparams[n, j]
+        for j in range(N_TRAJ_PARAMS):
+            buf[(_TP + j) * _SLOT + l] = tparams[n, j]
+        disturbed = disturbed or plant[n, L.P_DA] != 0.0 or plant[n, L.P_DA + 1] != 0.0
     h = fcfg[L.F_DT]
     tc_dt = fcfg[L.F_TC]
     n_ctrl, n_sens = icfg[L.I_CTRL_TICKS], icfg[L.I_SENS_TICKS]
-    elec = icfg[L.I_ELEC] != 0
+    exact, filt_vel, filt_ang = icfg[L.I_EXACT] != 0, icfg[L.I_FILT_VEL] != 0, icfg[
+        L.I_FILT_ANG] != 0
     dqmax, qmax = fcfg[L.F_DQMAX], fcfg[L.F_QMAX]
     emax, vlim = fcfg[L.F_EMAX], fcfg[L.F_VLIM]
-    tmax1, tmax2 = pp[L.P_TMAX1], pp[L.P_TMAX2]
-    r1, r2 = residual[n, 0], residual[n, 1]
-    k_done = 0
+    # running arms that share one tick stay in step: then a sample is due for all or none
+    t0 = -1.0
+    aligned = True
+    for l in range(nb):
+        if buf[_STATUS * _SLOT + l] == L.STATUS_OK:
+            if t0 < 0.0:
+                t0 = buf[_TICK * _SLOT + l]
+            elif buf[_TICK * _SLOT + l] != t0:
+                aligned = False
+    ticks = int(t0)
     for k in range(n_steps):
-        if status[n] != L.STATUS_OK:
+        _reference_of(buf, nb, kind, arms, tkind, tparams, h, emax)
+        _law_of(buf, nb, cid, linear, tc_dt)
+        live = False
+        for l in range(nb):
+            live = live or buf[_OK * _SLOT + l] != 0.0
+        if not live:
             break
-        t = tick[n] * h
-        qd1, qd2, dqd1, dqd2, ddqd1, ddqd2 = traj_terms(tkind[n], tp, t)
-        if abs(qd1 - xs[0]) > emax or abs(qd2 - xs[1]) > emax:  # the arm is lost
-            status[n] = L.STATUS_LOST_TRACKING
-            break
-        tau1, tau2, cs[0], cs[1], cs[2], cs[3], f1, f2 = control_law(
-            cid[n], cp, mp, ss[L.S_QOUT], ss[L.S_QOUT + 1], ss[L.S_DQOUT],
-            ss[L.S_DQOUT + 1], qd1, qd2, dqd1, dqd2, ddqd1, ddqd2,
-            cs[0], cs[1], cs[2], cs[3], tc_dt)
-        u1 = tau1 + r1
-        u2 = tau2 + r2
-        tau1 = min(tmax1, max(-tmax1, u1))  # min/max would turn a NaN into a limit
-        tau2 = min(tmax2, max(-tmax2, u2))
-        if not (u1 == u1 and u2 == u2 and abs(tau1) < np.inf and abs(tau2) < np.inf
-                and abs(f1) < np.inf and abs(f2) < np.inf and abs(cs[0]) < np.inf
-                and abs(cs[1]) < np.inf and abs(cs[2]) < np.inf and abs(cs[3]) < np.inf):
-            status[n] = L.STATUS_DIVERGED  # the controller's output or state overflowed
-            break
-        if record == L.REC_COMPACT:
-            row = rec[n, k]
-            row[L.RC_Q], row[L.RC_Q + 1] = xs[0], xs[1]
-            row[L.RC_QD], row[L.RC_QD + 1] = qd1, qd2
-            row[L.RC_TAU], row[L.RC_TAU + 1] = tau1, tau2
-        elif record == L.REC_FULL:
-            row = rec[n, k]
-            row[L.R_T] = t
-            row[L.R_Q], row[L.R_Q + 1] = xs[0], xs[1]
-            row[L.R_DQ], row[L.R_DQ + 1] = xs[2], xs[3]
-            row[L.R_QD], row[L.R_QD + 1] = qd1, qd2
-            row[L.R_DQD], row[L.R_DQD + 1] = dqd1, dqd2
-            row[L.R_TAU], row[L.R_TAU + 1] = tau1, tau2
-            row[L.R_QM], row[L.R_QM + 1] = ss[L.S_QOUT], ss[L.S_QOUT + 1]
-            row[L.R_DQM], row[L.R_DQM + 1] = ss[L.S_DQOUT], ss[L.S_DQOUT + 1]
-            row[L.R_F], row[L.R_F + 1] = f1, f2
-        k_done = k + 1
-        v1, v2 = 0.0, 0.0
+        if record != L.REC_NONE:
+            _record(buf, nb, arms, rec, record, k, h)
         for _ in range(n_ctrl):
-            if elec:
-                v1 = _pi_joint(0, xs, ss, pp, fcfg, tau1, h)
-                v2 = _pi_joint(1, xs, ss, pp, fcfg, tau2, h)
-            _rk4(tick[n] * h, h, xs, tau1, tau2, v1, v2, pp, elec)
-            tick[n] += 1
-            if not (abs(xs[0]) < qmax and abs(xs[1]) < qmax and abs(xs[2]) < dqmax
-                    and abs(xs[3]) < dqmax and abs(xs[4]) < 1e6 and abs(xs[5]) < 1e6):
-                status[n] = L.STATUS_DIVERGED
-                break
-            if abs(xs[2]) > vlim or abs(xs[3]) > vlim:
-                status[n] = L.STATUS_OVERSPEED
-                break
-            if tick[n] % n_sens == 0:
-                _sample(xs, ss, fcfg, icfg)
-    steps_done[n] = k_done
+            _tick(buf, nb, h, qmax, dqmax, vlim, disturbed)
+            ticks += 1
+            if not aligned:
+                _sample(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, False)
+            elif ticks % n_sens == 0:
+                _sample(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, True)
+    for l in range(nb):  # copy out
+        n = arms[l]
+        for j in range(4):
+            x[n, j] = buf[(_Q1 + j) * _SLOT + l]
+        tick[n] = int(buf[_TICK * _SLOT + l])
+        status[n] = int(buf[_STATUS * _SLOT + l])
+        for j in range(2):
+            sens[n, L.S_QPREV + j] = buf[(_QPREV + j) * _SLOT + l]
+            sens[n, L.S_QOUT + j] = buf[(_QOUT + j) * _SLOT + l]
+            sens[n, L.S_DQOUT + j] = buf[(_DQOUT + j) * _SLOT + l]
+        for j in range(4):
+            sens[n, L.S_VZ + j] = buf[(_VZ + j) * _SLOT + l]
+            sens[n, L.S_AZ + j] = buf[(_AZ + j) * _SLOT + l]
+            cstate[n, j] = buf[(_CS + j) * _SLOT + l]
+        steps_done[n] = int(buf[_DONE * _SLOT + l])
 
 
-@njit
+@njit_lanes
+def _blocks(cid, cparams, tkind, n_threads):
+    """Arms grouped by (controller, alpha = 1, kind of reference) into blocks.
+
+    Returns ``(order, starts)``.
+
+    Block ``b`` holds the arms ``order[starts[b]:starts[b + 1]]``. A group of ``m`` arms gets
+    ``ceil(m / LANES)`` blocks, rounded up to a multiple of ``n_threads`` while blocks keep at
+    least 4 arms, of equal sizes in multiples of 4 (a vector of doubles) except the last: 90
+    arms on 2 threads run as 24 + 24 + 24 + 18, two blocks per thread. Which block an arm lands
+    in changes nothing in its results.
+    """
+    n = cid.shape[0]
+    key = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        lin = (cid[i] == CTRL_NSMC or cid[i] == CTRL_NCSMC) and cparams[i, 10] == 1.0
+        key[i] = (2 * cid[i] + (1 if lin else 0)) * 16 + tkind[i]
+    order = np.argsort(key, kind="mergesort")
+    starts = np.empty(n + 1, dtype=np.int64)
+    nblk = 0
+    r = 0
+    while r < n:
+        m = 1
+        while r + m < n and key[order[r + m]] == key[order[r]]:
+            m += 1
+        k = (m + LANES - 1) // LANES
+        if n_threads > 1 and k % n_threads != 0:
+            k2 = (k + n_threads - 1) // n_threads * n_threads
+            if m >= 4 * k2:
+                k = k2
+        size = (m + k - 1) // k
+        size = min(LANES, (size + 3) // 4 * 4)
+        end = r + m
+        while r < end:
+            starts[nblk] = r
+            nblk += 1
+            r = min(end, r + size)
+    starts[nblk] = n
+    return order, starts[:nblk + 1]
+
+
+@njit_lanes
+def _one_block(b, order, starts, n_steps, plant, model, cid, cparams, tkind, tparams,
+               fcfg, icfg, x, sens, cstate, tick, status, residual, rec, record, steps_done):
+    arms = order[starts[b]:starts[b + 1]]
+    first = arms[0]
+    c = cid[first]
+    linear = (c == CTRL_NSMC or c == CTRL_NCSMC) and cparams[first, 10] == 1.0
+    _run_block(arms, arms.shape[0], c, linear, tkind[first], n_steps, plant, model, cparams,
+               tkind, tparams, fcfg, icfg, x, sens, cstate, tick, status, residual, rec, record,
+               steps_done)
+
+
+@njit_lanes
 def run_serial(n_steps, plant, model, cid, cparams, tkind, tparams, fcfg, icfg,
                x, sens, cstate, tick, status, residual, rec, record, steps_done):
-    """Advance every arm by ``n_steps`` control steps, one after another."""
-    for n in range(x.shape[0]):
-        _run_arm(n, n_steps, plant, model, cid, cparams, tkind, tparams, fcfg, icfg,
-                 x, sens, cstate, tick, status, residual, rec, record, steps_done)
+    """Advance every arm by ``n_steps`` control steps, block after block."""
+    if icfg[L.I_ELEC] != 0:
+        S.run_serial(n_steps, plant, model, cid, cparams, tkind, tparams, fcfg, icfg, x, sens,
+                     cstate, tick, status, residual, rec, record, steps_done)
+        return
+    order, starts = _blocks(cid, cparams, tkind, 1)
+    for b in range(starts.shape[0] - 1):
+        _one_block(b, order, starts, n_steps, plant, model, cid, cparams, tkind, tparams,
+                   fcfg, icfg, x, sens, cstate, tick, status, residual, rec, record, steps_done)
 
 
-@njit_parallel
+@njit_lanes_parallel
+def _run_parallel(n_threads, n_steps, plant, model, cid, cparams, tkind, tparams, fcfg, icfg,
+                  x, sens, cstate, tick, status, residual, rec, record, steps_done):
+    if icfg[L.I_ELEC] != 0:
+        S.run_parallel(n_steps, plant, model, cid, cparams, tkind, tparams, fcfg, icfg, x,
+                       sens, cstate, tick, status, residual, rec, record, steps_done)
+        return
+    order, starts = _blocks(cid, cparams, tkind, n_threads)
+    for b in prange(starts.shape[0] - 1):
+        _one_block(b, order, starts, n_steps, plant, model, cid, cparams, tkind, tparams,
+                   fcfg, icfg, x, sens, cstate, tick, status, residual, rec, record, steps_done)
+
+
 def run_parallel(n_steps, plant, model, cid, cparams, tkind, tparams, fcfg, icfg,
                  x, sens, cstate, tick, status, residual, rec, record, steps_done):
-    """As :func:`run_serial`, arms spread over numba's threads (same results, bit for bit)."""
-    for n in prange(x.shape[0]):
-        _run_arm(n, n_steps, plant, model, cid, cparams, tkind, tparams, fcfg, icfg,
-                 x, sens, cstate, tick, status, residual, rec, record, steps_done)
-
-
-@njit
-def init_arms(idx, q0, dq0, plant, fcfg, icfg, x, sens, cstate, tick, status):
-    """Reset arms ``idx`` to rest state (q0, dq0) [rows of q0/dq0 match idx] at tick 0.
-
-    The sensor starts as if the arm had been moving steadily at ``dq0``: its last quantised
-    angle is that of ``q0 - dq0 Ts`` and the filters rest at their inputs. Currents start at
-    zero, the controller integrators at zero.
-    """
-    res, ts = fcfg[L.F_RES], fcfg[L.F_TS]
-    for r in range(idx.shape[0]):
-        n = idx[r]
-        xs, ss = x[n], sens[n]
-        ss[:] = 0.0
-        cstate[n, :] = 0.0
-        for j in range(2):
-            xs[j] = q0[r, j]
-            xs[2 + j] = dq0[r, j]
-            xs[4 + j] = 0.0
-            if icfg[L.I_EXACT]:
-                ss[L.S_QOUT + j] = q0[r, j]
-                ss[L.S_DQOUT + j] = dq0[r, j]
-                continue
-            qq = quantize(q0[r, j], res)
-            ss[L.S_QPREV + j] = qq
-            vel = (qq - quantize(q0[r, j] - dq0[r, j] * ts, res)) / ts
-            ss[L.S_QOUT + j] = qq
-            ss[L.S_DQOUT + j] = vel
-            if icfg[L.I_FILT_VEL]:
-                ss[L.S_VZ + 2 * j] = fcfg[L.F_VZ] * vel
-                ss[L.S_VZ + 2 * j + 1] = fcfg[L.F_VZ + 1] * vel
-            if icfg[L.I_FILT_ANG]:
-                ss[L.S_AZ + 2 * j] = fcfg[L.F_AZ] * qq
-                ss[L.S_AZ + 2 * j + 1] = fcfg[L.F_AZ + 1] * qq
-        tick[n] = 0
-        status[n] = L.STATUS_OK
+    """As :func:`run_serial`, blocks spread over numba's threads (same results, bit for bit)."""
+    _run_parallel(numba.get_num_threads(), n_steps, plant, model, cid, cparams, tkind, tparams,
+                  fcfg, icfg, x, sens, cstate, tick, status, residual, rec, record, steps_done)

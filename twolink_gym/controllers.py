@@ -44,9 +44,10 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from . import layout as L
-from .dynamics import gravity_terms, inverse_terms
+from .dynamics import gravity_terms_trig, inverse_terms_trig
 from .jit import jitable, njit
 from .params import ArmParams, Gains, GainSet, PerJoint
+from .trig import sincos
 from .validation import check_choice, check_finite_array, check_real
 
 __all__ = [
@@ -83,35 +84,79 @@ def sig(x, alpha):
 
 
 @jitable
-def _joint_accel(cid, cp, j, e, de, ddqd, integ, v, dt):
+def _joint_accel(cid, g0, g1, g2, g3, g4, alpha, on_surface, e, de, ddqd, integ, v, dt,
+                 linear):
     """Acceleration command U_j of one joint and its updated integrators (see module doc).
 
-    ``cp`` holds the gains, slot s of joint j at ``cp[2*s + j]``. Returns
+    ``g0 .. g4`` are the joint's gains in the order of the controller's gain set (k1, k2, Kr,
+    mu1, mu2; lam, K, phi or beta; Kp, Kd), ``alpha`` and ``on_surface`` NSMC's options.
+    ``linear`` says alpha = 1, where sig_1(x) = x needs no ``pow``. Returns
     ``(U_j, integ', v', sliding variable)``.
     """
     if cid == CTRL_NSMC or cid == CTRL_NCSMC:
-        k1, k2, kr = cp[j], cp[2 + j], cp[4 + j]
-        alpha = cp[10]
-        lin = k1 * sig(e, alpha) + k2 * sig(de, alpha)  # Eq. (6)-(10)
+        if linear:
+            lin = g0 * e + g1 * de  # Eq. (6)-(10) with alpha = 1
+        else:
+            lin = g0 * sig(e, alpha) + g1 * sig(de, alpha)  # Eq. (6)-(10)
         f = de + integ  # Eq. (6), integral up to the previous sample
-        sw = np.sign(f) if cp[11] > 0.5 else np.sign(e)  # Eq. (11), or sign of the surface
-        u = ddqd + lin + kr * sw  # Eq. (10)-(12), d_hat = 0
+        sw = np.sign(f) if on_surface > 0.5 else np.sign(e)  # Eq. (11), or sign of the surface
+        u = ddqd + lin + g2 * sw  # Eq. (10)-(12), d_hat = 0
         if cid == CTRL_NCSMC:
-            u += -cp[6 + j] * e - cp[8 + j] * de  # Eq. (21)-(22)
+            u += -g3 * e - g4 * de  # Eq. (21)-(22)
         return u, integ + dt * lin, v, f
     if cid == CTRL_SMC or cid == CTRL_BLSMC or cid == CTRL_STA:
-        lam = cp[j]
-        s = de + lam * e
-        u = ddqd + lam * de
+        s = de + g0 * e
+        u = ddqd + g0 * de
         if cid == CTRL_SMC:
-            u += cp[2 + j] * np.sign(s)
+            u += g1 * np.sign(s)
         elif cid == CTRL_BLSMC:
-            u += cp[2 + j] * np.minimum(1.0, np.maximum(-1.0, s / cp[4 + j]))
+            u += g1 * np.minimum(1.0, np.maximum(-1.0, s / g2))
         else:
-            u += cp[2 + j] * np.sqrt(np.abs(s)) * np.sign(s) + v
-            v = v + dt * cp[4 + j] * np.sign(s)
+            u += g1 * np.sqrt(np.abs(s)) * np.sign(s) + v
+            v = v + dt * g2 * np.sign(s)
         return u, integ, v, s
     return 0.0 * e, integ, v, 0.0 * e
+
+
+@jitable
+def model_trig(qm1, qm2):
+    """(sin qm1, sin(qm1 + qm2), sin qm2, cos qm2) of the measured angles, for the model terms.
+
+    From :func:`twolink_gym.trig.sincos` and the angle-addition formula, the arithmetic the
+    exported C controller repeats operation for operation.
+    """
+    s1, c1 = sincos(qm1)
+    s2, c2 = sincos(qm2)
+    return s1, s1 * c2 + c1 * s2, s2, c2
+
+
+@jitable
+def control_law_lane(cid, cp, model, trig, meas, ref, state, dt, linear):
+    """:func:`control_law` on tuples of scalars: the form the rollout kernel runs on SIMD lanes.
+
+    ``cp`` = the 12 packed gains, ``model`` = (L1, L2, m1, m2, g, coriolis mode), ``trig`` =
+    (sin qm1, sin(qm1 + qm2), sin qm2, cos qm2) of the measured angles, ``meas`` = (qm1, qm2,
+    dqm1, dqm2), ``ref`` = (qd1, qd2, dqd1, dqd2, ddqd1, ddqd2), ``state`` = (i1, i2, v1, v2);
+    ``linear`` is True when alpha = 1 (NSMC, NCSMC) so that no ``pow`` is needed.
+    """
+    e1, e2 = ref[0] - meas[0], ref[1] - meas[1]
+    de1, de2 = ref[2] - meas[2], ref[3] - meas[3]
+    i1, i2, v1, v2 = state
+    L1, L2, m1, m2, g, mode = model
+    if cid == CTRL_PASSIVE:
+        return 0.0, 0.0, i1, i2, v1, v2, 0.0, 0.0
+    if cid == CTRL_PDG:
+        gr1, gr2 = gravity_terms_trig(trig[0], trig[1], L1, L2, m1, m2, g)
+        t1 = cp[0] * e1 + cp[2] * de1 + gr1
+        t2 = cp[1] * e2 + cp[3] * de2 + gr2
+        return t1, t2, i1, i2, v1, v2, 0.0, 0.0
+    u1, i1n, v1n, f1 = _joint_accel(cid, cp[0], cp[2], cp[4], cp[6], cp[8], cp[10], cp[11], e1,
+                                    de1, ref[4], i1, v1, dt, linear)
+    u2, i2n, v2n, f2 = _joint_accel(cid, cp[1], cp[3], cp[5], cp[7], cp[9], cp[10], cp[11], e2,
+                                    de2, ref[5], i2, v2, dt, linear)
+    t1, t2 = inverse_terms_trig(trig[0], trig[1], trig[2], trig[3], meas[2], meas[3], u1, u2,
+                                L1, L2, m1, m2, g, mode)
+    return t1, t2, i1n, i2n, v1n, v2n, f1, f2
 
 
 @jitable
@@ -119,24 +164,17 @@ def control_law(cid, cp, model, qm1, qm2, dqm1, dqm2, qd1, qd2, dqd1, dqd2, ddqd
                 i1, i2, v1, v2, dt):
     """Torque command of controller ``cid`` on the measured state (before saturation).
 
-    ``model`` = (L1, L2, m1, m2, g, coriolis mode) of the controller's arm model. Returns
+    ``cp`` holds the gains, slot s of joint j at ``cp[2*s + j]`` (then alpha and the switch of
+    NSMC); ``model`` = (L1, L2, m1, m2, g, coriolis mode) of the controller's arm model. Returns
     ``(tau1, tau2, i1', i2', v1', v2', f1, f2)``: torques [N m], updated integrators, and the
     sliding variables for the record.
     """
-    e1, e2 = qd1 - qm1, qd2 - qm2
-    de1, de2 = dqd1 - dqm1, dqd2 - dqm2
-    if cid == CTRL_PASSIVE:
-        return 0.0, 0.0, i1, i2, v1, v2, 0.0, 0.0
-    if cid == CTRL_PDG:
-        g1, g2 = gravity_terms(qm1, qm2, model[0], model[1], model[2], model[3], model[4])
-        t1 = cp[0] * e1 + cp[2] * de1 + g1
-        t2 = cp[1] * e2 + cp[3] * de2 + g2
-        return t1, t2, i1, i2, v1, v2, 0.0, 0.0
-    u1, i1n, v1n, f1 = _joint_accel(cid, cp, 0, e1, de1, ddqd1, i1, v1, dt)
-    u2, i2n, v2n, f2 = _joint_accel(cid, cp, 1, e2, de2, ddqd2, i2, v2, dt)
-    t1, t2 = inverse_terms(qm1, qm2, dqm1, dqm2, u1, u2, model[0], model[1], model[2],
-                           model[3], model[4], model[5])
-    return t1, t2, i1n, i2n, v1n, v2n, f1, f2
+    gains = (cp[0], cp[1], cp[2], cp[3], cp[4], cp[5], cp[6], cp[7], cp[8], cp[9], cp[10],
+             cp[11])
+    arm = (model[0], model[1], model[2], model[3], model[4], model[5])
+    return control_law_lane(cid, gains, arm, model_trig(qm1, qm2), (qm1, qm2, dqm1, dqm2),
+                            (qd1, qd2, dqd1, dqd2, ddqd1, ddqd2), (i1, i2, v1, v2), dt,
+                            cp[10] == 1.0)
 
 
 _control_law_nb = njit(control_law)

@@ -46,44 +46,59 @@ __all__ = [
 
 
 @jitable
-def mass_terms(q2, L1, L2, m1, m2):
-    """Entries (M11, M12, M22) of the Appendix A inertia matrix [kg·m^2]."""
+def mass_terms_trig(c2, L1, L2, m1, m2):
+    """Entries (M11, M12, M22) of the Appendix A inertia matrix [kg·m^2], from c2 = cos q2."""
     h = m2 * L1 * L2
-    c2 = np.cos(q2)
-    m22 = m2 * L2 * L2 + 0.0 * q2
+    m22 = m2 * L2 * L2 + 0.0 * c2
     m12 = m2 * L2 * L2 + h * c2
     m11 = (m1 + m2) * L1 * L1 + m2 * L2 * L2 + 2.0 * h * c2
     return m11, m12, m22
 
 
 @jitable
-def coriolis_terms(q2, dq1, dq2, L1, L2, m2, mode):
-    """Velocity-product vector c(q, dq) [N·m]; ``mode`` 0 = Lagrange, 1 = Appendix row 2."""
-    hs = m2 * L1 * L2 * np.sin(q2)
+def mass_terms(q2, L1, L2, m1, m2):
+    """Entries (M11, M12, M22) of the Appendix A inertia matrix [kg·m^2]."""
+    return mass_terms_trig(np.cos(q2), L1, L2, m1, m2)
+
+
+@jitable
+def coriolis_terms_trig(s2, dq1, dq2, L1, L2, m2, mode):
+    """Velocity-product vector c(q, dq) [N·m] from s2 = sin q2; ``mode`` 0 = Lagrange, 1 =
+    Appendix row 2."""
+    hs = m2 * L1 * L2 * s2
     c1 = -hs * (2.0 * dq1 * dq2 + dq2 * dq2)
     c2 = hs * ((1 - mode) * dq1 * dq1 - mode * dq1 * dq2)
     return c1, c2
 
 
 @jitable
-def gravity_terms(q1, q2, L1, L2, m1, m2, g):
-    """Gravity vector G(q) = dV/dq [N·m] (Appendix A)."""
-    s12 = np.sin(q1 + q2)
+def coriolis_terms(q2, dq1, dq2, L1, L2, m2, mode):
+    """Velocity-product vector c(q, dq) [N·m]; ``mode`` 0 = Lagrange, 1 = Appendix row 2."""
+    return coriolis_terms_trig(np.sin(q2), dq1, dq2, L1, L2, m2, mode)
+
+
+@jitable
+def gravity_terms_trig(s1, s12, L1, L2, m1, m2, g):
+    """Gravity vector G(q) = dV/dq [N·m] (Appendix A) from s1 = sin q1, s12 = sin(q1+q2)."""
     g2 = -m2 * g * L2 * s12
-    g1 = -(m1 + m2) * g * L1 * np.sin(q1) + g2
+    g1 = -(m1 + m2) * g * L1 * s1 + g2
     return g1, g2
 
 
 @jitable
-def accel_terms(q1, q2, dq1, dq2, tau1, tau2, L1, L2, m1, m2, g, mode, J1, J2):
-    """Joint accelerations solving (M + diag(J1, J2)) ddq = tau - c - G [rad/s^2].
+def gravity_terms(q1, q2, L1, L2, m1, m2, g):
+    """Gravity vector G(q) = dV/dq [N·m] (Appendix A)."""
+    return gravity_terms_trig(np.sin(q1), np.sin(q1 + q2), L1, L2, m1, m2, g)
 
-    ``J1``, ``J2`` [kg·m^2] are extra inertias on the diagonal (an actuator's reflected rotor
-    inertia, docs/design.md §2); zero for the bare arm.
-    """
-    m11, m12, m22 = mass_terms(q2, L1, L2, m1, m2)
-    c1, c2 = coriolis_terms(q2, dq1, dq2, L1, L2, m2, mode)
-    g1, g2 = gravity_terms(q1, q2, L1, L2, m1, m2, g)
+
+@jitable
+def accel_terms_trig(sin1, sin12, sin2, cos2, dq1, dq2, tau1, tau2, L1, L2, m1, m2, g, mode,
+                     J1, J2):
+    """:func:`accel_terms` given sin1 = sin q1, sin12 = sin(q1+q2), sin2 = sin q2 and
+    cos2 = cos q2 (the rollout kernel computes them with :mod:`twolink_gym.trig`)."""
+    m11, m12, m22 = mass_terms_trig(cos2, L1, L2, m1, m2)
+    c1, c2 = coriolis_terms_trig(sin2, dq1, dq2, L1, L2, m2, mode)
+    g1, g2 = gravity_terms_trig(sin1, sin12, L1, L2, m1, m2, g)
     a11 = m11 + J1
     a22 = m22 + J2
     r1 = tau1 - c1 - g1
@@ -93,12 +108,31 @@ def accel_terms(q1, q2, dq1, dq2, tau1, tau2, L1, L2, m1, m2, g, mode, J1, J2):
 
 
 @jitable
+def accel_terms(q1, q2, dq1, dq2, tau1, tau2, L1, L2, m1, m2, g, mode, J1, J2):
+    """Joint accelerations solving (M + diag(J1, J2)) ddq = tau - c - G [rad/s^2].
+
+    ``J1``, ``J2`` [kg·m^2] are extra inertias on the diagonal (an actuator's reflected rotor
+    inertia, docs/design.md §2); zero for the bare arm.
+    """
+    return accel_terms_trig(np.sin(q1), np.sin(q1 + q2), np.sin(q2), np.cos(q2), dq1, dq2,
+                            tau1, tau2, L1, L2, m1, m2, g, mode, J1, J2)
+
+
+@jitable
+def inverse_terms_trig(sin1, sin12, sin2, cos2, dq1, dq2, u1, u2, L1, L2, m1, m2, g, mode):
+    """:func:`inverse_terms` given sin1 = sin q1, sin12 = sin(q1+q2), sin2 = sin q2,
+    cos2 = cos q2."""
+    m11, m12, m22 = mass_terms_trig(cos2, L1, L2, m1, m2)
+    c1, c2 = coriolis_terms_trig(sin2, dq1, dq2, L1, L2, m2, mode)
+    g1, g2 = gravity_terms_trig(sin1, sin12, L1, L2, m1, m2, g)
+    return m11 * u1 + m12 * u2 + c1 + g1, m12 * u1 + m22 * u2 + c2 + g2
+
+
+@jitable
 def inverse_terms(q1, q2, dq1, dq2, u1, u2, L1, L2, m1, m2, g, mode):
     """Torque tau = M(q) u + c(q, dq) + G(q) that produces acceleration u [N·m]."""
-    m11, m12, m22 = mass_terms(q2, L1, L2, m1, m2)
-    c1, c2 = coriolis_terms(q2, dq1, dq2, L1, L2, m2, mode)
-    g1, g2 = gravity_terms(q1, q2, L1, L2, m1, m2, g)
-    return m11 * u1 + m12 * u2 + c1 + g1, m12 * u1 + m22 * u2 + c2 + g2
+    return inverse_terms_trig(np.sin(q1), np.sin(q1 + q2), np.sin(q2), np.cos(q2), dq1, dq2,
+                              u1, u2, L1, L2, m1, m2, g, mode)
 
 
 @jitable

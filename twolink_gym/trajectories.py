@@ -57,6 +57,7 @@ import numpy as np
 
 from .jit import njit
 from .params import ArmParams, PerJoint
+from .trig import sincos
 from .validation import check_choice, check_finite_array, check_per_joint, check_real
 
 __all__ = [
@@ -117,10 +118,8 @@ def traj_terms(
         # q = o + A sin(w t + phi),  dq = A w cos(.),  ddq = -A w^2 sin(.),  w = 2 pi f
         w1 = _TWO_PI * p[4]
         w2 = _TWO_PI * p[5]
-        s1 = math.sin(w1 * t + p[6])
-        c1 = math.cos(w1 * t + p[6])
-        s2 = math.sin(w2 * t + p[7])
-        c2 = math.cos(w2 * t + p[7])
+        s1, c1 = sincos(w1 * t + p[6])
+        s2, c2 = sincos(w2 * t + p[7])
         return (
             p[0] + p[2] * s1,
             p[1] + p[3] * s2,
@@ -218,8 +217,7 @@ def traj_terms(
         ddq2 = 0.0
         for k in range(1, 4):
             wk = k * w
-            sk = math.sin(wk * t)
-            ck = math.cos(wk * t)
+            sk, ck = sincos(wk * t)
             a1 = p[2 * k]
             b1 = p[2 * k + 1]
             a2 = p[2 * k + 7]

@@ -51,6 +51,7 @@ from ..controllers import NSMC, KernelController, make_controller
 from ..files import atomic_write_text, ensure_dir
 from ..params import GainSet
 from ..scenarios import Scenario, get_scenario
+from ..trig import CEPHES_CONSTANTS
 
 __all__ = ["EXPORTABLE_CONTROLLERS", "ExportedController", "build_command", "controller_sources",
            "export_controller"]
@@ -280,15 +281,20 @@ def _law(spec: _Spec, r: _Real) -> tuple[str, str, set[str]]:
     helpers: set[str] = set()
     name = spec.name
     if name in ("nsmc", "ncsmc"):
-        helpers |= {"sign", "sig"}
+        linear = spec.alpha == 1.0  # sig_1(x) = x: no pow, as the kernel
+        helpers |= {"sign"} if linear else {"sign", "sig"}
         sw = "*f" if spec.switch_on_surface else "e"
         sw_doc = "sign(f), the surface" if spec.switch_on_surface else "sign(e), Eq. (11)"
         compound = ("    u += -TL_MU1[j] * e - TL_MU2[j] * de; /* u_N, Eq. (21)-(22) */\n"
                     if name == "ncsmc" else "")
-        consts += f"\nstatic const {t} TL_ALPHA = {L(spec.alpha)}; /* power of sig, Eq. (6) */"
+        if not linear:
+            consts += (f"\nstatic const {t} TL_ALPHA = {L(spec.alpha)}; "
+                       "/* power of sig, Eq. (6) */")
+        lin_expr = ("TL_K1[j] * e + TL_K2[j] * de" if linear
+                    else "TL_K1[j] * tl_sig(e) + TL_K2[j] * tl_sig(de)")
         body = f"""\
     /* Eq. (6)-(12), d_hat = 0; switching on {sw_doc} */
-    const {t} lin = TL_K1[j] * tl_sig(e) + TL_K2[j] * tl_sig(de);
+    const {t} lin = {lin_expr};
     {t} u;
     *f = de + *integ; /* Eq. (6): the integral up to the previous control call */
     u = ddqd + lin + TL_KR[j] * tl_sign({sw});
@@ -418,30 +424,62 @@ static {t} tl_sig({t} x)
     return tl_sign(x) * {fn('pow')}({fn('fabs')}(x), TL_ALPHA);
 }}
 """)
+    tc = {k: L(v) for k, v in CEPHES_CONSTANTS.items()}
     parts.append(f"""
-/* Gravity vector G(q) of the model [N m] (Appendix A). */
-static void tl_gravity({t} q1, {t} q2, {t} *g1, {t} *g2)
+/* sin x and cos x: Cephes' polynomials as twolink_gym.trig computes them, operation for
+ * operation (the kernel's controller uses the same), so no libm sin/cos is needed. */
+static void tl_sincos({t} x, {t} *s, {t} *c)
 {{
-    const {t} s12 = {fn('sin')}(q1 + q2);
+    const {t} ax = {fn('fabs')}(x);
+    {t} y = {fn('floor')}(ax * {tc['FOPI']});
+    y = y + (y - {L(2.0)} * {fn('floor')}({L(0.5)} * y)); /* odd octants round up */
+    const {t} z = ((ax - y * {tc['DP1']}) - y * {tc['DP2']}) - y * {tc['DP3']};
+    const {t} j = y - {L(8.0)} * {fn('floor')}({L(0.125)} * y);
+    const {t} zz = z * z;
+    const {t} ps = z + z * zz * ((((({tc['S0']} * zz + {tc['S1']}) * zz + {tc['S2']}) * zz
+                                  + {tc['S3']}) * zz + {tc['S4']}) * zz + {tc['S5']});
+    const {t} pc = {L(1.0)} - {L(0.5)} * zz + zz * zz * ((((({tc['C0']} * zz + {tc['C1']}) * zz
+                   + {tc['C2']}) * zz + {tc['C3']}) * zz + {tc['C4']}) * zz + {tc['C5']});
+    const int swap = (j == {L(2.0)}) || (j == {L(6.0)});
+    {t} sv = swap ? pc : ps;
+    {t} cv = swap ? ps : pc;
+    if (j >= {L(4.0)}) sv = -sv;
+    if ((j == {L(2.0)}) || (j == {L(4.0)})) cv = -cv;
+    *s = x < {L(0.0)} ? -sv : sv;
+    *c = cv;
+}}
+
+/* sin q1, sin(q1 + q2), sin q2, cos q2 (twolink_gym.controllers.model_trig). */
+static void tl_trig({t} q1, {t} q2, {t} *s1, {t} *s12, {t} *s2, {t} *c2)
+{{
+    {t} c1;
+    tl_sincos(q1, s1, &c1);
+    tl_sincos(q2, s2, c2);
+    *s12 = *s1 * *c2 + c1 * *s2;
+}}
+
+/* Gravity vector G(q) of the model [N m] (Appendix A), from s1 = sin q1, s12 = sin(q1+q2). */
+static void tl_gravity({t} s1, {t} s12, {t} *g1, {t} *g2)
+{{
     *g2 = -TL_M2 * TL_G * TL_L2 * s12;
-    *g1 = -(TL_M1 + TL_M2) * TL_G * TL_L1 * {fn('sin')}(q1) + *g2;
+    *g1 = -(TL_M1 + TL_M2) * TL_G * TL_L1 * s1 + *g2;
 }}
 """)
     if spec.name != "pd":
         parts.append(f"""
 /* tau = M(q) u + c(q, dq) + G(q) of the model [N m] (twolink_gym.dynamics.inverse_terms). */
-static void tl_torque_map({t} q1, {t} q2, {t} dq1, {t} dq2, {t} u1, {t} u2, {t} *t1, {t} *t2)
+static void tl_torque_map({t} s1, {t} s12, {t} s2, {t} c2, {t} dq1, {t} dq2, {t} u1, {t} u2,
+                          {t} *t1, {t} *t2)
 {{
     const {t} h = TL_M2 * TL_L1 * TL_L2;
-    const {t} c2 = {fn('cos')}(q2);
-    const {t} m22 = TL_M2 * TL_L2 * TL_L2 + {L(0.0)} * q2;
+    const {t} m22 = TL_M2 * TL_L2 * TL_L2 + {L(0.0)} * c2;
     const {t} m12 = TL_M2 * TL_L2 * TL_L2 + h * c2;
     const {t} m11 = (TL_M1 + TL_M2) * TL_L1 * TL_L1 + TL_M2 * TL_L2 * TL_L2 + {L(2.0)} * h * c2;
-    const {t} hs = TL_M2 * TL_L1 * TL_L2 * {fn('sin')}(q2);
+    const {t} hs = TL_M2 * TL_L1 * TL_L2 * s2;
     const {t} cc1 = -hs * ({L(2.0)} * dq1 * dq2 + dq2 * dq2);
     const {t} cc2 = hs * (({L(1.0)} - TL_MODE) * dq1 * dq1 - TL_MODE * dq1 * dq2);
     {t} g1, g2;
-    tl_gravity(q1, q2, &g1, &g2);
+    tl_gravity(s1, s12, &g1, &g2);
     *t1 = m11 * u1 + m12 * u2 + cc1 + g1;
     *t2 = m12 * u1 + m22 * u2 + cc2 + g2;
 }}
@@ -466,19 +504,21 @@ static void tl_torque_map({t} q1, {t} q2, {t} dq1, {t} dq2, {t} u1, {t} u2, {t} 
     if spec.name == "pd":
         law = f"""\
     /* PD with gravity compensation, in torque space */
-    tl_gravity(qm1, qm2, &g1, &g2);
+    tl_trig(qm1, qm2, &s1, &s12, &s2, &c2);
+    tl_gravity(s1, s12, &g1, &g2);
     t1 = TL_KP[0] * e1 + TL_KD[0] * de1 + g1;
     t2 = TL_KP[1] * e2 + TL_KD[1] * de2 + g2;
     f1 = {zero};
     f2 = {zero};
     (void)ddqd;"""
-        law_decl = f"    {t} g1, g2;\n"
+        law_decl = f"    {t} g1, g2, s1, s12, s2, c2;\n"
     else:
         law = """\
     u1 = tl_accel(0, e1, de1, ddqd[0], &i1, &v1, &f1);
     u2 = tl_accel(1, e2, de2, ddqd[1], &i2, &v2, &f2);
-    tl_torque_map(qm1, qm2, dqm1, dqm2, u1, u2, &t1, &t2);"""
-        law_decl = f"    {t} u1, u2;\n"
+    tl_trig(qm1, qm2, &s1, &s12, &s2, &c2);
+    tl_torque_map(s1, s12, s2, c2, dqm1, dqm2, u1, u2, &t1, &t2);"""
+        law_decl = f"    {t} u1, u2, s1, s12, s2, c2;\n"
     huge = "HUGE_VALF" if r.f32 else "HUGE_VAL"
     fabs = fn("fabs")
     parts.append(f"""
