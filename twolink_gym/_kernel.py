@@ -79,7 +79,7 @@ from .trajectories import (
 )
 from .trajectories import traj_terms_jit as traj_terms_scalar
 from .trig import sin as tsin
-from .trig import sincos
+from .trig import sincos, sincos_small
 
 init_arms = S.init_arms
 
@@ -109,6 +109,7 @@ _B1, _B2, _FC1, _FC2, _VEPS, _TMAX1, _TMAX2 = range(_PL + 8, _PL + 15)
 _D0, _DA, _DW, _DP = _PL + 15, _PL + 17, _PL + 19, _PL + 21
 
 _SLOT = LANES
+_QUARTER_PI = 0.7853981633974483  # the range of the stage turns' polynomials [rad]
 
 # the control law and the model's trigonometry inlined into the lane loops (numba's inlining):
 # LLVM's own inliner leaves these calls in place, and a call stops SIMD
@@ -118,9 +119,15 @@ _traj_lane = njit_inline(traj_terms)
 
 
 @njit_inline_fma
-def _deriv(t, q1, q2, dq1, dq2, tc1, tc2, L1, L2, m1, m2, g, mode, J1, J2, b1, b2, fc1, fc2,
-           ve, d01, d02, da1, da2, dw1, dw2, dp1, dp2, disturbed):
-    """Time derivative (dq, ddq) of the plant under the held torque; no motor electrics."""
+def _deriv(t, s1, c1, s2, c2, dq1, dq2, tc1, tc2, L1, L2, m1, m2, g, mode, J1, J2, b1, b2, fc1,
+           fc2, ve, dist, disturbed):
+    """Time derivative (dq, ddq) of the plant under the held torque; no motor electrics.
+
+    The angles enter through s_j = sin q_j and c_j = cos q_j only; ``dist`` = (d0 1, d0 2,
+    amplitude 1, 2, angular frequency 1, 2, phase 1, 2) of the external torque. (Fewer than 31
+    arguments: beyond 30, CPython passes them as ``*args``, which numba cannot inline.)
+    """
+    d01, d02, da1, da2, dw1, dw2, dp1, dp2 = dist
     # friction b dq + Fc * dq / sqrt(dq^2 + v_eps^2): a smooth Coulomb term
     f1 = b1 * dq1 + fc1 * dq1 / np.sqrt(dq1 * dq1 + ve * ve)
     f2 = b2 * dq2 + fc2 * dq2 / np.sqrt(dq2 * dq2 + ve * ve)
@@ -129,17 +136,28 @@ def _deriv(t, q1, q2, dq1, dq2, tc1, tc2, L1, L2, m1, m2, g, mode, J1, J2, b1, b
     if disturbed:  # the block has a sinusoidal disturbance (per arm: amplitude 0 adds none)
         d1 = d01 + da1 * tsin(dw1 * t + dp1) if da1 != 0.0 else d01
         d2 = d02 + da2 * tsin(dw2 * t + dp2) if da2 != 0.0 else d02
-    s1, c1 = sincos(q1)
-    s2, c2 = sincos(q2)
-    s12 = s1 * c2 + c1 * s2  # sin(q1 + q2): one range reduction fewer
+    s12 = s1 * c2 + c1 * s2  # sin(q1 + q2)
     a1, a2 = accel_terms_trig(s1, s12, s2, c2, dq1, dq2, tc1 - f1 + d1, tc2 - f2 + d2,
                               L1, L2, m1, m2, g, mode, J1, J2)
     return dq1, dq2, a1, a2
 
 
-@njit_lanes_fma
+@njit_inline_fma
+def _turn(s, c, x):
+    """sin and cos of q + x from s = sin q, c = cos q, for a small step |x| <= pi/4."""
+    sx, cx = sincos_small(x)
+    return s * cx + c * sx, c * cx - s * sx
+
+
+@njit_inline_fma
 def _tick(buf, nb, h, qmax, dqmax, vlim, disturbed):
-    """One RK4 plant tick of every running arm of the block (lanes 0..nb-1) and its checks."""
+    """One RK4 plant tick of every running arm of the block (lanes 0..nb-1) and its checks.
+
+    The sines and cosines at the three later RK4 stages turn those of the tick's start by the
+    stage's angle step (|step| <= h |dq|), without another range reduction. A step beyond
+    pi/4 (a joint faster than pi/(4h), 3142 rad/s at 250 us: three times the numerical guard
+    on |dq|) would leave the polynomials' range; the arm has blown up and is flagged so.
+    """
     for l in range(nb):
         q1, q2 = buf[_Q1 * _SLOT + l], buf[_Q2 * _SLOT + l]
         dq1, dq2 = buf[_DQ1 * _SLOT + l], buf[_DQ2 * _SLOT + l]
@@ -156,30 +174,41 @@ def _tick(buf, nb, h, qmax, dqmax, vlim, disturbed):
         da1, da2 = buf[_DA * _SLOT + l], buf[_DA * _SLOT + _SLOT + l]
         dw1, dw2 = buf[_DW * _SLOT + l], buf[_DW * _SLOT + _SLOT + l]
         dp1, dp2 = buf[_DP * _SLOT + l], buf[_DP * _SLOT + _SLOT + l]
+        dist = (d01, d02, da1, da2, dw1, dw2, dp1, dp2)
         t = tick * h
         hh = 0.5 * h
-        a0, a1, a2, a3 = _deriv(t, q1, q2, dq1, dq2, tc1, tc2, L1, L2, m1, m2, g, mode, J1,
-                                J2, b1, b2, fc1, fc2, ve, d01, d02, da1, da2, dw1, dw2, dp1,
-                                dp2, disturbed)
-        b0_, b1_, b2_, b3_ = _deriv(t + hh, q1 + hh * a0, q2 + hh * a1, dq1 + hh * a2,
-                                    dq2 + hh * a3, tc1, tc2, L1, L2, m1, m2, g, mode, J1,
-                                    J2, b1, b2, fc1, fc2, ve, d01, d02, da1, da2, dw1, dw2,
-                                    dp1, dp2, disturbed)
-        c0, c1, c2, c3 = _deriv(t + hh, q1 + hh * b0_, q2 + hh * b1_, dq1 + hh * b2_,
-                                dq2 + hh * b3_, tc1, tc2, L1, L2, m1, m2, g, mode, J1, J2,
-                                b1, b2, fc1, fc2, ve, d01, d02, da1, da2, dw1, dw2, dp1, dp2,
+        s1, c1 = sincos(q1)
+        s2, c2 = sincos(q2)
+        a0, a1, a2, a3 = _deriv(t, s1, c1, s2, c2, dq1, dq2, tc1, tc2, L1, L2, m1, m2, g, mode,
+                                J1, J2, b1, b2, fc1, fc2, ve, dist, disturbed)
+        x1, x2 = hh * a0, hh * a1
+        u1, v1 = _turn(s1, c1, x1)
+        u2, v2 = _turn(s2, c2, x2)
+        b0_, b1_, b2_, b3_ = _deriv(t + hh, u1, v1, u2, v2, dq1 + hh * a2, dq2 + hh * a3, tc1,
+                                    tc2, L1, L2, m1, m2, g, mode, J1, J2, b1, b2, fc1, fc2, ve,
+                                    dist, disturbed)
+        y1, y2 = hh * b0_, hh * b1_
+        u1, v1 = _turn(s1, c1, y1)
+        u2, v2 = _turn(s2, c2, y2)
+        c0, c1_, c2_, c3 = _deriv(t + hh, u1, v1, u2, v2, dq1 + hh * b2_, dq2 + hh * b3_, tc1,
+                                  tc2, L1, L2, m1, m2, g, mode, J1, J2, b1, b2, fc1, fc2, ve,
+                                  dist, disturbed)
+        z1, z2 = h * c0, h * c1_
+        u1, v1 = _turn(s1, c1, z1)
+        u2, v2 = _turn(s2, c2, z2)
+        d0, d1, d2, d3 = _deriv(t + h, u1, v1, u2, v2, dq1 + h * c2_, dq2 + h * c3, tc1, tc2,
+                                L1, L2, m1, m2, g, mode, J1, J2, b1, b2, fc1, fc2, ve, dist,
                                 disturbed)
-        d0, d1, d2, d3 = _deriv(t + h, q1 + h * c0, q2 + h * c1, dq1 + h * c2, dq2 + h * c3,
-                                tc1, tc2, L1, L2, m1, m2, g, mode, J1, J2, b1, b2, fc1, fc2,
-                                ve, d01, d02, da1, da2, dw1, dw2, dp1, dp2, disturbed)
         s = h / 6.0
         n0 = q1 + s * (a0 + 2.0 * (b0_ + c0) + d0)
-        n1 = q2 + s * (a1 + 2.0 * (b1_ + c1) + d1)
-        n2 = dq1 + s * (a2 + 2.0 * (b2_ + c2) + d2)
+        n1 = q2 + s * (a1 + 2.0 * (b1_ + c1_) + d1)
+        n2 = dq1 + s * (a2 + 2.0 * (b2_ + c2_) + d2)
         n3 = dq2 + s * (a3 + 2.0 * (b3_ + c3) + d3)
         run = buf[_STATUS * _SLOT + l] == L.STATUS_OK
+        step = max(max(np.abs(x1), np.abs(x2)), max(max(np.abs(y1), np.abs(y2)),
+                                                     max(np.abs(z1), np.abs(z2))))
         ok = (np.abs(n0) < qmax) & (np.abs(n1) < qmax) & (np.abs(n2) < dqmax) & (
-            np.abs(n3) < dqmax)
+            np.abs(n3) < dqmax) & (step <= _QUARTER_PI)
         fast = (np.abs(n2) > vlim) | (np.abs(n3) > vlim)
         st = L.STATUS_OK if ok else L.STATUS_DIVERGED
         st = L.STATUS_OVERSPEED if (ok & fast) else st
@@ -189,6 +218,16 @@ def _tick(buf, nb, h, qmax, dqmax, vlim, disturbed):
         buf[_DQ2 * _SLOT + l] = n3 if run else dq2
         buf[_TICK * _SLOT + l] = tick + 1.0 if run else tick
         buf[_STATUS * _SLOT + l] = st if run else buf[_STATUS * _SLOT + l]
+
+
+@njit_lanes_fma
+def _tick_of(buf, nb, h, qmax, dqmax, vlim, disturbed):
+    """:func:`_tick`, compiled once with the disturbance and once without: inside the loop, a
+    branch on it would be turned into computing both sides for every arm."""
+    if disturbed:
+        _tick(buf, nb, h, qmax, dqmax, vlim, True)
+    else:
+        _tick(buf, nb, h, qmax, dqmax, vlim, False)
 
 
 @njit_lanes
@@ -479,7 +518,7 @@ def _run_block(arms, nb, cid, linear, kind, n_steps, plant, model, cparams, tkin
         if record != L.REC_NONE:
             _record(buf, nb, arms, rec, record, k, h)
         for _ in range(n_ctrl):
-            _tick(buf, nb, h, qmax, dqmax, vlim, disturbed)
+            _tick_of(buf, nb, h, qmax, dqmax, vlim, disturbed)
             ticks += 1
             if not aligned:
                 _sample(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, False)

@@ -24,7 +24,7 @@ import numpy as np
 
 from .jit import jitable
 
-__all__ = ["sin", "cos", "sincos", "CEPHES_CONSTANTS"]
+__all__ = ["sin", "cos", "sincos", "sincos_small", "CEPHES_CONSTANTS"]
 
 FOPI = 1.27323954473516268615  # 4 / pi
 DP1 = 7.85398125648498535156e-1  # pi/4 = DP1 + DP2 + DP3, DP1 and DP2 with trailing zeros
@@ -85,6 +85,18 @@ def sincos(x):
     s = -s if j >= 4.0 else s
     c = -c if (j == 2.0) | (j == 4.0) else c
     return (-s if x < 0.0 else s), c
+
+
+@jitable
+def sincos_small(x):
+    """``(sin x, cos x)`` for |x| <= pi/4 [rad]: the polynomials without the range reduction.
+
+    For a small step ``x`` added to an angle whose sine and cosine are known (the rollout
+    kernel's RK4 stages: sin(q + x) = sin q cos x + cos q sin x); outside that range the result
+    is wrong, so the caller checks |x|.
+    """
+    zz = x * x
+    return _sin_poly(x, zz), _cos_poly(zz)
 
 
 @jitable
