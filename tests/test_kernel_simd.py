@@ -156,3 +156,16 @@ def test_blocks_group_by_controller_alpha_and_reference():
     order, starts = K._blocks(one, cp1, kinds, 1)
     assert list(np.diff(starts)) == [32, 28, 30]
     assert set(kinds[order[:60]]) == {0} and set(kinds[order[60:]]) == {4}
+
+
+def test_realised_worlds_are_kept_per_scenario_and_seed():
+    from twolink_gym.rollout import _world
+
+    scen = tg.get_scenario("uncertain")
+    first, row = _world(scen, 3)
+    assert first == scen.realize(3)
+    np.testing.assert_array_equal(row, scen.realize(3).plant_row())
+    assert _world(scen, 3)[0] is first  # drawn once
+    assert not row.flags.writeable  # the kept row cannot be changed through a simulator
+    assert _world(scen.replace(name="other"), 3)[0] is not first
+    assert _world(scen, None)[0] != _world(scen, None)[0]  # fresh entropy is never kept

@@ -9,8 +9,10 @@ in chunks of K control steps from a saved state.
 
 from __future__ import annotations
 
+import functools
 import os
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
@@ -55,6 +57,31 @@ def _seed_list(seeds: Any, n: int) -> list[int | None]:
     if isinstance(seeds, (list, tuple)):
         return [check_seed(f"seeds[{i}]", s) for i, s in enumerate(per_arm("seeds", seeds, n))]
     return [check_seed("seeds", seeds)] * n
+
+
+@functools.lru_cache(maxsize=16384)
+def _cached_world(scenario: Scenario, seed: int) -> tuple[Scenario, np.ndarray]:
+    world = scenario.realize(seed)
+    row = world.plant_row()
+    row.flags.writeable = False
+    return world, row
+
+
+def _world(scenario: Scenario, seed: Any) -> tuple[Scenario, np.ndarray]:
+    """``scenario.realize(seed)`` and its kernel row; worlds of integer seeds are kept.
+
+    A realised world is a pure function of (scenario, seed) and scenarios are frozen, so the
+    tuners' ensembles -- the same worlds in every batch -- are drawn once per process instead
+    of once per ``evaluate`` call (about 0.6 ms a world). Fresh-entropy seeds (None) and
+    unhashable scenarios are not kept.
+    """
+    if isinstance(seed, (int, np.integer)):
+        try:
+            return _cached_world(scenario, int(seed))
+        except TypeError:  # an unhashable field
+            pass
+    world = scenario.realize(seed)
+    return world, world.plant_row()
 
 
 class BatchSimulator:
@@ -102,7 +129,8 @@ class BatchSimulator:
         seed_list = _seed_list(seeds, n)
         self.base_scenarios: list[Scenario] = [get_scenario(s)
                                                for s in per_arm("scenarios", scenarios, n)]
-        scen = [s.realize(sd) for s, sd in zip(self.base_scenarios, seed_list, strict=True)]
+        worlds = [_world(s, sd) for s, sd in zip(self.base_scenarios, seed_list, strict=True)]
+        scen = [w for w, _ in worlds]
         traj = [make_trajectory(t) for t in per_arm("trajectories", trajectories, n)]
         self.controllers: list[KernelController] = ctrl
         self.scenarios: list[Scenario] = scen
@@ -113,7 +141,7 @@ class BatchSimulator:
             if not (np.array_equal(f, self.fcfg) and np.array_equal(i, self.icfg)):
                 raise ValueError("scenarios: all arms of one batch must share timing and "
                                  "sensing settings")
-        self.plant = np.stack([s.plant_row() for s in scen])
+        self.plant = np.stack([row for _, row in worlds])
         self.model = np.stack([c.model_params() for c in ctrl])
         self.cid = np.array([c.kernel_id for c in ctrl], dtype=np.int64)
         self.cparams = np.stack([c.kernel_params() for c in ctrl])
@@ -189,7 +217,7 @@ class BatchSimulator:
             specs = [self.base_scenarios[i] for i in idx] if scenarios is None else [
                 get_scenario(s) for s in per_arm("scenarios", scenarios, k)]
             seed_list = _seed_list(0 if seeds is None else seeds, k)
-            new = [s.realize(sd) for s, sd in zip(specs, seed_list, strict=True)]
+            new = [_world(s, sd)[0] for s, sd in zip(specs, seed_list, strict=True)]
             for s in new:
                 f, i = s.kernel_config()
                 if not (np.array_equal(f, self.fcfg) and np.array_equal(i, self.icfg)):
@@ -576,28 +604,44 @@ def evaluate(
     status = np.zeros((len(ctrls), len(seeds)), dtype=np.int64)
     fcfg, icfg = scen.kernel_config()  # timing is not part of what realize() draws
     t = (np.arange(n) * icfg[L.I_CTRL_TICKS]) * fcfg[L.F_DT]  # as the kernel computes it: tick*h
-    for lo in range(0, len(pairs), block):
-        chunk = pairs[lo:lo + block]
-        sim = BatchSimulator([ctrls[b] for b, _ in chunk], scen, trajectory,
-                             seeds=[seeds[s] for _, s in chunk], parallel=parallel)
-        sim.reset(q0, dq0)
-        rec, done = sim.step(n, record="compact", out=buffer[: len(chunk)])
-        assert rec is not None  # record="compact" returns the record
-        ok = ~sim.diverged
-        bi = np.array([b for b, _ in chunk])
-        si = np.array([s for _, s in chunk])
-        div[bi, si] = ~ok
-        status[bi, si] = sim.status
+    def reduce(rec: np.ndarray, ok: np.ndarray, limit: np.ndarray, bi: np.ndarray,
+               si: np.ndarray) -> None:
+        r = rec if ok.all() else rec[ok]
+        m = compute_metrics(t, r[:, :, L.RC_Q:L.RC_Q + 2], r[:, :, L.RC_QD:L.RC_QD + 2],
+                            r[:, :, L.RC_TAU:L.RC_TAU + 2],
+                            tau_limit=_finite_limit(limit[ok]), t_start=t_start)
         for key in METRIC_KEYS:
-            out[key][bi[~ok], si[~ok]] = np.inf
-        if ok.any():
-            r = rec if ok.all() else rec[ok]
-            m = compute_metrics(t, r[:, :, L.RC_Q:L.RC_Q + 2], r[:, :, L.RC_QD:L.RC_QD + 2],
-                                r[:, :, L.RC_TAU:L.RC_TAU + 2],
-                                tau_limit=_finite_limit(sim.torque_limit[ok]),
-                                t_start=t_start)
+            out[key][bi[ok], si[ok]] = m[key]
+
+    # A block's metrics (numpy and scipy, which release the GIL) are computed on a second
+    # thread while the kernel (which releases it too) runs the next block: two record
+    # buffers, taken in turn. Each block's numbers are the same as in a serial loop.
+    buffers = [buffer, np.empty_like(buffer) if len(pairs) > block else buffer]
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        pending = None
+        for k, lo in enumerate(range(0, len(pairs), block)):
+            chunk = pairs[lo:lo + block]
+            sim = BatchSimulator([ctrls[b] for b, _ in chunk], scen, trajectory,
+                                 seeds=[seeds[s] for _, s in chunk], parallel=parallel)
+            sim.reset(q0, dq0)
+            # buffers[k % 2] was last read by block k - 2's reduction, finished before block
+            # k - 1's was submitted: only block k - 1's (the other buffer) can be running
+            rec, done = sim.step(n, record="compact", out=buffers[k % 2][: len(chunk)])
+            assert rec is not None  # record="compact" returns the record
+            ok = ~sim.diverged
+            bi = np.array([b for b, _ in chunk])
+            si = np.array([s for _, s in chunk])
+            div[bi, si] = ~ok
+            status[bi, si] = sim.status
             for key in METRIC_KEYS:
-                out[key][bi[ok], si[ok]] = m[key]
+                out[key][bi[~ok], si[~ok]] = np.inf
+            if pending is not None:
+                pending.result()
+                pending = None
+            if ok.any():
+                pending = pool.submit(reduce, rec, ok, sim.torque_limit, bi, si)
+        if pending is not None:
+            pending.result()
     return EvaluationResult(metrics=out, diverged=div, gains=[getattr(c, "gains", None)
                                                               for c in ctrls], seeds=seeds,
                             status=status)
