@@ -598,3 +598,32 @@ def test_metrics_to_jsonable():
         assert back[name]["duration"] == m["duration"]
     single = metrics_to_jsonable(rows["NSMC"])
     assert isinstance(single["rms_error"], list) and isinstance(single["rms_error"][0], float)
+
+
+def test_compiled_reduction_matches_numpy_and_scipy_sosfiltfilt():
+    """The one-pass compiled reduction against the definitions written with numpy and scipy."""
+    from scipy import signal
+
+    rng = np.random.default_rng(5)
+    n, dt = 3000, 1.25e-3
+    t = np.arange(n) * dt
+    q = rng.normal(size=(7, n, 2)).cumsum(axis=1) * 1e-3
+    qd = q + rng.normal(scale=1e-2, size=q.shape)
+    tau = rng.normal(scale=5.0, size=q.shape) + np.sin(2 * np.pi * 3 * t)[None, :, None]
+    for k0 in (0, 500):
+        m = compute_metrics(t, q, qd, tau, tau_limit=9.0, t_start=k0 * dt)
+        e = (qd - q)[:, k0:]
+        tw = tau[:, k0:]
+        sos = signal.butter(4, 10.0, fs=1 / dt, output="sos")
+        hf = tw - signal.sosfiltfilt(sos, tw, axis=1)
+        want = {
+            "rms_error": np.sqrt((e ** 2).mean(axis=1)),
+            "max_error": np.abs(e).max(axis=1),
+            "tv_rate": np.abs(np.diff(tw, axis=1)).sum(axis=1) / ((n - k0) * dt),
+            "hf_rms": np.sqrt((hf ** 2).mean(axis=1)),
+            "saturation_fraction": (np.abs(tw) >= 9.0 * (1 - 1e-9)).mean(axis=1),
+            "control_energy": (tw ** 2).sum(axis=1) * dt,
+            "rms_torque": np.sqrt((tw ** 2).mean(axis=1)),
+        }
+        for key, value in want.items():
+            np.testing.assert_allclose(m[key], value, rtol=1e-12, atol=0, err_msg=key)

@@ -35,9 +35,9 @@ key                      definition                                             
 =======================  ==========================================================  ==========
 
 Every metric is a float64 array of shape ``(..., 2)``: the inputs may carry leading batch axes
-(e.g. ``(N_arms, n, 2)``), which are broadcast together and handled without a Python loop over
-arms (the work is done in blocks of a few arms at a time to keep it cache-friendly and bound
-the memory, about 0.5 s for 1024 arms × 8000 samples on a laptop core).
+(e.g. ``(N_arms, n, 2)``), which are broadcast together and reduced in one compiled pass per
+signal, the zero-phase filter included (scipy's ``sosfiltfilt`` algorithm, operation for
+operation; ``tests/test_metrics.py`` compares the two), with no copy of strided records.
 
 The metrics never contain NaN: a non-finite sample inside the window raises
 :class:`ValueError` naming the argument (the simulator flags a divergence itself and truncates
@@ -57,6 +57,7 @@ from typing import Any
 import numpy as np
 from scipy import signal
 
+from .jit import njit
 from .validation import check_choice, check_finite_array, check_per_joint, check_real
 
 __all__ = [
@@ -103,7 +104,6 @@ _CSV_UNITS: dict[str, str] = {
 _UNIFORM_RTOL = 1e-9  # relative tolerance on the sample spacing
 _SAT_RTOL = 1e-9  # |tau| >= limit * (1 - _SAT_RTOL) counts as saturated
 _BUTTER_ORDER = 4
-_BLOCK_ELEMENTS = 1 << 17  # samples per array processed at once (~1 MB of float64)
 
 
 def _check_times(t: object) -> tuple[np.ndarray, float]:
@@ -178,6 +178,17 @@ def _lowpass_sos_cached(cutoff_hz: float, fs: float) -> np.ndarray:
     return signal.butter(_BUTTER_ORDER, cutoff_hz, fs=fs, output="sos")
 
 
+@functools.lru_cache(maxsize=32)
+def _lowpass_zi(cutoff_hz: float, fs: float) -> np.ndarray:
+    """``scipy.signal.sosfilt_zi`` of the low-pass: its state at rest per unit input."""
+    return signal.sosfilt_zi(_lowpass_sos_cached(cutoff_hz, fs))
+
+
+# the order of the metrics in the compiled reduction's output
+_COMPILED_ORDER = ("rms_error", "max_error", "tv_rate", "hf_rms", "saturation_fraction",
+                   "control_energy", "rms_torque")
+
+
 def _min_window(sos: np.ndarray) -> tuple[int, int]:
     """(minimum number of samples, padlen) for ``sosfiltfilt`` with its default padding."""
     # Same count as scipy.signal.sosfiltfilt: it needs more samples than padlen = 3 * ntaps.
@@ -190,6 +201,85 @@ def _min_window(sos: np.ndarray) -> tuple[int, int]:
 def min_samples(dt: float = 1.25e-3, cutoff_hz: float = 10.0) -> int:
     """Fewest samples in a window that :func:`compute_metrics` accepts at period ``dt`` [s]."""
     return _min_window(_lowpass_sos(float(cutoff_hz), 1.0 / dt))[0]
+
+
+@njit
+def _sosfilt_inplace(sos, zi, scale, x):
+    """scipy.signal.sosfilt on ``x`` in place from the state ``zi * scale``, operation for
+    operation as scipy's own loop (transposed direct form II per section)."""
+    ns = sos.shape[0]
+    z = np.empty((ns, 2))
+    for s in range(ns):
+        z[s, 0] = zi[s, 0] * scale
+        z[s, 1] = zi[s, 1] * scale
+    for i in range(x.shape[0]):
+        xc = x[i]
+        for s in range(ns):
+            xn = sos[s, 0] * xc + z[s, 0]
+            z[s, 0] = sos[s, 1] * xc - sos[s, 4] * xn + z[s, 1]
+            z[s, 1] = sos[s, 2] * xc - sos[s, 5] * xn
+            xc = xn
+        x[i] = xc
+
+
+@njit
+def _window_metrics(q, qd, tau, k0, thr, sos, zi, padlen, dt, out):
+    """The metrics of the windows ``[k0:]`` of (B, n, 2) records, in one pass per signal.
+
+    ``out`` (7, B, 2) receives rms_error, max_error, tv_rate, hf_rms, saturation_fraction,
+    control_energy, rms_torque (``thr`` (B, 2): the saturation threshold, or inf). ``hf_rms``
+    runs ``scipy.signal.sosfiltfilt``'s algorithm (odd extension of ``padlen`` samples,
+    steady-state start ``sosfilt_zi``, forward then backward). Returns 0, or 1, 2, 3 for the
+    first non-finite sample found in q, q_des or tau.
+    """
+    n_w = q.shape[1] - k0
+    ext = np.empty(n_w + 2 * padlen)
+    duration = n_w * dt
+    for b in range(q.shape[0]):
+        for j in range(2):
+            se = 0.0
+            me = 0.0
+            tv = 0.0
+            st = 0.0
+            sat = 0
+            for k in range(k0, k0 + n_w):
+                qk, qdk, tk = q[b, k, j], qd[b, k, j], tau[b, k, j]
+                if not np.isfinite(qk):
+                    return 1
+                if not np.isfinite(qdk):
+                    return 2
+                if not np.isfinite(tk):
+                    return 3
+                e = qdk - qk
+                se += e * e
+                me = max(me, abs(e))
+                st += tk * tk
+                if k > k0:
+                    tv += abs(tk - tau[b, k - 1, j])
+                if abs(tk) >= thr[b, j]:
+                    sat += 1
+            x0 = tau[b, k0, j]
+            x1 = tau[b, k0 + n_w - 1, j]
+            for i in range(padlen):
+                ext[i] = 2.0 * x0 - tau[b, k0 + padlen - i, j]
+                ext[padlen + n_w + i] = 2.0 * x1 - tau[b, k0 + n_w - 2 - i, j]
+            for k in range(n_w):
+                ext[padlen + k] = tau[b, k0 + k, j]
+            _sosfilt_inplace(sos, zi, ext[0], ext)
+            rev = ext[::-1]
+            _sosfilt_inplace(sos, zi, rev[0], rev)
+            hf = 0.0
+            for k in range(n_w):
+                d = tau[b, k0 + k, j] - ext[padlen + k]
+                hf += d * d
+            out[0, b, j] = np.sqrt(se / n_w)
+            out[1, b, j] = me
+            out[2, b, j] = tv / duration
+            out[3, b, j] = np.sqrt(hf / n_w)
+            out[4, b, j] = sat / n_w
+            out[5, b, j] = st * dt
+            out[6, b, j] = np.sqrt(st / n_w)
+    return 0
 
 
 def compute_metrics(
@@ -282,41 +372,24 @@ def compute_metrics(
 
     # Flatten the (broadcast) batch axes; reshape copies only if the layout requires it.
     n_batch = math.prod(batch)
-    full = batch + (n_w, 2)
+    full = batch + (n, 2)
     windows = {
-        name: np.broadcast_to(arr[..., k0:, :], full).reshape(n_batch, n_w, 2)
+        name: np.broadcast_to(arr, full).reshape(n_batch, n, 2)
         for name, arr in (("q", q_arr), ("q_des", qd_arr), ("tau", tau_arr))
     }
-    thr = None if limit is None else limit.reshape(n_batch, 2) * (1.0 - _SAT_RTOL)
-
-    out = {key: np.zeros((n_batch, 2), dtype=np.float64) for key in METRIC_KEYS}
-    block = max(1, _BLOCK_ELEMENTS // (2 * n_w))
-    for start in range(0, n_batch, block):
-        sl = slice(start, min(start + block, n_batch))
-        for name, arr in windows.items():
-            if not np.all(np.isfinite(arr[sl])):
-                raise ValueError(
-                    f"{name} contains NaN or inf inside the window t >= {t_arr[k0]:g} s; "
-                    f"the metrics would be undefined (truncate a diverged run first)"
-                )
-        # Work on (arms, joint, time) contiguous blocks so that reductions run along memory.
-        e = np.empty((sl.stop - sl.start, 2, n_w))
-        np.subtract(
-            windows["q_des"][sl].transpose(0, 2, 1), windows["q"][sl].transpose(0, 2, 1), out=e
+    thr = (np.full((n_batch, 2), np.inf) if limit is None
+           else np.ascontiguousarray(limit.reshape(n_batch, 2) * (1.0 - _SAT_RTOL)))
+    res = np.empty((len(_COMPILED_ORDER), n_batch, 2))
+    code = _window_metrics(windows["q"], windows["q_des"], windows["tau"], k0, thr, sos,
+                           _lowpass_zi(float(cutoff), float(fs)), padlen, dt, res)
+    if code:
+        name = ("q", "q_des", "tau")[code - 1]
+        raise ValueError(
+            f"{name} contains NaN or inf inside the window t >= {t_arr[k0]:g} s; "
+            f"the metrics would be undefined (truncate a diverged run first)"
         )
-        tq = np.ascontiguousarray(windows["tau"][sl].transpose(0, 2, 1))
-
-        out["rms_error"][sl] = np.sqrt(np.einsum("bjk,bjk->bj", e, e) / n_w)
-        out["max_error"][sl] = np.abs(e, out=e).max(axis=-1)
-        out["tv_rate"][sl] = np.abs(np.diff(tq, axis=-1)).sum(axis=-1) / duration
-        sum_tau2 = np.einsum("bjk,bjk->bj", tq, tq)
-        out["control_energy"][sl] = sum_tau2 * dt
-        out["rms_torque"][sl] = np.sqrt(sum_tau2 / n_w)
-        hf = tq - signal.sosfiltfilt(sos, tq, axis=-1)
-        out["hf_rms"][sl] = np.sqrt(np.einsum("bjk,bjk->bj", hf, hf) / n_w)
-        if thr is not None:
-            sat = np.count_nonzero(np.abs(tq) >= thr[sl, :, None], axis=-1)
-            out["saturation_fraction"][sl] = sat / n_w
+    out = {key: res[i] for i, key in enumerate(_COMPILED_ORDER)}
+    windows = {name: arr[:, k0:] for name, arr in windows.items()}
 
     _check_no_overflow(out, windows)
     result: dict[str, Any] = {key: out[key].reshape(batch + (2,)) for key in METRIC_KEYS}
