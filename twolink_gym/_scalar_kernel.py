@@ -1,7 +1,9 @@
-"""The compiled rollout kernel: plant, actuators, sensing and controller on one tick grid.
+"""The scalar rollout kernel: one arm after another, the motor electrics' path.
 
-Everything that runs per time step is here, compiled by numba, with no allocation inside the
-loops. Time advances on an integer grid of plant ticks (``F_DT`` seconds each; default 250 us);
+:mod:`twolink_gym._kernel` runs arms side by side on SIMD lanes and hands arms with the motor
+electrics and current loop (``I_ELEC``) to this module, which is the kernel as it was before:
+one arm at a time, the C library's sin/cos in the plant. Everything that runs per time step
+is here, compiled by numba, with no allocation inside the loops. Time advances on an integer grid of plant ticks (``F_DT`` seconds each; default 250 us);
 ``t = tick * dt`` is computed, never accumulated. One *control step* is:
 
 1. the controller reads the latest sensor output (sampled at or before this tick) and the
@@ -21,7 +23,9 @@ loops. Time advances on an integer grid of plant ticks (``F_DT`` seconds each; d
 So a state saved between control steps (plant, sensor, filter, controller integrators, tick)
 is all there is: arms can be stepped in chunks of K control steps and resumed, which is what
 the Gymnasium envs and the tuners do. Arms are independent; :func:`run_parallel` spreads them
-over threads with identical results to :func:`run_serial`.
+over threads with identical results to :func:`run_serial`. (The controller law is the shared
+:func:`twolink_gym.controllers.control_law`, so the model's sines are the polynomials of
+:mod:`twolink_gym.trig` here too.)
 """
 
 from __future__ import annotations
