@@ -117,7 +117,11 @@ QUICK = dict(controllers=("pd", "ncsmc"), scenarios=("paper",), sizes=(1, 1024),
 
 
 def _cpu_snapshot() -> tuple[float | None, float, float]:
-    """(machine busy CPU s from /proc/stat or None, this process's CPU s, wall s)."""
+    """(machine busy CPU s from /proc/stat or None, this process's CPU s, wall s).
+
+    The same as ``twolink_gym.bench.common.cpu_snapshot``, repeated on purpose: the probe runs
+    against any base commit, including ones from before that module existed.
+    """
     busy = None
     try:
         with open("/proc/stat") as f:
