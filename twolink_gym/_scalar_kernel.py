@@ -3,7 +3,8 @@
 :mod:`twolink_gym._kernel` runs arms side by side on SIMD lanes and hands arms with the motor
 electrics and current loop (``I_ELEC``) to this module, which is the kernel as it was before:
 one arm at a time, the C library's sin/cos in the plant. Everything that runs per time step
-is here, compiled by numba, with no allocation inside the loops. Time advances on an integer grid of plant ticks (``F_DT`` seconds each; default 250 us);
+is here, compiled by numba, with no allocation inside the loops. Time advances on an integer
+grid of plant ticks (``F_DT`` seconds each; default 250 us);
 ``t = tick * dt`` is computed, never accumulated. One *control step* is:
 
 1. the controller reads the latest sensor output (sampled at or before this tick) and the
