@@ -21,24 +21,28 @@ So a state saved between control steps (plant, sensor, filter, controller integr
 is all there is: arms can be stepped in chunks of K control steps and resumed, which is what
 the Gymnasium envs and the tuners do.
 
-**How it runs.** Arms are grouped by controller (and, for NSMC/NCSMC, by whether alpha = 1,
-which needs no ``pow``) into blocks of at most :data:`LANES` arms. A block copies its arms into
-a structure of arrays (field after field, ``LANES`` wide, so every offset is a compile-time
-constant), then advances time in the outer loop with the arms in the inner loops, which LLVM
-runs on SIMD lanes (4 doubles per instruction with AVX2): the RK4 tick, the sensor sample and
-the control law. A stopped arm is masked, not branched around. What would stop vectorisation
-stays off the lanes: the plant's sin/cos come from :mod:`twolink_gym.trig` (plain arithmetic,
-within 2 ulp of the C library); the reference (:mod:`twolink_gym.trajectories`), the sines of
-the controller's model and the record rows run in short scalar loops per control step, with the
-C library's ``sin``/``cos`` as before. numba compiles with ``error_model="numpy"`` (a division
-by zero gives inf or NaN, which the checks flag, instead of raising), and without ``fastmath``:
-no operation is contracted or reordered, so an arm's arithmetic is the same on a lane, in the
-scalar remainder of a loop, in any block, on any thread, with any number of arms -- the
-per-arm results are bit for bit independent of the batch, which ``simulate`` = ``evaluate``
-member = vector-env arm rests on.
+**How it runs.** Arms are grouped by controller (for NSMC/NCSMC also by whether alpha = 1,
+which needs no ``pow``) and by kind of reference into blocks of at most :data:`LANES` arms. A
+block copies its arms into a structure of arrays (field after field, ``LANES`` wide, so every
+offset is a compile-time constant), then advances time in the outer loop with the arms in the
+inner loops, which LLVM runs on SIMD lanes (4 doubles per instruction with AVX2): the RK4 tick,
+the sensor sample, the model's trigonometry, the control law and the reference. A stopped arm
+is masked, not branched around; arms at different ticks sample their sensors on their own
+ticks. What would stop vectorisation stays out of those loops: sin/cos are the polynomials of
+:mod:`twolink_gym.trig` (plain arithmetic, within 2 ulp of the C library), the three later RK4
+stages turn the tick's sines by the stage's angle step, each controller, kind of reference and
+disturbance case is compiled with its constants (numba's inlining), and a circle's inverse
+kinematics (atan2) and the record rows run in short scalar loops. numba compiles with
+``error_model="numpy"`` (a division by zero gives inf or NaN, which the checks flag, instead of
+raising); the only ``fastmath`` flag is ``contract``, in the plant's tick alone
+(:mod:`twolink_gym.jit`). So an arm's arithmetic is the same on a lane, in the scalar remainder
+of a loop, in any block, on any thread, with any number of arms -- the per-arm results are bit
+for bit independent of the batch, which ``simulate`` = ``evaluate`` member = vector-env arm
+rests on (``tests/test_kernel_simd.py``, which also holds the kernel within 1e-9 rad of a
+recording of the scalar kernel it replaced).
 
 With the motor electrics and current loop on (``I_ELEC``), arms run on the scalar kernel
-(:mod:`twolink_gym._scalar_kernel`), which is also the reference the tests hold this one to.
+(:mod:`twolink_gym._scalar_kernel`).
 """
 
 from __future__ import annotations
