@@ -30,8 +30,9 @@ the probe works on both trees. The items (``--items``, default all):
 2. ``rollout``: one 10 s rollout: ``simulate("ncsmc", scenario="paper")`` end to end (record
    and metrics included), and ``BatchSimulator("ncsmc", "paper", n_arms=1, parallel=False)``
    doing ``step(8000)`` with ``record=False`` and ``record=True`` (800 Hz: 8000 steps = 10 s);
-3. ``evaluate``: ``evaluate("ncsmc", scenario="uncertain", seeds=range(S), duration=10)`` end
-   to end (metrics included) for S = 90 and 1024, on all numba threads; its control steps/s;
+3. ``evaluate``: ``evaluate(c, scenario=s, seeds=range(S), duration=10)`` end to end
+   (metrics included) for each controller c and scenario s of the kernel item and S = 90 and
+   1024, on all numba threads; its control steps/s;
 4. ``vector``: ``gym.make_vec(id, num_envs=1024, vectorization_mode="vector_entry_point")`` for
    ``twolink_gym/Gains-v0`` and ``Residual-v0`` stepping seeded random actions (episodes reset
    between repeats, untimed; blocks shorter than an episode), on all numba threads; env steps/s,
@@ -99,8 +100,6 @@ class Plan:
     rollout_repeats: int = 15
     eval_seeds: tuple[int, ...] = (90, 1024)
     eval_repeats: tuple[int, ...] = (3, 1)
-    eval_controller: str = "ncsmc"
-    eval_scenario: str = "uncertain"
     duration: float = 10.0
     vector_ids: tuple[str, ...] = VECTOR_IDS
     vector_n: int = 1024
@@ -298,27 +297,28 @@ def probe_rollout(tg: Any, numba: Any, plan: Plan, verbose: bool) -> list[dict[s
 
 def probe_evaluate(tg: Any, numba: Any, plan: Plan, verbose: bool) -> list[dict[str, Any]]:
     _set_threads(numba, numba.config.NUMBA_NUM_THREADS)
-    period = tg.get_scenario(plan.eval_scenario).control_period
-    n = round(plan.duration / period)
-    c, s = plan.eval_controller, plan.eval_scenario
-    tg.evaluate(c, scenario=s, seeds=[0, 1], duration=0.5)  # untimed: loads kernel and metrics
     rows = []
-    for n_seeds, reps in zip(plan.eval_seeds, plan.eval_repeats, strict=True):
-        def run(n_seeds=n_seeds, reps=reps):
-            out: list[Any] = []
-            times, other = _timed_repeats(
-                {"k": lambda: out.append(tg.evaluate(c, scenario=s, seeds=list(range(n_seeds)),
-                                                     duration=plan.duration))},
-                {"k": lambda: None}, reps)
-            return {"times": times["k"], "other_cores": other,
-                    "diverged": max(int(r.diverged.sum()) for r in out),
-                    "tv_rate_mean": float(out[-1].mean("tv_rate")[0])}
+    for c in plan.controllers:
+        for s in plan.scenarios:
+            n = round(plan.duration / tg.get_scenario(s).control_period)
+            tg.evaluate(c, scenario=s, seeds=[0, 1], duration=0.5)  # untimed: loads the kernel
+            for n_seeds, reps in zip(plan.eval_seeds, plan.eval_repeats, strict=True):
+                def run(c=c, s=s, n_seeds=n_seeds, reps=reps):
+                    out: list[Any] = []
+                    times, other = _timed_repeats(
+                        {"k": lambda: out.append(tg.evaluate(
+                            c, scenario=s, seeds=list(range(n_seeds)),
+                            duration=plan.duration))},
+                        {"k": lambda: None}, reps)
+                    return {"times": times["k"], "other_cores": other,
+                            "diverged": max(int(r.diverged.sum()) for r in out),
+                            "tv_rate_mean": float(out[-1].mean("tv_rate")[0])}
 
-        rows.append(_guard({"key": f"evaluate/S={n_seeds}",
-                            "label": f"evaluate('{c}', '{s}', {n_seeds} seeds, "
-                                     f"{plan.duration:g} s)",
-                            "seeds": n_seeds, "control_steps": n_seeds * n,
-                            "threads": numba.config.NUMBA_NUM_THREADS}, run, verbose))
+                rows.append(_guard({"key": f"evaluate/{c}/{s}/S={n_seeds}",
+                                    "label": f"evaluate('{c}', '{s}', {n_seeds} seeds, "
+                                             f"{plan.duration:g} s)",
+                                    "seeds": n_seeds, "control_steps": n_seeds * n,
+                                    "threads": numba.config.NUMBA_NUM_THREADS}, run, verbose))
     return rows
 
 
@@ -788,8 +788,10 @@ def main(argv: list[str] | None = None) -> int:
                    help="N = 1 and 1024, pd and ncsmc on paper, evaluate at 90 seeds, 1 round, "
                         "2 repeats")
     p.add_argument("--json", metavar="PATH", help="write every number here")
-    p.add_argument("--controllers", type=_csv(str), help="kernel item: e.g. pd,ncsmc,smc")
-    p.add_argument("--scenarios", type=_csv(str), help="kernel item: e.g. paper,uncertain")
+    p.add_argument("--controllers", type=_csv(str),
+                   help="kernel and evaluate items: e.g. pd,ncsmc,smc")
+    p.add_argument("--scenarios", type=_csv(str),
+                   help="kernel and evaluate items: e.g. paper,uncertain")
     p.add_argument("--sizes", type=_csv(_positive_int), help="kernel item: e.g. 1,90,1024,8192")
     p.add_argument("--threads", type=_csv(_thread_token),
                    help="kernel item: 1 (serial), 2 (parallel, 2 threads), 1p (parallel, 1 "

@@ -162,9 +162,12 @@ def test_realised_worlds_are_kept_per_scenario_and_seed():
     from twolink_gym.rollout import _world
 
     scen = tg.get_scenario("uncertain")
-    first, row = _world(scen, 3)
+    first, row, (fcfg, icfg) = _world(scen, 3)
     assert first == scen.realize(3)
     np.testing.assert_array_equal(row, scen.realize(3).plant_row())
+    for kept, fresh in zip((fcfg, icfg), scen.realize(3).kernel_config(), strict=True):
+        np.testing.assert_array_equal(kept, fresh)
+        assert not kept.flags.writeable
     assert _world(scen, 3)[0] is first  # drawn once
     assert not row.flags.writeable  # the kept row cannot be changed through a simulator
     assert _world(scen.replace(name="other"), 3)[0] is not first

@@ -57,7 +57,7 @@ from typing import Any
 import numpy as np
 from scipy import signal
 
-from .jit import njit
+from .jit import njit_lanes
 from .validation import check_choice, check_finite_array, check_per_joint, check_real
 
 __all__ = [
@@ -203,82 +203,108 @@ def min_samples(dt: float = 1.25e-3, cutoff_hz: float = 10.0) -> int:
     return _min_window(_lowpass_sos(float(cutoff_hz), 1.0 / dt))[0]
 
 
-@njit
-def _sosfilt_inplace(sos, zi, scale, x):
-    """scipy.signal.sosfilt on ``x`` in place from the state ``zi * scale``, operation for
-    operation as scipy's own loop (transposed direct form II per section)."""
+_LANES = 16
+"""Signals filtered side by side in :func:`_sosfilt_lanes` (each a chain of dependent
+operations: side by side they fill the SIMD lanes and the pipeline)."""
+
+
+@njit_lanes
+def _sosfilt_lanes(sos, zi, x, m, backward):
+    """scipy.signal.sosfilt on the first ``m`` columns of ``x`` (n, _LANES) in place, each
+    column a signal, from the state ``zi`` times the column's first sample (its last with
+    ``backward``, which filters the columns from the end, as sosfilt on ``x[::-1]``).
+
+    Operation for operation scipy's own loop (transposed direct form II per section) on each
+    column; the columns run in the inner loop, so the arithmetic of one signal does not depend
+    on its neighbours."""
     ns = sos.shape[0]
-    z = np.empty((ns, 2))
+    n = x.shape[0]
+    z0 = np.empty((ns, _LANES))
+    z1 = np.empty((ns, _LANES))
+    first = n - 1 if backward else 0
     for s in range(ns):
-        z[s, 0] = zi[s, 0] * scale
-        z[s, 1] = zi[s, 1] * scale
-    for i in range(x.shape[0]):
-        xc = x[i]
+        for c in range(m):
+            z0[s, c] = zi[s, 0] * x[first, c]
+            z1[s, c] = zi[s, 1] * x[first, c]
+    for k in range(n):
+        i = n - 1 - k if backward else k
         for s in range(ns):
-            xn = sos[s, 0] * xc + z[s, 0]
-            z[s, 0] = sos[s, 1] * xc - sos[s, 4] * xn + z[s, 1]
-            z[s, 1] = sos[s, 2] * xc - sos[s, 5] * xn
-            xc = xn
-        x[i] = xc
+            b0, b1, b2, a1, a2 = sos[s, 0], sos[s, 1], sos[s, 2], sos[s, 4], sos[s, 5]
+            for c in range(m):
+                xc = x[i, c]
+                xn = b0 * xc + z0[s, c]
+                z0[s, c] = b1 * xc - a1 * xn + z1[s, c]
+                z1[s, c] = b2 * xc - a2 * xn
+                x[i, c] = xn
 
 
-@njit
+@njit_lanes
 def _window_metrics(q, qd, tau, k0, thr, sos, zi, padlen, dt, out):
     """The metrics of the windows ``[k0:]`` of (B, n, 2) records, in one pass per signal.
 
     ``out`` (7, B, 2) receives rms_error, max_error, tv_rate, hf_rms, saturation_fraction,
     control_energy, rms_torque (``thr`` (B, 2): the saturation threshold, or inf). ``hf_rms``
     runs ``scipy.signal.sosfiltfilt``'s algorithm (odd extension of ``padlen`` samples,
-    steady-state start ``sosfilt_zi``, forward then backward). Returns 0, or 1, 2, 3 for the
-    first non-finite sample found in q, q_des or tau.
+    steady-state start ``sosfilt_zi``, forward then backward) on :data:`_LANES` torque signals
+    at a time. Returns 0, or 1, 2, 3 for the first non-finite sample found in q, q_des or tau.
     """
     n_w = q.shape[1] - k0
-    ext = np.empty(n_w + 2 * padlen)
     duration = n_w * dt
-    for b in range(q.shape[0]):
-        for j in range(2):
-            se = 0.0
-            me = 0.0
-            tv = 0.0
-            st = 0.0
-            sat = 0
-            for k in range(k0, k0 + n_w):
-                qk, qdk, tk = q[b, k, j], qd[b, k, j], tau[b, k, j]
-                if not np.isfinite(qk):
-                    return 1
-                if not np.isfinite(qdk):
-                    return 2
-                if not np.isfinite(tk):
-                    return 3
-                e = qdk - qk
-                se += e * e
-                me = max(me, abs(e))
-                st += tk * tk
-                if k > k0:
-                    tv += abs(tk - tau[b, k - 1, j])
-                if abs(tk) >= thr[b, j]:
-                    sat += 1
+    n_sig = 2 * q.shape[0]
+    for c in range(n_sig):
+        b, j = c // 2, c % 2
+        se = 0.0
+        me = 0.0
+        tv = 0.0
+        st = 0.0
+        sat = 0
+        for k in range(k0, k0 + n_w):
+            qk, qdk, tk = q[b, k, j], qd[b, k, j], tau[b, k, j]
+            if not np.isfinite(qk):
+                return 1
+            if not np.isfinite(qdk):
+                return 2
+            if not np.isfinite(tk):
+                return 3
+            e = qdk - qk
+            se += e * e
+            me = max(me, abs(e))
+            st += tk * tk
+            if k > k0:
+                tv += abs(tk - tau[b, k - 1, j])
+            if abs(tk) >= thr[b, j]:
+                sat += 1
+        out[0, b, j] = np.sqrt(se / n_w)
+        out[1, b, j] = me
+        out[2, b, j] = tv / duration
+        out[4, b, j] = sat / n_w
+        out[5, b, j] = st * dt
+        out[6, b, j] = np.sqrt(st / n_w)
+    ext = np.zeros((n_w + 2 * padlen, _LANES))
+    hf = np.empty(_LANES)
+    for g in range(0, n_sig, _LANES):
+        m = min(_LANES, n_sig - g)
+        for c in range(m):
+            b, j = (g + c) // 2, (g + c) % 2
             x0 = tau[b, k0, j]
             x1 = tau[b, k0 + n_w - 1, j]
             for i in range(padlen):
-                ext[i] = 2.0 * x0 - tau[b, k0 + padlen - i, j]
-                ext[padlen + n_w + i] = 2.0 * x1 - tau[b, k0 + n_w - 2 - i, j]
+                ext[i, c] = 2.0 * x0 - tau[b, k0 + padlen - i, j]
+                ext[padlen + n_w + i, c] = 2.0 * x1 - tau[b, k0 + n_w - 2 - i, j]
             for k in range(n_w):
-                ext[padlen + k] = tau[b, k0 + k, j]
-            _sosfilt_inplace(sos, zi, ext[0], ext)
-            rev = ext[::-1]
-            _sosfilt_inplace(sos, zi, rev[0], rev)
-            hf = 0.0
+                ext[padlen + k, c] = tau[b, k0 + k, j]
+        _sosfilt_lanes(sos, zi, ext, m, False)
+        _sosfilt_lanes(sos, zi, ext, m, True)
+        for c in range(m):
+            b, j = (g + c) // 2, (g + c) % 2
+            acc = 0.0
             for k in range(n_w):
-                d = tau[b, k0 + k, j] - ext[padlen + k]
-                hf += d * d
-            out[0, b, j] = np.sqrt(se / n_w)
-            out[1, b, j] = me
-            out[2, b, j] = tv / duration
-            out[3, b, j] = np.sqrt(hf / n_w)
-            out[4, b, j] = sat / n_w
-            out[5, b, j] = st * dt
-            out[6, b, j] = np.sqrt(st / n_w)
+                d = tau[b, k0 + k, j] - ext[padlen + k, c]
+                acc += d * d
+            hf[c] = acc
+        for c in range(m):
+            b, j = (g + c) // 2, (g + c) % 2
+            out[3, b, j] = np.sqrt(hf[c] / n_w)
     return 0
 
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import functools
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
@@ -59,16 +59,27 @@ def _seed_list(seeds: Any, n: int) -> list[int | None]:
     return [check_seed("seeds", seeds)] * n
 
 
-@functools.lru_cache(maxsize=16384)
-def _cached_world(scenario: Scenario, seed: int) -> tuple[Scenario, np.ndarray]:
+World = tuple[Scenario, np.ndarray, tuple[np.ndarray, np.ndarray]]
+"""A realised scenario, its kernel row and its kernel configuration ``(fcfg, icfg)``."""
+
+
+def _realized(scenario: Scenario, seed: Any) -> World:
     world = scenario.realize(seed)
     row = world.plant_row()
-    row.flags.writeable = False
-    return world, row
+    fcfg, icfg = world.kernel_config()
+    for a in (row, fcfg, icfg):
+        a.flags.writeable = False
+    return world, row, (fcfg, icfg)
 
 
-def _world(scenario: Scenario, seed: Any) -> tuple[Scenario, np.ndarray]:
-    """``scenario.realize(seed)`` and its kernel row; worlds of integer seeds are kept.
+@functools.lru_cache(maxsize=16384)
+def _cached_world(scenario: Scenario, seed: int) -> World:
+    return _realized(scenario, seed)
+
+
+def _world(scenario: Scenario, seed: Any) -> World:
+    """``scenario.realize(seed)``, its kernel row and configuration (read-only arrays);
+    worlds of integer seeds are kept.
 
     A realised world is a pure function of (scenario, seed) and scenarios are frozen, so the
     tuners' ensembles -- the same worlds in every batch -- are drawn once per process instead
@@ -80,8 +91,20 @@ def _world(scenario: Scenario, seed: Any) -> tuple[Scenario, np.ndarray]:
             return _cached_world(scenario, int(seed))
         except TypeError:  # an unhashable field
             pass
-    world = scenario.realize(seed)
-    return world, world.plant_row()
+    return _realized(scenario, seed)
+
+
+def _each_once(items: list[Any], build: Callable[[Any], Any]) -> list[Any]:
+    """``[build(x) for x in items]``, calling ``build`` once per distinct object (by
+    identity): a batch of N arms usually repeats one controller, scenario or trajectory."""
+    done: dict[int, Any] = {}
+    out = []
+    for x in items:
+        key = id(x)
+        if key not in done:
+            done[key] = build(x)
+        out.append(done[key])
+    return out
 
 
 class BatchSimulator:
@@ -121,32 +144,33 @@ class BatchSimulator:
         n = n_arms if n_arms is not None else (lens[0] if lens else 1)
         n = check_int("n_arms", n, low=1)
         self.n_arms = n
-        made = [make_controller(c) for c in per_arm("controllers", controllers, n)]
+        made = _each_once(per_arm("controllers", controllers, n), make_controller)
         ctrl = [c for c in made if isinstance(c, KernelController)]
         if len(ctrl) != len(made):
             raise ValueError("BatchSimulator runs compiled controllers only; use simulate() "
                              "for a PythonController")
         seed_list = _seed_list(seeds, n)
-        self.base_scenarios: list[Scenario] = [get_scenario(s)
-                                               for s in per_arm("scenarios", scenarios, n)]
+        self.base_scenarios: list[Scenario] = _each_once(per_arm("scenarios", scenarios, n),
+                                                         get_scenario)
         worlds = [_world(s, sd) for s, sd in zip(self.base_scenarios, seed_list, strict=True)]
-        scen = [w for w, _ in worlds]
-        traj = [make_trajectory(t) for t in per_arm("trajectories", trajectories, n)]
+        scen = [w for w, _, _ in worlds]
+        traj = _each_once(per_arm("trajectories", trajectories, n), make_trajectory)
         self.controllers: list[KernelController] = ctrl
         self.scenarios: list[Scenario] = scen
         self.trajectories: list[Trajectory] = traj
-        self.fcfg, self.icfg = scen[0].kernel_config()
-        for s in scen[1:]:
-            f, i = s.kernel_config()
-            if not (np.array_equal(f, self.fcfg) and np.array_equal(i, self.icfg)):
+        first = worlds[0][2]
+        self.fcfg, self.icfg = first[0].copy(), first[1].copy()
+        for _, _, cfg in worlds[1:]:
+            if cfg is not first and not (np.array_equal(cfg[0], self.fcfg)
+                                         and np.array_equal(cfg[1], self.icfg)):
                 raise ValueError("scenarios: all arms of one batch must share timing and "
                                  "sensing settings")
-        self.plant = np.stack([row for _, row in worlds])
-        self.model = np.stack([c.model_params() for c in ctrl])
+        self.plant = np.stack([row for _, row, _ in worlds])
+        self.model = np.stack(_each_once(ctrl, lambda c: c.model_params()))
         self.cid = np.array([c.kernel_id for c in ctrl], dtype=np.int64)
-        self.cparams = np.stack([c.kernel_params() for c in ctrl])
+        self.cparams = np.stack(_each_once(ctrl, lambda c: c.kernel_params()))
         self.tkind = np.array([t.kind for t in traj], dtype=np.int64)
-        self.tparams = np.stack([t.params() for t in traj])
+        self.tparams = np.stack(_each_once(traj, lambda t: t.params()))
         self.x = np.zeros((n, L.N_X))
         self.sens = np.zeros((n, L.N_SENS))
         self.cstate = np.zeros((n, L.N_CSTATE))
@@ -169,7 +193,8 @@ class BatchSimulator:
         starts on its trajectory). Shapes: (2,) for all, or (len(arms), 2).
         """
         idx = self._arm_indices(arms)
-        ref = np.array([self.trajectories[i].evaluate(0.0) for i in idx]).reshape(-1, 3, 2)
+        ref = np.array(_each_once([self.trajectories[i] for i in idx],
+                                  lambda t: t.evaluate(0.0))).reshape(-1, 3, 2)
         q = ref[:, 0] if q0 is None else self._initial("q0", q0, idx.size)
         dq = ref[:, 1] if dq0 is None else self._initial("dq0", dq0, idx.size)
         K.init_arms(idx, np.ascontiguousarray(q, dtype=np.float64),
@@ -217,17 +242,17 @@ class BatchSimulator:
             specs = [self.base_scenarios[i] for i in idx] if scenarios is None else [
                 get_scenario(s) for s in per_arm("scenarios", scenarios, k)]
             seed_list = _seed_list(0 if seeds is None else seeds, k)
-            new = [_world(s, sd)[0] for s, sd in zip(specs, seed_list, strict=True)]
-            for s in new:
-                f, i = s.kernel_config()
+            new = [_world(s, sd) for s, sd in zip(specs, seed_list, strict=True)]
+            for _, _, (f, i) in new:
                 if not (np.array_equal(f, self.fcfg) and np.array_equal(i, self.icfg)):
                     raise ValueError("scenarios: the new world must share the batch's timing, "
                                      "sensing and limits")
             for r, i in enumerate(idx):
+                world, row, _ = new[r]
                 self.base_scenarios[i] = specs[r]
-                self.scenarios[i] = new[r]
-                self.plant[i] = new[r].plant_row()
-                self.torque_limit[i] = new[r].torque_limit
+                self.scenarios[i] = world
+                self.plant[i] = row
+                self.torque_limit[i] = world.torque_limit
         if trajectories is not None:
             for r, t in enumerate(per_arm("trajectories", trajectories, k)):
                 i = idx[r]
