@@ -13,15 +13,19 @@ every item reports how many cores other processes used meanwhile):
    space, ``paper`` + 8 ``uncertain`` worlds of 10 s, J = T + C, TPE, batches of 10) on the
    default SQLite storage in a fresh folder: creating the study (with the references) and
    running it, the wall time split into simulation (``evaluate``), sampler (inside TPE) and
-   storage (the rest of ask/tell, attributes, heartbeats, counts);
+   storage (the rest: the worker's reads and writes of the study, its in-memory copy,
+   heartbeats; ``tuning.mirror``), with a table of the storage calls per trial (how many of
+   each kind, their wall and CPU time: CPU time is the figure to compare between runs on a
+   machine that other jobs share);
 3. peer, same run: the plain Optuna loop, ``study.optimize`` with one ``evaluate`` call per
    trial (no batching), same objective, sampler and SQLite storage, for the first
    ``--peer-trials`` trials; compared with the time the batched study took for as many;
 4. peer, same run: the same batched study on a journal file instead of SQLite;
 5. the report of the study (held-out re-scoring, tables, figures), timed apart.
 
-The project's tuning target -- the default 200-trial study in under 30 s on this 2-core
-machine -- is printed as PASS/MISS, informational: the script always exits 0.
+The project's tuning target -- the default 200-trial study in under 10 s on this 2-core
+machine (it was 30 s before the SIMD kernel) -- is printed as PASS/MISS, informational: the
+script always exits 0.
 """
 
 from __future__ import annotations
@@ -49,7 +53,14 @@ from twolink_gym.bench.common import (  # noqa: E402 - the quiet-machine helpers
 
 IMPORT_S = time.perf_counter() - _t0  # import twolink_gym (with the helpers): part of warm-up
 
-TARGET_S = 30.0
+TARGET_S = 10.0
+
+STORAGE_CALLS = ("create_new_trial", "set_trial_user_attr", "set_trial_state_values",
+                 "set_trial_param", "set_trial_system_attr", "record_heartbeat",
+                 "get_trial_id_from_study_id_trial_number", "get_trial")
+"""The storage methods (of optuna.storages.BaseStorage) counted in the call table: those the
+worker calls on its storage object (tuning.mirror, tuning.heartbeat), beside its reads of the
+study (``study.get_trials``)."""
 
 
 @dataclass(frozen=True)
@@ -93,6 +104,37 @@ def _settings(cfg: Config) -> Any:
                          objective=ObjectiveConfig())
 
 
+class CallMeter:
+    """Counts the calls of some methods of some objects, with their wall and CPU time (of the
+    calling thread); the methods are wrapped on the instances, their classes left alone."""
+
+    def __init__(self) -> None:
+        self.calls: dict[str, int] = {}
+        self.wall: dict[str, float] = {}
+        self.cpu: dict[str, float] = {}
+
+    def wrap(self, obj: Any, name: str, label: str) -> None:
+        method = getattr(obj, name)
+
+        def timed(*args: Any, **kwargs: Any) -> Any:
+            t0, c0 = time.perf_counter(), time.thread_time()
+            try:
+                return method(*args, **kwargs)
+            finally:
+                self.calls[label] = self.calls.get(label, 0) + 1
+                self.wall[label] = self.wall.get(label, 0.0) + time.perf_counter() - t0
+                self.cpu[label] = self.cpu.get(label, 0.0) + time.thread_time() - c0
+
+        setattr(obj, name, timed)
+
+    def rows(self, trials: int) -> list[dict[str, Any]]:
+        """Per call kind, most wall time first: calls, wall and CPU ms per trial."""
+        return [{"call": k, "calls_per_trial": self.calls[k] / trials,
+                 "wall_ms_per_trial": 1e3 * self.wall[k] / trials,
+                 "cpu_ms_per_trial": 1e3 * self.cpu[k] / trials}
+                for k in sorted(self.calls, key=lambda k: -self.wall[k])]
+
+
 def run_study(cfg: Config, folder: Path, journal: bool) -> dict[str, Any]:
     """The batched study as ``twolink tune`` runs it (minus the report)."""
     from tuning.heartbeat import Heartbeat
@@ -109,6 +151,11 @@ def run_study(cfg: Config, folder: Path, journal: bool) -> dict[str, Any]:
         study.sampler = make_sampler("tpe", sampler_seed(0, 0, len(study.get_trials())),
                                      settings.objective, 10)
         t_created = time.perf_counter() - it.t0
+        meter = CallMeter()  # the worker's storage calls (not those of creating the study)
+        for name in STORAGE_CALLS:
+            if hasattr(storage, name):  # a journal storage has no record_heartbeat
+                meter.wrap(storage, name, f"storage.{name}")
+        meter.wrap(study, "get_trials", "study.get_trials (a read)")
         t0 = time.perf_counter()
         timing = run_worker(study, objective, settings.space, cfg.trials,
                             heartbeat=Heartbeat(storage, 10),
@@ -117,7 +164,8 @@ def run_study(cfg: Config, folder: Path, journal: bool) -> dict[str, Any]:
     return {"wall_s": it.wall, "other_cores": it.other, "create_s": t_created,
             "create_sim_s": objective.sim_seconds - timing.simulation, **timing.as_dict(),
             "stamps": stamps, "runs_simulated": n_sim, "worlds": len(objective.worlds),
-            "storage": spec.display, "study": study, "settings": settings}
+            "storage": spec.display, "calls": meter.rows(cfg.trials), "study": study,
+            "settings": settings}
 
 
 def run_plain_optimize(cfg: Config, folder: Path) -> dict[str, Any]:
@@ -224,6 +272,16 @@ def main(argv: list[str] | None = None) -> int:
           "faster")
     print(f"storage: SQLite {1e3 * s['storage_s'] / cfg.trials:.1f} ms per trial, journal file "
           f"{1e3 * journal['storage_s'] / cfg.trials:.1f} ms per trial")
+    for label, x in (("the default study (SQLite)", s), ("the journal file's study", journal)):
+        print()
+        print(f"storage calls of {label}, per trial:")
+        print()
+        print("| call | calls | wall [ms] | CPU [ms] |")
+        print("|---|---:|---:|---:|")
+        for r in x["calls"]:
+            print(f"| {r['call']} | {r['calls_per_trial']:.2f} | "
+                  f"{r['wall_ms_per_trial']:.2f} | {r['cpu_ms_per_trial']:.2f} |")
+    print()
     ok = s["wall_s"] < TARGET_S
     print(f"target (informational): {'PASS' if ok else 'MISS'}  default {cfg.trials}-trial "
           f"study < {TARGET_S:g} s: {s['wall_s']:.1f} s"

@@ -26,14 +26,19 @@ def _trials(db):
 
 # The victim is `twolink tune` whose third batch takes a minute (a long simulation), so that
 # the test always finds finished trials AND running ones to kill it among: without it the 24
-# short trials can all finish between two polls (seen on a fast, idle CI machine: 1.1 s).
+# short trials can all finish between two polls (seen on a fast, idle CI machine: 1.1 s). It
+# says when it is in that batch (the file `sleeping`), and the test kills it only then: a
+# snapshot of the study read while the second batch runs can be out of date by the time the
+# signal lands, the victim then between two batches with no trial running (a worker asks a
+# batch in memory and writes each trial as it is asked, tuning.mirror; seen once in 13 runs).
 VICTIM = """
-import sys, time
+import pathlib, sys, time
 from tuning import objective
 score, calls = objective.Objective.score, []
 def slow(self, gains):
     calls.append(1)
     if len(calls) >= 3:
+        pathlib.Path(sys.argv[sys.argv.index("--out") + 1], "sleeping").touch()
         time.sleep(60)
     return score(self, gains)
 objective.Objective.score = slow
@@ -57,7 +62,8 @@ def test_sigkill_mid_trial_loses_nothing_and_the_study_goes_on(tmp_path):
                     states = [t.state for t in _trials(db)]
                 except (KeyError, optuna.exceptions.StorageInternalError):
                     states = []  # the study is still being created
-                if states.count(TrialState.COMPLETE) >= 4 and TrialState.RUNNING in states:
+                if states.count(TrialState.COMPLETE) >= 4 and TrialState.RUNNING in states \
+                        and (out / "sleeping").exists():
                     victim.send_signal(signal.SIGKILL)
                     break
             time.sleep(0.02)

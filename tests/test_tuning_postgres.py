@@ -94,12 +94,28 @@ def postgres_url():
         shutil.rmtree(top, ignore_errors=True)
 
 
-def test_workers_share_one_postgresql_study(postgres_url, tmp_path):
+def test_workers_share_one_postgresql_study(postgres_url, tmp_path, monkeypatch):
     n = 60
     out = tmp_path / "pg"
     args = ["tune", "--storage", postgres_url, "--study-name", "pg-test", "--out", str(out),
             "--trials", str(n), "--workers", "3", "--seeds", "2", "--holdout-seeds", "2",
             "--duration", "10", "--batch", "2", "--no-figures", "--no-progress"]
+    # This process's worker (worker 0) takes at least 0.5 s per batch, as on a slow machine:
+    # the fast kernel and storage would otherwise let it finish most of the 60 trials before
+    # the two worker processes have started (imports, the compiled kernel's cache), and the
+    # study would hardly be shared.
+    import tuning.objective
+
+    score = tuning.objective.Objective.score
+
+    def slow_score(self, gains):
+        t1 = time.monotonic()
+        try:
+            return score(self, gains)
+        finally:
+            time.sleep(max(0.0, 0.5 - (time.monotonic() - t1)))
+
+    monkeypatch.setattr(tuning.objective.Objective, "score", slow_score)
     t0 = time.monotonic()
     assert twolink_main(args) == 0
     # the storage URL is read as postgresql+psycopg (psycopg 3, the `tuning` extra)

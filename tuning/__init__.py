@@ -11,6 +11,7 @@ project that has twolink-gym installed). The modules, one job each:
   multi-objective tracking / chattering pair; divergence as a penalised trial);
 - :mod:`tuning.storage`: the default SQLite file, database URLs, journal files;
 - :mod:`tuning.heartbeat`: heartbeats for a batch of trials, failing and retrying dead ones;
+- :mod:`tuning.mirror`: the sampler's in-memory copy of a study, each trial written once;
 - :mod:`tuning.study`: create or resume a study, the batched ask/tell worker loop;
 - :mod:`tuning.workers`: N worker processes on one study;
 - :mod:`tuning.report`: tables, figures, held-out re-scoring, gains files;

@@ -17,6 +17,11 @@ retry of each (a WAITING copy of its parameters, up to ``max_retry`` times per t
   has no ``tuning:heartbeat`` and started more than the grace period ago is stale too. (Both
   rules that read wall clocks need the workers' clocks to agree within the grace period, and
   they assume the study's running trials come from ``twolink tune`` workers.)
+- The worker's batches (:func:`tuning.study.run_worker`) beat for the first time one
+  ``interval`` after the batch was asked, not at once (``beating(..., now=False)``): a batch
+  that ends sooner costs no heartbeat write at all, and until its first beat a trial is
+  covered by the rule above (its start, on the asking worker's clock; grace = 3 x interval
+  by default leaves two intervals for the clocks to disagree).
 
 Only Optuna's public API is used: ``RDBStorage.record_heartbeat`` and
 ``get_heartbeat_interval``, :func:`optuna.storages.fail_stale_trials`,
@@ -77,26 +82,36 @@ class Heartbeat:
 
     def beat(self, trial_ids: Sequence[int], first: bool = False) -> None:
         """Record one heartbeat for each trial, by storage id (``first``: also mark it as
-        beating)."""
+        beating). A trial finished meanwhile (told while its batch mates run) is skipped."""
+        import optuna
+
         for tid in trial_ids:
-            if self.native:
-                self.storage.record_heartbeat(tid)
-            if first or not self.native:
-                self.storage.set_trial_system_attr(tid, HEARTBEAT_ATTR, time.time())
+            try:
+                if self.native:
+                    self.storage.record_heartbeat(tid)
+                if first or not self.native:
+                    self.storage.set_trial_system_attr(tid, HEARTBEAT_ATTR, time.time())
+            except optuna.exceptions.UpdateFinishedTrialError:
+                continue
 
     @contextmanager
-    def beating(self, study: Any, numbers: Sequence[int]) -> Iterator[None]:
-        """Beat for the trials ``numbers`` of ``study`` now, then every ``interval`` seconds
-        until the block ends."""
-        ids = self.trial_ids(study, numbers)
-        self.beat(ids, first=True)
+    def beating(self, study: Any, numbers: Sequence[int] = (), *,
+                trial_ids: Sequence[int] | None = None, now: bool = True) -> Iterator[None]:
+        """Beat for the trials ``numbers`` of ``study`` (or the trials of storage ids
+        ``trial_ids``) every ``interval`` seconds until the block ends, the first time at
+        once if ``now``, else after one interval (see the module doc)."""
+        ids = list(trial_ids) if trial_ids is not None else self.trial_ids(study, numbers)
+        if now:
+            self.beat(ids, first=True)
         stop = threading.Event()
         errors: list[BaseException] = []
 
         def loop() -> None:
+            first = not now
             while not stop.wait(self.interval):
                 try:
-                    self.beat(ids)
+                    self.beat(ids, first=first)
+                    first = False
                 except Exception as exc:  # noqa: BLE001 - a missed beat must not kill the batch
                     errors.append(exc)
 

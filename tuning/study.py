@@ -1,19 +1,32 @@
 """Studies: create or resume one, and run a worker on it with batched ask/tell.
 
-A worker repeats: fail stale trials (a dead worker's), ask a batch of trials, simulate the
-whole batch (:class:`tuning.objective.Objective`: one ``evaluate`` call per scenario, on all
-cores) while beating for it (:class:`tuning.heartbeat.Heartbeat`), tell the batch. Any number
-of workers, on one machine or many, can run on one storage.
+A worker repeats: read the study (failing stale trials, a dead worker's, when some are
+running), ask a batch of trials, simulate the whole batch (:class:`tuning.objective.Objective`:
+one ``evaluate`` call per scenario, on all cores) while beating for it
+(:class:`tuning.heartbeat.Heartbeat`), tell the batch. Any number of workers, on one machine or
+many, can run on one storage.
+
+**Asking and telling** go through a :class:`tuning.mirror.Mirror`: the sampler asks on an
+in-memory copy of the study (no storage read per trial), each new trial is written once
+(RUNNING, with all its parameters), and the study is read once per batch. Every write is
+committed before the worker goes on: a trial's tell (its ``tuning:score`` attribute, then its
+state and values) is in the storage before the next trial is told, so a worker killed at any
+moment (SIGKILL included) loses no told trial; its unfinished ones stay RUNNING until the
+stale rules of :mod:`tuning.heartbeat` fail and retry them. With one worker the study is the
+one ``study.ask`` / ``study.tell`` on the storage would give, bit for bit.
 
 **The trial count.** ``n_trials`` is the number of *finished* trials of the study in all:
 COMPLETE ones, penalised diverged trials included. A rerun of a finished study adds none; a
 rerun after a crash tops it up. Exactly ``n_trials`` trials complete however many workers
 race: a trial *holds a slot* when it is WAITING, RUNNING or COMPLETE; workers ask only for free
-slots, and a trial whose rank (by trial number) among the slot holders is ``>= n_trials`` when
-it is asked or told is a surplus trial of a race between workers and is failed unevaluated or
-untold (user attribute ``tuning:surplus``). Trial numbers only grow, so a trial's rank never
-rises: no completed trial is ever beyond the limit. FAIL trials (surplus, or stale ones that
-were retried) hold no slot.
+slots, and a trial whose rank (by trial number) among the slot holders is ``>= n_trials`` once
+its batch is asked is a surplus trial of a race between workers and is failed before it is
+simulated (user attribute ``tuning:surplus``). One check suffices: the study numbers its trials
+in the order they are created, so when a trial exists every trial below it exists too, and
+those only ever leave the slot holders (a slot holder can fail; a FAIL trial stays FAIL; a
+retry is a new trial, numbered above): a trial's rank never rises, and a trial ranked below
+``n_trials`` when it is checked stays so until it is told. FAIL trials (surplus, or stale
+ones that were retried) hold no slot.
 
 **Faults.** A trial whose simulation raises (or whose score is not finite: a NaN never
 reaches the sampler) is failed with its reason in the user attribute ``tuning:fail_reason``
@@ -49,6 +62,7 @@ from twolink_gym.commands import CommandFailed
 from twolink_gym.validation import check_int
 
 from .heartbeat import Heartbeat
+from .mirror import HOLDS_SLOT, Asked, Mirror
 from .objective import Ensemble, Objective, ObjectiveConfig, Score
 from .space import SearchSpace, load_space
 
@@ -110,8 +124,8 @@ class StudySettings:
 @dataclass
 class Timing:
     """Where a worker's wall time went [s]: simulation (``evaluate``), sampler (inside the
-    sampler's methods), storage (the rest of ask/tell, attributes, heartbeats and counts),
-    waiting (for other workers' running trials)."""
+    sampler's methods), storage (the rest: reads and writes of the study, its in-memory copy,
+    heartbeats), waiting (for other workers' running trials)."""
 
     simulation: float = 0.0
     sampler: float = 0.0
@@ -261,29 +275,37 @@ def study_counts(study: Any) -> dict[str, int]:
     return c
 
 
-def _slots(study: Any) -> tuple[list[int], int, int]:
-    """(numbers of the slot holders in order, how many are complete, how many waiting)."""
+def _slots(trials: list[Any]) -> tuple[list[int], int, int]:
+    """(numbers of the slot holders in order, how many are complete, how many waiting) in a
+    read of the study (its trials in number order)."""
     holders, done, waiting = [], 0, 0
-    for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE, TrialState.RUNNING,
-                                                      TrialState.WAITING)):
-        holders.append(t.number)
-        done += t.state == TrialState.COMPLETE
-        waiting += t.state == TrialState.WAITING
-    return sorted(holders), done, waiting
+    for t in trials:
+        if t.state in HOLDS_SLOT:
+            holders.append(t.number)
+            done += t.state == TrialState.COMPLETE
+            waiting += t.state == TrialState.WAITING
+    return holders, done, waiting
 
 
-def _drop_surplus(study: Any, trials: list[Any], n_trials: int) -> list[Any]:
-    """Fail the trials ranked beyond ``n_trials`` among the slot holders; return the others."""
-    holders, _, _ = _slots(study)
+def _drop_surplus(mirror: Mirror, asked: list[Asked], n_trials: int) -> list[Asked]:
+    """Fail the trials ranked beyond ``n_trials`` among the slot holders; return the others.
+
+    A trial's rank is at most its number less the trials below it known to have failed (every
+    trial below it exists: module doc), which settles it without a read when all the batch
+    ranks below ``n_trials`` by that bound (always, for a worker alone); else the study is
+    read again for the exact ranks."""
+    if all(a.number - sum(m < a.number for m in mirror.failed) < n_trials for a in asked):
+        return asked
+    holders, _, _ = _slots(mirror.read())
     rank = {n: i for i, n in enumerate(holders)}
     keep = []
-    for t in trials:
-        if rank.get(t.number, n_trials) < n_trials:
-            keep.append(t)
+    for a in asked:
+        if rank.get(a.number, n_trials) < n_trials:
+            keep.append(a)
             continue
         try:
-            t.set_user_attr(SURPLUS_ATTR, "asked in a race between workers beyond n_trials")
-            study.tell(t, state=TrialState.FAIL)
+            mirror.tell(a, state=TrialState.FAIL, user_attrs={
+                SURPLUS_ATTR: "asked in a race between workers beyond n_trials"})
         except optuna.exceptions.UpdateFinishedTrialError:
             pass
     return keep
@@ -300,19 +322,18 @@ def _fail_reason(score: Score | str) -> str | None:
     return None
 
 
-def _tell(study: Any, trial: Any, score: Score | str, worker: str) -> bool | None:
+def _tell(mirror: Mirror, a: Asked, score: Score | str, worker: str) -> bool | None:
     """Record a trial's score and tell it (True), or fail it with its reason (None) when its
     simulation raised or its score is not finite; False if it was finished meanwhile."""
     why = _fail_reason(score)
     try:
         if why is not None:
-            trial.set_user_attr(FAIL_REASON_ATTR, why)
-            trial.set_user_attr(SCORE_ATTR, {"worker": worker, "error": why})
-            study.tell(trial, state=TrialState.FAIL)
+            mirror.tell(a, state=TrialState.FAIL, user_attrs={
+                FAIL_REASON_ATTR: why, SCORE_ATTR: {"worker": worker, "error": why}})
             return None
         assert not isinstance(score, str)
-        trial.set_user_attr(SCORE_ATTR, {**score.summary(), "worker": worker})
-        study.tell(trial, list(score.values))
+        mirror.tell(a, list(score.values),
+                    user_attrs={SCORE_ATTR: {**score.summary(), "worker": worker}})
     except optuna.exceptions.UpdateFinishedTrialError:
         return False  # another worker found it stale and failed it (a retry is queued)
     return True
@@ -351,9 +372,10 @@ def run_worker(study: Any, objective: Objective, space: SearchSpace, n_trials: i
     the pause while all free slots are held by other workers' running trials. ``worker``
     labels the trials this worker tells (default ``host:pid``). A trial whose simulation raises
     or scores NaN is failed with its reason and the worker goes on; ``max_errors`` of them in a
-    row raise :class:`TrialsFailing` (module doc). Returns where
-    the time went (the sampler's share is measured when the study's sampler is a
-    :class:`TimedSampler`; storage is the rest: ask/tell, attributes, heartbeats, counts).
+    row raise :class:`TrialsFailing` (module doc). ``heartbeat.storage`` is the storage the
+    trials are written to (the object ``study`` was opened with). Returns where the time went
+    (the sampler's share is measured when the study's sampler is a :class:`TimedSampler`;
+    storage is the rest: reads and writes of the study, the in-memory copy, heartbeats).
     """
     n_trials = check_int("n_trials", n_trials, low=1)
     batch = check_int("batch", batch, low=1)
@@ -364,10 +386,17 @@ def run_worker(study: Any, objective: Objective, space: SearchSpace, n_trials: i
     dists = space.distributions()
     sampler = study.sampler if isinstance(study.sampler, TimedSampler) else None
     sim0, samp0 = objective.sim_seconds, sampler.seconds if sampler else 0.0
+    mirror = Mirror(study, heartbeat.storage)
     t_start = time.perf_counter()
+    batched = False
     while True:
-        heartbeat.fail_stale(study)
-        holders, done, waiting = _slots(study)
+        trials = mirror.read()
+        if any(t.state == TrialState.RUNNING for t in trials) and heartbeat.fail_stale(study):
+            trials = mirror.read()
+        holders, done, waiting = _slots(trials)
+        if batched and on_batch is not None:
+            on_batch(done)
+        batched = False
         if done >= n_trials:
             break
         k = min(batch, max(0, n_trials - len(holders)) + waiting)
@@ -376,39 +405,31 @@ def run_worker(study: Any, objective: Objective, space: SearchSpace, n_trials: i
             time.sleep(poll)
             timing.waiting += time.perf_counter() - t1
             continue
-        trials: list[Any] = []
+        asked: list[Asked] = []
         try:
-            for _ in range(k):
-                trials.append(study.ask(dists))
-            with heartbeat.beating(study, [t.number for t in trials]):
-                trials = _drop_surplus(study, trials, n_trials)
-                scores = _score_batch(objective, [space.gains(t.params) for t in trials])
-                kept = {t.number for t in _drop_surplus(study, trials, n_trials)}
-                for t, s in zip(trials, scores, strict=True):
-                    if t.number not in kept:
-                        continue
-                    told = _tell(study, t, s, worker)
+            mirror.ask(k, dists, asked)
+            asked = _drop_surplus(mirror, asked, n_trials)
+            with heartbeat.beating(study, trial_ids=[a.trial_id for a in asked], now=False):
+                scores = _score_batch(objective, [space.gains(a.params) for a in asked])
+                for a, s in zip(asked, scores, strict=True):
+                    told = _tell(mirror, a, s, worker)
                     if told:
                         timing.told += 1
                         errors_in_row = 0
                     elif told is None:
                         errors_in_row += 1
-                        last_error = f"trial {t.number}: {_fail_reason(s)}"
+                        last_error = f"trial {a.number}: {_fail_reason(s)}"
                         _log.warning("tuning: %s (failed; no value told to the sampler)",
                                      last_error)
         except BaseException:
-            for t in trials:  # leave no RUNNING trial behind (Ctrl-C, a bug)
-                try:
-                    study.tell(t, state=TrialState.FAIL, skip_if_finished=True)
-                except Exception:  # noqa: BLE001 - best effort while unwinding
-                    pass
+            for a in asked:  # leave no RUNNING trial behind (Ctrl-C, a bug); told ones stay
+                mirror.fail(a)
             raise
         timing.batches += 1
+        batched = True
         if errors_in_row >= max_errors:
             raise TrialsFailing(f"{errors_in_row} trials in a row failed (max_errors = "
                                 f"{max_errors}); the last, {last_error}")
-        if on_batch is not None:
-            on_batch(len(finished_trials(study)))
     timing.simulation = objective.sim_seconds - sim0
     timing.sampler = (sampler.seconds - samp0) if sampler else 0.0
     timing.storage = (time.perf_counter() - t_start - timing.simulation - timing.sampler
