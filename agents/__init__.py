@@ -20,6 +20,8 @@ generic top-level name that other distributions also install. Modules:
   :mod:`agents.curves`: training with validation and model selection;
 - :mod:`agents.checkpoints`: resumable checkpoints (``twolink train --resume OUT``);
 - :mod:`agents.episodes`, :mod:`agents.report`: the evaluation function and its outputs;
+- :mod:`agents.seeds`: one run per training seed (``twolink train --seeds``), the median seed;
+- :mod:`agents.aggregate`: the IQM and stratified bootstrap intervals over seeds x worlds;
 - :mod:`agents.model_io`: a model saved with its env settings (loading runs pickled code:
   trusted files only);
 - :mod:`agents.cli`: the commands ``TRAIN`` and ``EVALUATE``, ``train_main(argv)``,

@@ -21,18 +21,21 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from twolink_gym.files import atomic_write_text, ensure_dir
+from twolink_gym.scenarios import Scenario
 from twolink_gym.validation import check_int
 
+from .aggregate import Interval
 from .config import AgentConfig, load_config, parse_seeds, with_overrides
 from .episodes import EpisodeResults, PolicyEntry
 from .training import TrainRun
 
-__all__ = ["DEFAULT_TEST_SEEDS", "EvaluationReport", "TrainRun", "evaluate", "train"]
+__all__ = ["DEFAULT_TEST_SEEDS", "EvaluationReport", "ShiftReport", "TrainRun", "evaluate",
+           "evaluate_shifts", "expand_models", "train"]
 
 DEFAULT_TEST_SEEDS = "100-109"
 """The held-out worlds of :func:`evaluate` (``twolink evaluate --seeds``) by default."""
@@ -147,8 +150,13 @@ class EvaluationReport:
     - ``table``: the summary table (Markdown) that ``twolink evaluate`` prints;
     - ``notes``: remarks in the report's header (an agent evaluated on another scenario);
     - ``paths``: the files written (``table.md``, ``table.csv``, ``episodes.csv``,
-      ``results.json``, ``episode.png`` unless ``figure=False``, and ``json`` for
-      ``summary_json``).
+      ``results.json``, ``intervals.md``, ``intervals.csv``, ``episode.png`` and
+      ``intervals.png`` unless ``figure=False``, and ``json`` for ``summary_json``);
+    - ``groups``: per policy the names of its runs in ``results`` (a model given as a
+      multi-seed folder or a glob is one policy over its seeds; a baseline is one run);
+    - ``intervals``: ``{metric: {policy: Interval}}``, the IQM of ``rms_error`` and
+      ``tv_rate`` over runs x worlds with its 95 % stratified bootstrap interval
+      (:mod:`agents.aggregate`); ``interval_table``: the same as Markdown.
     """
 
     results: Mapping[str, EpisodeResults]
@@ -157,6 +165,9 @@ class EvaluationReport:
     table: str
     notes: tuple[str, ...]
     paths: Mapping[str, Path]
+    groups: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
+    intervals: Mapping[str, Mapping[str, Interval]] = field(default_factory=dict)
+    interval_table: str = ""
 
     @property
     def diverged(self) -> bool:
@@ -230,9 +241,35 @@ def check_layout(settings: Any, kwargs: dict[str, Any], path: Path) -> None:
                          f"{settings.action_dim}")
 
 
+def expand_models(text: str | Path) -> tuple[str | None, list[Path]]:
+    """The agents one ``--model`` value names: ``(policy label, paths)``. A folder written by
+    ``twolink train --seeds`` (with ``seeds.json``) is one policy over its seeds' kept models;
+    a glob (``runs/x/seed_*/best_model``: matching the models' files or their names without
+    ``.zip``) one policy over its matches, in sorted order; any
+    other value (a path, ``shipped`` ...) a single agent (label None)."""
+    import glob
+
+    from .seeds import seed_models
+
+    raw = str(text)
+    if any(c in raw for c in "*?["):
+        found = sorted(glob.glob(raw)) or sorted(glob.glob(raw + ".zip"))
+        if not found:
+            raise ValueError(f"--model: no file or folder matches {raw!r}")
+        paths: list[Path] = []
+        for f in found:
+            stem = f.removesuffix(".zip").removesuffix(".json")
+            paths += seed_models(f) or [Path(stem)]
+        return raw, list(dict.fromkeys(paths))
+    seeded = seed_models(raw) if Path(raw).is_dir() else None
+    if seeded is not None:
+        return raw.rstrip("/"), seeded
+    return None, [model_path(raw)]
+
+
 def evaluate(models: Sequence[str | Path] = (),
              baselines: Sequence[str | tuple[str, str | Path | None]] = (), *,
-             gains: str | Path | None = None, scenario: str | None = None,
+             gains: str | Path | None = None, scenario: str | Scenario | None = None,
              seeds: str | Sequence[int] = DEFAULT_TEST_SEEDS, duration: float | None = None,
              decision_period: int = 8, out: str | Path = "evaluation",
              summary_json: str | Path | None = None, figure: bool = True,
@@ -246,6 +283,8 @@ def evaluate(models: Sequence[str | Path] = (),
     models
         Trained agents: ``NAME.zip`` (with ``NAME.json`` beside it), its folder, or
         ``"shipped"`` / ``"shipped:NAME"``: loading runs pickled code, trusted files only.
+        A folder of ``twolink train --seeds`` or a glob is one policy over several seeds
+        (:func:`expand_models`).
         Or portable agents (:func:`agents.portable.export_agent`): a folder with
         ``agent.json`` and ``agent.safetensors``, ``NAME.safetensors`` (with ``NAME.json``),
         or ``"shipped-portable"``: plain data, nothing is unpickled.
@@ -253,7 +292,9 @@ def evaluate(models: Sequence[str | Path] = (),
         Controllers with gains: ``"pd"``, ``"smc"`` ... (default gains), ``"pd=FILE"`` or
         ``("pd", FILE)`` for a gains file; ``gains``: the gains file of a single baseline.
     scenario
-        Scenario of the worlds (default: the first model's; without a model: ``paper``).
+        Scenario of the worlds: a name, or a :class:`~twolink_gym.scenarios.Scenario` (e.g.
+        :func:`twolink_gym.shifts.shifted`) (default: the first model's; without a model:
+        ``paper``).
     seeds
         The worlds, each one episode's ``scenario_seed``: ``"100-109"``, ``"1,5,9"`` or a
         sequence of integers >= 0; agents refuse worlds they were trained or validated on
@@ -276,11 +317,12 @@ def evaluate(models: Sequence[str | Path] = (),
         print(report.table)        # the table twolink evaluate prints
         report.results["NCSMC (paper gains)"].mean("rms_error")   # per joint [rad]
     """
+    from .aggregate import interval_table, policy_intervals
     from .episodes import COMMON_ENV_KEYS, baseline_entry, evaluate_policies
     from .model_io import load_agent, load_settings
     from .portable import is_portable, portable_label
     from .report import summary_json as summary_data
-    from .report import summary_table, write_report
+    from .report import summary_table, write_intervals, write_report
 
     if isinstance(models, (str, Path)) or isinstance(baselines, str):
         raise ValueError("models and baselines must be sequences (of paths, of names), not "
@@ -306,14 +348,21 @@ def evaluate(models: Sequence[str | Path] = (),
     agent_entries: list[PolicyEntry] = []
     notes: list[str] = []
     common: dict[str, Any] | None = None
-    for text in models:
-        path = model_path(text)
+    groups: dict[str, tuple[str, ...]] = {}
+    expanded = [(label, path) for text in models
+                for label, paths in [expand_models(text)] for path in paths]
+    scen_spec: Any = scenario.to_dict() if isinstance(scenario, Scenario) else scenario
+    scen_name = scenario.name if isinstance(scenario, Scenario) else scenario
+    for label_of_group, path in expanded:
         settings = load_settings(path)  # checks the JSON before any pickle is loaded
         kwargs = dict(settings.env_kwargs)
-        if scenario and scenario != kwargs.get("scenario"):
-            notes.append(f"{path.name}: trained on scenario {kwargs.get('scenario')!r}, "
-                         f"evaluated on {scenario!r}")
-            kwargs["scenario"] = scenario
+        trained_on = kwargs.get("scenario")
+        trained_on = trained_on if isinstance(trained_on, str) else (trained_on or {}).get(
+            "name", "custom")
+        if scenario and scen_name != trained_on:
+            notes.append(f"{path.name}: trained on scenario {trained_on!r}, evaluated on "
+                         f"{scen_name!r}")
+            kwargs["scenario"] = scen_spec
         if duration is not None:
             kwargs["duration"] = duration
         seen = set(settings.train.get("training_worlds", [])) | set(
@@ -326,13 +375,20 @@ def evaluate(models: Sequence[str | Path] = (),
         model, _ = load_agent(path)  # a portable agent: JSON and safetensors, no pickle
         label = portable_label(path) if is_portable(path) else path.name
         name = f"{settings.algo.upper()} {settings.env} ({label})"
+        if label_of_group is not None:
+            name = (f"{settings.algo.upper()} {settings.env} ({label_of_group}, seed "
+                    f"{settings.train.get('seed')})")
+            group = f"{settings.algo.upper()} {settings.env} ({label_of_group})"
+        else:
+            group = name
+        groups[group] = (*groups.get(group, ()), name)
         agent_entries.append(PolicyEntry(name=name, policy=model, env_id=settings.env_id,
                                          env_kwargs=kwargs, kind="agent",
                                          source=str(path)))
         if common is None:
             common = {k: v for k, v in kwargs.items() if k in COMMON_ENV_KEYS}
     if common is None:
-        common = {"scenario": scenario or "paper", "decision_period": decision_period}
+        common = {"scenario": scen_spec or "paper", "decision_period": decision_period}
         if duration is not None:
             common["duration"] = duration
     ref = baseline_entry("ncsmc", common, label="NCSMC (paper gains)", source="paper gains")
@@ -344,18 +400,25 @@ def evaluate(models: Sequence[str | Path] = (),
     scen_text = scen if isinstance(scen, str) else (scen or {}).get("name", "custom")
     header = f"# Evaluation on the `{scen_text}` scenario"
     if notes:
-        header += "\n\n" + "\n".join(f"- {n}" for n in notes)
+        header += "\n\n" + "\n".join(f"- {n}" for n in dict.fromkeys(notes))
+    all_groups = {e.name: (e.name,) for e in (ref, *base)} | groups
+    intervals = policy_intervals(results, all_groups)
     meta = {"scenario": scen_text, "policies_source": {e.name: e.source for e in entries},
-            "command": command}
+            "command": command, "groups": {g: list(m) for g, m in all_groups.items()},
+            "intervals": {k: {g: iv.to_dict() for g, iv in v.items()}
+                          for k, v in intervals.items()}}
     paths = write_report(results, ref.name, out, header=header,
                          duration=float(common.get("duration", 10.0)), meta=meta,
                          figure=figure)
+    paths.update(write_intervals(intervals, out, figure=figure, title=scen_text,
+                                 highlight=list(groups)))
     if summary_json is not None:
         paths["json"] = atomic_write_text(
             summary_json, json.dumps(summary_data(results), indent=1) + "\n", "--json")
     return EvaluationReport(results=results, reference=ref.name, entries=entries,
                             table=summary_table(results, ref.name), notes=tuple(notes),
-                            paths=paths)
+                            paths=paths, groups=all_groups, intervals=intervals,
+                            interval_table=interval_table(intervals))
 
 
 def _baseline(name: str, gains_file: str | None, common: dict[str, Any]) -> PolicyEntry:
@@ -375,3 +438,87 @@ def _baseline(name: str, gains_file: str | None, common: dict[str, Any]) -> Poli
     label = f"{name.upper()} ({gains_file or 'default gains'})"
     return baseline_entry(name, common, gains=gains, label=label,
                           source=gains_file or "default gains")
+
+
+@dataclass(frozen=True)
+class ShiftReport:
+    """What :func:`evaluate_shifts` measured: one :class:`EvaluationReport` per world family
+    (``"in distribution"`` first, then each shift), the combined table and its files."""
+
+    reports: Mapping[str, EvaluationReport]
+    table: str
+    paths: Mapping[str, Path]
+
+    @property
+    def diverged(self) -> bool:
+        return any(r.diverged for r in self.reports.values())
+
+
+IN_DISTRIBUTION = "in distribution"
+
+
+def evaluate_shifts(models: Sequence[str | Path] = (),
+                    baselines: Sequence[str | tuple[str, str | Path | None]] = (), *,
+                    shifts: Sequence[str] | None = None, base: str = "uncertain",
+                    out: str | Path = "evaluation", figure: bool = True,
+                    **kwargs: Any) -> ShiftReport:
+    """:func:`evaluate` on the base scenario and on each of its shifts
+    (:mod:`twolink_gym.shifts`, all by default: ``twolink evaluate --shift``), the same
+    policies and worlds on each, into ``out/in_distribution/`` and ``out/<shift>/``; then
+    ``out/shifts.md`` and ``out/shifts.csv``: per policy and world family, the IQM of
+    rms_error and tv_rate with its 95 % interval. ``kwargs`` go to :func:`evaluate`
+    (``seeds``, ``duration``, ``gains`` ...; not ``scenario``, which the shifts set)."""
+    from twolink_gym.scenarios import get_scenario
+    from twolink_gym.shifts import SHIFT_NAMES, SHIFTS, shifted
+
+    if "scenario" in kwargs:
+        raise ValueError("--scenario does not go with --shift (the shifts set the scenario; "
+                         "--shift-base names the one they shift)")
+    names = list(SHIFT_NAMES if shifts is None else shifts)
+    for n in names:
+        if n not in SHIFT_NAMES:
+            raise ValueError(f"--shift must name shifts among {list(SHIFT_NAMES)}, got {n!r}")
+    root = ensure_dir(out, "--out")
+    families: list[tuple[str, Any]] = [(IN_DISTRIBUTION, get_scenario(base))]
+    families += [(n, shifted(n, base)) for n in names]
+    reports = {}
+    for label, scen in families:
+        folder = root / ("in_distribution" if label == IN_DISTRIBUTION else label)
+        reports[label] = evaluate(models, baselines, scenario=scen, out=folder,
+                                  figure=figure, **kwargs)
+    table = shift_table(reports)
+    md = [f"# Off-distribution evaluation: `{base}` and its shifts", "",
+          "IQM over runs x worlds (95 % stratified bootstrap interval); lower is better. "
+          "Shifts (twolink_gym.shifts): " + "; ".join(
+              f"`{n}`: {SHIFTS[n].summary}" for n in names) + ".", "", table]
+    paths = {"shifts.md": atomic_write_text(root / "shifts.md", "\n".join(md), "--out"),
+             "shifts.csv": atomic_write_text(root / "shifts.csv", shift_csv(reports), "--out")}
+    return ShiftReport(reports=reports, table=table, paths=paths)
+
+
+def shift_table(reports: Mapping[str, EvaluationReport]) -> str:
+    """Markdown: one row per policy, per world family the IQM [95 % CI] of rms_error [rad]
+    and of tv_rate [N m/s]."""
+    fams = list(reports)
+    policies = list(next(iter(reports.values())).intervals["rms_error"])
+    lines = []
+    for metric, unit in (("rms_error", "rad"), ("tv_rate", "N·m/s")):
+        lines += [f"{metric} [{unit}], IQM [95 % CI]:", "",
+                  "| policy | " + " | ".join(fams) + " |", "|---|" + "---:|" * len(fams)]
+        for p in policies:
+            cells = [reports[f].intervals[metric][p].text(".3g") for f in fams]
+            lines.append(f"| {p} | " + " | ".join(cells) + " |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def shift_csv(reports: Mapping[str, EvaluationReport]) -> str:
+    """CSV: family, policy, metric, iqm, ci_low, ci_high, runs, worlds, diverged."""
+    rows = ["family,policy,metric,iqm,ci_low,ci_high,runs,worlds,diverged"]
+    for fam, rep in reports.items():
+        for metric, ivs in rep.intervals.items():
+            for p, iv in ivs.items():
+                rows.append(",".join([fam, f'"{p}"', metric, repr(iv.iqm), repr(iv.low),
+                                      repr(iv.high), str(iv.runs), str(iv.worlds),
+                                      str(iv.diverged)]))
+    return "\n".join(rows) + "\n"

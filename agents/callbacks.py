@@ -26,7 +26,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnvWrapper
 
 from .episodes import EpisodeResults, run_episodes
-from .selection import is_admissible, selection_key
+from .selection import selection_key
 
 __all__ = ["CURVE_COLUMNS", "ValidationCallback", "WorldLogCallback"]
 
@@ -76,6 +76,7 @@ class ValidationCallback(BaseCallback):
     def __init__(self, env_id: str, env_kwargs: dict[str, Any], seeds: tuple[int, ...],
                  baseline: EpisodeResults, out: Path, save: Callable[[Any, Path, dict], None],
                  eval_freq: int, checkpoint_freq: int, tv_margin: float = 1.0,
+                 selection: str = "tracking",
                  on_row: Callable[[list[dict[str, Any]]], None] | None = None,
                  checkpoint: Callable[[Any, int], None] | None = None) -> None:
         super().__init__()
@@ -90,6 +91,7 @@ class ValidationCallback(BaseCallback):
         self.eval_freq = eval_freq
         self.checkpoint_freq = checkpoint_freq
         self.tv_margin = tv_margin
+        self.selection = selection
         self.on_row = on_row
         self.checkpoint = checkpoint or (lambda model, n: save(
             model, out / "checkpoints" / f"step_{n}", {"timesteps": n}))
@@ -150,7 +152,8 @@ class ValidationCallback(BaseCallback):
         r = run_episodes(self.model, self.env_id, self.env_kwargs, self.seeds)
         rms, tv = r.overall("rms_error"), r.overall("tv_rate")
         div = bool(r.diverged.any())
-        key = selection_key(rms, tv, self.rms_ref, self.tv_ref, self.tv_margin, div)
+        key = selection_key(rms, tv, self.rms_ref, self.tv_ref, self.tv_margin, div,
+                            rule=self.selection)
         kept = self.best_key is None or key < self.best_key
         buf = getattr(self.model, "ep_info_buffer", None)
         train_ret = float(np.mean([e["r"] for e in buf])) if buf else None
@@ -163,7 +166,7 @@ class ValidationCallback(BaseCallback):
             "val_tv_rate_j2": float(r.mean("tv_rate")[1]),
             "val_return": float(r.returns.mean()), "val_diverged": int(r.diverged.sum()),
             "train_ep_return": train_ret,
-            "admissible": int(is_admissible(rms, tv, self.tv_ref, self.tv_margin, div)),
+            "admissible": int(key[0] == 0),
             "kept": int(kept),
         }
         self.rows.append(row)

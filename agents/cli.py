@@ -25,7 +25,7 @@ from .config import ALGOS, ENV_IDS
 __all__ = ["EVALUATE", "TRAIN", "build_evaluate_parser", "build_train_parser",
            "evaluate_main", "train_main"]
 
-RL_MODULES = ("torch", "stable_baselines3", "tqdm", "rich", "tensorboard")
+RL_MODULES = ("torch", "stable_baselines3", "tqdm", "rich", "tensorboard", "rliable")
 """The top-level modules of the ``rl`` extra the two commands need."""
 
 
@@ -46,6 +46,12 @@ def build_train_parser() -> argparse.ArgumentParser:
                    help="env steps in all (default: the config's)")
     p.add_argument("--seed", type=int_arg(0),
                    help="the one seed of the run (default: the config's)")
+    p.add_argument("--seeds", metavar="SEEDS",
+                   help="train one run per seed, e.g. 0-4 or 0,3,7, each in OUT/seed_<S>, and "
+                        "write OUT/seeds.json with the median seed (instead of --seed)")
+    p.add_argument("--jobs", type=int_arg(1),
+                   help="with --seeds: runs at a time, as separate processes (default 1: one "
+                        "after the other in this process)")
     p.add_argument("--n-envs", type=int_arg(1),
                    help="arms of the vector env (default: the config's)")
     p.add_argument("--out", help="output folder (default: runs/<algo>_<env>_seed<S>)")
@@ -68,6 +74,10 @@ def _train(args: argparse.Namespace) -> int:
 
     command = args.command_line
     progress = False if args.no_progress else None
+    if args.jobs is not None and args.seeds is None:
+        raise UsageError("--jobs goes with --seeds")
+    if args.seeds is not None:
+        return _train_seeds(args, progress)
     if args.resume is not None:
         given = [f"--{k.replace('_', '-')}" for k in ("env", "algo", "config", "steps", "seed",
                                                       "n_envs", "out")
@@ -83,6 +93,36 @@ def _train(args: argparse.Namespace) -> int:
                     overrides=args.overrides, progress=progress, verbose=args.verbose,
                     command=command)
     _print_run(run)
+    return 0
+
+
+def _train_seeds(args: argparse.Namespace, progress: bool | None) -> int:
+    """``twolink train --seeds``: one run per seed (:func:`agents.seeds.train_seeds`)."""
+    from .config import parse_seeds
+    from .seeds import train_seeds
+
+    for flag, value in (("--seed", args.seed), ("--resume", args.resume)):
+        if value is not None:
+            raise UsageError(f"--seeds does not go with {flag}")
+    seeds = parse_seeds(args.seeds, "--seeds")
+    out = args.out or f"runs/{args.algo or 'sac'}_{args.env or 'residual'}_seeds{args.seeds}"
+    multi = train_seeds(seeds, out, jobs=args.jobs or 1, config=args.config, algo=args.algo,
+                        env=args.env, steps=args.steps, n_envs=args.n_envs,
+                        overrides=args.overrides, progress=progress, verbose=args.verbose,
+                        command=args.command_line)
+    print(f"trained {len(multi.runs)} seeds in {multi.wall_s / 60:.1f} min "
+          f"({multi.jobs} at a time)")
+    for r in multi.runs:
+        kept = r.summary.get("kept") or {}
+        ref = r.summary["baseline_validation"]
+        tv = kept.get("val_tv_rate", ref["tv_rate"])
+        print(f"  seed {r.seed}: kept step {kept.get('timesteps', 0)}, validation mean "
+              f"rms_error {r.score:.4g} rad ({100 * (r.score / ref['rms_error'] - 1):+.1f} %), "
+              f"tv_rate {tv:.4g} N m/s ({100 * (tv / ref['tv_rate'] - 1):+.1f} %), "
+              f"{r.wall_s / 60:.1f} min")
+    med = multi.run(multi.median)
+    print(f"median seed (validation score, {med.selection} rule): {multi.median} -> "
+          f"{med.best}; wrote {multi.path}")
     return 0
 
 
@@ -140,6 +180,13 @@ def build_evaluate_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-figure", action="store_true", help="no figure")
     p.add_argument("--allow-training-worlds", action="store_true",
                    help="evaluate even on worlds the agent was trained or validated on")
+    p.add_argument("--shift", nargs="?", const="all", metavar="NAMES",
+                   help="also evaluate off the training distribution: on --shift-base and on "
+                        "each of its shifts (all, or a comma list of coulomb_0.2, coulomb_3, "
+                        "payload_0.5, disturbance_x2, sensor_2.5ms, tustin), each into "
+                        "OUT/<shift>/, with the table OUT/shifts.md")
+    p.add_argument("--shift-base", default="uncertain",
+                   help="the scenario the shifts change (default: uncertain)")
     return p
 
 
@@ -149,6 +196,8 @@ def _evaluate(args: argparse.Namespace) -> int:
 
     if not args.model and not args.baseline:
         raise UsageError("give --model PATH and/or --baseline NAME")
+    if args.shift is not None:
+        return _evaluate_shifts(args)
     report = evaluate(args.model, args.baseline, gains=args.gains or None,
                       scenario=args.scenario, seeds=args.seeds, duration=args.duration,
                       decision_period=args.decision_period, out=args.out,
@@ -157,9 +206,34 @@ def _evaluate(args: argparse.Namespace) -> int:
                       allow_training_worlds=args.allow_training_worlds,
                       command=args.command_line)
     print(report.table)
+    print(report.interval_table)
     print("wrote " + ", ".join(str(p) for k, p in report.paths.items() if k != "json")
           + (f", {args.json}" if args.json else ""))
     return 1 if report.diverged else 0
+
+
+def _evaluate_shifts(args: argparse.Namespace) -> int:
+    """``twolink evaluate --shift``: the base scenario and its shifts."""
+    from .api import evaluate_shifts
+
+    if args.scenario is not None:
+        raise UsageError("--scenario does not go with --shift (use --shift-base)")
+    if args.json is not None:
+        raise UsageError("--json does not go with --shift (each family writes its "
+                         "results.json; the table is OUT/shifts.csv)")
+    names = None if args.shift == "all" else [n.strip() for n in args.shift.split(",")
+                                               if n.strip()]
+    rep = evaluate_shifts(args.model, args.baseline, shifts=names, base=args.shift_base,
+                          out=args.out, figure=not args.no_figure, gains=args.gains or None,
+                          seeds=args.seeds, duration=args.duration,
+                          decision_period=args.decision_period,
+                          figure_seed=args.figure_seed,
+                          allow_training_worlds=args.allow_training_worlds,
+                          command=args.command_line)
+    print(rep.table)
+    print("wrote " + ", ".join(str(p) for p in rep.paths.values()) + f" and {len(rep.reports)} "
+          f"folders in {args.out}")
+    return 1 if rep.diverged else 0
 
 
 # --- the commands -----------------------------------------------------------------------------

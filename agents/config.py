@@ -203,6 +203,9 @@ class TrainSettings:
     - ``checkpoint_freq``: env steps between checkpoints (0: none).
     - ``tv_margin``: the kept model's validation tv_rate must be at most ``tv_margin`` times
       the baseline's (see :mod:`agents.selection`).
+    - ``selection``: which checkpoint is kept, ``"tracking"`` (the lowest rms_error among
+      those within the tv_rate margin) or ``"cost"`` (the lowest rms/rms_ref + tv/tv_ref
+      among those no worse than the baseline on either; :mod:`agents.selection`).
     - ``torch_threads``: torch's intra-op threads (1 leaves the other core to the simulator).
     - ``progress_bar``: SB3's tqdm/rich progress bar.
     """
@@ -214,6 +217,7 @@ class TrainSettings:
     eval_seeds: tuple[int, ...] = tuple(range(1000, 1008))
     checkpoint_freq: int = 50_000
     tv_margin: float = 1.0
+    selection: str = "tracking"
     torch_threads: int = 1
     progress_bar: bool = True
 
@@ -225,6 +229,11 @@ class TrainSettings:
         object.__setattr__(self, "eval_seeds", parse_seeds(self.eval_seeds, "train.eval_seeds"))
         check_int("train.checkpoint_freq", self.checkpoint_freq, low=0)
         _check_float("train.tv_margin", self.tv_margin, 0.1, 10.0)
+        from .selection import SELECTIONS
+
+        if self.selection not in SELECTIONS:
+            raise ValueError(f"train.selection must be one of {list(SELECTIONS)}, got "
+                             f"{self.selection!r}")
         check_int("train.torch_threads", self.torch_threads, low=1)
         if not isinstance(self.progress_bar, bool):
             raise ValueError(f"train.progress_bar must be true or false, got "

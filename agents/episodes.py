@@ -20,7 +20,9 @@ same seeds; :mod:`agents.report` turns the result into tables, JSON and figures,
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import sys
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -79,14 +81,41 @@ class EpisodeResults:
         return float(self.metrics[key].mean())
 
 
+@contextmanager
+def one_torch_thread() -> Iterator[None]:
+    """torch on one intra-op thread inside the block (if torch is loaded), restored after.
+
+    A network's output depends in its last bits on how many threads split its sums; in a
+    closed loop such a difference grows into another trajectory. So an agent is always
+    evaluated on one thread, as training validates it (``train.torch_threads`` = 1): the same
+    model gives the same numbers in ``twolink evaluate``, a notebook and the training curve."""
+    torch = sys.modules.get("torch")
+    if torch is None:
+        yield
+        return
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(n)
+
+
 def run_episodes(policy: Any, env_id: str, env_kwargs: dict[str, Any], seeds: Sequence[int],
                  *, record_seed: int | None = None) -> EpisodeResults:
     """Play ``policy`` deterministically for one episode on every world in ``seeds``.
 
     ``policy.predict`` is called once per decision step with the observations of all episodes
-    still running, shape (n_running, obs_dim). Diverged episodes end early (terminated); their
-    metrics are inf and the reason is kept.
+    still running, shape (n_running, obs_dim), with torch on one thread
+    (:func:`one_torch_thread`). Diverged episodes end early (terminated); their metrics are
+    inf and the reason is kept.
     """
+    with one_torch_thread():
+        return _run_episodes(policy, env_id, env_kwargs, seeds, record_seed)
+
+
+def _run_episodes(policy: Any, env_id: str, env_kwargs: dict[str, Any], seeds: Sequence[int],
+                  record_seed: int | None) -> EpisodeResults:
     seeds = tuple(int(s) for s in seeds)
     if not seeds:
         raise ValueError("seeds must hold at least one seed")

@@ -18,8 +18,9 @@ from __future__ import annotations
 
 import csv
 import io
+import itertools
 import json
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -125,7 +126,9 @@ def plot_episode(results: Mapping[str, EpisodeResults], reference: str, path: Pa
         fig = Figure(figsize=(11, 6.5))
         axes = fig.subplots(2, 2, sharex=True)
         styles = {reference: {"color": "0.55", "lw": 1.0, "zorder": 1}}
-        colors = iter(["tab:blue", "tab:red", "tab:green", "tab:purple", "tab:orange"])
+        colors = itertools.cycle(["tab:blue", "tab:red", "tab:green", "tab:purple",
+                                  "tab:orange", "tab:brown", "tab:pink", "tab:olive",
+                                  "tab:cyan", "black"])
         for name, rec in recs.items():
             st = styles.get(name) or {"color": next(colors), "lw": 0.8, "zorder": 2}
             for j in range(2):
@@ -185,3 +188,29 @@ def _seed_text(seeds: tuple[int, ...]) -> str:
     if len(seeds) > 2 and list(seeds) == list(range(seeds[0], seeds[0] + len(seeds))):
         return f"{seeds[0]}-{seeds[-1]}"
     return ", ".join(str(s) for s in seeds)
+
+
+def write_intervals(intervals: Mapping[str, Mapping[str, Any]], out: str | Path, *,
+                    figure: bool = True, title: str = "", highlight: Sequence[str] = ()
+                    ) -> dict[str, Path]:
+    """Write ``intervals.md``, ``intervals.csv`` (and ``intervals.png``) into ``out``: the IQM
+    of each policy over runs x worlds with its 95 % stratified bootstrap interval
+    (:mod:`agents.aggregate`)."""
+    from .aggregate import BOOTSTRAP_REPS, BOOTSTRAP_SEED, interval_csv, interval_table
+    from .aggregate import plot_intervals as plot
+
+    out = ensure_dir(out, "--out")
+    md = [f"IQM over runs (training seeds; 1 for a baseline) x worlds, each episode's metric "
+          f"averaged over the joints, with its 95 % stratified bootstrap interval (worlds "
+          f"resampled, and runs within each world; rliable, {BOOTSTRAP_REPS} replicates, "
+          f"seed {BOOTSTRAP_SEED}).", "", interval_table(intervals)]
+    paths = {"intervals.md": atomic_write_text(out / "intervals.md", "\n".join(md), "--out"),
+             "intervals.csv": atomic_write_text(out / "intervals.csv", interval_csv(intervals),
+                                                "--out")}
+    if figure:
+        path = out / "intervals.png"
+        with atomic_output(path, "figure") as tmp:
+            plot(intervals, tmp, title=title, units={"rms_error": "rad", "tv_rate": "N·m/s"},
+                 highlight=highlight)
+        paths["intervals.png"] = path
+    return paths

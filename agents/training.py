@@ -245,7 +245,8 @@ class _Session:
         validation = ValidationCallback(
             self.cfg.env_id, self.settings, self.t.eval_seeds, self.baseline, self.out,
             self.save, eval_freq=self.t.eval_freq, checkpoint_freq=self.t.checkpoint_freq,
-            tv_margin=self.t.tv_margin, on_row=on_row, checkpoint=self.checkpoint)
+            tv_margin=self.t.tv_margin, selection=self.t.selection, on_row=on_row,
+            checkpoint=self.checkpoint)
         return WorldLogCallback(), validation
 
     # --- a new run, or the bookkeeping of a resumed one ----------------------------------------

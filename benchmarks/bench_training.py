@@ -11,10 +11,14 @@ env step), through the SB3 adapter (:func:`twolink_gym.envs.sb3.make_sb3_vec_env
 
 1. **env alone**: the adapter stepped with uniform random actions (n_envs 8 and 1), and the
    Gymnasium vector env without the adapter (n_envs 8);
-2. **SAC, shipped config** (``agents/configs/sac_residual.toml``: n_envs 8, train_freq 8,
-   gradient_steps 32, batch 256, 2 x 128 units);
+2. **SAC before and after**, side by side: the settings shipped before (:data:`BEFORE`:
+   n_envs 8, train_freq 8, gradient_steps 32, batch 256, learning rate 3e-4, 2 x 128 units)
+   and the shipped config (``agents/configs/sac_residual.toml``, the five-minute settings:
+   batch 128, learning rate 1e-3, 2 x 64 units); then :data:`BEFORE` with one change each
+   (batch 128; 2 x 64 units; 2 x 256 units; 2 torch threads), which shows where a gradient
+   step's milliseconds go;
 3. **SAC, probe settings**, those of an early throughput measurement made while planning
-   (n_envs 1, train_freq 64, gradient_steps 32, the rest as the shipped config);
+   (n_envs 1, train_freq 64, gradient_steps 32, the rest as :data:`BEFORE`);
 4. **PPO, shipped config** (``agents/configs/ppo_residual.toml``: n_envs 16, n_steps 256,
    batch 512, 10 epochs).
 
@@ -24,8 +28,9 @@ object, the adapter's ``step_wait`` (the **simulation**: one batched kernel call
 observation/reward helper and the adapter's conversion) and the algorithm's ``train`` (the
 **network updates**: gradient steps, target updates); the **rest** is SB3's own loop (policy
 inference for the actions, replay/rollout buffer, VecMonitor, logging). torch runs on 1 thread
-(``train.torch_threads`` default). Env steps are decisions summed over the arms; control steps
-= 8 x env steps.
+(``train.torch_threads`` default) unless an item says otherwise. Env steps are decisions summed
+over the arms; control steps = 8 x env steps; "ms per gradient step" is the network updates'
+time over the gradient steps taken.
 
 ``--wait-quiet S`` waits (up to S s) before each item until other processes use < 0.1 cores
 (``twolink_gym.bench.common.wait_quiet``); every item reports the cores other processes used
@@ -163,14 +168,50 @@ def bench_algo(algo: str, overrides: list[str], steps: int, label: str) -> dict[
             "sim_s": sim.total, "update_s": upd.total, "rest_s": wall - sim.total - upd.total,
             "sim_fraction": sim.total / wall, "update_fraction": upd.total / wall,
             "rest_fraction": (wall - sim.total - upd.total) / wall, "update_calls": upd.calls,
+            "gradient_steps": upd.calls * int(m.get("gradient_steps", 0)) if algo != "ppo"
+            else None,
+            "ms_per_gradient_step": (1e3 * upd.total / (upd.calls * int(m["gradient_steps"]))
+                                     if algo != "ppo" and upd.calls else None),
             "other_cores": other}
+
+
+BEFORE = ["train.n_envs=8", "model.train_freq=8", "model.gradient_steps=32",
+          "model.batch_size=256", "model.learning_rate=3e-4", "policy.net_arch=[128, 128]",
+          "train.torch_threads=1"]
+"""The residual SAC settings shipped until the five-minute config (0.5 gradient steps per
+transition, 2 x 128 units, batch 256), as overrides of whatever is shipped now."""
+
+VARIANTS = [
+    ("batch 128", ["model.batch_size=128"]),
+    ("2 x 64 units", ["policy.net_arch=[64, 64]"]),
+    ("2 x 256 units", ["policy.net_arch=[256, 256]"]),
+    ("2 torch threads", ["train.torch_threads=2"]),
+]
+"""One change each to :data:`BEFORE`: where a gradient step's time goes."""
+
+
+def _shipped() -> list[str]:
+    """The shipped config's SAC settings, as ``BEFORE``'s overrides."""
+    from agents.config import load_config
+
+    cfg = load_config("sac", "residual")
+    m, t = cfg.model, cfg.train
+    return [f"train.n_envs={t.n_envs}", f"model.train_freq={m['train_freq']}",
+            f"model.gradient_steps={m['gradient_steps']}", f"model.batch_size={m['batch_size']}",
+            f"model.learning_rate={m['learning_rate']}",
+            f"policy.net_arch={cfg.policy['net_arch']}", f"train.torch_threads={t.torch_threads}"]
+
+
+def _describe(overrides: list[str]) -> str:
+    """``n_envs 8, train_freq 8, ...`` of BEFORE-style overrides."""
+    return ", ".join(o.split(".", 1)[1].replace("=", " ") for o in overrides)
 
 
 def _table(rows: list[dict[str, Any]], ref: float) -> str:
     lines = ["| item | env steps | wall [s] | env steps/s | control steps/s | x env alone "
              "(n_envs 8) | simulation | network updates | rest (SB3 loop, inference) | "
-             "other cores |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+             "ms per gradient step | other cores |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
         oc = "n/a" if r["other_cores"] is None else f"{r['other_cores']:.2f}"
         upd = f"{100 * r['update_fraction']:.0f} %"
@@ -178,8 +219,13 @@ def _table(rows: list[dict[str, Any]], ref: float) -> str:
         lines.append(f"| {r['item']} | {r['env_steps']} | {r['wall_s']:.2f} | "
                      f"{r['env_steps_per_s']:,.0f} | {r['control_steps_per_s']:,.0f} | "
                      f"{r['env_steps_per_s'] / ref:.3f} | {100 * r['sim_fraction']:.0f} % | "
-                     f"{upd} | {rest} | {oc} |")
+                     f"{upd} | {rest} | {_ms(r)} | {oc} |")
     return "\n".join(lines)
+
+
+def _ms(row: dict[str, Any]) -> str:
+    v = row.get("ms_per_gradient_step")
+    return "" if v is None else f"{v:.2f}"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -199,10 +245,15 @@ def main(argv: list[str] | None = None) -> int:
         bench_env(1, 50 if q else 4000),
     ]
     sac_small = ["model.learning_starts=256"] if q else []
-    rows.append(bench_algo("sac", sac_small, 256 if q else 6000,
-                           "SAC, shipped config (n_envs 8, train_freq 8, gradient_steps 32)"))
+    rows.append(bench_algo("sac", sac_small + BEFORE, 256 if q else 6000,
+                           "SAC, the config shipped before (" + _describe(BEFORE) + ")"))
+    rows.append(bench_algo("sac", sac_small, 256 if q else 12000,
+                           "SAC, shipped config (" + _describe(_shipped()) + ")"))
+    for label, extra in VARIANTS:
+        rows.append(bench_algo("sac", sac_small + BEFORE + extra, 256 if q else 4000,
+                               f"SAC, before but {label}"))
     probe = ["train.n_envs=1", "model.train_freq=64", "model.gradient_steps=32"]
-    rows.append(bench_algo("sac", probe + (["model.learning_starts=128"] if q else []),
+    rows.append(bench_algo("sac", BEFORE + probe + (["model.learning_starts=128"] if q else []),
                            128 if q else 2048,
                            "SAC, probe settings (n_envs 1, train_freq 64, gradient_steps 32)"))
     ppo_small = ["model.n_steps=32", "model.batch_size=256", "model.n_epochs=2"] if q else []

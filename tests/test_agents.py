@@ -60,9 +60,9 @@ def test_every_config_file_loads() -> None:
     files = sorted(CONFIG_DIR.glob("*.toml"))
     assert {f.stem for f in files} >= {"sac_residual", "td3_residual", "ppo_residual",
                                        "sac_gains", "ppo_gains", "sac_torque"}
-    for f in files:
-        algo, env = f.stem.split("_")
-        cfg = load_config(algo, env)
+    for f in files:  # <algo>_<env>.toml, or <algo>_<env>_<variant>.toml (--config FILE)
+        algo, env, *variant = f.stem.split("_")
+        cfg = load_config(path=f) if variant else load_config(algo, env)
         assert cfg.algo == algo and cfg.env == env
         assert AgentConfig.from_dict(cfg.to_dict()) == cfg  # round trip
         assert not set(cfg.train.eval_seeds) & set(range(100, 110))
@@ -96,6 +96,28 @@ def test_selection_key_orders_by_the_done_when_criterion() -> None:
     diverged = selection_key(0.01, 1.0, ref_rms, ref_tv, diverged=True)
     assert beats < baseline < chatters < diverged
     assert selection_key(0.05, 420.0, ref_rms, ref_tv, tv_margin=1.1) < baseline
+
+
+def test_selection_by_cost_weighs_tracking_and_chattering_alike() -> None:
+    ref_rms, ref_tv = 0.1, 300.0
+
+    def cost(rms, tv, **kw):
+        return selection_key(rms, tv, ref_rms, ref_tv, rule="cost", **kw)
+
+    half_rms = cost(0.05, 270.0)      # J = 0.5 + 0.9 = 1.4
+    both = cost(0.06, 120.0)          # J = 0.6 + 0.4 = 1.0
+    assert both < half_rms < cost(0.1, 300.0)  # the baseline: J = 2, still admissible
+    assert cost(0.1, 300.0) == (0, 2.0)
+    # worse than the baseline on either measure: not admissible, however low its J
+    assert cost(0.11, 30.0)[0] == 1 and cost(0.01, 301.0)[0] == 1
+    assert cost(0.1, 300.0) < cost(0.01, 301.0) < cost(0.01, 1.0, diverged=True)
+    # the rule "tracking" keeps the other one
+    assert selection_key(0.05, 270.0, ref_rms, ref_tv) < selection_key(0.06, 120.0, ref_rms,
+                                                                      ref_tv)
+    with pytest.raises(ValueError, match="train.selection"):
+        selection_key(0.1, 1.0, 0.1, 1.0, rule="best")
+    with pytest.raises(ValueError, match="train.selection"):
+        load_config("sac", "residual", overrides=['train.selection="best"'])
 
 
 # --- training --------------------------------------------------------------------------------

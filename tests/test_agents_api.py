@@ -106,11 +106,12 @@ def test_evaluate_returns_the_table_the_command_prints(tmp_path: Path, capsys) -
     report = agents.evaluate(baselines=["smc"], scenario="uncertain", seeds=[7, 8],
                              duration=1.0, out=tmp_path / "api", figure=False)
     assert isinstance(report, agents.EvaluationReport)
-    assert printed.startswith(report.table)
+    assert printed.startswith(report.table + "\n" + report.interval_table)
+    files = ("table.md", "table.csv", "episodes.csv", "results.json", "intervals.md",
+             "intervals.csv")
     assert printed.splitlines()[-1] == "wrote " + ", ".join(
-        str(tmp_path / "cli" / f) for f in ("table.md", "table.csv", "episodes.csv",
-                                            "results.json"))
-    assert set(report.paths) == {"table.md", "table.csv", "episodes.csv", "results.json"}
+        str(tmp_path / "cli" / f) for f in files)
+    assert set(report.paths) == set(files)
     for name, path in report.paths.items():
         cli_text = (tmp_path / "cli" / name).read_text()
         if name == "results.json":  # only the recorded command differs

@@ -19,7 +19,10 @@ def test_shipped_model_loads_and_evaluates(tmp_path: Path) -> None:
     assert settings.env == "residual" and settings.env_kwargs["scenario"] == "uncertain"
     assert settings.env_kwargs["action_filter_hz"] == 5.0
     assert not set(settings.train["training_worlds"]) & set(range(100, 110))
-    assert settings.train["command"].startswith("twolink train --env residual --algo sac")
+    command = settings.train["command"].split()
+    assert command[:2] == ["twolink", "train"] and "--seed" in command
+    pairs = set(zip(command, command[1:], strict=False))
+    assert {("--env", "residual"), ("--algo", "sac")} <= pairs
     rc = cli.evaluate_main(["--model", "shipped", "--seeds", "100", "--duration", "1",
                             "--out", str(tmp_path), "--no-figure", "--json",
                             str(tmp_path / "s.json")])

@@ -71,7 +71,7 @@ def test_numpy_policy_equals_sb3_predict_on_a_whole_episode(shipped, episode):
     obs, actions = episode
     assert obs.shape == (1000, 20)  # 10 s, 8 control steps of 1.25 ms per decision
     policy = portable.policy_from_model(model)
-    assert policy.sizes == (20, 128, 128, 2) and policy.activation == "relu" and policy.squash
+    assert policy.sizes == (20, 64, 64, 2) and policy.activation == "relu" and policy.squash
     pp = portable.load_portable(portable.shipped_portable())
     got, state = pp.predict(obs, deterministic=True)
     assert state is None and got.dtype == np.float32 and got.shape == actions.shape
@@ -177,7 +177,7 @@ def test_export_writes_the_three_files_and_checks_them(exported):
     assert set(exported) == {"safetensors", "json", "onnx"}
     data = json.loads(exported["json"].read_text())
     assert data["format"] == portable.FORMAT
-    assert data["policy"]["sizes"] == [20, 128, 128, 2]
+    assert data["policy"]["sizes"] == [20, 64, 64, 2]
     assert data["policy"]["activation"] == "relu" and data["policy"]["squash"] is True
     assert data["policy"]["onnx"]["input"] == "obs"
     check = data["export"]["check"]
@@ -242,8 +242,15 @@ def _close(a, b, rtol):
     np.testing.assert_allclose(a.returns, b.returns, rtol=rtol)
 
 
-@pytest.mark.parametrize(("duration", "rtol"), [(2.0, METRICS_RTOL), (10.0, 2e-2)],
-                         ids=["2s-1e-6", "10s-2pct"])
+# Over 2 s the portable policy's episode is the zip's to 1e-6. Over 10 s the closed loop
+# amplifies the float32 round-off of the two forward passes (numpy and torch sum in another
+# order) into another pattern of the agent's switching bursts: with the five-seed shipped
+# agent the torques agree to 1 mN m for the first 5.7 s of world 100 and then part (the
+# C export sees the same, tests/test_export_residual.py), world 100's joint-1 tv_rate ending
+# at 229 against 193 N m/s. So the 10 s case holds the torques over the first 5 s and
+# the episode's metrics to 20 % (the 200k-step agent shipped before held 2 % over 10 s).
+@pytest.mark.parametrize(("duration", "rtol"), [(2.0, METRICS_RTOL), (10.0, 0.2)],
+                         ids=["2s-1e-6", "10s-5s-of-torque"])
 def test_shipped_portable_files_give_the_shipped_zips_episode(tmp_path, duration, rtol):
     import agents
 
@@ -252,6 +259,10 @@ def test_shipped_portable_files_give_the_shipped_zips_episode(tmp_path, duration
     zip_, port = (report.results[n] for n in ("SAC residual (residual_sac)",
                                               "SAC residual (residual_sac, portable)"))
     _close(zip_, port, rtol)
+    assert zip_.record is not None and port.record is not None
+    first = int(min(5.0, duration) / 1.25e-3)
+    d_tau = np.abs(zip_.record["tau"][:first] - port.record["tau"][:first]).max()
+    assert d_tau <= 1e-3, d_tau
     assert report.entries[-1].source.endswith("agent.safetensors")
 
 
