@@ -32,13 +32,19 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from twolink_gym.commands import CommandFailed
 from twolink_gym.files import atomic_write_text, ensure_dir
 from twolink_gym.validation import check_int
 
-__all__ = ["SEEDS_FILE", "MultiSeedRun", "SeedRun", "median_seed", "record_seeds",
-           "seed_models", "train_seeds"]
+__all__ = ["SEEDS_FILE", "MultiSeedRun", "SeedRun", "SeedRunFailed", "median_seed",
+           "record_seeds", "seed_models", "train_seeds"]
 
 SEEDS_FILE = "seeds.json"
+
+
+class SeedRunFailed(RuntimeError, CommandFailed):
+    """A seed's child process failed (``twolink train --seeds --jobs N``): one line naming its
+    log, exit code 1; the runs still going are stopped."""
 
 
 @dataclass(frozen=True)
@@ -130,14 +136,24 @@ def train_seeds(seeds: Sequence[int], out: str | Path, *, jobs: int = 1,
                 verbose: int = 0, command: str | None = None) -> MultiSeedRun:
     """Train one run per seed into ``out/seed_<S>`` (module docstring) and write
     ``out/seeds.json``. The other arguments are those of :func:`agents.train` (a config file
-    path, not an object, so that child processes can read it). A run that fails stops the
-    rest (``RuntimeError`` naming its log)."""
+    path, not an object, so that child processes can read it), checked before any run (a
+    bad setting is a ``ValueError``). A run that fails stops the rest
+    (:class:`SeedRunFailed` naming its log)."""
     from .api import train
 
     seeds = [check_int(f"seeds[{i}]", s, low=0) for i, s in enumerate(seeds)]
     if not seeds or len(set(seeds)) != len(seeds):
         raise ValueError(f"--seeds must hold distinct seeds, got {seeds}")
     jobs = check_int("--jobs", jobs, low=1)
+    from .config import load_config
+
+    # the settings are checked here, once, before any run (child processes would each fail)
+    shortcuts = [f"train.{k}={v}" for k, v in (("steps", steps), ("n_envs", n_envs))
+                 if v is not None]
+    if config is None:
+        load_config(algo or "sac", env or "residual", None, [*overrides, *shortcuts])
+    else:
+        load_config(algo, env, config, [*overrides, *shortcuts])
     root = ensure_dir(out, "--out")
     args = {"config": config, "algo": algo, "env": env, "steps": steps, "n_envs": n_envs,
             "overrides": list(overrides)}
@@ -220,8 +236,8 @@ def _in_processes(seeds: list[int], root: Path, jobs: int, args: dict[str, Any]
                 if proc.returncode != 0:
                     tail = (root / f"seed_{s}" / "train.log").read_text(errors="replace")
                     last = tail.strip().splitlines()[-1:] or [""]
-                    raise RuntimeError(f"the run of seed {s} failed (exit {proc.returncode}): "
-                                       f"{last[0]} (log: {root / f'seed_{s}' / 'train.log'})")
+                    raise SeedRunFailed(f"the run of seed {s} failed (exit {proc.returncode}): "
+                                        f"{last[0]} (log: {root / f'seed_{s}' / 'train.log'})")
     finally:
         for proc, _, log in running.values():
             proc.terminate()

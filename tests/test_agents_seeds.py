@@ -139,6 +139,7 @@ def test_same_seeds_same_models_in_parallel_processes(two_seeds: Path, tmp_path:
     (["--seeds", "0-1", "--seed", "3"], "--seed"),
     (["--seeds", "0-1", "--jobs", "0"], "--jobs"),
     (["--jobs", "2"], "--jobs goes with --seeds"),
+    (["--seeds", "0-1", "--jobs", "2", "--set", "train.stepz=5"], "stepz"),  # before any run
 ])
 def test_bad_seeds_are_one_line_exit_2(argv, needle, capsys) -> None:
     from twolink_gym.cli import main
