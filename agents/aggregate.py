@@ -66,6 +66,9 @@ class Interval:
         return f"{self.iqm:{fmt}} [{self.low:{fmt}}, {self.high:{fmt}}]"
 
     def to_dict(self) -> dict[str, float | int | None]:
+        """The interval as JSON values: ``iqm``, ``ci_low``, ``ci_high`` (None where not
+        finite) and the counts ``runs``, ``worlds``, ``diverged``."""
+
         def num(x: float) -> float | None:
             return x if np.isfinite(x) else None
 

@@ -316,6 +316,25 @@ def evaluate(models: Sequence[str | Path] = (),
                                  duration=2.0, out="evaluation", figure=False)
         print(report.table)        # the table twolink evaluate prints
         report.results["NCSMC (paper gains)"].mean("rms_error")   # per joint [rad]
+
+    Examples
+
+    The shipped SAC residual agent beside the reference on two 2 s worlds (a few seconds, most
+    of them importing torch):
+
+    >>> import tempfile
+    >>> import agents
+    >>> report = agents.evaluate(models=["shipped"], seeds="100-101", duration=2.0,
+    ...                          out=tempfile.mkdtemp(), figure=False)
+    >>> for name, res in report.results.items():    # means over the worlds, per joint
+    ...     print(f"{name}: rms_error {res.mean('rms_error').round(4).tolist()} rad, "
+    ...           f"tv_rate {res.mean('tv_rate').round(1).tolist()} N m/s")
+    NCSMC (paper gains): rms_error [0.0345, 0.1072] rad, tv_rate [703.3, 338.1] N m/s
+    SAC residual (residual_sac): rms_error [0.0285, 0.0975] rad, tv_rate [268.4, 145.4] N m/s
+    >>> report.diverged
+    False
+    >>> sorted(report.paths)                          # the files written into out
+    ['episodes.csv', 'intervals.csv', 'intervals.md', 'results.json', 'table.csv', 'table.md']
     """
     from .aggregate import interval_table, policy_intervals
     from .episodes import COMMON_ENV_KEYS, baseline_entry, evaluate_policies

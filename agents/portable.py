@@ -66,9 +66,9 @@ ONNX_INPUT = "obs"
 ONNX_OUTPUT = "action"
 ONNX_OPSET = 17
 ONNX_TOLERANCE = 1e-5
-"""Largest |onnxruntime - torch actor| allowed on the actions of the checked episode."""
+"""Largest ``|onnxruntime - torch actor|`` allowed on the actions of the checked episode."""
 NUMPY_TOLERANCE = 1e-6
-"""Largest |numpy MLP - SB3 predict| allowed on the actions of the checked episode."""
+"""Largest ``|numpy MLP - SB3 predict|`` allowed on the actions of the checked episode."""
 
 CHECK_SEED = 100
 """The world (``scenario_seed``) of the episode :func:`export_agent` checks on by default."""

@@ -97,6 +97,7 @@ class MultiSeedRun:
 
     @property
     def seeds(self) -> tuple[int, ...]:
+        """The training seeds, in the order they were run."""
         return tuple(r.seed for r in self.runs)
 
     def run(self, seed: int) -> SeedRun:

@@ -189,6 +189,21 @@ def tune(settings: StudySettings | None = None, *, controller: str | None = None
                  ensemble=Ensemble(scenarios=("paper", "uncertain"), n_seeds=4))
         r.best_gains.save("ncsmc_tuned.json")
         print(r.report.markdown)
+
+    Examples
+
+    A tiny study (10 trials on two 2 s worlds, under a second) in a temporary folder:
+
+    >>> import tempfile
+    >>> from tuning import Ensemble, tune
+    >>> r = tune(controller="ncsmc", trials=10, out=tempfile.mkdtemp(), log=None,
+    ...          ensemble=Ensemble(n_seeds=1, holdout_seeds=1, duration=2.0), figures=False)
+    >>> r.complete, r.new, r.best_trial
+    (10, 10, 6)
+    >>> {label: round(cost, 3) for label, cost in r.holdout.items()}   # held-out J = T + C
+    {"NCSMC, paper's gains": 2.0, 'NCSMC, tuned': 1.933}
+    >>> sorted(f.name for f in r.files)                                # the report
+    ['best_gains.json', 'summary.csv', 'summary.json', 'summary.md', 'trials.csv']
     """
     import optuna
 

@@ -80,6 +80,7 @@ class World:
 
     @property
     def label(self) -> str:
+        """``scenario#seed``, the world's name in tables and trial attributes."""
         return f"{self.scenario}#{self.seed}"
 
 
@@ -147,9 +148,12 @@ class Ensemble:
         return out
 
     def worlds(self, holdout: bool = False) -> tuple[World, ...]:
+        """Every world of the ensemble (``holdout``: the held-out draws), scenario by
+        scenario."""
         return tuple(World(s, sd) for s, seeds in self.groups(holdout) for sd in seeds)
 
     def to_dict(self) -> dict[str, Any]:
+        """The settings as plain data (JSON/TOML), as the study stores them."""
         d = asdict(self)
         d["scenarios"] = list(self.scenarios)
         return d
@@ -182,13 +186,16 @@ class ObjectiveConfig:
 
     @property
     def n_objectives(self) -> int:
+        """1 for ``single``, 2 (tracking T, chattering C) for ``multi``."""
         return 1 if self.kind == "single" else 2
 
     @property
     def directions(self) -> list[Literal["minimize", "maximize"]]:
+        """Optuna's directions: every objective is minimised."""
         return ["minimize"] * self.n_objectives
 
     def names(self) -> list[str]:
+        """The objective values' names, as the study and its tables label them."""
         if self.kind == "single":
             return [f"cost = tracking + {self.weight:g} x chattering"]
         return ["tracking (rms_error / paper)", "chattering (tv_rate / paper)"]
@@ -201,6 +208,7 @@ class ObjectiveConfig:
         return float(np.mean(np.sort(x)[-k:]))
 
     def to_dict(self) -> dict[str, Any]:
+        """The settings as plain data (JSON/TOML), as the study stores them."""
         return asdict(self)
 
 

@@ -81,6 +81,7 @@ class GainSpec:
 
     @property
     def fixed(self) -> bool:
+        """Whether the gain is held at ``value`` rather than searched."""
         return self.value is not None
 
     def param_names(self) -> tuple[str, ...]:
@@ -100,6 +101,7 @@ class SearchSpace:
 
     @property
     def gains_type(self) -> type[GainSet]:
+        """The controller's gain data class (``Gains`` for NCSMC, ``PDGains`` for PD ...)."""
         return CONTROLLERS[self.controller].gains_type  # type: ignore[return-value]  # a space is only made for a controller with gains
 
     def distributions(self) -> dict[str, Any]:

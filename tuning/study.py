@@ -102,9 +102,11 @@ class StudySettings:
 
     @property
     def controller(self) -> str:
+        """The tuned controller's name, from the search space."""
         return self.space.controller
 
     def to_dict(self) -> dict[str, Any]:
+        """The settings as plain data (JSON/TOML), as the study stores and compares them."""
         return {"space": self.space.to_dict(), "ensemble": self.ensemble.to_dict(),
                 "objective": self.objective.to_dict()}
 

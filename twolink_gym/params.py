@@ -171,6 +171,20 @@ class Gains(GainSet):
 
     Defaults are the paper's (section 5.3). ``k1``, ``k2`` and ``Kr`` must be > 0; ``mu1`` and
     ``mu2`` must be >= 0 (zero turns NCSMC into NSMC).
+
+    Examples
+
+    >>> import os, tempfile
+    >>> from twolink_gym import Gains
+    >>> g = Gains(mu2=(40.0, 60.0))                # the paper's, mu2 per joint
+    >>> g.k1, g.mu2, g.as_array().shape            # as_array: (gains, joints)
+    (580.0, (40.0, 60.0), (5, 2))
+    >>> g.to_dict()
+    {'k1': 580.0, 'k2': 50.0, 'Kr': 30.0, 'mu1': 40.0, 'mu2': [40.0, 60.0]}
+    >>> path = os.path.join(tempfile.mkdtemp(), "gains.toml")
+    >>> g.save(path)
+    >>> Gains.load(path) == g
+    True
     """
 
     _strict: ClassVar[tuple[str, ...]] = ("k1", "k2", "Kr")

@@ -127,6 +127,19 @@ class BatchSimulator:
         integer in [0, 2**63) (or None: fresh entropy, not reproducible).
     parallel
         Spread arms over numba's threads (default: when there are more than 4 arms).
+
+    Examples
+
+    >>> import numpy as np
+    >>> import twolink_gym as tg
+    >>> sim = tg.BatchSimulator("ncsmc", "uncertain", n_arms=4, seeds=[0, 1, 2, 3])
+    >>> rec, done = sim.step(16)                 # a chunk of 16 control steps (20 ms)
+    >>> rec.shape, done.tolist()                 # (arms, steps, fields R_* of layout)
+    ((4, 16, 17), [16, 16, 16, 16])
+    >>> sim.set_residual(np.full((4, 2), 0.5))   # 0.5 N m more on every joint from now on
+    >>> rec, done = sim.step(16, record="compact")
+    >>> rec.shape, sim.time.round(3).tolist(), sim.diverged.tolist()
+    ((4, 16, 6), [0.04, 0.04, 0.04, 0.04], [False, False, False, False])
     """
 
     def __init__(
@@ -502,6 +515,17 @@ def simulate(
     is checked before anything runs (``ValueError`` naming it). The plant starts at
     ``q0``/``dq0`` (default: on the
     reference, ``q_d(0)``, ``dq_d(0)``). ``t_start`` leaves a transient out of the metrics.
+
+    Examples
+
+    >>> import twolink_gym as tg
+    >>> run = tg.simulate("ncsmc", scenario="paper", duration=2.0)
+    >>> run.t.shape, run.tau.shape, run.diverged          # 800 Hz samples, 2 joints
+    ((1600,), (1600, 2), False)
+    >>> run.metrics["rms_error"].round(4).tolist()        # per joint [rad]
+    [0.011, 0.0465]
+    >>> run.metrics["tv_rate"].round(1).tolist()          # per joint [N m/s]
+    [1073.4, 511.7]
     """
     seed = check_seed("seed", seed)
     ctrl = make_controller(controller, gains, **controller_options)
@@ -602,6 +626,16 @@ def evaluate(
     compiled kernel on all cores, and each block's records are reduced to the metrics of
     :func:`twolink_gym.metrics.compute_metrics` at once, so memory stays bounded. Results are
     identical to calling :func:`simulate` on each pair.
+
+    Examples
+
+    >>> import twolink_gym as tg
+    >>> res = tg.evaluate("ncsmc", gains=[tg.Gains(), tg.Gains(mu2=60.0)],
+    ...                   scenario="uncertain", seeds=[0, 1], duration=2.0)
+    >>> res.metrics["rms_error"].shape, res.diverged.shape   # (gain sets, seeds, joints)
+    ((2, 2, 2), (2, 2))
+    >>> res.mean("rms_error").round(4).tolist()              # per gain set [rad]
+    [0.0749, 0.0839]
     """
     base = make_controller(controller)
     if not isinstance(base, KernelController):

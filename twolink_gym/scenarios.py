@@ -248,19 +248,19 @@ class Uncertainty:
 class Limits:
     """When a run has lost the arm: it then stops, flagged as diverged (docs/design.md §6).
 
-    - ``max_error`` [rad]: a joint's true tracking error |q_d - q| above this, checked at every
+    - ``max_error`` [rad]: a joint's true tracking error ``|q_d - q|`` above this, checked at every
       control step (``STATUS_LOST_TRACKING``). Default pi: half a turn off the reference, the
       arm hangs or points the wrong way. The baselines on the built-in scenarios stay below it
       (worst seen: SMC, 3.2 rad, on the Cartesian circle of one `uncertain` world of 20; every
       other controller and trajectory below 2.5 rad); a spinning arm (``Gains(mu2=200)`` on
       `paper`, 52 rad) is caught within a second.
-    - ``max_speed`` [rad/s]: a joint's true speed |dq| above this, checked at every plant tick
+    - ``max_speed`` [rad/s]: a joint's true speed ``|dq|`` above this, checked at every plant tick
       (``STATUS_OVERSPEED``). Default 10.5: the EC 45 flat's maximum permissible speed,
       10 000 rpm, through the 100:1 gear (docs/hardware.md), 13x the default reference's peak
       speed (0.79 rad/s); the baselines peak at 9 rad/s (NCSMC on the step trajectory).
 
     ``inf`` switches a bound off. A non-finite state, or one beyond the numerical guards
-    (|q| >= 1e4 rad, |dq| >= 1e3 rad/s), always stops the run (``STATUS_DIVERGED``).
+    (``|q| >= 1e4`` rad, ``|dq| >= 1e3`` rad/s), always stops the run (``STATUS_DIVERGED``).
     """
 
     max_error: float = math.pi
@@ -283,7 +283,24 @@ _SECTIONS: dict[str, type] = {
 
 @dataclass(frozen=True)
 class Scenario:
-    """The simulated world. Defaults are the ``"paper"`` scenario. See the module docstring."""
+    """The simulated world. Defaults are the ``"paper"`` scenario. See the module docstring.
+
+    Examples
+
+    >>> import twolink_gym as tg
+    >>> paper = tg.get_scenario("paper")
+    >>> paper.control_period, paper.torque_limit.tolist()     # [s], [N m] per joint
+    (0.00125, [40.0, 40.0])
+    >>> low = paper.replace(name="low friction", actuator={"coulomb": 0.5})
+    >>> low.actuator.coulomb, paper.actuator.coulomb          # [N m]; paper is unchanged
+    (0.5, 1.0)
+    >>> run = tg.simulate("nsmc", scenario=low, duration=2.0)
+    >>> run.metrics["saturation_fraction"].round(2).tolist()  # share of time on the limit
+    [0.29, 0.0]
+    >>> world = tg.get_scenario("uncertain").realize(3)       # one world drawn from seed 3
+    >>> round(world.payload, 3), world.uncertainty.is_zero    # [kg]; nothing left to draw
+    (0.028, True)
+    """
 
     name: str = "paper"
     arm: ArmParams = field(default_factory=ArmParams)
@@ -319,10 +336,13 @@ class Scenario:
 
     @property
     def current_loop(self) -> bool:
+        """True when the motors' current loop is simulated (actuator on and ``current_loop``)."""
         return self.actuator.enabled and self.actuator.current_loop
 
     @property
     def plant_step_us(self) -> int:
+        """The plant's RK4 step [us]: ``timing.plant_step_us``, else 50 with the current loop
+        on and 250 without."""
         if self.timing.plant_step_us is not None:
             return self.timing.plant_step_us
         return 50 if self.current_loop else 250

@@ -191,7 +191,21 @@ def paper_verdict(scenario: ScenarioSpec = "paper", duration: float = 10.0, *,
                   seed: int | None = 0) -> Verdict:
     """NSMC and NCSMC with the paper's gains (their defaults) on ``scenario`` (a built-in name,
     a .toml file or a Scenario) for ``duration`` [s], metrics on t >= 0: the three parts of
-    the paper's verdict (module docstring). ``seed`` realises the scenario."""
+    the paper's verdict (module docstring). ``seed`` realises the scenario.
+
+    Examples
+
+    >>> from twolink_gym.verdict import paper_verdict
+    >>> v = paper_verdict("paper")                 # two 10 s runs
+    >>> v.parts
+    {'nsmc_saturates': True, 'ncsmc_cuts_tv': True, 'ncsmc_tracks_better': True}
+    >>> v.holds
+    True
+    >>> v.nsmc.saturation.round(2).tolist()        # part 1: NSMC on the torque limit
+    [0.47, 0.0]
+    >>> v.tv_ratio.round(2).tolist(), v.rms_ratio.round(2).tolist()   # NCSMC / NSMC
+    ([0.71, 0.46], [0.26, 0.36])
+    """
     scen = get_scenario(scenario)
     return Verdict(run_controller("nsmc", scen, duration, seed=seed),
                    run_controller("ncsmc", scen, duration, seed=seed))

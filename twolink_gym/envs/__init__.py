@@ -9,13 +9,13 @@ Registered when :mod:`twolink_gym` is imported (``register_envs``)::
     envs = gym.make_vec("twolink_gym/Residual-v0", num_envs=64,
                         vectorization_mode="vector_entry_point")
 
-=============================  =================  ======================  ==================
-id                             single env         native vector env       action
-=============================  =================  ======================  ==================
-``twolink_gym/Gains-v0``       :class:`GainsEnv`  :class:`GainsVectorEnv` NCSMC's gains
-``twolink_gym/Residual-v0``    ``ResidualEnv``    ``ResidualVectorEnv``   torque added to NCSMC's
-``twolink_gym/Torque-v0``      ``TorqueEnv``      ``TorqueVectorEnv``     the joint torque
-=============================  =================  ======================  ==================
+===========================  ==================  ========================  =======================
+id                           single env          native vector env         action
+===========================  ==================  ========================  =======================
+``twolink_gym/Gains-v0``     :class:`GainsEnv`   :class:`GainsVectorEnv`   NCSMC's gains
+``twolink_gym/Residual-v0``  ``ResidualEnv``     ``ResidualVectorEnv``     torque added to NCSMC's
+``twolink_gym/Torque-v0``    ``TorqueEnv``       ``TorqueVectorEnv``       the joint torque
+===========================  ==================  ========================  =======================
 
 The classes' docstrings document actions, observations, rewards, starting state, episode end
 and arguments. Shared by all of them: :mod:`.config` (the settings, :class:`EnvConfig`),

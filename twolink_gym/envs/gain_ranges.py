@@ -74,10 +74,12 @@ class GainRange:
 
     @property
     def low(self) -> float:
+        """The lower end c / r of the range, the gain at action -1."""
         return self.center / self.factor
 
     @property
     def high(self) -> float:
+        """The upper end c * r of the range, the gain at action +1."""
         return self.center * self.factor
 
     def __repr__(self) -> str:

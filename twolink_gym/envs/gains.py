@@ -251,6 +251,25 @@ class GainsEnv(GainsMethods, TwoLinkEnv):
         a = env.unwrapped.action_from_gains(twolink_gym.Gains(mu2=60.0))
         _, reward, _, _, info = env.step(a)     # info["metrics"]: simulate()'s metrics
 
+    ## Example
+
+    Make the env, set NCSMC's gains for the first 20 ms, read the reward:
+
+        >>> import gymnasium as gym
+        >>> import twolink_gym
+        >>> env = gym.make("twolink_gym/Gains-v0", duration=2.0)
+        >>> obs, info = env.reset(seed=0)
+        >>> env.action_space.shape, obs.shape
+        ((10,), (20,))
+        >>> a = env.unwrapped.action_from_gains(twolink_gym.Gains(mu2=60.0))
+        >>> a.round(3).tolist()                      # mu2 = 40 * 3**a on both joints
+        [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.369, 0.369]
+        >>> obs, reward, terminated, truncated, info = env.step(a)
+        >>> round(float(reward), 2), terminated, truncated, round(info["t"], 3)
+        (-23.83, False, False, 0.02)
+        >>> round(info["r_chatter"], 2)              # chattering dominates the first 20 ms
+        -23.46
+
     ## Version History
 
     - v0: initial version.

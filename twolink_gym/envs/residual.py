@@ -108,6 +108,27 @@ class ResidualEnv(TwoLinkEnv):
     ``q0``, ``dq0``, ``reward_weights``, ``reward_refs``, ``preview``, ``episode_metrics``,
     ``render_mode``.
 
+    ## Example
+
+    A zero residual is NCSMC itself: its episode's metrics are ``simulate``'s.
+
+        >>> import gymnasium as gym
+        >>> import numpy as np
+        >>> import twolink_gym
+        >>> env = gym.make("twolink_gym/Residual-v0", duration=2.0)
+        >>> obs, info = env.reset(seed=0)
+        >>> env.action_space.shape, obs.shape, env.unwrapped.residual_scale
+        ((2,), (20,), 5.0)
+        >>> obs, reward, terminated, truncated, info = env.step(np.zeros(2, np.float32))
+        >>> round(float(reward), 2), terminated, truncated
+        (-23.38, False, False)
+        >>> while not (terminated or truncated):
+        ...     obs, reward, terminated, truncated, info = env.step(np.zeros(2, np.float32))
+        >>> info["metrics"]["rms_error"].round(4).tolist()
+        [0.011, 0.0465]
+        >>> twolink_gym.simulate("ncsmc", duration=2.0).metrics["rms_error"].round(4).tolist()
+        [0.011, 0.0465]
+
     ## Version History
 
     - v0: initial version.

@@ -67,7 +67,7 @@ class RewardWeights:
     """Weights of the reward's terms (module docstring) and the divergence penalty.
 
     ``track`` (w_e), ``chatter`` (w_c), ``effort`` (w_u) in [0, 1e6]; ``chatter_norm``
-    ``"l1"`` (|dtau|, whose episode sum per second is ``tv_rate``) or ``"l2"`` (dtau squared);
+    ``"l1"`` (``|dtau|``, whose episode sum per second is ``tv_rate``) or ``"l2"`` (dtau squared);
     ``divergence_penalty`` P in [0, 1e12] per decision step left, or None for the default rule.
     The upper bounds keep every reward finite in float64 (with :class:`RewardRefs`' lower
     bound and the kernel's state guards; tests/test_properties.py).

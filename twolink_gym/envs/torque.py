@@ -74,6 +74,23 @@ class TorqueEnv(TwoLinkEnv):
     ``q0``, ``dq0``, ``reward_weights``, ``reward_refs``, ``preview``, ``episode_metrics``,
     ``render_mode``.
 
+    ## Example
+
+    Command 10 N m on joint 1 (a quarter of the 40 N m scale) for 10 ms:
+
+        >>> import gymnasium as gym
+        >>> import numpy as np
+        >>> import twolink_gym
+        >>> env = gym.make("twolink_gym/Torque-v0", duration=2.0)
+        >>> obs, info = env.reset(seed=0)
+        >>> env.action_space.shape, obs.shape, env.unwrapped.torque_scale.tolist()
+        ((2,), (20,), [40.0, 40.0])
+        >>> obs, reward, terminated, truncated, info = env.step(np.array([0.25, 0.0], np.float32))
+        >>> round(float(reward), 3), terminated, truncated
+        (-0.116, False, False)
+        >>> obs[18:20].tolist()                      # the torque applied / the scale
+        [0.25, 0.0]
+
     ## Version History
 
     - v0: initial version.

@@ -418,6 +418,7 @@ class ResidualVectorEnv(TwoLinkVectorEnv):
 
     @property
     def residual_scale(self) -> float:
+        """N m of residual torque at action 1 (every arm)."""
         return cast(ResidualAction, self._amap).scale
 
 
@@ -428,4 +429,5 @@ class TorqueVectorEnv(TwoLinkVectorEnv):
 
     @property
     def torque_scale(self) -> np.ndarray:
+        """N m of torque at action 1, per joint (a copy)."""
         return cast(TorqueAction, self._amap).scale.copy()
