@@ -1,9 +1,9 @@
-"""The paper's claims as the README states them, pinned.
+"""The paper's claims as the documentation states them (docs/paper.md), pinned.
 
 The rows and verdicts come from benchmarks/bench_reversal.py (one code path for the benchmark,
-its REVERSAL.md table, the README's table and these tests; thresholds and their reasons are in
+its REVERSAL.md table, the paper page's table and these tests; thresholds and their reasons are in
 its docstring). Each row is two 10 s rollouts (about 20 ms): every row runs at full length.
-A failure here means the simulator no longer shows what README.md and benchmarks/REVERSAL.md
+A failure here means the simulator no longer shows what docs/paper.md and benchmarks/REVERSAL.md
 say: rerun ``python benchmarks/bench_reversal.py --out benchmarks/REVERSAL.md`` and update them.
 """
 
@@ -29,19 +29,19 @@ def default_row():
 
 
 def test_paper_gains_nsmc_saturates(default_row):
-    # NSMC's limit cycle between the +-40 N m limits: 47 % of the time on joint 1 (README).
+    # NSMC's limit cycle between the +-40 N m limits: 47 % of the time on joint 1 (docs/paper.md).
     # The threshold (10 %) separates a limit cycle on the limits (24-55 %) from none (<= 1 %).
     r = default_row.nsmc
     assert r.lost is None
     assert r.saturation[0] > rev.NSMC_SATURATES, r.saturation
-    assert r.saturation[0] > 0.3, r.saturation  # and clearly so: 0.47 today, README says 47 %
+    assert r.saturation[0] > 0.3, r.saturation  # clearly: 0.47 today (docs/paper.md: 47 %)
 
 
 def test_paper_gains_ncsmc_cuts_tv_rate_on_both_joints_without_saturating(default_row):
     row = default_row
     assert row.ncsmc.lost is None
     assert np.all(row.ncsmc.saturation < rev.NCSMC_SATURATES_MAX), row.ncsmc.saturation
-    # 0.71 / 0.46 today (README: "drops by 29 % on joint 1 and 54 % on joint 2")
+    # 0.71 / 0.46 today (docs/paper.md: "drops by 29 % on joint 1 and 54 % on joint 2")
     assert np.all(row.tv_ratio <= rev.TV_CUT), row.tv_ratio
     assert row.ncsmc_cuts_tv
 
@@ -85,7 +85,7 @@ def test_verdicts_of_the_reversal_benchmark(key):
 
 
 def test_filtering_the_angle_loses_the_arm():
-    """The README: with filter_angle=True both lose the arm; without limits NCSMC spins."""
+    """docs/paper.md: with filter_angle=True both lose the arm; without limits NCSMC spins."""
     row = rev.compute_row("filter_angle")
     for run in (row.nsmc, row.ncsmc):
         assert run.lost is not None and "max_speed" in run.lost
@@ -120,7 +120,7 @@ def test_reversal_benchmark_rejects_bad_duration(bad, capsys):
     assert "--duration" in capsys.readouterr().err
 
 
-# ---------------------------------------------------------------- README "Security" section
+# ---------------------------------------------------------------- docs/reliability.md, "Security"
 
 _ROOT = Path(__file__).resolve().parents[1]
 
@@ -177,7 +177,8 @@ def test_settings_loaders_never_unpickle_a_pickle_payload(i, protocol, tmp_path)
 
 
 def test_package_code_calls_no_unsafe_loader():
-    """README: beyond SB3's load and load_replay_buffer, no pickle, np.load or torch.load."""
+    """docs/reliability.md: beyond SB3's load and load_replay_buffer, no pickle, np.load or
+    torch.load."""
     import re
 
     bad = re.compile(r"^\s*(import|from)\s+(pickle|cloudpickle|dill|marshal|shelve|joblib)\b"
@@ -189,11 +190,12 @@ def test_package_code_calls_no_unsafe_loader():
     unpickling = sorted(str(p.relative_to(_ROOT)) for p in (_ROOT / "agents").rglob("*.py")
                         if re.search(r"load_replay_buffer\(|\bcls\.load\(",
                                      p.read_text(encoding="utf-8")))
-    assert unpickling == ["agents/model_io.py", "agents/training.py"]  # the README's table
+    assert unpickling == ["agents/model_io.py", "agents/training.py"]  # docs/reliability.md's table
 
 
 def test_optuna_cmaes_stores_a_pickle_in_the_study():
-    """README: a CMA-ES study's storage holds pickled optimizers (so it is not safe data)."""
+    """docs/reliability.md: a CMA-ES study's storage holds pickled optimizers (so it is not
+    safe data)."""
     import warnings
 
     import optuna

@@ -1,8 +1,8 @@
 """The paper's verdict and the field's ranking (twolink_gym.verdict), and PD + gravity's
-dependence on Coulomb friction as benchmarks/bench_reversal.py measures it (README, "What can
+dependence on Coulomb friction as benchmarks/bench_reversal.py measures it (docs/paper.md, "What can
 reverse the verdict" and "Against the field"; benchmarks/REVERSAL.md).
 
-A failure of the friction pins means the simulator no longer shows what README.md and
+A failure of the friction pins means the simulator no longer shows what docs/paper.md and
 benchmarks/REVERSAL.md say: rerun ``python benchmarks/bench_reversal.py --out
 benchmarks/REVERSAL.md`` and update them.
 """
@@ -78,7 +78,7 @@ def test_paper_verdict_on_paper_is_the_benchmark_default_row(paper):
             np.testing.assert_array_equal(getattr(a, key), getattr(b, key))
     np.testing.assert_array_equal(paper.tv_ratio, row.tv_ratio)
     np.testing.assert_array_equal(paper.rms_ratio, row.rms_ratio)
-    # the README's numbers: NSMC 47 % on the limit, ratios 0.71 / 0.46 and 0.26 / 0.36
+    # the numbers of docs/paper.md: NSMC 47 % on the limit, ratios 0.71 / 0.46 and 0.26 / 0.36
     assert paper.nsmc.saturation[0] == pytest.approx(0.47, abs=0.02)
     np.testing.assert_allclose(paper.tv_ratio, [0.71, 0.46], atol=0.02)
     np.testing.assert_allclose(paper.rms_ratio, [0.26, 0.36], atol=0.02)
@@ -129,8 +129,8 @@ def test_ranking_on_paper_puts_pd_first_then_ncsmc():
     order = [r.controller for r in ranking]
     assert ranking == sorted(ranking, key=rank_key)
     assert all(r.kept for r in ranking)
-    # README's table, means over the joints: PD 0.0115, NCSMC 0.040, NSMC 0.121, SMC 0.129,
-    # BL-SMC 0.134, super-twisting 0.189 rad (its joint 2 lags: 0.355 rad)
+    # docs/paper.md's ranking, means over the joints: PD 0.0115, NCSMC 0.040, NSMC 0.121,
+    # SMC 0.129, BL-SMC 0.134, super-twisting 0.189 rad (its joint 2 lags: 0.355 rad)
     assert order[:2] == ["pd", "ncsmc"] and order[-1] == "sta", order
     means = [r.mean_rms_error for r in ranking]
     assert means == sorted(means)
@@ -179,7 +179,7 @@ def test_friction_sweep_covers_the_levels(sweep):
 
 @pytest.mark.parametrize("fc", [0.0, 0.25, 0.5])
 def test_pd_gravity_at_low_friction_falls_into_a_saturated_limit_cycle(sweep, fc):
-    """README: at Fc <= 0.5 N m, PD + gravity at its default gains cycles on the limits
+    """docs/paper.md: at Fc <= 0.5 N m, PD + gravity at its default gains cycles on the limits
     (rms 0.11-0.13 rad, tv_rate 527-635 N m/s, 36-50 % on the limit) and tracks about 3x
     worse than NCSMC."""
     p = sweep[fc]
