@@ -81,6 +81,14 @@ def _decimals(number: str) -> int:
     return len(mantissa.split(".")[1]) if "." in mantissa else 0
 
 
+def run_block(code: str, source: Path, namespace: dict) -> str:
+    """Run one example in ``namespace``; what it printed."""
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        exec(compile(code, str(source), "exec"), namespace)  # noqa: S102
+    return buf.getvalue()
+
+
 def test_readme_python_examples_run(tmp_path, monkeypatch):
     """The README's Python examples run as written (they show no output to compare)."""
     blocks = code_blocks((ROOT / "README.md").read_text(encoding="utf-8"))
@@ -88,8 +96,7 @@ def test_readme_python_examples_run(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     namespace: dict = {"__name__": "__readme__"}
     for code, _ in blocks:
-        with contextlib.redirect_stdout(io.StringIO()):
-            exec(compile(code, "README.md", "exec"), namespace)  # noqa: S102
+        run_block(code, ROOT / "README.md", namespace)
 
 
 def test_same_output_compares_numbers_and_words():
@@ -106,12 +113,10 @@ def test_getting_started_blocks_run_and_print_what_the_page_shows(tmp_path, monk
     monkeypatch.chdir(tmp_path)
     namespace: dict = {"__name__": "__getting_started__"}
     for code, shown in blocks:
-        buf = io.StringIO()
-        with contextlib.redirect_stdout(buf):
-            exec(compile(code, str(GETTING_STARTED), "exec"), namespace)  # noqa: S102
+        printed = run_block(code, GETTING_STARTED, namespace)
         if shown is not None:
-            assert same_output(buf.getvalue(), shown), (
-                f"the page shows\n{shown}\nthe code printed\n{buf.getvalue()}\n\ncode:\n{code}")
+            assert same_output(printed, shown), (
+                f"the page shows\n{shown}\nthe code printed\n{printed}\n\ncode:\n{code}")
 
 
 @pytest.mark.parametrize("name", DOCTEST_MODULES)
