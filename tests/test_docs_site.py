@@ -53,9 +53,10 @@ def test_the_site_has_its_pages(site):
     for page in ("index", "getting-started", "paper", "envs", "tuning", "agents", "identify",
                  "deploy", "reliability", "benchmarks", "design", "api", "notebooks",
                  "generated/envs/gains", "generated/envs/residual", "generated/envs/torque",
-                 "generated/notebooks/01_reproduce_paper", "benchmarks/results", "changelog"):
+                 "generated/notebooks/01_reproduce_paper", "benchmarks/results", "changelog",
+                 "api/simulator", "api/envs", "api/tuning", "api/agents"):
         assert (site / f"{page}.html").is_file(), page
-    api = (site / "api.html").read_text(encoding="utf-8")
+    api = "".join(p.read_text(encoding="utf-8") for p in sorted((site / "api").glob("*.html")))
     for name in ("twolink_gym.simulate", "twolink_gym.BatchSimulator", "tuning.tune",
                  "agents.evaluate", "agents.train", "agents.vec_env.make_sb3_vec_env"):
         assert f'id="{name}"' in api, f"{name} is not in the API reference"
@@ -133,8 +134,8 @@ def test_the_site_renders_in_a_browser(site, tmp_path):
         page.wait_for_url("**/search.html?q=BatchSimulator*")
         hits = page.locator("#search-results ul.search li")
         hits.first.wait_for(timeout=15000)
-        assert any("api.html" in (hits.nth(i).locator("a").first.get_attribute("href") or "")
-                   for i in range(hits.count()))
+        assert any("api/simulator.html" in (hits.nth(i).locator("a").first.get_attribute("href")
+                                            or "") for i in range(hits.count()))
         page.screenshot(path=str(shots / "search.png"), full_page=False)
         assert b.errors == [], b.errors
         assert b.failed_requests == [], b.failed_requests
