@@ -53,9 +53,8 @@ autodoc_preserve_defaults = True
 # maths rendered to MathML at build time (twolink_docs): no MathJax from a CDN, works offline
 math_renderer = "mathml"
 html_favicon = "_static/favicon.png"
-nitpicky = False
 html_theme = "furo"
 html_title = f"twolink-gym {release}"
 html_static_path = ["_static"]
-html_theme_options = {"source_repository": "", "navigation_with_keys": True}
+html_theme_options = {"navigation_with_keys": True}
 html_show_sourcelink = False

@@ -7,9 +7,8 @@
 - **Notebooks** (``docs/generated/notebooks/*.ipynb``): copies of ``notebooks/*.ipynb`` with
   the outputs they were committed with; ``conf.py`` sets ``nb_execution_mode = "off"``.
 - **Missing docstrings**: every public name autodoc documents (the ``__all__`` of the modules
-  in ``docs/api.md``) must have a docstring of its own; one without is a warning, so the
+  in ``docs/api/*.md``) must have a docstring of its own; one without is a warning, so the
   ``-W`` build fails on it.
-
 - **Maths as MathML** (``math_renderer = "mathml"``): every ``:math:`` role, ``$...$`` and
   math block is converted to MathML at build time by docutils' LaTeX converter, which the
   browser renders natively: the site needs no JavaScript from a CDN and renders offline. A
