@@ -1,6 +1,7 @@
 """Input checks shared by every public entry point of ``twolink_gym``, ``tuning`` and ``agents``.
 
-Every check raises :class:`ValueError` naming the argument and its allowed range, so that a bad
+Every check raises :class:`~twolink_gym.errors.InputError` (a :class:`ValueError`) naming the
+argument and its allowed range, so that a bad
 gain, a NaN or a wrong shape is caught where it enters rather than deep inside the kernel. The
 ``*_arg`` functions make argparse ``type=`` callables from the same checks, so that a flag and
 the library argument behind it are refused with the same words (argparse adds the flag's name).
@@ -10,7 +11,7 @@ the library argument behind it are refused with the same words (argparse adds th
 >>> check_real("duration", 0.0, low=0.0, low_open=True)
 Traceback (most recent call last):
     ...
-ValueError: duration must be in (0, inf], got 0.0
+twolink_gym.errors.InputError: duration must be in (0, inf], got 0.0
 """
 
 from __future__ import annotations
@@ -20,6 +21,8 @@ import math
 from collections.abc import Callable, Sequence
 
 import numpy as np
+
+from .errors import InputError
 
 __all__ = ["check_finite_array", "check_per_joint", "check_real", "check_choice", "check_int",
            "check_seed", "check_fields", "SEED_HIGH", "int_arg", "real_arg", "seed_arg"]
@@ -42,18 +45,18 @@ def check_real(
     Strings and booleans are rejected (a gain of ``"1"`` or ``True`` is a mistake, not a number).
     """
     if isinstance(value, (str, bytes, bool, np.bool_)):
-        raise ValueError(f"{name} must be a real number, got {value!r}")
+        raise InputError(f"{name} must be a real number, got {value!r}")
     try:
         x = float(value)  # type: ignore[arg-type]  # any object: float() itself refuses
     except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a real number, got {value!r}") from None
+        raise InputError(f"{name} must be a real number, got {value!r}") from None
     lo = "(" if low_open else "["
     hi = ")" if high_open else "]"
     rng = f"{lo}{low:g}, {high:g}{hi}"
     if not math.isfinite(x):
-        raise ValueError(f"{name} must be finite and in {rng}, got {x!r}")
+        raise InputError(f"{name} must be finite and in {rng}, got {x!r}")
     if (x < low) or (low_open and x == low) or (x > high) or (high_open and x == high):
-        raise ValueError(f"{name} must be in {rng}, got {x!r}")
+        raise InputError(f"{name} must be in {rng}, got {x!r}")
     return x
 
 
@@ -67,11 +70,11 @@ def check_per_joint(
 ) -> tuple[float, float]:
     """A scalar (both joints) or a pair (joint 1, joint 2), each checked with :func:`check_real`."""
     if isinstance(value, str):
-        raise ValueError(f"{name} must be a number or a pair of numbers, got {value!r}")
+        raise InputError(f"{name} must be a number or a pair of numbers, got {value!r}")
     if isinstance(value, (Sequence, np.ndarray)):
         arr = np.asarray(value, dtype=object).ravel()
         if arr.size != 2 or np.ndim(value) != 1:
-            raise ValueError(
+            raise InputError(
                 f"{name} must be a scalar or a per-joint pair of shape (2,), got shape "
                 f"{np.shape(value)}"
             )
@@ -87,20 +90,20 @@ def check_finite_array(name: str, value: object, shape_tail: tuple[int, ...] = (
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a numeric array, got {type(value).__name__}") from None
+        raise InputError(f"{name} must be a numeric array, got {type(value).__name__}") from None
     if shape_tail and arr.shape[arr.ndim - len(shape_tail):] != shape_tail:
-        raise ValueError(
+        raise InputError(
             f"{name} must have shape (..., {', '.join(map(str, shape_tail))}), got {arr.shape}"
         )
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must contain only finite values (no NaN or inf)")
+        raise InputError(f"{name} must contain only finite values (no NaN or inf)")
     return arr
 
 
 def check_choice(name: str, value: object, choices: Sequence[str]) -> str:
     """``value`` must be one of ``choices`` (strings)."""
     if not isinstance(value, str) or value not in choices:
-        raise ValueError(f"{name} must be one of {sorted(choices)}, got {value!r}")
+        raise InputError(f"{name} must be one of {sorted(choices)}, got {value!r}")
     return value
 
 
@@ -114,10 +117,10 @@ def check_int(name: str, value: object, *, low: int = 0, high: int | None = None
     The message gives the range: ``n_trials must be an integer >= 1, got 0``.
     """
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise ValueError(f"{name} must be an integer {_int_range(low, high)}, got {value!r}")
+        raise InputError(f"{name} must be an integer {_int_range(low, high)}, got {value!r}")
     v = int(value)
     if v < low or (high is not None and v > high):
-        raise ValueError(f"{name} must be an integer {_int_range(low, high)}, got {v}")
+        raise InputError(f"{name} must be an integer {_int_range(low, high)}, got {v}")
     return v
 
 
@@ -131,10 +134,10 @@ def check_seed(name: str, value: object, *, allow_none: bool = True) -> int | No
         return None
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
         extra = ", or None" if allow_none else ""
-        raise ValueError(f"{name} must be an integer in [0, 2**63){extra}, got {value!r}")
+        raise InputError(f"{name} must be an integer in [0, 2**63){extra}, got {value!r}")
     v = int(value)
     if not 0 <= v < SEED_HIGH:
-        raise ValueError(f"{name} must be an integer in [0, 2**63), got {v}")
+        raise InputError(f"{name} must be an integer in [0, 2**63), got {v}")
     return v
 
 
@@ -142,7 +145,7 @@ def check_fields(name: str, changes: object, allowed: Sequence[str]) -> None:
     """``changes`` (keyword names) must all be in ``allowed`` (the fields of ``name``)."""
     bad = sorted(set(changes) - set(allowed))  # type: ignore[call-overload]  # an iterable of names
     if bad:
-        raise ValueError(f"unknown field(s) {bad} for {name}; allowed: {list(allowed)}")
+        raise InputError(f"unknown field(s) {bad} for {name}; allowed: {list(allowed)}")
 
 
 def int_arg(low: int = 0, high: int | None = None) -> Callable[[str], int]:
