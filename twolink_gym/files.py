@@ -15,21 +15,71 @@ none, never half a file. :func:`ensure_dir` checks an output folder up front, so
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
+import platform
 import secrets
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import tomllib
 
 __all__ = ["read_settings", "ensure_dir", "output_file", "atomic_write_text",
-           "atomic_write_bytes", "atomic_output", "check_finite_tree"]
+           "atomic_write_bytes", "atomic_output", "check_finite_tree", "jsonable",
+           "package_versions"]
 
 _FORMATS = {".toml": "toml", ".json": "json"}
+
+
+def package_versions(*distributions: str) -> dict[str, str]:
+    """The installed version of each named distribution (``"twolink-gym"``, ``"torch"``), read
+    from the installed metadata without importing it ("unknown" when not installed), and the
+    Python version under ``"python"``: what a result file records of how it was made.
+
+    >>> sorted(package_versions("numpy"))
+    ['numpy', 'python']
+    """
+    out: dict[str, str] = {}
+    for dist in distributions:
+        try:
+            out[dist] = version(dist)
+        except PackageNotFoundError:
+            out[dist] = "unknown"
+    out["python"] = platform.python_version()
+    return out
+
+
+def jsonable(value: Any) -> Any:
+    """Plain JSON data from numpy values, tuples, dataclasses, mappings and paths; NaN and inf
+    (JSON has neither) become None, so that the file is valid JSON for every reader.
+
+    >>> jsonable({"x": np.array([1.0, np.nan]), 2: (np.int64(3), Path("a"))})
+    {'x': [1.0, None], '2': [3, 'a']}
+    """
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: jsonable(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, Mapping):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, np.ndarray):
+        return jsonable(value.tolist())
+    if isinstance(value, (list, tuple)):
+        return [jsonable(v) for v in value]
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        f = float(value)
+        return f if math.isfinite(f) else None
+    if isinstance(value, Path):
+        return str(value)
+    return value
 
 
 def _reject_constant(token: str) -> float:
