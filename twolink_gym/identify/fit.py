@@ -66,7 +66,7 @@ from scipy import optimize, signal
 from ..scenarios import Scenario
 from .regressor import I_B, I_FC, I_J, I_PAYLOAD, N_PARAMS, PARAM_NAMES, regressor
 
-__all__ = ["LinearFit", "fit_linear", "choose_cutoff", "TYPICAL"]
+__all__ = ["LinearFit", "fit_linear", "choose_cutoff", "prepare", "Prepared", "TYPICAL"]
 
 TYPICAL: tuple[float, ...] = (0.1, 0.1, 0.1, 0.1, 0.5, 0.5, 0.1)
 """A typical magnitude per parameter (units of ``PARAM_UNITS``), the yardstick of the
@@ -208,6 +208,75 @@ def _check_log(log: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     return t, q, tau, dt
 
 
+@dataclass(frozen=True)
+class Prepared:
+    """A log's filtered state at the torque instants (steps 1 and 2 of the module docstring).
+
+    ``t`` (n,) [s], ``dt`` [s]; ``q``, ``dq``, ``ddq`` (n, 2) [rad, rad/s, rad/s^2] the
+    zero-phase filtered angles and their derivatives at ``t + dt/2`` from the sample instants
+    ``t - latency``; ``tau`` (n, 2) [N m] the logged torque (0 where a row is not finite);
+    ``finite`` (n,) rows with finite angles and torques; ``cutoff_hz`` the filter cutoff [Hz];
+    ``n_edge`` rows at each end dominated by the filter's padding; ``sos`` the filter.
+    """
+
+    t: np.ndarray
+    dt: float
+    q: np.ndarray
+    dq: np.ndarray
+    ddq: np.ndarray
+    tau: np.ndarray
+    finite: np.ndarray
+    cutoff_hz: float
+    n_edge: int
+    latency: float
+    sos: np.ndarray
+
+    def lowpass(self, x: np.ndarray) -> np.ndarray:
+        """``x`` (n, ...) through the zero-phase filter along the rows."""
+        return signal.sosfiltfilt(self.sos, x, axis=0)
+
+
+def prepare(log: _Log, base: Scenario, *, cutoff_hz: float | None = None,
+            latency: float | None = None, min_rows: int = 10 * N_PARAMS) -> Prepared:
+    """Filter and differentiate ``log``'s angles (steps 1-2 of the module docstring).
+
+    ``cutoff_hz`` [Hz] overrides the data-driven cutoff (:func:`choose_cutoff`), ``latency``
+    [s] the mean age of the angles (default from ``base``'s sensing); the log must have more
+    than ``2 n_edge + min_rows`` rows.
+    """
+    t, q, tau, dt = _check_log(log)
+    n = t.shape[0]
+    fs = 1.0 / dt
+    if cutoff_hz is None:
+        cutoff = choose_cutoff(q, dt, base.hall_resolution)
+    else:
+        cutoff = float(cutoff_hz)
+        if not (math.isfinite(cutoff) and 0 < cutoff < 0.5 * fs):
+            raise ValueError(f"cutoff_hz must be in (0, {0.5 * fs:g}) Hz, got {cutoff_hz!r}")
+    n_edge = int(math.ceil(2.0 * fs / cutoff))
+    if n <= 2 * n_edge + min_rows:
+        raise ValueError(f"log too short: {n} rows, the filter at {cutoff:g} Hz needs more "
+                         f"than {2 * n_edge + min_rows}")
+    lat = _latency(t, base) if latency is None else float(latency)
+    sos = signal.butter(FILTER_ORDER, cutoff, fs=fs, output="sos")
+    finite = np.isfinite(q).all(axis=1) & np.isfinite(tau).all(axis=1)
+    qc = np.where(finite[:, None], q, np.nan)
+    if not finite.all():  # bridge gaps for the filter; the rows stay excluded
+        for j in range(2):
+            qc[:, j] = np.interp(t, t[finite], q[finite, j])
+    q_f = signal.sosfiltfilt(sos, qc, axis=0)
+    dq_f = np.gradient(q_f, dt, axis=0)
+    ddq_f = np.gradient(dq_f, dt, axis=0)
+    # to the torque's time t + dt/2 from the angles' time t - latency
+    t_eval = t + 0.5 * dt
+    t_src = t - lat
+    qs, dqs, ddqs = (np.stack([np.interp(t_eval, t_src, x[:, j]) for j in range(2)], -1)
+                     for x in (q_f, dq_f, ddq_f))
+    return Prepared(t=t, dt=dt, q=qs, dq=dqs, ddq=ddqs,
+                    tau=np.where(finite[:, None], tau, 0.0), finite=finite, cutoff_hz=cutoff,
+                    n_edge=n_edge, latency=lat, sos=sos)
+
+
 def fit_linear(log: _Log, base: Scenario, *, cutoff_hz: float | None = None,
                exclude_speed: float | None = None, latency: float | None = None,
                torque_margin: float = 1e-3, fix: dict[str, float] | None = None
@@ -223,44 +292,15 @@ def fit_linear(log: _Log, base: Scenario, *, cutoff_hz: float | None = None,
     """
     if not isinstance(base, Scenario):
         raise ValueError(f"base must be a Scenario, got {type(base).__name__}")
-    t, q, tau, dt = _check_log(log)
-    n = t.shape[0]
-    fs = 1.0 / dt
+    pre = prepare(log, base, cutoff_hz=cutoff_hz, latency=latency, min_rows=10 * N_PARAMS)
+    n, fs = pre.t.size, 1.0 / pre.dt
+    cutoff, n_edge, lat, finite = pre.cutoff_hz, pre.n_edge, pre.latency, pre.finite
     vc = base.actuator.coulomb_velocity
     res = base.hall_resolution
-    if cutoff_hz is None:
-        cutoff = choose_cutoff(q, dt, res)
-    else:
-        cutoff = float(cutoff_hz)
-        if not (math.isfinite(cutoff) and 0 < cutoff < 0.5 * fs):
-            raise ValueError(f"cutoff_hz must be in (0, {0.5 * fs:g}) Hz, got {cutoff_hz!r}")
-    n_edge = int(math.ceil(2.0 * fs / cutoff))
-    if n <= 2 * n_edge + 10 * N_PARAMS:
-        raise ValueError(f"log too short: {n} rows, the filter at {cutoff:g} Hz needs more "
-                         f"than {2 * n_edge + 10 * N_PARAMS}")
-    lat = _latency(t, base) if latency is None else float(latency)
-    sos = signal.butter(FILTER_ORDER, cutoff, fs=fs, output="sos")
-
-    def lowpass(x: np.ndarray) -> np.ndarray:
-        return signal.sosfiltfilt(sos, x, axis=0)
-
-    finite = np.isfinite(q).all(axis=1) & np.isfinite(tau).all(axis=1)
-    qc = np.where(finite[:, None], q, np.nan)
-    if not finite.all():  # bridge gaps for the filter; the rows stay excluded
-        for j in range(2):
-            qc[:, j] = np.interp(t, t[finite], q[finite, j])
-    q_f = lowpass(qc)
-    dq_f = np.gradient(q_f, dt, axis=0)
-    ddq_f = np.gradient(dq_f, dt, axis=0)
-    # to the torque's time t + dt/2 from the angles' time t - latency
-    t_eval = t + 0.5 * dt
-    t_src = t - lat
-    qs, dqs, ddqs = (np.stack([np.interp(t_eval, t_src, x[:, j]) for j in range(2)], -1)
-                     for x in (q_f, dq_f, ddq_f))
+    qs, dqs, ddqs, tau_c = pre.q, pre.dq, pre.ddq, pre.tau
     Y, known = regressor(qs, dqs, ddqs, base.arm, vc)
-    tau_c = np.where(finite[:, None], tau, 0.0)
-    y_f = lowpass(tau_c - known)
-    Y_f = lowpass(Y.reshape(n, -1)).reshape(n, 2, N_PARAMS)
+    y_f = pre.lowpass(tau_c - known)
+    Y_f = pre.lowpass(Y.reshape(n, -1)).reshape(n, 2, N_PARAMS)
 
     # --- exclusions ---------------------------------------------------------------------------
     excluded: dict[str, int] = {}

@@ -42,7 +42,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -54,7 +54,7 @@ from ..scenarios import Scenario, Uncertainty
 from .regressor import PARAM_NAMES
 
 __all__ = ["PARAM_NAMES", "Refinement", "refine", "predict", "scenario_params",
-           "with_params", "sample_lags"]
+           "with_params", "sample_lags", "shoot", "Shot", "ParamSpace", "TorqueTerm"]
 
 _SCALE_FLOOR = {"rotor_inertia": 0.05, "viscous": 0.05, "coulomb": 0.5, "payload": 0.1}
 """Smallest scale of each parameter kind in the search [its unit]: near-zero start values
@@ -238,10 +238,13 @@ class _Replay:
     """
 
     def __init__(self, base: Scenario, win: _Windows, tau: np.ndarray, lags: np.ndarray,
-                 n_blocks: int) -> None:
+                 n_blocks: int, row_of: Callable[[Scenario, np.ndarray], np.ndarray]
+                 | None = None, names: Sequence[str] = PARAM_NAMES) -> None:
         self.base = base.replace(limits={"max_error": math.inf}, uncertainty=Uncertainty())
         self.win = win
         self.n_blocks = n_blocks
+        self.names = tuple(names)
+        self.row_of = row_of
         w, m = win.starts.size, win.m
         idx = win.starts[:, None] + np.arange(m)[None, :]
         self.tau = np.ascontiguousarray(np.tile(tau[idx], (n_blocks, 1, 1)))  # (B W, m, 2)
@@ -253,13 +256,18 @@ class _Replay:
         self.n_sims = 0
 
     def _plant_row(self, values: Mapping[str, float]) -> np.ndarray:
-        """The kernel's plant row of the base with ``values``, as ``set_world`` would set it."""
-        key = tuple(float(values[k]) for k in PARAM_NAMES)
+        """The kernel's plant row of the base with ``values``, as ``set_world`` would set it
+        (or as ``row_of`` makes it)."""
+        key = tuple(float(values[k]) for k in self.names)
         row = self._rows.get(key)
         if row is None:
             if len(self._rows) > 256:
                 self._rows.clear()
-            row = self._rows[key] = with_params(self.base, values).plant_row()
+            if self.row_of is None:
+                row = with_params(self.base, values).plant_row()
+            else:
+                row = self.row_of(self.base, np.array(key))
+            self._rows[key] = row
         return row
 
     def run(self, block_values: Sequence[Mapping[str, float]], q0: np.ndarray,
@@ -337,6 +345,358 @@ class Refinement:
 # --- refine and predict ------------------------------------------------------------------------
 
 
+@dataclass(frozen=True)
+class ParamSpace:
+    """What :func:`shoot` searches: parameter ``names``, their start ``values`` (p,), ``scale``
+    (p,) (the search works in units of it), ``lower`` bounds (p,), and ``row_of(scenario,
+    values)``, the kernel's plant row of ``scenario`` with ``values`` (None: the actuator and
+    payload parameters of :data:`PARAM_NAMES` through :func:`with_params`)."""
+
+    names: tuple[str, ...]
+    values: np.ndarray
+    scale: np.ndarray
+    lower: np.ndarray
+    row_of: Callable[[Scenario, np.ndarray], np.ndarray] | None = None
+
+
+@dataclass(frozen=True)
+class TorqueTerm:
+    r"""A linear term added to the output error: the residual ``weight * (A theta - b)`` (rows
+    of a torque least squares, ``A`` (n, p) in the parameter order of the search, ``b`` (n,)),
+    so that the criterion is :math:`\|r_{sim}\|^2 + \|w (A\theta - b)\|^2`."""
+
+    A: np.ndarray
+    b: np.ndarray
+    weight: float
+
+
+@dataclass(frozen=True)
+class _Data:
+    """The windows of the logs that share one control period, the logs laid end to end (no
+    window crosses from one log into the next)."""
+
+    scenario: Scenario
+    t: np.ndarray
+    q: np.ndarray
+    tau: np.ndarray
+    lags: np.ndarray
+    win: _Windows
+    log_of_window: np.ndarray
+    dt: float
+
+
+def _as_logs(log: Any) -> list[Any]:
+    if isinstance(log, (list, tuple)):
+        if not log:
+            raise ValueError("log: give at least one log")
+        return list(log)
+    return [log]
+
+
+def _datasets(logs: Sequence[Any], base: Scenario, window_s: float, smooth_s: float,
+              sample_lag: Any, exclude_saturated: bool, match_period: bool
+              ) -> tuple[list[_Data], list[tuple[float, float, str]]]:
+    """Cut every log into windows and group them by control period (step 1 of
+    :func:`shoot`); returns the groups and the windows left out, (start, stop, reason)."""
+    groups: dict[int, list[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                                 _Windows]]] = {}
+    excluded: list[tuple[float, float, str]] = []
+    scen_of: dict[int, Scenario] = {}
+    for i, lg in enumerate(logs):
+        t, q, tau = _log_arrays(lg)
+        if match_period:
+            dt = _check_period(t, base)
+            scen = base
+        else:
+            dt = float(np.median(np.diff(t)))
+            scen = _with_period(base, dt)
+        key = scen.timing.control_period_us
+        scen_of[key] = scen
+        lags = _lags(t, scen, sample_lag if len(logs) == 1 else None)
+        win = _cut(t, q, tau, t - lags, scen, window_s, smooth_s, dt, exclude_saturated)
+        excluded += [(a, b, f"log {i + 1}: {why}" if len(logs) > 1 else why)
+                     for a, b, why in win.excluded]
+        groups.setdefault(key, []).append((i, t, q, tau, lags, win))
+    out = []
+    for key, items in groups.items():
+        off, starts, q0, dq0, owner = 0, [], [], [], []
+        for _i, t, _q, _tau, _lg, win in items:
+            starts.append(win.starts + off)
+            q0.append(win.q0)
+            dq0.append(win.dq0)
+            owner.append(np.full(win.starts.size, _i))
+            off += t.size
+        m = items[0][5].m
+        win = _Windows(np.concatenate(starts), m, np.concatenate(q0), np.concatenate(dq0), ())
+        out.append(_Data(scen_of[key], np.concatenate([it[1] for it in items]),
+                         np.concatenate([it[2] for it in items]),
+                         np.concatenate([it[3] for it in items]),
+                         np.concatenate([it[4] for it in items]), win, np.concatenate(owner),
+                         scen_of[key].control_period))
+    return out, excluded
+
+
+def _with_period(base: Scenario, dt: float) -> Scenario:
+    """``base`` with the control period ``dt`` [s] (rounded to whole microseconds)."""
+    us = int(round(dt * 1e6))
+    if abs(us - base.timing.control_period_us) <= 0:
+        return base
+    step = base.plant_step_us
+    if us % step:
+        step = math.gcd(us, step)
+    return base.replace(timing={"control_period_us": us, "plant_step_us": step})
+
+
+def _drop_lost(data: list[_Data], space: ParamSpace,
+               excluded: list[tuple[float, float, str]]) -> list[_Data]:
+    """The groups without the windows whose simulated arm is lost at the start values (step
+    2 of :func:`shoot`)."""
+    out = []
+    vals = dict(zip(space.names, space.values.tolist(), strict=True))
+    for d in data:
+        probe = _Replay(d.scenario, d.win, d.tau, d.lags, 1, space.row_of, space.names)
+        sim0 = probe.run([vals], d.win.q0[None], d.win.dq0[None])[0]
+        lost = ~np.all(np.isfinite(sim0), axis=(1, 2))
+        for w in np.flatnonzero(lost):
+            kw = int(d.win.starts[w])
+            excluded.append((float(d.t[kw]), float(d.t[kw + d.win.m - 1] + d.dt),
+                             "the simulated arm is lost at the start values"))
+        keep = ~lost
+        if keep.any():
+            w = d.win
+            out.append(_Data(d.scenario, d.t, d.q, d.tau, d.lags,
+                             _Windows(w.starts[keep], w.m, w.q0[keep], w.dq0[keep], ()),
+                             d.log_of_window[keep], d.dt))
+    if not out:
+        raise ValueError("log: the simulated arm is lost in every window at the start values")
+    return out
+
+
+class _Shooting:
+    """The multiple-shooting least squares (step 3 of :func:`shoot`): :meth:`residual` and
+    :meth:`jacobian` of the scaled parameters ``z`` (values = z * scale), the start states
+    eliminated by variable projection, window by window (Gauss-Newton steps on them, warm
+    started from the best point so far). ``sim_weight`` multiplies the angle residual;
+    ``torque`` adds a linear term."""
+
+    inner_iter = 4
+    inner_tol = 1e-2  # Gauss-Newton steps on the starts; tol in scaled units
+
+    def __init__(self, data: list[_Data], space: ParamSpace, *, fit_start: bool,
+                 rel_step: float, sim_weight: float = 1.0,
+                 torque: TorqueTerm | None = None) -> None:
+        self.data, self.space = data, space
+        self.fit_start, self.rel_step = fit_start, rel_step
+        self.sim_weight, self.torque = float(sim_weight), torque
+        self.p = len(space.names)
+        self.n_start = 4 if fit_start else 0
+        self.fun_sim = [_Replay(d.scenario, d.win, d.tau, d.lags, 1 + self.n_start,
+                                space.row_of, space.names) for d in data]
+        self.jac_sim = [_Replay(d.scenario, d.win, d.tau, d.lags, self.p, space.row_of,
+                                space.names) for d in data]
+        self.q_log = [d.q[d.win.starts[:, None] + np.arange(d.win.m)[None, :]] for d in data]
+        self.offsets = [np.zeros((d.win.starts.size, 4)) for d in data]
+        self.best_cost = np.inf
+        self._key: bytes | None = None
+        self.r = np.zeros(0)
+        self.raw: list[np.ndarray] = []
+        self.lost: list[np.ndarray] = []
+        self.proj: list[_Projector | None] = []
+        self.starts: list[tuple[np.ndarray, np.ndarray]] = []
+
+    @property
+    def n_sims(self) -> int:
+        """Batched replays of every window for the cost."""
+        return max(r.n_sims for r in self.fun_sim)
+
+    @property
+    def n_jac(self) -> int:
+        """Batched replays of every window for the Jacobian."""
+        return max(r.n_sims for r in self.jac_sim)
+
+    def values_of(self, z: np.ndarray) -> dict[str, float]:
+        """Parameter name -> value at ``z``."""
+        return {k: float(v) for k, v in zip(self.space.names, z * self.space.scale,
+                                            strict=True)}
+
+    def _sim_residual(self, g: int, sim_q: np.ndarray) -> np.ndarray:
+        r = sim_q - self.q_log[g]
+        return np.where(np.isfinite(r), r, _LOST_PENALTY).reshape(r.shape[0], -1)
+
+    def _group(self, g: int, vals: dict[str, float]) -> tuple[np.ndarray, np.ndarray,
+                                                              np.ndarray, Any, Any, np.ndarray]:
+        """One group's projected residual, raw residual, lost windows, projector, starts and
+        start offsets at ``vals``."""
+        d, rep, step_ = self.data[g], self.fun_sim[g], self.rel_step
+        off = self.offsets[g].copy()
+        sscale = np.array(_START_SCALE)
+        for it in range(self.inner_iter if self.fit_start else 1):
+            a0, v0 = d.win.q0 + off[:, :2], d.win.dq0 + off[:, 2:]
+            qa = np.repeat(a0[None], 1 + self.n_start, axis=0)
+            va = np.repeat(v0[None], 1 + self.n_start, axis=0)
+            for c in range(self.n_start):
+                (qa if c < 2 else va)[1 + c, :, c % 2] += step_ * sscale[c]
+            out = rep.run([vals] * (1 + self.n_start), qa, va)
+            r0 = raw = self._sim_residual(g, out[0])
+            lost = ~np.all(np.isfinite(out[0]), axis=(1, 2))
+            proj = None
+            if not self.fit_start:
+                break
+            # variable projection: the start states take their best values for these
+            # parameters, window by window (Gauss-Newton); the residual is what is left
+            bmat = np.stack([(self._sim_residual(g, out[1 + c]) - r0) / step_
+                             for c in range(4)], axis=2)  # (W, 2m, 4) per scaled offset
+            proj = _Projector(bmat)
+            step = proj.solve(r0)
+            r0 = proj.project(r0)
+            if np.max(np.abs(step)) < self.inner_tol or it == self.inner_iter - 1:
+                break
+            off += step * sscale
+        return r0, raw, lost, proj, (a0, v0), off
+
+    def residual(self, z: np.ndarray) -> np.ndarray:
+        """The criterion's residual vector at ``z`` (cached for the last ``z``)."""
+        key = z.tobytes()
+        if self._key == key:
+            return self.r
+        vals = self.values_of(z)
+        parts, raws, losts, projs, starts, offs = [], [], [], [], [], []
+        for g in range(len(self.data)):
+            r0, raw, lost, proj, st, off = self._group(g, vals)
+            parts.append(self.sim_weight * r0.ravel())
+            raws.append(raw)
+            losts.append(lost)
+            projs.append(proj)
+            starts.append(st)
+            offs.append(off)
+        if self.torque is not None:
+            tq = self.torque
+            parts.append(tq.weight * (tq.A @ (z * self.space.scale) - tq.b))
+        r = np.concatenate(parts)
+        cost = float(r @ r)
+        if cost < self.best_cost:
+            self.best_cost, self.offsets = cost, offs
+        self._key, self.r, self.raw, self.lost = key, r, raws, losts
+        self.proj, self.starts = projs, starts
+        return r
+
+    def sim_rms(self, z: np.ndarray, n_logs: int) -> tuple[np.ndarray, np.ndarray]:
+        """RMS angle error per joint [rad] over the windows not lost at ``z`` (the projected
+        residual, i.e. with the fitted start states), overall (2,) and per log (n_logs, 2)."""
+        self.residual(z)
+        r_all, per_log = [], np.full((n_logs, 2), np.nan)
+        chunks: dict[int, list[np.ndarray]] = {}
+        off = 0
+        for g, d in enumerate(self.data):
+            nw, m = d.win.starts.size, d.win.m
+            rg = (self.r[off:off + nw * m * 2] / self.sim_weight).reshape(nw, m, 2)
+            off += nw * m * 2
+            ok = ~self.lost[g]
+            r_all.append(rg[ok])
+            for i in np.unique(d.log_of_window[ok]):
+                chunks.setdefault(int(i), []).append(rg[ok & (d.log_of_window == i)])
+        for i, c in chunks.items():
+            per_log[i] = _per_joint_rms(np.concatenate(c))
+        return _per_joint_rms(np.concatenate(r_all)), per_log
+
+    def jacobian(self, z: np.ndarray) -> np.ndarray:
+        """d residual / d z by forward differences, every parameter a block of arms (Kaufman's
+        Jacobian of the projected residual)."""
+        self.residual(z)
+        vals = self.values_of(z)
+        scale = self.space.scale
+        steps = self.rel_step * np.maximum(1.0, np.abs(z))
+        blocks = [{**vals, k: vals[k] + steps[j] * scale[j]}
+                  for j, k in enumerate(self.space.names)]
+        parts = []
+        for g in range(len(self.data)):
+            a0, v0 = self.starts[g]
+            out = self.jac_sim[g].run(blocks, np.repeat(a0[None], self.p, axis=0),
+                                      np.repeat(v0[None], self.p, axis=0))
+            ref = self.raw[g]
+            cols = np.stack([(self._sim_residual(g, out[j]) - ref) / steps[j]
+                             for j in range(self.p)], axis=2)
+            if self.proj[g] is not None:
+                cols = self.proj[g].project(cols)
+            parts.append(self.sim_weight * cols.reshape(-1, self.p))
+        if self.torque is not None:
+            parts.append(self.torque.weight * self.torque.A * scale[None, :])
+        return np.concatenate(parts)
+
+    @property
+    def n_nuisance(self) -> int:
+        """Start-state unknowns eliminated."""
+        return sum(d.win.starts.size for d in self.data) * self.n_start
+
+
+@dataclass(frozen=True)
+class Shot:
+    """What :func:`shoot` found: ``values`` (p,) at the solution, ``stderr`` (p,), the RMS angle
+    error per joint [rad] ``cost_before`` / ``cost_after`` (2,) and per log ``per_log_before`` /
+    ``per_log_after`` (n_logs, 2), the windows used and left out (start, stop[, reason]) [s],
+    the replays ``nfev`` / ``njev``, the wall time ``seconds`` and the optimiser's message."""
+
+    values: np.ndarray
+    stderr: np.ndarray
+    cost_before: np.ndarray
+    cost_after: np.ndarray
+    per_log_before: np.ndarray
+    per_log_after: np.ndarray
+    windows: tuple[tuple[float, float], ...]
+    excluded: tuple[tuple[float, float, str], ...]
+    nfev: int
+    njev: int
+    seconds: float
+    message: str
+
+
+def shoot(logs: Sequence[Any], base: Scenario, space: ParamSpace, *, window_s: float = 0.5,
+          fit_start: bool = True, smooth_s: float = 0.03, sample_lag: Any = None,
+          exclude_saturated: bool = True, max_nfev: int = 30, rel_step: float = 1e-5,
+          xtol: float = 1e-6, ftol: float = 1e-6, sim_weight: float | None = None,
+          torque: TorqueTerm | None = None, match_period: bool = True) -> Shot:
+    """Multiple shooting over the windows of ``logs`` in the parameters of ``space`` (module
+    docstring): 1. cut the windows, 2. leave out those lost at the start, 3. bounded least
+    squares (:func:`scipy.optimize.least_squares`, trust region) on :class:`_Shooting`'s
+    residual, 4. standard errors and the windows used.
+
+    ``sim_weight`` [1/rad] multiplies the angle residual (None: 1, the residual in rad);
+    ``torque`` adds a linear torque term; ``match_period=False`` lets each log keep its own
+    control period (grouped; default: every log must have ``base``'s). Other arguments as
+    :func:`refine`.
+    """
+    t_begin = time.perf_counter()
+    data, excluded = _datasets(logs, base, window_s, smooth_s, sample_lag, exclude_saturated,
+                               match_period)
+    data = _drop_lost(data, space, excluded)
+    prob = _Shooting(data, space, fit_start=fit_start, rel_step=rel_step,
+                     sim_weight=1.0 if sim_weight is None else sim_weight, torque=torque)
+    p = len(space.names)
+    z0 = space.values / space.scale
+    zlo = space.lower / space.scale
+    z0 = np.maximum(z0, zlo)
+    cost_b, per_b = prob.sim_rms(z0, len(logs))
+    sol = optimize.least_squares(
+        prob.residual, z0, jac=prob.jacobian, bounds=(zlo, np.full(p, np.inf)), method="trf",
+        x_scale=1.0, max_nfev=max_nfev, xtol=xtol, ftol=ftol, gtol=1e-10)
+    cost_a, per_a = prob.sim_rms(sol.x, len(logs))
+    r_after = prob.residual(sol.x)
+    jm = prob.jacobian(sol.x)
+    stderr = _stderr(jm, r_after, p, prob.n_nuisance) * space.scale
+    used = []
+    for g, d in enumerate(data):  # windows still lost at the solution
+        for wi, kw0 in enumerate(d.win.starts.tolist()):
+            span = (float(d.t[kw0]), float(d.t[kw0 + d.win.m - 1] + d.dt))
+            if prob.lost[g][wi]:
+                excluded.append((*span, "the simulated arm is lost at the solution"))
+            else:
+                used.append(span)
+    return Shot(values=sol.x * space.scale, stderr=stderr, cost_before=cost_b,
+                cost_after=cost_a, per_log_before=per_b, per_log_after=per_a,
+                windows=tuple(used), excluded=tuple(sorted(excluded)), nfev=prob.n_sims,
+                njev=prob.n_jac, seconds=time.perf_counter() - t_begin, message=str(sol.message))
+
+
 def refine(
     log: Any,
     base: Scenario,
@@ -356,17 +716,18 @@ def refine(
     """Refine ``params`` of ``base`` so that replaying ``log`` matches its measured angles.
 
     ``log``: a RigLog (``t`` (n,) [s] at the control period of ``base``, ``q`` (n, 2) the
-    measured angles [rad], ``tau`` (n, 2) the applied torque [N m]). ``start``: the starting
-    values (a Scenario, a dict by name, or a linear fit with ``names`` and ``theta``; default:
-    ``base``'s). ``window_s`` [s] the window length; ``params`` the names refined (the rest stay
-    at their start values); ``fit_start`` fits each window's start state too (see the module
-    docstring); ``smooth_s`` [s] the half-width of the start-state smoother; ``sample_lag`` the
-    age [s] of each row's angle sample (a number or (n,); default :func:`sample_lags` of
-    ``base``); ``exclude_saturated`` leaves out windows with a torque on the limit.
-    ``max_nfev``, ``rel_step`` (finite-difference step relative to each parameter's scale),
-    ``xtol`` and ``ftol`` go to :func:`scipy.optimize.least_squares` (every parameter >= 0).
+    measured angles [rad], ``tau`` (n, 2) the applied torque [N m]), or a list of them (fitted
+    together; no window spans two). ``start``: the starting values (a Scenario, a dict by
+    name, or a linear fit with ``names`` and ``theta``; default: ``base``'s). ``window_s`` [s]
+    the window length; ``params`` the names refined (the rest stay at their start values);
+    ``fit_start`` fits each window's start state too (see the module docstring); ``smooth_s``
+    [s] the half-width of the start-state smoother; ``sample_lag`` the age [s] of each row's
+    angle sample (a number or (n,); default :func:`sample_lags` of ``base``; one log only);
+    ``exclude_saturated`` leaves out windows with a torque on the limit. ``max_nfev``,
+    ``rel_step`` (finite-difference step relative to each parameter's scale), ``xtol`` and
+    ``ftol`` go to :func:`scipy.optimize.least_squares` (every parameter >= 0). The steps are
+    :func:`shoot`'s.
     """
-    t_begin = time.perf_counter()
     if not isinstance(base, Scenario):
         raise ValueError(f"base must be a Scenario, got {type(base).__name__}")
     params = tuple(params)
@@ -374,131 +735,24 @@ def refine(
     if bad or len(set(params)) != len(params):
         raise ValueError(f"params must be distinct names of {list(PARAM_NAMES)}, got "
                          f"{list(params)}")
-    t, q, tau = _log_arrays(log)
-    dt = _check_period(t, base)
-    lags = _lags(t, base, sample_lag)
-    ts = t - lags
-    win = _cut(t, q, tau, ts, base, window_s, smooth_s, dt, exclude_saturated)
     values0 = _start_values(base, start)
     fixed = {k: v for k, v in values0.items() if k not in params}
-    p = len(params)
-    scale = np.array([_scale(k, values0[k]) for k in params])
-    z0 = np.array([values0[k] for k in params]) / scale
 
-    # windows lost at the start values are left out before the search
-    probe = _Replay(base, win, tau, lags, 1)
-    sim0 = probe.run([values0], win.q0[None], win.dq0[None])[0]
-    lost0 = ~np.all(np.isfinite(sim0), axis=(1, 2))
-    excluded = list(win.excluded)
-    if lost0.any():
-        for w in np.flatnonzero(lost0):
-            kw = int(win.starts[w])
-            excluded.append((float(t[kw]), float(t[kw + win.m - 1] + dt),
-                             "the simulated arm is lost at the start values"))
-        keep = ~lost0
-        if not keep.any():
-            raise ValueError("log: the simulated arm is lost in every window at the start "
-                             "values")
-        win = _Windows(win.starts[keep], win.m, win.q0[keep], win.dq0[keep], win.excluded)
-    nw, m = win.starts.size, win.m
-    idx = win.starts[:, None] + np.arange(m)[None, :]
-    q_log = q[idx]  # (W, m, 2)
-    n_start = 4 if fit_start else 0
-    sscale = np.array(_START_SCALE)
-    fun_sim = _Replay(base, win, tau, lags, 1 + n_start)
-    jac_sim = _Replay(base, win, tau, lags, p)
-    # start-state offsets (W, 4) [rad, rad/s], carried from one evaluation to the next
-    best: dict[str, Any] = {"cost": np.inf, "offsets": np.zeros((nw, 4))}
-    last: dict[str, Any] = {}
-    inner_iter, inner_tol = 4, 1e-2  # Gauss-Newton steps on the starts; tol in scaled units
+    def row_of(scen: Scenario, values: np.ndarray) -> np.ndarray:
+        return with_params(scen, {**fixed, **dict(zip(params, values.tolist(),
+                                                      strict=True))}).plant_row()
 
-    def values_of(z: np.ndarray) -> dict[str, float]:
-        vals = dict(fixed)
-        vals.update({k: float(v) for k, v in zip(params, z * scale, strict=True)})
-        return vals
-
-    def residual(sim_q: np.ndarray) -> np.ndarray:
-        r = sim_q - q_log
-        return np.where(np.isfinite(r), r, _LOST_PENALTY).reshape(nw, m * 2)
-
-    def fun(z: np.ndarray) -> np.ndarray:
-        key = z.tobytes()
-        if last.get("key") == key:
-            return last["r"]
-        vals = values_of(z)
-        off = best["offsets"].copy()  # warm start: the offsets of the best point so far
-        for it in range(inner_iter if fit_start else 1):
-            a0, v0 = win.q0 + off[:, :2], win.dq0 + off[:, 2:]
-            qa = np.repeat(a0[None], 1 + n_start, axis=0)
-            va = np.repeat(v0[None], 1 + n_start, axis=0)
-            for c in range(n_start):
-                (qa if c < 2 else va)[1 + c, :, c % 2] += rel_step * sscale[c]
-            out = fun_sim.run([vals] * (1 + n_start), qa, va)
-            r0 = raw = residual(out[0])
-            lost = ~np.all(np.isfinite(out[0]), axis=(1, 2))
-            proj = None
-            if not fit_start:
-                break
-            # variable projection: the start states take their best values for these
-            # parameters, window by window (Gauss-Newton); the residual is what is left
-            bmat = np.stack([(residual(out[1 + c]) - r0) / rel_step for c in range(4)],
-                            axis=2)  # (W, 2m, 4), per unit of the scaled offset
-            proj = _Projector(bmat)
-            step = proj.solve(r0)  # (W, 4) scaled offsets that best cancel r0
-            r0 = proj.project(r0)
-            if np.max(np.abs(step)) < inner_tol or it == inner_iter - 1:
-                break
-            off += step * sscale
-        r = r0.ravel()
-        cost = float(r @ r)
-        if cost < best["cost"]:
-            best.update(cost=cost, offsets=off)
-        last.update(key=key, r=r, raw=raw, lost=lost, proj=proj, starts=(a0, v0))
-        return r
-
-    def jac(z: np.ndarray) -> np.ndarray:
-        fun(z)
-        a0, v0 = last["starts"]
-        vals = values_of(z)
-        blocks, steps = [], np.empty(p)
-        for j, k in enumerate(params):
-            steps[j] = rel_step * max(1.0, abs(z[j]))
-            blocks.append({**vals, k: vals[k] + steps[j] * scale[j]})
-        out = jac_sim.run(blocks, np.repeat(a0[None], p, axis=0),
-                          np.repeat(v0[None], p, axis=0))
-        r_ref = last["raw"]
-        cols = np.stack([(residual(out[j]) - r_ref) / steps[j] for j in range(p)], axis=2)
-        if last["proj"] is not None:  # Kaufman's Jacobian of the projected residual
-            cols = last["proj"].project(cols)
-        jm = cols.reshape(nw * m * 2, p)
-        last["jac"] = jm
-        return jm
-
-    r_before = fun(z0)
-    sol = optimize.least_squares(
-        fun, z0, jac=jac, bounds=(np.zeros(p), np.full(p, np.inf)), method="trf",
-        x_scale=1.0, max_nfev=max_nfev, xtol=xtol, ftol=ftol, gtol=1e-10)
-    r_after = fun(sol.x)
-    jm = jac(sol.x)
-    stderr = _stderr(jm, r_after, p, nw * n_start) * scale
-    # windows still lost at the solution
-    lost = last["lost"]
-    used = []
-    for wi, kw0 in enumerate(win.starts.tolist()):
-        span = (float(t[kw0]), float(t[kw0 + m - 1] + dt))
-        if lost[wi]:
-            excluded.append((*span, "the simulated arm is lost at the solution"))
-        else:
-            used.append(span)
-    ok = ~lost
-    cost_b = _per_joint_rms(r_before.reshape(nw, m, 2)[ok])
-    cost_a = _per_joint_rms(r_after.reshape(nw, m, 2)[ok])
-    theta = sol.x[:p] * scale
+    space = ParamSpace(names=params, values=np.array([values0[k] for k in params]),
+                       scale=np.array([_scale(k, values0[k]) for k in params]),
+                       lower=np.zeros(len(params)), row_of=row_of)
+    shot = shoot(_as_logs(log), base, space, window_s=window_s, fit_start=fit_start,
+                 smooth_s=smooth_s, sample_lag=sample_lag, exclude_saturated=exclude_saturated,
+                 max_nfev=max_nfev, rel_step=rel_step, xtol=xtol, ftol=ftol)
     return Refinement(
-        names=params, theta=theta, stderr=stderr, cost_before=cost_b, cost_after=cost_a,
-        windows=tuple(used), excluded=tuple(sorted(excluded)), nfev=int(fun_sim.n_sims),
-        njev=int(jac_sim.n_sims), seconds=time.perf_counter() - t_begin, fixed=fixed,
-        message=str(sol.message))
+        names=params, theta=shot.values, stderr=shot.stderr, cost_before=shot.cost_before,
+        cost_after=shot.cost_after, windows=shot.windows, excluded=shot.excluded,
+        nfev=shot.nfev, njev=shot.njev, seconds=shot.seconds, fixed=fixed,
+        message=shot.message)
 
 
 def _stderr(jm: np.ndarray, r: np.ndarray, p: int, n_nuisance: int) -> np.ndarray:
