@@ -129,7 +129,7 @@ def within(world: World, fitted: dict[str, float], rel: float = 0.05) -> dict[st
 def run_world(world: World, folder: Path, trajectory: tg.Trajectory) -> dict:
     log = make_log(world, folder / f"{world.name}.csv", trajectory=trajectory)
     t0 = time.perf_counter()
-    res = identify(log, folder / world.name)
+    res = identify(log, folder / world.name, model="point-mass")
     wall = time.perf_counter() - t0
     fitted = res.parameters
     true_verdict = paper_verdict(world.scenario())

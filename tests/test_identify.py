@@ -70,7 +70,7 @@ def known(tmp_path_factory):
                       "--trajectory", d / "excitation.csv", "--duration", "30",
                       "--log", d / "log.csv")
     assert rc == 0, err
-    rc, out, err = _cli("identify", d / "log.csv", "--out", d / "fit")
+    rc, out, err = _cli("identify", d / "log.csv", "--out", d / "fit", "--model", "point-mass")
     assert rc == 0, err
     return SimpleNamespace(dir=d, out_dir=d / "fit", stdout=out,
                            fit=json.loads((d / "fit" / "fit.json").read_text()))
@@ -229,7 +229,7 @@ def test_more_worlds_are_recovered(name, excitation, tmp_path):
 
     world = next(w for w in B.WORLDS if w.name == name)
     log = B.make_log(world, tmp_path / "log.csv", trajectory=excitation)
-    res = identify(log, tmp_path / "fit", verdict=False, figures=False)
+    res = identify(log, tmp_path / "fit", model="point-mass", verdict=False, figures=False)
     _assert_close(world, res.scenario)
     assert res.improved and res.scenario == Scenario.load(res.files["scenario"])
     assert res.seconds["total"] < 60.0  # 2 cores shared with other work; alone about half
@@ -270,7 +270,8 @@ def test_a_rig_modelled_independently_with_stribeck_friction(stribeck_rig, tmp_p
     from twolink_gym.identify import identify
 
     truth, path = stribeck_rig
-    res = identify(path, tmp_path / "fit", refine=False, verdict=False, figures=False)
+    res = identify(path, tmp_path / "fit", model="point-mass", refine=False, verdict=False,
+                   figures=False)
     _check_rig(truth, res.parameters, 0.10, 0.01)
     assert res.improved
 
@@ -286,9 +287,10 @@ def test_the_refinement_on_the_stribeck_rig_predicts_best_and_says_it_moved(stri
     from twolink_gym.identify import identify
 
     truth, path = stribeck_rig
-    res = identify(path, tmp_path / "fit", verdict=False, figures=False)
+    res = identify(path, tmp_path / "fit", model="point-mass", verdict=False, figures=False)
     assert res.improved
-    lin = identify(path, tmp_path / "lin", refine=False, verdict=False, figures=False)
+    lin = identify(path, tmp_path / "lin", model="point-mass", refine=False, verdict=False,
+                   figures=False)
     assert np.mean(res.rms_fitted) < np.mean(lin.rms_fitted)
     moved = [w for w in res.warnings if w.startswith("the refinement moved")]
     assert moved and "rotor_inertia_1" in moved[0], res.warnings

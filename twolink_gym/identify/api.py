@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 import os
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -22,14 +23,18 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import InputError
 from ..files import atomic_write_text, ensure_dir
 from ..riglog import RigLog, read_log
 from ..scenarios import SCENARIO_NAMES, Scenario, get_scenario
 from ..verdict import Run, Verdict
 from . import report as R
 from .fit import TYPICAL, LinearFit
+from .outputs import FITTED_NAME, verdict_lines, write_scenario
+from .rigid import TORQUE_WEIGHT
+from .rigid_run import identify_rigid
 
-__all__ = ["IdentifyResult", "identify", "HOLDOUT_FRACTION", "VALIDATION_WINDOW_S",
+__all__ = ["IdentifyResult", "identify", "HOLDOUT_FRACTION", "VALIDATION_WINDOW_S", "MODELS",
            "FITTED_NAME", "linear_torque", "verdict_lines", "resolve_scenario",
            "scenario_value", "write_scenario"]
 
@@ -41,10 +46,12 @@ VALIDATION_WINDOW_S = 0.5
 arm is open-loop unstable about the upright, so one replay of the whole part would measure how
 fast it falls, not the model."""
 
-FITTED_NAME = "fitted"
-"""The ``name`` of the fitted scenario in ``scenario.toml``."""
+MODELS = ("rigid", "point-mass")
+"""What ``identify`` fits: ``"rigid"`` -- the base parameters of a rigid arm with distributed
+links (:mod:`twolink_gym.identify.rigid`); ``"point-mass"`` -- the base scenario's arm as it is
+(point masses, known masses) with rotor inertia, friction and the tip payload fitted
+(:mod:`twolink_gym.identify.fit`)."""
 
-_ACTUATOR_FIELDS = ("rotor_inertia", "viscous", "coulomb")
 
 
 @dataclass(frozen=True, eq=False)
@@ -71,6 +78,10 @@ class IdentifyResult:
     - ``warnings``: everything the user should read; ``files``: what was written, by key
       (``scenario``, ``fit_json``, ``report``, ``torque_fit``, ``validation``);
       ``seconds``: wall time per step [s].
+    - ``model``: ``"rigid"`` or ``"point-mass"`` (:data:`MODELS`). With ``"rigid"``,
+      ``names`` are the base parameters (``baseparams.BASE_NAMES``), ``linear`` the
+      ``rigid.BaseFit``, ``refinement`` the ``refine.Shot``, ``links`` the consistent
+      ``baseparams.LinkParams`` and ``per_log`` each log's ``rigid_run.LogCheck``.
     """
 
     scenario: Scenario
@@ -93,6 +104,9 @@ class IdentifyResult:
     warnings: tuple[str, ...]
     files: dict[str, Path]
     seconds: dict[str, float]
+    model: str = "point-mass"
+    links: Any = None
+    per_log: tuple[Any, ...] = ()
 
     @property
     def parameters(self) -> dict[str, float]:
@@ -130,53 +144,6 @@ def scenario_value(scenario: Scenario, name: str) -> float:
     if name not in values:
         raise ValueError(f"unknown parameter {name!r}; known: {list(values)}")
     return float(values[name])
-
-
-def _pair(v: Any) -> list[float]:
-    return [float(x) for x in np.broadcast_to(np.asarray(v, dtype=float), (2,))]
-
-
-def write_scenario(path: Path, fitted: Scenario, base: Scenario) -> Scenario:
-    """Write ``fitted`` as TOML and return it as ``Scenario.load`` reads it back (equal to
-    ``fitted``, exactly).
-
-    When ``fitted`` is a built-in scenario (the base's name, else any) with only ``payload``
-    and the actuator's ``rotor_inertia``, ``viscous``, ``coulomb`` changed, the file says
-    ``extends = "<built-in>"`` and those fields; otherwise it holds the whole scenario.
-    """
-    import tomli_w
-
-    header = ("# The rig fitted by twolink identify (report.md beside this file). Load it\n"
-              "# with --scenario / --scenarios, or twolink_gym.Scenario.load.\n")
-    candidates = [base.name] if base.name in SCENARIO_NAMES else []
-    candidates += [n for n in SCENARIO_NAMES if n not in candidates]
-    for builtin in candidates:
-        data: dict[str, Any] = {
-            "extends": builtin, "name": fitted.name, "payload": float(fitted.payload),
-            "actuator": {f: _pair(getattr(fitted.actuator, f)) for f in _ACTUATOR_FIELDS}}
-        text = header + tomli_w.dumps(data)
-        if _loads(text, path) == fitted:
-            break
-    else:
-        text = header + "# (the whole scenario: it is no built-in one with a few changes)\n" + \
-            tomli_w.dumps(fitted.to_dict())
-    atomic_write_text(path, text, name="--out")
-    loaded = Scenario.load(path, name="scenario.toml")
-    if loaded != fitted:  # to_dict/from_dict round-trip every field; this would be a bug
-        raise RuntimeError(f"{path} does not read back as the fitted scenario")
-    return loaded
-
-
-def _loads(text: str, near: Path) -> Scenario | None:
-    """The scenario a TOML text loads as (None if it does not load), through a scratch file."""
-    scratch = near.with_name(f".{near.stem}.check-{os.getpid()}.toml")
-    try:
-        scratch.write_text(text, encoding="utf-8")
-        return Scenario.load(scratch)
-    except ValueError:
-        return None
-    finally:
-        scratch.unlink(missing_ok=True)
 
 
 # --- the log ---------------------------------------------------------------------------------
@@ -227,39 +194,106 @@ def _estimate(value: float, stderr: float) -> dict[str, Any]:
 # --- identify --------------------------------------------------------------------------------
 
 def identify(
-    log: RigLog | str | os.PathLike[str],
+    log: RigLog | str | os.PathLike[str] | Sequence[RigLog | str | os.PathLike[str]],
     out: str | os.PathLike[str],
     *,
     scenario: str | os.PathLike[str] | Scenario = "paper",
-    validate: RigLog | str | os.PathLike[str] | None = None,
+    validate: (RigLog | str | os.PathLike[str] | Sequence[RigLog | str | os.PathLike[str]]
+               | None) = None,
+    model: str = "rigid",
     refine: bool = True,
     verdict: bool = True,
     figures: bool = True,
+    torque_weight: float | None = None,
     say: Any = None,
 ) -> IdentifyResult:
     """Fit the rig behind ``log`` and write the fitted scenario and the report into ``out``.
 
     ``log``: a :class:`~twolink_gym.riglog.RigLog` or a CSV path (docs/identify.md gives the
-    format; a bad file raises ``ValueError`` naming ``LOG``). ``scenario``: the base -- a
-    built-in name, a .toml file or a :class:`Scenario` -- which gives the arm's lengths and
-    nominal masses, the sensing and the timing. ``validate``: a second log to predict instead
-    of the last 20 % of ``log``. ``refine=False`` keeps the linear fit; ``verdict=False`` skips
+    format; a bad file raises ``ValueError`` naming ``LOG``), or a list of them, fitted
+    together (``model="rigid"``; no derivative or window spans two logs). ``scenario``: the
+    base -- a built-in name, a .toml file or a :class:`Scenario` -- which gives the arm's
+    lengths (and the values kept where the logs say nothing), the sensing and the timing.
+    ``validate``: other log(s) to predict instead of the last 20 % of each log. ``model``: one
+    of :data:`MODELS`. ``refine=False`` keeps the least-squares fit; ``verdict=False`` skips
     the paper's verdict and the controller ranking on the fitted rig; ``figures=False`` writes
-    no PNGs. ``say``: a function of one string for progress lines (None: quiet).
+    no PNGs; ``torque_weight``: the torque term's weight in the rigid refinement's criterion
+    (default ``rigid.TORQUE_WEIGHT``). ``say``: a function of one string for progress lines.
 
     Every input is checked, and ``out`` created, before the fit. Writes ``scenario.toml``,
-    ``fit.json``, ``report.md`` and (with ``figures``) ``torque_fit.png`` and
-    ``validation.png``. Returns an :class:`IdentifyResult`.
+    ``fit.json``, ``report.md`` and (with ``figures``) the figures. Returns an
+    :class:`IdentifyResult`.
     """
+    for flag, v in (("refine", refine), ("verdict", verdict), ("figures", figures)):
+        if not isinstance(v, bool):
+            raise InputError(f"{flag} must be True or False, got {v!r}")
+    if model not in MODELS:
+        raise InputError(f"--model must be one of {list(MODELS)}, got {model!r}")
+    if say is not None and not callable(say):
+        raise InputError(f"say must be a function of one string or None, got {say!r}")
+    logs: list[Any] = list(log) if isinstance(log, (list, tuple)) else [log]
+    held: list[Any] | None = (None if validate is None else
+            list(validate) if isinstance(validate, (list, tuple)) else [validate])
+    if not logs:
+        raise InputError("LOG: give at least one log")
+    base = resolve_scenario(scenario)
+    if model == "rigid":
+        tw = TORQUE_WEIGHT if torque_weight is None else float(torque_weight)
+        if not (math.isfinite(tw) and tw >= 0):
+            raise InputError(f"--torque-weight must be a finite number >= 0, got "
+                             f"{torque_weight!r}")
+        data = identify_rigid(logs, out, base, validate=held, refine=refine, verdict=verdict,
+                              figures=figures, torque_weight=tw, say=say)
+        return _rigid_result(data, base)
+    if len(logs) != 1 or (held is not None and len(held) != 1):
+        raise InputError("--model point-mass fits one LOG (and one --validate log); give "
+                         "several logs with --model rigid")
+    if torque_weight is not None:
+        raise InputError("--torque-weight goes with --model rigid")
+    return _identify_point_mass(logs[0], out, base=base,
+                                validate=None if held is None else held[0], refine=refine,
+                                verdict=verdict, figures=figures, say=say)
+
+
+def _rigid_result(data: dict[str, Any], base: Scenario) -> IdentifyResult:
+    """The :class:`IdentifyResult` of :func:`~twolink_gym.identify.rigid_run.identify_rigid`'s
+    data."""
+    from .baseparams import BASE_NAMES, base_of_scenario
+
+    fit = data["_fit"]
+    val = data["validation"]
+    return IdentifyResult(
+        scenario=data["_scenario"], base=base,
+        source=", ".join(lg["source"] for lg in data["logs"]), names=BASE_NAMES,
+        values=np.asarray(fit.theta, dtype=float), stderr=np.asarray(fit.stderr, dtype=float),
+        identified=np.asarray(fit.linear.identified, dtype=bool),
+        base_values=base_of_scenario(base), linear=fit.linear, refinement=fit.shot,
+        rms_fitted=np.asarray(val["rms_fitted_rad"], dtype=float),
+        rms_base=np.asarray(val["rms_base_rad"], dtype=float), held_out=(math.nan, math.nan),
+        held_out_source=val["description"], verdict=data["_verdict"], ranking=None,
+        ranking_table=data.get("ranking_table"), warnings=tuple(data["warnings"]),
+        files=data["_files"], seconds=dict(data["seconds_by_step"]), model="rigid",
+        links=fit.links, per_log=tuple(data["_checks"]))
+
+
+def _identify_point_mass(
+    log: RigLog | str | os.PathLike[str],
+    out: str | os.PathLike[str],
+    *,
+    base: Scenario,
+    validate: RigLog | str | os.PathLike[str] | None,
+    refine: bool,
+    verdict: bool,
+    figures: bool,
+    say: Any,
+) -> IdentifyResult:
+    """The point-mass fit (``model="point-mass"``): the base arm kept, rotor inertia, friction
+    and payload fitted to one log (:mod:`twolink_gym.identify.fit`, then
+    :mod:`twolink_gym.identify.refine`)."""
     from .fit import fit_linear
     from .refine import predict
     from .refine import refine as run_refine
 
-    for flag, v in (("refine", refine), ("verdict", verdict), ("figures", figures)):
-        if not isinstance(v, bool):
-            raise ValueError(f"{flag} must be True or False, got {v!r}")
-    if say is not None and not callable(say):
-        raise ValueError(f"say must be a function of one string or None, got {say!r}")
     tell = say if say is not None else (lambda _msg: None)
     clock = time.perf_counter()
     seconds: dict[str, float] = {}
@@ -270,7 +304,6 @@ def identify(
         seconds[step] = now - clock
         clock = now
 
-    base = resolve_scenario(scenario)
     rig = log if isinstance(log, RigLog) else read_log(log, "LOG")
     second = None
     if validate is not None:
@@ -447,23 +480,6 @@ def refinement_moved(lin: LinearFit, ref: Any | None) -> list[str]:
 
 def _mrad(v: np.ndarray) -> str:
     return " / ".join(f"{x * 1e3:.3g}" for x in v)
-
-
-def verdict_lines(v: Verdict) -> list[str]:
-    """The three parts of the paper's verdict on a scenario, one plain line each."""
-    def pair(x: Any, spec: str) -> str:
-        return " / ".join(format(float(a), spec) if math.isfinite(a) else "lost"
-                          for a in np.asarray(x, float))
-
-    def word(ok: bool) -> str:
-        return "holds" if ok else "does not hold"
-
-    return [f"NSMC saturates: {word(v.nsmc_saturates)} (NSMC on the torque limit "
-            f"{pair(v.nsmc.saturation, '.0%')} of the time, joint 1 / 2)",
-            f"NCSMC cuts tv_rate: {word(v.ncsmc_cuts_tv)} (NCSMC / NSMC tv_rate "
-            f"{pair(v.tv_ratio, '.2f')})",
-            f"NCSMC tracks better: {word(v.ncsmc_tracks_better)} (NCSMC / NSMC rms_error "
-            f"{pair(v.rms_ratio, '.2f')})"]
 
 
 def _run_data(r: Run) -> dict[str, Any]:

@@ -324,12 +324,29 @@ def identifiability(links: LinkParams, base: Scenario, rel_tol: float = 1e-6
 def scenario_with_links(base: Scenario, links: LinkParams, viscous: ArrayLike,
                         coulomb: ArrayLike) -> Scenario:
     """``base`` with the arm's link parameters, the rotor inertias and the friction set, the
-    payload folded into link 2 (``payload = 0``) and the actuator on. Needs an ``ArmParams``
-    with ``lc1``, ``lc2``, ``I1``, ``I2``."""
-    arm = base.arm.replace(m1=links.m1, m2=links.m2, lc1=links.lc1, lc2=links.lc2,
-                           I1=links.I1, I2=links.I2)
+    payload folded into link 2 (``payload = 0``) and the actuator on.
+
+    Where ``ArmParams`` has no ``lc1``, ``lc2``, ``I1``, ``I2`` (the point-mass arm), the arm is
+    written as the equivalent point-mass arm with the same base parameters (link 2's length
+    ``Z2 / P2``), which exists when ``m1' = P1 / L1 - m2' > 0`` and ``J1' = Z1 - P1 L1 - Z2 >=
+    0``; otherwise ``InputError``.
+    """
     act = {"enabled": True,
            "rotor_inertia": (links.rotor_inertia_1, links.rotor_inertia_2),
            "viscous": tuple(float(v) for v in _pair(viscous)),
            "coulomb": tuple(float(v) for v in _pair(coulomb))}
+    if hasattr(base.arm, "lc1"):
+        arm = base.arm.replace(m1=links.m1, m2=links.m2, lc1=links.lc1, lc2=links.lc2,
+                               I1=links.I1, I2=links.I2)
+        return base.replace(arm=arm, payload=0.0, actuator=act)
+    L1 = base.arm.L1
+    z1, z2, z3, p1, p2 = base_of_links(links, L1)
+    m2 = p2 * p2 / z2
+    m1 = p1 / L1 - m2
+    j1 = z1 - p1 * L1 - z2
+    if not (m1 > 0 and j1 >= 0):
+        raise InputError("this arm's link parameters need an ArmParams with lc1, lc2, I1, I2 "
+                         "(no point-mass arm has its base parameters)")
+    act["rotor_inertia"] = (j1, z3 - z2)
+    arm = base.arm.replace(m1=m1, m2=m2, L2=z2 / p2)
     return base.replace(arm=arm, payload=0.0, actuator=act)

@@ -1,7 +1,7 @@
 """``twolink identify``: calibrate the simulator to a rig from a logged run, or design the run.
 
-    twolink identify LOG.csv --out DIR [--scenario BASE] [--validate LOG2.csv] [--no-refine]
-                     [--no-figures]
+    twolink identify LOG.csv [LOG.csv ...] --out DIR [--scenario BASE] [--model rigid]
+                     [--validate LOG.csv [LOG.csv ...]] [--no-refine] [--no-figures]
     twolink identify --design OUT.csv [--duration 30] [--scenario S] [--seed N]
 
 The first fits (:func:`twolink_gym.identify.identify`) and writes ``DIR/scenario.toml``,
@@ -39,13 +39,22 @@ def _parser() -> argparse.ArgumentParser:
                    "logged run, check the fit on held-out data, and judge the paper's verdict "
                    "on the fitted rig. Or (--design) write an excitation to run on the rig.",
                    _EPILOG)
-    p.add_argument("log", nargs="?", metavar="LOG.csv", help="the logged run to fit")
+    p.add_argument("log", nargs="*", metavar="LOG.csv",
+                   help="the logged run(s) to fit, together")
     p.add_argument("--out", metavar="DIR", help="output folder (with LOG)")
     p.add_argument("--scenario", default=None, metavar="BASE",
                    help="the base scenario, a built-in name or a .toml file (default: paper): "
                         "the arm's lengths and nominal masses, the sensing and the timing")
-    p.add_argument("--validate", metavar="LOG2.csv",
-                   help="a second log to predict instead of the last 20 %% of LOG")
+    p.add_argument("--validate", metavar="LOG.csv", nargs="+",
+                   help="other log(s) to predict instead of the last 20 %% of each LOG")
+    p.add_argument("--model", choices=("rigid", "point-mass"), default=None,
+                   help="rigid (default): the base parameters of a rigid arm with distributed "
+                        "links and per-joint friction, and a consistent set of link "
+                        "parameters; point-mass: the base scenario's arm kept, rotor inertia, "
+                        "friction and the tip payload fitted to one log")
+    p.add_argument("--torque-weight", type=real_arg(0.0), default=None,
+                   help="the torque term's weight in the rigid refinement's criterion "
+                        "(default 1; 0: the simulated angles alone)")
     p.add_argument("--no-refine", action="store_true",
                    help="keep the linear fit (no refinement by simulation)")
     p.add_argument("--no-figures", action="store_true", help="no PNGs")
@@ -60,13 +69,15 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _check(args: argparse.Namespace) -> None:
-    if (args.log is None) == (args.design is None):
+    if (not args.log) == (args.design is None):
         raise UsageError("give exactly one of LOG.csv (fit a log) or --design OUT.csv (write an "
                          "excitation)")
     if args.design is not None:
         given = [flag for flag, v in (("--out", args.out), ("--validate", args.validate),
                                       ("--no-refine", args.no_refine),
-                                      ("--no-figures", args.no_figures)) if v]
+                                      ("--no-figures", args.no_figures),
+                                      ("--model", args.model),
+                                      ("--torque-weight", args.torque_weight)) if v]
         if given:
             raise UsageError(f"{', '.join(given)} go with LOG.csv, not with --design")
     else:
@@ -107,8 +118,9 @@ def _run(args: argparse.Namespace) -> int:
     from .api import identify
 
     res = identify(args.log, args.out, scenario=args.scenario or "paper",
-                   validate=args.validate, refine=not args.no_refine,
-                   figures=not args.no_figures, say=None)
+                   validate=args.validate, model=args.model or "rigid",
+                   refine=not args.no_refine, figures=not args.no_figures,
+                   torque_weight=args.torque_weight, say=None)
     units = {n: u for n, u in zip(res.names, _units(res.names), strict=True)}
     print(f"fitted {res.source} on the base '{res.base.name}' in "
           f"{res.seconds['total']:.1f} s:")
@@ -117,6 +129,12 @@ def _run(args: argparse.Namespace) -> int:
         mark = "" if res.identified[i] else "  (not identified)"
         print(f"  {n:<16} {_fmt(res.values[i]):>10}  {_fmt(res.stderr[i]):>10}  "
               f"{_fmt(res.base_values[i]):>8}  {units[n]}{mark}")
+    if res.links is not None:
+        from .baseparams import LINK_NAMES, LINK_UNITS
+
+        print("  a consistent arm with these base parameters (scenario.toml):")
+        for n, u in zip(LINK_NAMES, LINK_UNITS, strict=True):
+            print(f"  {n:<16} {_fmt(getattr(res.links, n)):>10}  {u}")
     print(f"held-out data, {res.held_out_source}: RMS angle error joint 1 / 2 "
           f"fitted {_mrad(res.rms_fitted)} mrad, base {_mrad(res.rms_base)} mrad")
     if res.verdict is not None:
@@ -134,9 +152,11 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _units(names: tuple[str, ...]) -> list[str]:
+    from .baseparams import BASE_NAMES, BASE_UNITS
     from .report import param_unit
 
-    return [param_unit(n) for n in names]
+    base_units = dict(zip(BASE_NAMES, BASE_UNITS, strict=True))
+    return [base_units.get(n) or param_unit(n) for n in names]
 
 
 def _mrad(v: object) -> str:

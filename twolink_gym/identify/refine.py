@@ -437,13 +437,14 @@ def _datasets(logs: Sequence[Any], base: Scenario, window_s: float, smooth_s: fl
 
 
 def _with_period(base: Scenario, dt: float) -> Scenario:
-    """``base`` with the control period ``dt`` [s] (rounded to whole microseconds)."""
+    """``base`` with the control period ``dt`` [s] (rounded to whole microseconds) and, where
+    ``base``'s plant step does not divide it, the largest step below it that does."""
     us = int(round(dt * 1e6))
-    if abs(us - base.timing.control_period_us) <= 0:
+    if us == base.timing.control_period_us:
         return base
     step = base.plant_step_us
     if us % step:
-        step = math.gcd(us, step)
+        step = max(d for d in range(1, step + 1) if us % d == 0)
     return base.replace(timing={"control_period_us": us, "plant_step_us": step})
 
 
@@ -463,9 +464,9 @@ def _drop_lost(data: list[_Data], space: ParamSpace,
                              "the simulated arm is lost at the start values"))
         keep = ~lost
         if keep.any():
-            w = d.win
+            dw = d.win
             out.append(_Data(d.scenario, d.t, d.q, d.tau, d.lags,
-                             _Windows(w.starts[keep], w.m, w.q0[keep], w.dq0[keep], ()),
+                             _Windows(dw.starts[keep], dw.m, dw.q0[keep], dw.dq0[keep], ()),
                              d.log_of_window[keep], d.dt))
     if not out:
         raise ValueError("log: the simulated arm is lost in every window at the start values")
@@ -592,9 +593,10 @@ class _Shooting:
             rg = (self.r[off:off + nw * m * 2] / self.sim_weight).reshape(nw, m, 2)
             off += nw * m * 2
             ok = ~self.lost[g]
-            r_all.append(rg[ok])
+            r_all.append(rg[ok].reshape(-1, 2))
             for i in np.unique(d.log_of_window[ok]):
-                chunks.setdefault(int(i), []).append(rg[ok & (d.log_of_window == i)])
+                chunks.setdefault(int(i), []).append(
+                    rg[ok & (d.log_of_window == i)].reshape(-1, 2))
         for i, c in chunks.items():
             per_log[i] = _per_joint_rms(np.concatenate(c))
         return _per_joint_rms(np.concatenate(r_all)), per_log
@@ -616,12 +618,19 @@ class _Shooting:
             ref = self.raw[g]
             cols = np.stack([(self._sim_residual(g, out[j]) - ref) / steps[j]
                              for j in range(self.p)], axis=2)
-            if self.proj[g] is not None:
-                cols = self.proj[g].project(cols)
+            proj = self.proj[g]
+            if proj is not None:
+                cols = proj.project(cols)
             parts.append(self.sim_weight * cols.reshape(-1, self.p))
         if self.torque is not None:
             parts.append(self.torque.weight * self.torque.A * scale[None, :])
         return np.concatenate(parts)
+
+    def reweight(self, sim_weight: float) -> None:
+        """Set the angle residual's weight (and forget the cached evaluation)."""
+        self.sim_weight = float(sim_weight)
+        self._key = None
+        self.best_cost = np.inf
 
     @property
     def n_nuisance(self) -> int:
@@ -654,13 +663,17 @@ def shoot(logs: Sequence[Any], base: Scenario, space: ParamSpace, *, window_s: f
           fit_start: bool = True, smooth_s: float = 0.03, sample_lag: Any = None,
           exclude_saturated: bool = True, max_nfev: int = 30, rel_step: float = 1e-5,
           xtol: float = 1e-6, ftol: float = 1e-6, sim_weight: float | None = None,
-          torque: TorqueTerm | None = None, match_period: bool = True) -> Shot:
+          torque: TorqueTerm | None = None, match_period: bool = True,
+          auto_weight: bool = False) -> Shot:
     """Multiple shooting over the windows of ``logs`` in the parameters of ``space`` (module
     docstring): 1. cut the windows, 2. leave out those lost at the start, 3. bounded least
     squares (:func:`scipy.optimize.least_squares`, trust region) on :class:`_Shooting`'s
     residual, 4. standard errors and the windows used.
 
     ``sim_weight`` [1/rad] multiplies the angle residual (None: 1, the residual in rad);
+    ``auto_weight`` sets it to ``1 / (sigma_q sqrt(N_q))`` instead, ``sigma_q`` the RMS angle
+    error at the start values and ``N_q`` the number of residuals, so that the angle term of
+    the criterion starts at 1;
     ``torque`` adds a linear torque term; ``match_period=False`` lets each log keep its own
     control period (grouped; default: every log must have ``base``'s). Other arguments as
     :func:`refine`.
@@ -676,6 +689,10 @@ def shoot(logs: Sequence[Any], base: Scenario, space: ParamSpace, *, window_s: f
     zlo = space.lower / space.scale
     z0 = np.maximum(z0, zlo)
     cost_b, per_b = prob.sim_rms(z0, len(logs))
+    if auto_weight:
+        n_q = sum(d.win.starts.size * d.win.m * 2 for d in data)
+        sigma_q = float(np.sqrt(np.mean(cost_b ** 2))) or 1e-3
+        prob.reweight(1.0 / (sigma_q * math.sqrt(n_q)))
     sol = optimize.least_squares(
         prob.residual, z0, jac=prob.jacobian, bounds=(zlo, np.full(p, np.inf)), method="trf",
         x_scale=1.0, max_nfev=max_nfev, xtol=xtol, ftol=ftol, gtol=1e-10)
@@ -797,7 +814,8 @@ def _lags(t: np.ndarray, base: Scenario, sample_lag: Any) -> np.ndarray:
 
 
 def predict(log: Any, scenario: Scenario, *, window_s: float | None = None,
-            smooth_s: float = 0.03, sample_lag: Any = None) -> np.ndarray:
+            smooth_s: float = 0.03, sample_lag: Any = None, space: ParamSpace | None = None,
+            match_period: bool = True) -> np.ndarray:
     """The angles [rad] (n, 2) the simulator predicts for ``log`` under ``scenario``.
 
     The log is replayed open loop with its torques as :func:`refine` does: in windows of
@@ -805,16 +823,27 @@ def predict(log: Any, scenario: Scenario, *, window_s: float | None = None,
     whole log from its first state. Each value is the simulated angle at the row's sample
     instant (``sample_lag``, as :func:`refine`), unquantised; rows in no window (a tail shorter
     than a window) or after the simulated arm was lost are NaN. Windows with a torque on the
-    limit are replayed too.
+    limit are replayed too. ``space``: simulate its start values through its ``row_of``
+    instead of ``scenario``'s own plant row; ``match_period=False`` replays the log at its own
+    control period instead of requiring ``scenario``'s.
     """
     if not isinstance(scenario, Scenario):
         raise ValueError(f"scenario must be a Scenario, got {type(scenario).__name__}")
     t, q, tau = _log_arrays(log)
-    dt = _check_period(t, scenario)
+    if match_period:
+        dt = _check_period(t, scenario)
+    else:
+        dt = float(np.median(np.diff(t)))
+        scenario = _with_period(scenario, dt)
     lags = _lags(t, scenario, sample_lag)
     win = _cut(t, q, tau, t - lags, scenario, window_s, smooth_s, dt, False)
-    rep = _Replay(scenario, win, tau, lags, 1)
-    sim = rep.run([scenario_params(scenario)], win.q0[None], win.dq0[None])[0]
+    if space is None:
+        rep = _Replay(scenario, win, tau, lags, 1)
+        sim = rep.run([scenario_params(scenario)], win.q0[None], win.dq0[None])[0]
+    else:
+        rep = _Replay(scenario, win, tau, lags, 1, space.row_of, space.names)
+        vals = dict(zip(space.names, space.values.tolist(), strict=True))
+        sim = rep.run([vals], win.q0[None], win.dq0[None])[0]
     out = np.full((t.size, 2), np.nan)
     for w, k0 in enumerate(win.starts):
         out[k0:k0 + win.m] = sim[w]

@@ -22,6 +22,7 @@ from .regressor import PARAM_NAMES
 from .regressor import PARAM_UNITS as REGRESSOR_UNITS
 
 __all__ = ["PARAM_UNITS", "param_unit", "jsonable", "write_json", "render_report",
+           "render_rigid_report",
            "torque_figure", "validation_figure", "Z95"]
 
 Z95 = 1.959963984540054
@@ -261,3 +262,110 @@ def validation_figure(path: Path, t: np.ndarray, q: np.ndarray, q_fit: np.ndarra
         _savefig(fig, path)
         plt.close(fig)
     return path
+
+
+LIMITS_OF_THE_RIGID_MODEL = """\
+- Identifiable are the base parameters: the three constants of the mass matrix, the two first
+  moments (with g and L1 known) and per joint the viscous and Coulomb friction. The link
+  parameters in `scenario.toml` are one physically consistent arm with exactly those base
+  parameters (the closest to the base scenario's in the directions the logs cannot see); the
+  table above says which of them the logs fix on their own. A tip payload is part of link 2.
+- The model is rigid links with centres of mass on the links' lines, friction b dq + F_c
+  v / sqrt(v^2 + v_c^2) per joint. A perpendicular centre-of-mass offset, Stribeck friction,
+  backlash, joint elasticity and cogging are not in it; their effect lands in the residuals.
+- The least squares needs accelerations from the filtered, differentiated angles: the filter's
+  edges, slow samples and samples at the torque limit are left out (counted above).
+- The standard errors are a block jackknife of the least squares, or the refinement's from its
+  Jacobian (a lower bound: the residuals are correlated in time). Neither covers a wrong model.
+- The checks replay the logged torques from the measured state in 0.5 s windows: they show how
+  well the model predicts this rig on this kind of motion, not on every motion.
+"""
+
+
+def _mr(v: Any) -> str:
+    return " / ".join(_num(1e3 * float(x), 3) for x in np.atleast_1d(v))
+
+
+def _nm(v: Any) -> str:
+    return " / ".join(_num(float(x), 3) for x in np.atleast_1d(v))
+
+
+def render_rigid_report(data: Mapping[str, Any]) -> str:
+    """``report.md`` of a rigid-arm fit, from the dict that becomes ``fit.json``."""
+    val = data["validation"]
+    logs = data["logs"]
+    lines = [f"# Identification of {len(logs)} log(s), rigid-arm model", "",
+             f"Base scenario `{data['base_scenario']}`; the fitted scenario is "
+             f"`{data['files']['scenario']}` (`Scenario.load` reads it, and every `twolink` "
+             f"command that takes `--scenario`/`--scenarios` accepts it). Fitted on "
+             f"{data['fit_window']['description']}; checked on {val['description']}.", "",
+             "| log | samples | duration [s] | dt [ms] | notes |", "|---|---:|---:|---:|---|"]
+    for lg in logs:
+        lines.append(f"| {lg['source']} | {lg['samples']} | {lg['duration_s']:.3g} "
+                     f"| {1e3 * lg['dt_s']:.4g} | {'; '.join(lg['notes']) or '-'} |")
+    lines += ["", "## Base parameters", "",
+              "| parameter | unit | base | least squares | fitted | 95 % interval | "
+              "identified |", "|---|---|---:|---:|---:|---|---|"]
+    for p in data["base_parameters"]:
+        lo, hi = p["ci95"]
+        lines.append(f"| `{p['name']}` | {p['unit']} | {_num(p['base'])} "
+                     f"| {_num(p['linear']['value'])} +- {_num(p['linear']['stderr'], 2)} "
+                     f"| {_num(p['value'])} | [{_num(lo)}, {_num(hi)}] "
+                     f"| {'yes' if p['identified'] else '**no** (the base value)'} |")
+    lin = data["linear"]
+    lines += ["", f"Condition number of the scaled regressor: {_num(lin['condition_number'], 3)}."
+              f" Filter cut-off per log: {_nm(lin['cutoff_hz_per_log'])} Hz.", ""]
+    if lin.get("excluded"):
+        lines += ["Samples left out of the least squares, and why:", ""]
+        lines += [f"- {k}: {v}" for k, v in lin["excluded"].items()] + [""]
+    ref = data.get("refinement")
+    if ref:
+        lines += [f"The refinement ({ref['criterion']}; torque weight {ref['torque_weight']:g}) "
+                  f"replayed {ref['windows']} windows and moved their RMS angle error "
+                  f"(joint 1 / 2) from {_mr(ref['cost_before_rad'])} to "
+                  f"{_mr(ref['cost_after_rad'])} mrad in {ref['nfev']} evaluations "
+                  f"({ref['seconds']:.1f} s).", ""]
+    else:
+        lines += ["No refinement was run (`--no-refine`): the values are the least squares'.",
+                  ""]
+    lines += ["## Link parameters", "",
+              "One physically consistent arm with these base parameters (masses > 0, inertias "
+              ">= 0, M(q) positive definite), the closest to the base's where the logs cannot "
+              "tell the parameters apart:", "",
+              "| parameter | unit | fitted | base | separately identifiable |",
+              "|---|---|---:|---:|---|"]
+    for p in data["links"]:
+        lines.append(f"| `{p['name']}` | {p['unit']} | {_num(p['value'])} | {_num(p['base'])} "
+                     f"| {'yes' if p['separately_identifiable'] else 'no'} |")
+    if data.get("links_note"):
+        lines += ["", f"Note: {data['links_note']}."]
+    lines += ["", "## Each log", "",
+              "Torque RMS of the inverse dynamics [N m] and angle RMS of 0.5 s replays [mrad], "
+              "joint 1 / 2:", "",
+              "| log | role | torque fitted | torque base | angle fitted | angle least squares "
+              "| angle base |", "|---|---|---:|---:|---:|---:|---:|"]
+    for c in data["per_log"]:
+        lines.append(f"| {c['source']} | {c['role']} | {_nm(c['torque_rms_n_m'])} "
+                     f"| {_nm(c['torque_rms_base_n_m'])} | {_mr(c['sim_rms_rad'])} "
+                     f"| {_mr(c['sim_rms_linear_rad'])} | {_mr(c['sim_rms_base_rad'])} |")
+    better = [f < b for f, b in zip(val["rms_fitted_rad"], val["rms_base_rad"], strict=True)]
+    lines += ["", "The fitted scenario predicts both joints of the held-out data better than the "
+              "base." if all(better) else "**The fitted scenario does not predict every joint of "
+              "the held-out data better than the base**: read the warnings.",
+              "", "## Warnings", ""]
+    warnings = list(data.get("warnings") or [])
+    lines += [f"- {w}" for w in warnings] if warnings else ["None."]
+    verdict = data.get("verdict")
+    lines += ["", "## The verdict on your rig", ""]
+    if verdict:
+        lines += [f"- {line}" for line in verdict["lines"]]
+        lines += ["", verdict["table"]]
+    else:
+        lines.append("Not computed (`verdict=False`).")
+    lines += ["", "## Controller ranking on your rig", "",
+              data["ranking_table"] if data.get("ranking_table") else "Not computed.",
+              "", "## Limits of the method", "", LIMITS_OF_THE_RIGID_MODEL, "## Files", ""]
+    lines += [f"- `{name}`: {path}" for name, path in data["files"].items()]
+    lines += ["", f"Made by twolink-gym {data['versions'].get('twolink-gym', '?')} "
+              f"({data['seconds']:.1f} s).", ""]
+    return "\n".join(lines)
