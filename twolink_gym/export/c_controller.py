@@ -52,6 +52,7 @@ from ..files import atomic_write_text, ensure_dir
 from ..params import GainSet
 from ..scenarios import Scenario, get_scenario
 from ..trig import CEPHES_CONSTANTS
+from .cbuild import BUILD_FLAGS, build_shared
 
 __all__ = ["EXPORTABLE_CONTROLLERS", "ExportedController", "build_command", "controller_sources",
            "export_controller"]
@@ -63,11 +64,6 @@ HEADER_NAME = "twolink_controller.h"
 SOURCE_NAME = "twolink_controller.c"
 EXAMPLE_NAME = "example.c"
 README_NAME = "README.txt"
-
-BUILD_FLAGS = ("-std=c99", "-O2", "-ffp-contract=off")
-"""Flags of the documented build: C99, optimised, no fused multiply-add (so the C rounds as
-the simulator does)."""
-
 
 def build_command(compiler: str = "cc") -> str:
     """The one-line shell command that builds and runs ``example.c`` in the export folder."""
@@ -777,8 +773,6 @@ class ExportedController:
 
         Default name ``folder/libtwolink_controller-<hash>.so``: a new name for new code, as
         a process cannot load two libraries of one path."""
-        from .cbuild import build_shared
-
         return build_shared([self.source], output, include_dirs=[self.folder],
                             compiler=compiler, strict=strict)
 

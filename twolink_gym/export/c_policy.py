@@ -55,7 +55,7 @@ Precision: with ``float32=False`` everything is double except the observation, r
 ``float`` as the env's float32 observation is, and the network's ``float`` weights (exact);
 the network runs in double and its action is rounded to ``float``, as the env receives it
 from a float32 policy. Driven by this network, the env and the C give the same torques bit
-for bit (built with :data:`~twolink_gym.export.c_controller.BUILD_FLAGS`: no fused
+for bit (built with :data:`~twolink_gym.export.cbuild.BUILD_FLAGS`: no fused
 multiply-add); against the torch actor the action differs by float32 round-off (about 1e-6),
 which the closed loop (Hall quantisation, the switching law) turns into metric differences of
 a few per cent over 10 s, as large as torch's own change with the evaluation batch size.

@@ -2,7 +2,7 @@
 
 :func:`find_compiler` finds ``cc`` (or another) on ``PATH``; :func:`build_shared` compiles
 sources to a shared library and :func:`build_executable` to a program, with the documented
-flags (:data:`twolink_gym.export.c_controller.BUILD_FLAGS`: C99, ``-O2``, no fused
+flags (:data:`BUILD_FLAGS`: C99, ``-O2``, no fused
 multiply-add, so the C rounds as the simulator does); ``strict=True`` adds
 :data:`STRICT_FLAGS` (warnings are errors). :class:`CController` calls an exported controller
 (``twolink_controller.h``'s API) from Python, one ``twolink_state`` per instance.
@@ -23,10 +23,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .c_controller import BUILD_FLAGS
+__all__ = ["BUILD_FLAGS", "STRICT_FLAGS", "CController", "build_executable", "build_shared",
+           "find_compiler", "load_library"]
 
-__all__ = ["STRICT_FLAGS", "CController", "build_executable", "build_shared", "find_compiler",
-           "load_library"]
+BUILD_FLAGS = ("-std=c99", "-O2", "-ffp-contract=off")
+"""Flags of the documented build: C99, optimised, no fused multiply-add (so the C rounds as
+the simulator does)."""
 
 STRICT_FLAGS = ("-Wall", "-Wextra", "-Werror", "-pedantic")
 """Warnings the generated C is clean of, as errors."""
