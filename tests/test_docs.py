@@ -31,7 +31,8 @@ NUMBER = re.compile(r"[-+]?(?:\d+\.\d*|\.\d+|\d+)(?:[eE][-+]?\d+)?")
 # checks that this list misses none)
 DOCTEST_MODULES = [
     "twolink_gym.rollout", "twolink_gym.params", "twolink_gym.scenarios",
-    "twolink_gym.validation", "twolink_gym.verdict", "twolink_gym.envs.gains",
+    "twolink_gym.validation", "twolink_gym.verdict", "twolink_gym.files", "twolink_gym.errors",
+    "twolink_gym.export.clit", "twolink_gym.envs.gains",
     "twolink_gym.envs.residual", "twolink_gym.envs.torque", "tuning.api", "agents.api",
 ]
 

@@ -53,6 +53,7 @@ from ..params import GainSet
 from ..scenarios import Scenario, get_scenario
 from ..trig import CEPHES_CONSTANTS
 from .cbuild import BUILD_FLAGS, build_shared
+from .clit import c_literal
 
 __all__ = ["EXPORTABLE_CONTROLLERS", "ExportedController", "build_command", "controller_sources",
            "export_controller"]
@@ -82,20 +83,9 @@ class _Real:
         self.t = "float" if float32 else "double"
 
     def lit(self, x: float) -> str:
-        """A C literal for ``x``: exact for double (shortest round trip), rounded for float."""
-        x = float(x)
-        if math.isnan(x):
-            raise ValueError("a constant of the controller is NaN")
-        if math.isinf(x):
-            huge = "HUGE_VALF" if self.f32 else "HUGE_VAL"
-            return huge if x > 0 else f"(-{huge})"
-        if self.f32:
-            text = f"{float(np.float32(x)):.9g}"
-        else:
-            text = repr(x)
-        if not any(c in text for c in ".en"):
-            text += ".0"
-        return text + ("f" if self.f32 else "")
+        """A C literal for ``x`` (:func:`~twolink_gym.export.clit.c_literal`): exact for
+        double (shortest round trip), rounded for float."""
+        return c_literal(x, self.f32)
 
     def fn(self, name: str) -> str:
         """The math function ``name`` of this precision (``sin`` or ``sinf``)."""

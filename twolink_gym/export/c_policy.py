@@ -90,6 +90,7 @@ from ..envs.observation import (
 )
 from ..files import atomic_write_text, ensure_dir
 from .c_controller import ExportedController, export_controller
+from .clit import c_literal
 from .policy import MLPPolicy
 
 __all__ = ["ResidualExport", "export_residual", "residual_settings", "RESIDUAL_HEADER",
@@ -191,19 +192,6 @@ def export_residual(policy: MLPPolicy, env_settings: Mapping[str, Any],
 # --- the C text --------------------------------------------------------------------------------
 
 
-def _lit(x: float, float32: bool) -> str:
-    """A C literal of ``x``: a double that reads back exactly, or (``float32``) the nearest
-    float with an ``f`` suffix."""
-    x = float(x)
-    if math.isinf(x):
-        huge = "HUGE_VALF" if float32 else "HUGE_VAL"
-        return huge if x > 0 else f"(-{huge})"
-    text = f"{float(np.float32(x)):.9g}" if float32 else repr(x)
-    if not any(c in text for c in ".en"):
-        text += ".0"
-    return text + ("f" if float32 else "")
-
-
 def _f(x: np.floating[Any]) -> str:
     """A float literal that reads back to the float32 ``x`` exactly."""
     s = np.format_float_scientific(np.float32(x), unique=True, trim="-")
@@ -246,8 +234,8 @@ extern "C" {{
 #define TWOLINK_RESIDUAL_N_OBS {len(st.scales)}
 #define TWOLINK_RESIDUAL_N_PREVIEW {n_prev}
 #define TWOLINK_RESIDUAL_DECISION_PERIOD {st.decision_period}
-#define TWOLINK_RESIDUAL_OBS_CLIP {_lit(OBS_CLIP, False)}
-#define TWOLINK_RESIDUAL_SCALE {_lit(st.residual_scale, False)} /* N m per unit action */
+#define TWOLINK_RESIDUAL_OBS_CLIP {c_literal(OBS_CLIP, False)}
+#define TWOLINK_RESIDUAL_SCALE {c_literal(st.residual_scale, False)} /* N m per unit action */
 
 /* The caller-owned state: the base controller's, the filtered action y, the held residual
  * torque [N m], the torque applied at the last control step [N m] and the step in the
@@ -295,10 +283,10 @@ def _source(st: ResidualSettings, policy: MLPPolicy, float32: bool) -> str:
     n_prev = len(st.preview)
     tanh = "tanhf" if float32 else "tanh"
     sc = st.scales
-    clip = _lit(OBS_CLIP, float32)
+    clip = c_literal(OBS_CLIP, float32)
 
     def entry(off: int, expr: str) -> str:
-        return f"    obs[{off}] = (float)tlr_clean(({expr}) / {_lit(sc[off], float32)});\n"
+        return f"    obs[{off}] = (float)tlr_clean(({expr}) / {c_literal(sc[off], float32)});\n"
 
     obs = ["    twolink_real qm[2], dqm[2];\n",
            "    twolink_measured(&s->base, qm, dqm);\n"]
@@ -336,20 +324,20 @@ def _source(st: ResidualSettings, policy: MLPPolicy, float32: bool) -> str:
         dst = "y" if i == n_layers - 1 else f"h{i % 2}"
         layers.append(f"    tlr_layer(tlr_w{i}, tlr_b{i}, {w.shape[0]}, {w.shape[1]}, {src}, "
                       f"{dst}, {act});\n")
-    scale = _lit(st.residual_scale, float32)
+    scale = c_literal(st.residual_scale, float32)
     if st.alpha is None:
         filt = (f"        s->residual[0] = a[0] * {scale};\n"
                 f"        s->residual[1] = a[1] * {scale};\n")
         alpha_doc = "off (the residual is the action times the scale)"
     else:
-        a_lit = _lit(st.alpha, float32)
+        a_lit = c_literal(st.alpha, float32)
         filt = (f"        s->y[0] = s->y[0] + {a_lit} * (a[0] - s->y[0]); /* alpha */\n"
                 f"        s->y[1] = s->y[1] + {a_lit} * (a[1] - s->y[1]);\n"
                 f"        s->residual[0] = s->y[0] * {scale}; /* N m */\n"
                 f"        s->residual[1] = s->y[1] * {scale};\n")
         alpha_doc = (f"{cfg_hz(st)} Hz, alpha = 1 - exp(-2 pi f_c K T_c) = {st.alpha:.17g} per "
                      "decision")
-    preview = "".join(f"    p[{i}] = {_lit(v, False)};\n" for i, v in enumerate(st.preview))
+    preview = "".join(f"    p[{i}] = {c_literal(v, False)};\n" for i, v in enumerate(st.preview))
     out_fn = (f"        a = {tanh}(a); /* the squashed (tanh) output */\n" if policy.squash else
               "        a = a < -1 ? -1 : (a > 1 ? 1 : a); /* clipped to [-1, 1] */\n")
     act_name = {"relu": "ReLU", "tanh": "tanh"}[policy.activation]
