@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import os
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -31,6 +32,7 @@ import numpy as np
 import tomllib
 
 from . import layout as L
+from .errors import InputError
 from .files import atomic_write_text, check_finite_tree, read_settings
 from .params import ArmParams, PerJoint
 from .sensing import biquad_steady_state, design_lowpass, hall_resolution
@@ -478,6 +480,29 @@ class Scenario:
         the path.
         """
         data = read_settings(path, name, formats=("toml",))
+        return cls._from_toml(data, f"{name} {str(path)!r}")
+
+    @classmethod
+    def loads(cls, text: str, name: str = "scenario") -> Scenario:
+        """Read a scenario from TOML text, in memory, with the checks of :meth:`load`.
+
+        ``name`` is how messages refer to the text: malformed TOML and every bad value raise
+        ``ValueError`` (:class:`~twolink_gym.errors.InputError`) starting with it.
+
+        >>> Scenario.loads('extends = "paper"\\npayload = 0.2').payload  # [kg]
+        0.2
+        """
+        if not isinstance(text, str):
+            raise InputError(f"{name} must be TOML text (a str), got {type(text).__name__}")
+        try:
+            data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise InputError(f"{name}: not valid TOML: {exc}") from None
+        return cls._from_toml(data, name)
+
+    @classmethod
+    def _from_toml(cls, data: dict[str, Any], where: str) -> Scenario:
+        """The scenario of a parsed TOML table; a ``ValueError`` is prefixed by ``where``."""
         try:
             # NaN and inf are mistakes everywhere except [limits], where inf switches a bound
             # off (Limits' docstring); Limits itself rejects NaN and values <= 0
@@ -489,7 +514,7 @@ class Scenario:
             base = _builtin(base_name) if base_name else None
             return cls.from_dict(data, base=base)
         except ValueError as exc:
-            raise ValueError(f"{name} {str(path)!r}: {exc}") from None
+            raise InputError(f"{where}: {exc}") from None
 
     def save(self, path: str | Path) -> None:
         """Write the scenario as TOML, atomically (a temporary file renamed over ``path``)."""
@@ -586,15 +611,19 @@ def _builtin(name: str) -> Scenario:
     return Scenario.from_dict(data, base=base)
 
 
-def get_scenario(spec: str | Scenario | Path | None = "paper") -> Scenario:
-    """A built-in scenario by name (``SCENARIO_NAMES``), a TOML file path, or an instance."""
+def get_scenario(spec: str | Scenario | os.PathLike[str] | None = "paper",
+                 name: str = "scenario") -> Scenario:
+    """A built-in scenario by name (``SCENARIO_NAMES``), a TOML file path, or an instance.
+
+    ``name`` is how messages refer to the argument (``"--scenario"`` on the command line).
+    """
     if spec is None:
         spec = "paper"
     if isinstance(spec, Scenario):
         return spec
-    if isinstance(spec, Path) or (isinstance(spec, str) and spec.endswith(".toml")):
-        return Scenario.load(spec)
+    if isinstance(spec, os.PathLike) or (isinstance(spec, str) and spec.endswith(".toml")):
+        return Scenario.load(Path(spec), name=name)
     if isinstance(spec, str) and spec in SCENARIO_NAMES:
         return _builtin(spec)
-    raise ValueError(f"scenario must be one of {list(SCENARIO_NAMES)}, a .toml path or a "
+    raise InputError(f"{name} must be one of {list(SCENARIO_NAMES)}, a .toml path or a "
                      f"Scenario, got {spec!r}")
