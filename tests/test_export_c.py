@@ -19,7 +19,7 @@ import subprocess
 import numpy as np
 import pytest
 
-from twolink_gym import get_scenario
+from twolink_gym import NCSMC, get_scenario
 from twolink_gym.export import (
     EXPORTABLE_CONTROLLERS,
     CController,
@@ -222,6 +222,19 @@ def test_bad_gains_file_and_output_folder(tmp_path):
     (tmp_path / "file").write_text("")
     with pytest.raises(ValueError, match="out"):
         export_controller("ncsmc", out=tmp_path / "file")
+
+
+def test_gains_source_says_where_the_gains_came_from(tmp_path):
+    path = tmp_path / "g.json"
+    NCSMC().gains.replace(k1=7.0).save(path)
+    for gains, said in ((None, "the controller's defaults"), (path, str(path)),
+                        (str(path), str(path)), ({"k1": 7.0}, "given in Python"),
+                        (NCSMC().gains, "given in Python")):
+        ex = export_controller("ncsmc", gains=gains, out=tmp_path / "x")
+        assert ex.gains_source == said
+        assert f"gains: {said};" in ex.header.read_text()
+    assert export_controller("ncsmc", out=tmp_path / "x", source="a tuner").gains_source == \
+        "a tuner"
 
 
 def test_missing_compiler(tmp_path, monkeypatch):

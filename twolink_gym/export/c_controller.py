@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -739,10 +740,10 @@ twolink_init. The simulator stops such an arm as diverged.
 class ExportedController:
     """What :func:`export_controller` wrote.
 
-    ``folder`` holds ``header``, ``source``, ``example`` and ``readme``; ``build_command`` is
-    the documented one-line build (run in ``folder``); ``controller`` and ``scenario`` name
-    what was exported, ``gains`` the gain set, ``source`` where the gains came from;
-    ``float32`` says whether reals are ``float``.
+    ``folder`` holds ``header``, ``source`` (the ``.c`` file), ``example`` and ``readme``;
+    ``build_command`` is the documented one-line build (run in ``folder``); ``controller`` and
+    ``scenario`` name what was exported, ``gains`` the gain set, ``gains_source`` where the
+    gains came from; ``float32`` says whether reals are ``float``.
     """
 
     folder: Path
@@ -780,21 +781,21 @@ def _check_controller(controller: Any, gains: Any) -> tuple[KernelController, st
     elif controller.name not in EXPORTABLE_CONTROLLERS:
         raise ValueError(f"controller {controller.name!r} has no gains: there is nothing to "
                          f"export (one of {list(EXPORTABLE_CONTROLLERS)})")
-    gains_source = "the controller's defaults"
     base = make_controller(controller)
     assert isinstance(base, KernelController)  # from a name or a KernelController
     gt = base.gains_type
     assert gt is not None  # the exportable controllers have gains
-    if isinstance(gains, (str, os.PathLike)):
+    if gains is None:
+        gains_source = "the controller's defaults"
+    elif isinstance(gains, (str, os.PathLike)):
         gains_source = str(gains)
         gains = gt.load(Path(gains), name="gains")
+    else:
+        gains_source = "given in Python"
     try:
         ctrl = base if gains is None else base.with_gains(gains)
     except (ValueError, TypeError) as exc:
         raise ValueError(f"gains: {exc}") from None
-    if gains is not None and not isinstance(gains, (str, os.PathLike)) and \
-            gains_source == "the controller's defaults":
-        gains_source = "given in Python"
     return ctrl, gains_source
 
 
@@ -808,7 +809,9 @@ def controller_sources(controller: Any = "ncsmc", gains: Any = None,
     return _prepare(controller, gains, scenario, float32, source)[3]
 
 
-def _prepare(controller: Any, gains: Any, scenario: Any, float32: Any, source: Any
+def _prepare(controller: str | KernelController,
+             gains: GainSet | Mapping[str, Any] | str | os.PathLike[str] | None,
+             scenario: str | Scenario | os.PathLike[str], float32: bool, source: str | None
              ) -> tuple[KernelController, str, Scenario, dict[str, str]]:
     ctrl, gains_source = _check_controller(controller, gains)
     if not isinstance(float32, bool):
@@ -850,7 +853,8 @@ def export_controller(controller: Any = "ncsmc", gains: Any = None,
     ``scenario`` (name, TOML path or :class:`~twolink_gym.scenarios.Scenario`, Hall sensing)
     gives the sensing chain, the timing and the torque limit; the controller's model of the arm
     is its own (docs/design.md §3). ``float32``: every real a ``float``. ``source``: where the
-    gains came from, for the header comment (default: the gains file, or "defaults").
+    gains came from, for the header comment (default: the gains file's path, "given in Python"
+    or "the controller's defaults").
 
     Returns the :class:`ExportedController`. Bad input -- an unknown controller, ``passive``
     (no gains), NaN or negative gains, a scenario with exact sensing, an output folder that
