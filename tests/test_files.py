@@ -10,13 +10,17 @@ import textwrap
 import numpy as np
 import pytest
 
+from twolink_gym.errors import InputError
 from twolink_gym.files import (
     atomic_output,
     atomic_write_text,
     check_finite_tree,
     ensure_dir,
+    input_file,
     read_settings,
 )
+from twolink_gym.riglog import read_log
+from twolink_gym.trajectories import load_fourier_table
 
 
 def test_read_settings_parses_toml_and_json(tmp_path):
@@ -49,6 +53,27 @@ def test_read_settings_rejects(tmp_path, name, content, match):
 def test_read_settings_rejects_a_folder(tmp_path):
     with pytest.raises(ValueError, match="is not a file"):
         read_settings(tmp_path, name="scenario")
+
+
+def test_input_file_names_the_argument(tmp_path):
+    (tmp_path / "f.csv").write_text("t\n")
+    assert input_file(str(tmp_path / "f.csv"), "LOG") == tmp_path / "f.csv"
+    for bad, msg in ((tmp_path / "none.csv", f"LOG: no such file {str(tmp_path / 'none.csv')!r}"),
+                     (tmp_path, f"LOG: {str(tmp_path)!r} is not a file"),
+                     (3, "LOG must be a file path, got int")):
+        with pytest.raises(InputError) as info:
+            input_file(bad, "LOG")  # type: ignore[arg-type]  # 3: the bad input
+        assert str(info.value) == msg
+
+
+@pytest.mark.parametrize("reader", [read_log, load_fourier_table])
+def test_the_file_readers_check_through_input_file(tmp_path, reader):
+    for bad in (tmp_path / "none.csv", tmp_path):
+        with pytest.raises(InputError) as info:
+            reader(bad, "F")
+        with pytest.raises(InputError) as direct:
+            input_file(bad, "F")
+        assert str(info.value) == str(direct.value)
 
 
 def test_check_finite_tree_names_the_key():

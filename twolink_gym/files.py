@@ -2,7 +2,9 @@
 
 Every file the project reads from a user (scenario, gains, search-space and training-config
 TOML or JSON) goes through :func:`read_settings`, which turns a missing file, a folder, an
-unreadable file or malformed syntax into a ``ValueError`` that names the argument and the file.
+unreadable file or malformed syntax into a ``ValueError`` that names the argument and the file;
+the readers of other formats (rig logs, reference tables) start with its first check,
+:func:`input_file`.
 Only safe parsers are used (``tomllib``, ``json``): these files cannot run code.
 
 Every file the project writes (tables, gains, figures, models, rollouts) goes through
@@ -30,7 +32,9 @@ from typing import Any
 import numpy as np
 import tomllib
 
-__all__ = ["read_settings", "ensure_dir", "output_file", "atomic_write_text",
+from .errors import InputError
+
+__all__ = ["input_file", "read_settings", "ensure_dir", "output_file", "atomic_write_text",
            "atomic_write_bytes", "atomic_output", "check_finite_tree", "jsonable",
            "package_versions"]
 
@@ -86,6 +90,23 @@ def _reject_constant(token: str) -> float:
     raise ValueError(f"non-finite number {token} (JSON allows only finite numbers)")
 
 
+def input_file(path: str | os.PathLike[str], name: str = "file") -> Path:
+    """``path`` as a :class:`~pathlib.Path`, checked to be a file path that exists and is a
+    file (not a folder): the first check of every reader of a user's file.
+
+    ``name`` is how the caller refers to the file (``"LOG"``, ``"--gains"``) in messages.
+    Raises :class:`~twolink_gym.errors.InputError` (a ``ValueError``) naming ``name``.
+    """
+    if not isinstance(path, (str, os.PathLike)):
+        raise InputError(f"{name} must be a file path, got {type(path).__name__}")
+    p = Path(path)
+    if not p.exists():
+        raise InputError(f"{name}: no such file {str(p)!r}")
+    if not p.is_file():
+        raise InputError(f"{name}: {str(p)!r} is not a file")
+    return p
+
+
 def read_settings(path: str | os.PathLike[str], name: str = "file",
                   formats: tuple[str, ...] = ("toml", "json")) -> dict[str, Any]:
     """Parse a TOML (``.toml``) or JSON (any other suffix) settings file into a dict.
@@ -100,10 +121,7 @@ def read_settings(path: str | os.PathLike[str], name: str = "file",
     kind = _FORMATS.get(p.suffix.lower(), "json")
     if kind not in formats:
         raise ValueError(f"{name}: {str(p)!r} must be a {' or '.join(formats)} file")
-    if not p.exists():
-        raise ValueError(f"{name}: no such file {str(p)!r}")
-    if not p.is_file():
-        raise ValueError(f"{name}: {str(p)!r} is not a file")
+    input_file(p, name)
     try:
         text = p.read_text(encoding="utf-8")
     except UnicodeDecodeError:

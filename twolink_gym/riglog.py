@@ -46,7 +46,7 @@ from typing import Any
 
 import numpy as np
 
-from .files import atomic_output
+from .files import atomic_output, input_file
 
 __all__ = ["RigLog", "read_log", "write_log", "log_from_rollout", "check_log",
            "REQUIRED_COLUMNS", "OPTIONAL_COLUMNS", "MAX_JITTER", "MIN_DURATION", "MIN_ROWS",
@@ -294,14 +294,8 @@ def read_log(path: str | os.PathLike[str], name: str = "LOG") -> RigLog:
     data row (1-based; comment lines not counted) -- the full list is in the module docstring.
     Columns outside the format are ignored and listed in :attr:`RigLog.notes`.
     """
-    if not isinstance(path, (str, os.PathLike)):
-        raise ValueError(f"{name} must be a file path, got {type(path).__name__}")
-    p = Path(path)
+    p = input_file(path, name)
     where = f"{name}: {str(p)!r}"
-    if not p.exists():
-        raise ValueError(f"{where}: no such file")
-    if not p.is_file():
-        raise ValueError(f"{where} is not a file")
     try:
         _check_size(p, where)
         cols, skip = _header(p, where)

@@ -50,11 +50,11 @@ import math
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
 
+from .files import input_file
 from .jit import njit
 from .params import ArmParams, PerJoint
 from .trig import sincos
@@ -679,14 +679,8 @@ def load_fourier_table(path: str | os.PathLike[str], name: str = "trajectory") -
     ``name`` for that, a missing or unreadable file, a wrong header, a non-numeric or
     non-finite cell, or rows that disagree with the series.
     """
-    if not isinstance(path, (str, os.PathLike)):
-        raise ValueError(f"{name} must be a file path, got {type(path).__name__}")
-    p = Path(path)
+    p = input_file(path, name)
     where = f"{name}: {str(p)!r}"
-    if not p.exists():
-        raise ValueError(f"{where}: no such file")
-    if not p.is_file():
-        raise ValueError(f"{where} is not a file")
     try:
         with open(p, encoding="utf-8-sig", newline="") as f:
             first = f.readline().strip()
