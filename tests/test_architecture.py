@@ -25,7 +25,9 @@ from importlib.metadata import version
 from pathlib import Path
 
 import pytest
+import tomllib
 
+import twolink_gym
 from twolink_gym.cli import main
 from twolink_gym.commands import Command, available_commands, load_command
 
@@ -85,6 +87,14 @@ def test_top_level_help_and_version(capsys):
     assert capsys.readouterr().out.strip() == f"twolink-gym {version('twolink-gym')}"
     assert main(["no-such-command"]) == 2
     assert "unknown command 'no-such-command'" in capsys.readouterr().err
+
+
+def test_the_version_is_written_once():
+    """pyproject.toml holds the version; ``__version__`` is read from the installed metadata."""
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    assert twolink_gym.__version__ == version("twolink-gym") == project["version"]
+    assert not re.search(r"^__version__\s*=\s*['\"]", (ROOT / "twolink_gym" / "__init__.py")
+                         .read_text(), re.M)
 
 
 def test_a_new_package_adds_a_command_without_touching_the_core(tmp_path):

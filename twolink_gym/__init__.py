@@ -13,6 +13,8 @@ Public API (docs/design.md §6): :class:`ArmParams`, :class:`Gains`, :mod:`dynam
 chunks, for envs and tuners), the scenarios, controllers, trajectories and metrics.
 """
 
+from importlib.metadata import PackageNotFoundError, version
+
 from . import dynamics
 from .controllers import (
     CONTROLLERS,
@@ -71,7 +73,11 @@ from .trajectories import (
     make_trajectory,
 )
 
-__version__ = "0.1.0"
+try:  # pyproject.toml is the one place the version is written; the installed metadata has it
+    __version__ = version("twolink-gym")
+except PackageNotFoundError:  # a source tree on sys.path that was never installed
+    __version__ = "0+unknown"
+del PackageNotFoundError, version  # not part of the package's namespace
 
 __all__ = [
     "ActuatorParams", "ArmParams", "BatchSimulator", "BoundaryLayerGains", "BoundaryLayerSMC",
