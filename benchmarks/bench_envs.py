@@ -50,6 +50,7 @@ import numpy as np
 
 from twolink_gym.bench import common  # the quiet-machine wait, timing and machine helpers
 from twolink_gym.bench.speed import warmup
+from twolink_gym.files import jsonable
 
 IDS = ("twolink_gym/Gains-v0", "twolink_gym/Residual-v0", "twolink_gym/Torque-v0")
 TARGET_OVERHEAD_US = 20.0  # (a): single env step() minus the kernel time of its control steps
@@ -469,7 +470,7 @@ def main(argv: list[str] | None = None) -> int:
         print_breakdown(res)
         if args.json:
             from twolink_gym.files import atomic_write_text  # a kill leaves no half file
-            atomic_write_text(args.json, json.dumps(common.jsonable(res), indent=2) + "\n")
+            atomic_write_text(args.json, json.dumps(jsonable(res), indent=2) + "\n")
         return 0
     snap0 = common.cpu_snapshot()
     results: dict[str, Any] = {"envs": {}, "peers": {}}
@@ -535,7 +536,7 @@ def main(argv: list[str] | None = None) -> int:
                "other_cores_whole_run": other, "noisy_items": noisy, "wait_quiet": common.QUIET,
                "results": results, "table": rows, "targets": tgt, "measured_s": measured_s}
         from twolink_gym.files import atomic_write_text  # a kill leaves no half file
-        atomic_write_text(args.json, json.dumps(common.jsonable(doc), indent=2) + "\n")
+        atomic_write_text(args.json, json.dumps(jsonable(doc), indent=2) + "\n")
         print(f"wrote {args.json}")
     return 0
 

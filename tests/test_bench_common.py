@@ -18,13 +18,13 @@ from twolink_gym.bench.common import (
     QUIET,
     Times,
     cpu_snapshot,
-    jsonable,
     machine_info,
     other_cores,
     repeat,
     summary,
     wait_quiet,
 )
+from twolink_gym.files import jsonable
 
 
 def test_summary_of_known_times():
@@ -131,7 +131,7 @@ def test_machine_info_names_the_versions_and_is_json():
     import twolink_gym
 
     info = machine_info()
-    assert info["twolink_gym"] == twolink_gym.__version__
+    assert info["twolink-gym"] == twolink_gym.__version__
     assert info["numba"] == numba.__version__ and info["numpy"] == np.__version__
     for key in ("platform", "cpu", "cpu_count", "python", "scipy", "gymnasium",
                 "NUMBA_NUM_THREADS", "numba_num_threads_used", "git_commit"):

@@ -21,10 +21,10 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import numpy as np
+from ..files import package_versions
 
 __all__ = ["QUIET", "CpuSnapshot", "Times", "cpu_model", "cpu_snapshot", "git_commit",
-           "jsonable", "machine_info", "other_cores", "repeat", "summary", "timed",
+           "machine_info", "other_cores", "repeat", "summary", "timed",
            "wait_quiet"]
 
 CpuSnapshot = tuple[float | None, float, float]
@@ -131,19 +131,6 @@ def summary(times: list[float], steps: int, unit: str = "control") -> dict[str, 
             "times_s": list(times), "other_cores": getattr(times, "other_cores", None)}
 
 
-def jsonable(obj: Any) -> Any:
-    """``obj`` with dict keys as strings, tuples as lists and numpy arrays/scalars as Python."""
-    if isinstance(obj, dict):
-        return {str(k): jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, np.generic):
-        return obj.item()
-    return obj
-
-
 def cpu_model() -> str:
     """The CPU's model name from /proc/cpuinfo (else ``platform.processor()`` or "unknown")."""
     try:
@@ -166,12 +153,10 @@ def git_commit() -> str | None:
 
 
 def machine_info() -> dict[str, Any]:
-    """Platform, CPU, library versions, numba threading and cache settings, git commit."""
-    import gymnasium
+    """Platform, CPU, library versions (:func:`twolink_gym.files.package_versions`: by
+    distribution name, ``twolink-gym``, ``numpy``, ..., and ``python``), numba threading and
+    cache settings, git commit."""
     import numba
-    import scipy
-
-    import twolink_gym
 
     affinity: int | None
     try:
@@ -185,9 +170,7 @@ def machine_info() -> dict[str, Any]:
     return {
         "platform": platform.platform(), "machine": platform.machine(), "cpu": cpu_model(),
         "cpu_count": os.cpu_count(), "cpu_affinity": affinity,
-        "python": platform.python_version(), "numpy": np.__version__,
-        "numba": numba.__version__, "scipy": scipy.__version__,
-        "gymnasium": gymnasium.__version__, "twolink_gym": twolink_gym.__version__,
+        **package_versions("twolink-gym", "numpy", "numba", "scipy", "gymnasium"),
         # numba.config sets its settings at import time, from the environment
         "NUMBA_NUM_THREADS": numba.config.NUMBA_NUM_THREADS,  # type: ignore[attr-defined]  # set at run time
         "numba_num_threads_used": numba.get_num_threads(), "numba_threading_layer": layer,

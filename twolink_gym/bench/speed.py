@@ -49,10 +49,10 @@ from typing import Any
 
 import numpy as np
 
+from ..files import jsonable
 from .common import (
     QUIET,
     cpu_snapshot,
-    jsonable,
     machine_info,
     other_cores,
     repeat,
@@ -154,8 +154,8 @@ import json, time
 t0 = time.perf_counter()
 import twolink_gym
 t = time.perf_counter() - t0
-from twolink_gym.bench.common import jsonable
 from twolink_gym.bench.speed import warmup
+from twolink_gym.files import jsonable
 print(json.dumps(jsonable(warmup(import_s=t))))
 """
 
