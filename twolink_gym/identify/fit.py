@@ -24,22 +24,27 @@ measured angles and applied torques in five steps:
    uncertain at its limit); ``"slow"`` -- rows with :math:`|\dot q_j| < v_{min}`, where the
    smooth Coulomb term changes sign and a stick phase, the filter's smoothing of a reversal and
    the sign of a near-zero velocity estimate make :math:`F_c s(\dot q)` unreliable.
-   :math:`v_{min}` defaults to :math:`\max(10 v_c, 0.05\ \mathrm{rad/s}, 5\sigma_v)` with
-   :math:`\sigma_v` the velocity noise left by the filter
-   (:math:`\sigma_v^2 = (2\pi)^2 S f_c^3/3`, :math:`S = \Delta^2/(6 f_s)` the quantisation
-   noise density of resolution :math:`\Delta`). ``"not_finite"`` counts rows with NaN/inf.
+   :math:`v_{min}` defaults, per joint j, to :math:`\max(10 v_c, 5\sigma_v, 0.25\,v_{95,j})`:
+   :math:`v_c` the smooth Coulomb term's ``coulomb_velocity``, :math:`\sigma_v` the velocity
+   noise left by the filter (:math:`\sigma_v^2 = (2\pi)^2 S f_c^3/3`, :math:`S =
+   \Delta^2/(6 f_s)` the quantisation noise density of the base scenario's Hall resolution
+   :math:`\Delta`; 0 for exact sensing) and :math:`v_{95,j}` the 95th percentile of
+   :math:`|\dot q_j|` off the filter edges (``SPEED_FRACTION`` = 0.25 of it: the slowest quarter
+   of the motion is left out). ``"not_finite"`` counts rows with NaN/inf.
 5. **Solve.** Columns are scaled to unit norm; parameters that the data do not excite
    (see below) are fixed at the base scenario's value and moved to the known side; the rest are
    solved by ``scipy.optimize.lsq_linear`` with bounds :math:`\theta \ge 0` (all seven are
    physically non-negative). A parameter on its bound is reported in ``warnings``.
 
 **Cutoff rule** (``cutoff_hz=None``): the highest frequency below 40 Hz at which the Welch power
-spectral density of the (linearly detrended) angles exceeds 100 times the quantisation noise
-floor :math:`S = \Delta^2/(6 f_s)` (the white-noise density of a uniform rounding error of
-width :math:`\Delta`; :math:`\Delta` from the base scenario's Hall resolution, or, for exact
-sensing, the median PSD between :math:`f_s/4` and :math:`f_s/2`), clipped to [5, 15] Hz. Above
-it the angles are mostly quantisation noise, which the double differentiation amplifies by
-:math:`(2\pi f)^4`; below it the filter would cut real motion and bias the nonlinear terms.
+spectral density of the (linearly detrended) angles, the larger of the two joints', exceeds
+``CUTOFF_FLOOR_RATIO`` = 10 times the quantisation noise floor :math:`S = \Delta^2/(6 f_s)` (the
+white-noise density of a uniform rounding error of width :math:`\Delta`; :math:`\Delta` from the
+base scenario's Hall resolution, or, for exact sensing, :math:`S` the median PSD between
+:math:`f_s/4` and :math:`f_s/2`), clipped to ``CUTOFF_RANGE`` = [5, 25] Hz (its top at most
+:math:`0.4 f_s`); the top of that range when no frequency qualifies. Above it the angles are
+mostly quantisation noise, which the double differentiation amplifies by :math:`(2\pi f)^4`;
+below it the filter would cut real motion and bias the nonlinear terms.
 
 **Not excited** (kept at the base value, ``identified`` False, a warning): a column whose
 contribution at a typical value (:data:`TYPICAL`) is below :math:`10^{-3}` of the torque RMS on
@@ -66,7 +71,8 @@ from scipy import optimize, signal
 from ..scenarios import Scenario
 from .regressor import I_B, I_FC, I_J, I_PAYLOAD, N_PARAMS, PARAM_NAMES, regressor
 
-__all__ = ["LinearFit", "fit_linear", "choose_cutoff", "TYPICAL"]
+__all__ = ["LinearFit", "fit_linear", "choose_cutoff", "linear_torque", "log_arrays", "TYPICAL",
+           "MIN_LOG_ROWS"]
 
 TYPICAL: tuple[float, ...] = (0.1, 0.1, 0.1, 0.1, 0.5, 0.5, 0.1)
 """A typical magnitude per parameter (units of ``PARAM_UNITS``), the yardstick of the
@@ -191,21 +197,27 @@ def _latency(t: np.ndarray, base: Scenario) -> float:
     return float(np.mean(age))
 
 
-def _check_log(log: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+MIN_LOG_ROWS = 8
+"""The fewest rows :func:`log_arrays` accepts (the fit and the refinement need far more and
+say so; this only keeps an empty or one-row log out)."""
+
+
+def log_arrays(log: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(t (n,) [s], q (n, 2) [rad], tau (n, 2) [N m])`` of a log as float64 arrays: a
+    :class:`~twolink_gym.riglog.RigLog`, or anything with those attributes. ``ValueError``
+    naming ``log`` for missing attributes, wrong shapes or fewer than :data:`MIN_LOG_ROWS`
+    rows."""
     try:
         t = np.asarray(log.t, dtype=np.float64)
         q = np.asarray(log.q, dtype=np.float64)
         tau = np.asarray(log.tau, dtype=np.float64)
-        dt = float(log.dt)
-    except AttributeError as exc:
-        raise ValueError(f"log must have t, q, tau and dt (a RigLog): {exc}") from None
-    n = t.shape[0]
-    if t.ndim != 1 or q.shape != (n, 2) or tau.shape != (n, 2):
-        raise ValueError(f"log arrays must be t (n,), q (n, 2), tau (n, 2); got {t.shape}, "
-                         f"{q.shape}, {tau.shape}")
-    if not (math.isfinite(dt) and dt > 0):
-        raise ValueError(f"log.dt must be a finite number > 0, got {dt!r}")
-    return t, q, tau, dt
+    except AttributeError:
+        raise ValueError("log must have t (n,), q (n, 2) and tau (n, 2) (a RigLog)") from None
+    n = t.shape[0] if t.ndim == 1 else -1
+    if n < MIN_LOG_ROWS or q.shape != (n, 2) or tau.shape != (n, 2):
+        raise ValueError(f"log: t must be (n,) with n >= {MIN_LOG_ROWS} and q, tau (n, 2); got "
+                         f"{t.shape}, {q.shape}, {tau.shape}")
+    return t, q, tau
 
 
 def fit_linear(log: _Log, base: Scenario, *, cutoff_hz: float | None = None,
@@ -223,7 +235,13 @@ def fit_linear(log: _Log, base: Scenario, *, cutoff_hz: float | None = None,
     """
     if not isinstance(base, Scenario):
         raise ValueError(f"base must be a Scenario, got {type(base).__name__}")
-    t, q, tau, dt = _check_log(log)
+    t, q, tau = log_arrays(log)
+    try:
+        dt = float(log.dt)
+    except AttributeError:
+        raise ValueError("log must have dt, its control period [s] (a RigLog)") from None
+    if not (math.isfinite(dt) and dt > 0):
+        raise ValueError(f"log.dt must be a finite number > 0, got {dt!r}")
     n = t.shape[0]
     fs = 1.0 / dt
     vc = base.actuator.coulomb_velocity
@@ -244,21 +262,7 @@ def fit_linear(log: _Log, base: Scenario, *, cutoff_hz: float | None = None,
     def lowpass(x: np.ndarray) -> np.ndarray:
         return signal.sosfiltfilt(sos, x, axis=0)
 
-    finite = np.isfinite(q).all(axis=1) & np.isfinite(tau).all(axis=1)
-    qc = np.where(finite[:, None], q, np.nan)
-    if not finite.all():  # bridge gaps for the filter; the rows stay excluded
-        for j in range(2):
-            qc[:, j] = np.interp(t, t[finite], q[finite, j])
-    q_f = lowpass(qc)
-    dq_f = np.gradient(q_f, dt, axis=0)
-    ddq_f = np.gradient(dq_f, dt, axis=0)
-    # to the torque's time t + dt/2 from the angles' time t - latency
-    t_eval = t + 0.5 * dt
-    t_src = t - lat
-    qs, dqs, ddqs = (np.stack([np.interp(t_eval, t_src, x[:, j]) for j in range(2)], -1)
-                     for x in (q_f, dq_f, ddq_f))
-    Y, known = regressor(qs, dqs, ddqs, base.arm, vc)
-    tau_c = np.where(finite[:, None], tau, 0.0)
+    finite, dqs, Y, known, tau_c = _regression(t, q, tau, dt, sos, lat, base)
     y_f = lowpass(tau_c - known)
     Y_f = lowpass(Y.reshape(n, -1)).reshape(n, 2, N_PARAMS)
 
@@ -351,7 +355,7 @@ def fit_linear(log: _Log, base: Scenario, *, cutoff_hz: float | None = None,
     for _ in range(3):  # the std-error check may fix more parameters
         th, active, r, scale = solve(free)
         ok = free & ~active
-        cov, _, _ = _covariance(A[:, ok], r, A.shape[0] - int(free.sum()))
+        cov = _covariance(A[:, ok], r, A.shape[0] - int(free.sum()))
         se = np.full(N_PARAMS, np.nan)
         se[ok] = np.sqrt(np.diag(cov))
         weak = ok & (se > 0.5 * np.asarray(TYPICAL))
@@ -372,7 +376,7 @@ def fit_linear(log: _Log, base: Scenario, *, cutoff_hz: float | None = None,
     sc[sc == 0] = 1.0
     cond = float(np.linalg.cond(Ao / sc)) if ok.any() else float("nan")
     r_free = b - A @ theta
-    cov, _, _ = _covariance(Ao, r_free, A.shape[0] - int(ok.sum()))
+    cov = _covariance(Ao, r_free, A.shape[0] - int(ok.sum()))
     stderr = np.full(N_PARAMS, np.nan)
     stderr[ok] = np.sqrt(np.diag(cov))
     stderr_blocks = np.full(N_PARAMS, np.nan)
@@ -392,13 +396,49 @@ def fit_linear(log: _Log, base: Scenario, *, cutoff_hz: float | None = None,
     )
 
 
-def _covariance(A: np.ndarray, r: np.ndarray, dof: int) -> tuple[np.ndarray, float, int]:
+def _regression(t: np.ndarray, q: np.ndarray, tau: np.ndarray, dt: float, sos: np.ndarray,
+                latency: float, base: Scenario
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Steps 1-3 of the module docstring up to the filtering of the regressor: ``(finite (n,)
+    the rows without NaN/inf, dq (n, 2) the filtered velocity at the torque's time [rad/s],
+    Y (n, 2, 7), tau_0 (n, 2) [N m], tau (n, 2) with the non-finite rows zeroed)``; ``sos``
+    the zero-phase filter, ``latency`` [s] the angles' mean age."""
+    finite = np.isfinite(q).all(axis=1) & np.isfinite(tau).all(axis=1)
+    qc = np.where(finite[:, None], q, np.nan)
+    if not finite.all():  # bridge gaps for the filter; the rows stay excluded
+        for j in range(2):
+            qc[:, j] = np.interp(t, t[finite], q[finite, j])
+    q_f = signal.sosfiltfilt(sos, qc, axis=0)
+    dq_f = np.gradient(q_f, dt, axis=0)
+    ddq_f = np.gradient(dq_f, dt, axis=0)
+    # to the torque's time t + dt/2 from the angles' time t - latency
+    t_eval = t + 0.5 * dt
+    t_src = t - latency
+    qs, dqs, ddqs = (np.stack([np.interp(t_eval, t_src, x[:, j]) for j in range(2)], -1)
+                     for x in (q_f, dq_f, ddq_f))
+    Y, known = regressor(qs, dqs, ddqs, base.arm, base.actuator.coulomb_velocity)
+    return finite, dqs, Y, known, np.where(finite[:, None], tau, 0.0)
+
+
+def linear_torque(lin: LinearFit, log: _Log, base: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """``(measured, predicted)`` torque [N m], shape (n, 2), of the linear fit ``lin`` on
+    ``log``: both through the fit's zero-phase filter (module docstring, steps 1-3), the
+    prediction the nominal arm's inverse dynamics plus the regressor times the fitted
+    parameters, :math:`\tau_0 + Y\theta`."""
+    t, q, tau = log_arrays(log)
+    dt = float(log.dt)
+    sos = signal.butter(FILTER_ORDER, lin.cutoff_hz, fs=1.0 / dt, output="sos")
+    _, _, Y, known, tau_c = _regression(t, q, tau, dt, sos, lin.latency, base)
+    pred = known + Y @ np.asarray(lin.theta, dtype=float)
+    return signal.sosfiltfilt(sos, tau_c, axis=0), signal.sosfiltfilt(sos, pred, axis=0)
+
+
+def _covariance(A: np.ndarray, r: np.ndarray, dof: int) -> np.ndarray:
     """sigma^2 (A^T A)^-1 with sigma^2 = |r|^2 / dof (white-residual assumption)."""
-    p = A.shape[1]
-    if p == 0:
-        return np.zeros((0, 0)), 0.0, dof
+    if A.shape[1] == 0:
+        return np.zeros((0, 0))
     s2 = float(r @ r) / max(dof, 1)
-    return s2 * np.linalg.pinv(A.T @ A), s2, dof
+    return s2 * np.linalg.pinv(A.T @ A)
 
 
 def _jackknife(A: np.ndarray, b: np.ndarray, time_of_row: np.ndarray, n: int) -> np.ndarray:

@@ -49,8 +49,10 @@ from typing import Any
 import numpy as np
 from scipy import optimize
 
+from ..riglog import RigLog
 from ..rollout import BatchSimulator
 from ..scenarios import Scenario, Uncertainty
+from .fit import LinearFit, log_arrays
 from .regressor import PARAM_NAMES
 
 __all__ = ["PARAM_NAMES", "Refinement", "refine", "predict", "scenario_params",
@@ -129,21 +131,6 @@ def _scale(name: str, value: float) -> float:
 
 
 # --- the log -----------------------------------------------------------------------------------
-
-
-def _log_arrays(log: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(t (n,), q (n, 2), tau (n, 2))`` of a log (a RigLog, or anything with those)."""
-    try:
-        t = np.asarray(log.t, dtype=np.float64)
-        q = np.asarray(log.q, dtype=np.float64)
-        tau = np.asarray(log.tau, dtype=np.float64)
-    except AttributeError:
-        raise ValueError("log must have t (n,), q (n, 2) and tau (n, 2)") from None
-    n = t.shape[0] if t.ndim == 1 else -1
-    if n < 8 or q.shape != (n, 2) or tau.shape != (n, 2):
-        raise ValueError(f"log: t must be (n,) with n >= 8 and q, tau (n, 2); got "
-                         f"{t.shape}, {q.shape}, {tau.shape}")
-    return t, q, tau
 
 
 def _check_period(t: np.ndarray, base: Scenario) -> float:
@@ -338,15 +325,15 @@ class Refinement:
 
 
 def refine(
-    log: Any,
+    log: RigLog,
     base: Scenario,
-    start: Any = None,
+    start: Scenario | Mapping[str, float] | LinearFit | None = None,
     *,
     window_s: float = 0.5,
     params: Sequence[str] = PARAM_NAMES,
     fit_start: bool = True,
     smooth_s: float = 0.03,
-    sample_lag: Any = None,
+    sample_lag: float | np.ndarray | None = None,
     exclude_saturated: bool = True,
     max_nfev: int = 30,
     rel_step: float = 1e-5,
@@ -374,7 +361,7 @@ def refine(
     if bad or len(set(params)) != len(params):
         raise ValueError(f"params must be distinct names of {list(PARAM_NAMES)}, got "
                          f"{list(params)}")
-    t, q, tau = _log_arrays(log)
+    t, q, tau = log_arrays(log)
     dt = _check_period(t, base)
     lags = _lags(t, base, sample_lag)
     ts = t - lags
@@ -533,7 +520,7 @@ class _Projector:
         return r + np.einsum("wri,wik->wrk", self.b, x)
 
 
-def _lags(t: np.ndarray, base: Scenario, sample_lag: Any) -> np.ndarray:
+def _lags(t: np.ndarray, base: Scenario, sample_lag: float | np.ndarray | None) -> np.ndarray:
     if sample_lag is None:
         return sample_lags(t, base)
     lag = np.broadcast_to(np.asarray(sample_lag, dtype=np.float64), t.shape).copy()
@@ -542,8 +529,9 @@ def _lags(t: np.ndarray, base: Scenario, sample_lag: Any) -> np.ndarray:
     return lag
 
 
-def predict(log: Any, scenario: Scenario, *, window_s: float | None = None,
-            smooth_s: float = 0.03, sample_lag: Any = None) -> np.ndarray:
+def predict(log: RigLog, scenario: Scenario, *, window_s: float | None = None,
+            smooth_s: float = 0.03, sample_lag: float | np.ndarray | None = None
+            ) -> np.ndarray:
     """The angles [rad] (n, 2) the simulator predicts for ``log`` under ``scenario``.
 
     The log is replayed open loop with its torques as :func:`refine` does: in windows of
@@ -555,7 +543,7 @@ def predict(log: Any, scenario: Scenario, *, window_s: float | None = None,
     """
     if not isinstance(scenario, Scenario):
         raise ValueError(f"scenario must be a Scenario, got {type(scenario).__name__}")
-    t, q, tau = _log_arrays(log)
+    t, q, tau = log_arrays(log)
     dt = _check_period(t, scenario)
     lags = _lags(t, scenario, sample_lag)
     win = _cut(t, q, tau, t - lags, scenario, window_s, smooth_s, dt, False)
