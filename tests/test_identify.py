@@ -141,8 +141,10 @@ def test_fit_json_has_every_section(known):
     assert len(val["rms_fitted_rad"]) == len(val["rms_base_rad"]) == 2
     assert set(fit["verdict"]) >= {"nsmc_saturates", "ncsmc_cuts_tv", "ncsmc_tracks_better",
                                    "holds", "lines"}
-    assert fit["versions"]["twolink_gym"] and fit["versions"]["numpy"]
+    assert fit["versions"]["twolink-gym"] and fit["versions"]["numpy"]
     assert len(fit["ranking"]) == 6
+    # the folder holds what fit.json lists and nothing else (no scratch or temporary file)
+    assert sorted(p.name for p in known.out_dir.iterdir()) == sorted(fit["files"].values())
 
 
 def test_report_md_has_every_section(known):

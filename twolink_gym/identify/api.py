@@ -16,22 +16,21 @@ import math
 import os
 import time
 from dataclasses import dataclass
-from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ..files import atomic_write_text, ensure_dir
+from ..files import atomic_write_text, ensure_dir, package_versions
 from ..riglog import RigLog, read_log
 from ..scenarios import SCENARIO_NAMES, Scenario, get_scenario
 from ..verdict import Run, Verdict
 from . import report as R
-from .fit import TYPICAL, LinearFit
+from .fit import TYPICAL, LinearFit, linear_torque
+from .refine import Refinement
 
 __all__ = ["IdentifyResult", "identify", "HOLDOUT_FRACTION", "VALIDATION_WINDOW_S",
-           "FITTED_NAME", "linear_torque", "verdict_lines", "resolve_scenario",
-           "scenario_value", "write_scenario"]
+           "FITTED_NAME", "verdict_lines", "scenario_value", "write_scenario"]
 
 HOLDOUT_FRACTION = 0.2
 """The share of the log (its end) kept out of the fit and predicted for validation."""
@@ -81,14 +80,14 @@ class IdentifyResult:
     stderr: np.ndarray
     identified: np.ndarray
     base_values: np.ndarray
-    linear: Any
-    refinement: Any | None
+    linear: LinearFit
+    refinement: Refinement | None
     rms_fitted: np.ndarray
     rms_base: np.ndarray
     held_out: tuple[float, float]
     held_out_source: str
-    verdict: Any | None
-    ranking: Any | None
+    verdict: Verdict | None
+    ranking: list[Run] | None
     ranking_table: str | None
     warnings: tuple[str, ...]
     files: dict[str, Path]
@@ -107,19 +106,6 @@ class IdentifyResult:
 
 
 # --- scenarios -------------------------------------------------------------------------------
-
-def resolve_scenario(spec: str | os.PathLike[str] | Scenario, name: str = "--scenario"
-                     ) -> Scenario:
-    """A built-in name, a .toml file (errors name ``name``) or a :class:`Scenario`."""
-    if isinstance(spec, Scenario):
-        return spec
-    if isinstance(spec, os.PathLike) or (isinstance(spec, str) and spec.endswith(".toml")):
-        return Scenario.load(Path(spec), name=name)
-    if isinstance(spec, str) and spec in SCENARIO_NAMES:
-        return get_scenario(spec)
-    raise ValueError(f"{name} must be one of {list(SCENARIO_NAMES)} or a .toml file, got "
-                     f"{spec!r}")
-
 
 def scenario_value(scenario: Scenario, name: str) -> float:
     """The value in ``scenario`` of the fitted parameter ``name`` (of ``PARAM_NAMES``; units in
@@ -155,8 +141,11 @@ def write_scenario(path: Path, fitted: Scenario, base: Scenario) -> Scenario:
             "extends": builtin, "name": fitted.name, "payload": float(fitted.payload),
             "actuator": {f: _pair(getattr(fitted.actuator, f)) for f in _ACTUATOR_FIELDS}}
         text = header + tomli_w.dumps(data)
-        if _loads(text, path) == fitted:
-            break
+        try:
+            if Scenario.loads(text) == fitted:
+                break
+        except ValueError:  # the fitted values do not fit this built-in: try the next
+            pass
     else:
         text = header + "# (the whole scenario: it is no built-in one with a few changes)\n" + \
             tomli_w.dumps(fitted.to_dict())
@@ -165,18 +154,6 @@ def write_scenario(path: Path, fitted: Scenario, base: Scenario) -> Scenario:
     if loaded != fitted:  # to_dict/from_dict round-trip every field; this would be a bug
         raise RuntimeError(f"{path} does not read back as the fitted scenario")
     return loaded
-
-
-def _loads(text: str, near: Path) -> Scenario | None:
-    """The scenario a TOML text loads as (None if it does not load), through a scratch file."""
-    scratch = near.with_name(f".{near.stem}.check-{os.getpid()}.toml")
-    try:
-        scratch.write_text(text, encoding="utf-8")
-        return Scenario.load(scratch)
-    except ValueError:
-        return None
-    finally:
-        scratch.unlink(missing_ok=True)
 
 
 # --- the log ---------------------------------------------------------------------------------
@@ -202,20 +179,6 @@ def _rms(pred: np.ndarray, q: np.ndarray) -> np.ndarray:
     if not np.any(ok):
         return np.full(2, np.inf)
     return np.sqrt(np.mean(err[ok] ** 2, axis=0))
-
-
-def _versions() -> dict[str, str]:
-    out = {}
-    for key, dist in (("twolink_gym", "twolink-gym"), ("numpy", "numpy"), ("scipy", "scipy"),
-                      ("numba", "numba")):
-        try:
-            out[key] = version(dist)
-        except PackageNotFoundError:
-            out[key] = "unknown"
-    import platform
-
-    out["python"] = platform.python_version()
-    return out
 
 
 def _estimate(value: float, stderr: float) -> dict[str, Any]:
@@ -270,7 +233,7 @@ def identify(
         seconds[step] = now - clock
         clock = now
 
-    base = resolve_scenario(scenario)
+    base = get_scenario(scenario, name="--scenario")
     rig = log if isinstance(log, RigLog) else read_log(log, "LOG")
     second = None
     if validate is not None:
@@ -408,7 +371,7 @@ def identify(
         "ranking": None if ranking is None else [_run_data(r) for r in ranking],
         "ranking_table": ranking_table,
         "files": {k: p.name for k, p in files.items()},
-        "versions": _versions(),
+        "versions": package_versions("twolink-gym", "numpy", "scipy", "numba"),
         "seconds": seconds["total"],
         "seconds_by_step": seconds,
     }
@@ -427,7 +390,7 @@ MOVED_FRACTION = 0.25
 parameter's typical size, ``fit.TYPICAL``) is named in a warning (:func:`refinement_moved`)."""
 
 
-def refinement_moved(lin: LinearFit, ref: Any | None) -> list[str]:
+def refinement_moved(lin: LinearFit, ref: Refinement | None) -> list[str]:
     """The identified parameters whose refined value differs from the linear fit's by more than
     :data:`MOVED_FRACTION` (``name linear -> refined``): a sign that the rig is not the
     simulator's model, so that fitting its predictions and fitting its torques disagree."""
@@ -478,32 +441,3 @@ def _quoted_stderr(lin: LinearFit) -> np.ndarray:
     blocks = np.asarray(lin.stderr_blocks, dtype=float).reshape(-1)
     white = np.asarray(lin.stderr, dtype=float).reshape(-1)
     return np.where(np.isfinite(blocks), blocks, white)
-
-
-def linear_torque(lin: LinearFit, log: RigLog, base: Scenario) -> tuple[np.ndarray, np.ndarray]:
-    """``(measured, predicted)`` torque [N m], shape (n, 2), of the linear fit on ``log``: both
-    through the fit's zero-phase filter (:mod:`twolink_gym.identify.fit`, steps 1-3), the
-    prediction the nominal arm's inverse dynamics plus the regressor times the fitted
-    parameters."""
-    from scipy import signal
-
-    from .fit import FILTER_ORDER
-    from .regressor import regressor
-
-    t, q, tau, dt = log.t, log.q, log.tau, log.dt
-    sos = signal.butter(FILTER_ORDER, lin.cutoff_hz, fs=1.0 / dt, output="sos")
-    finite = np.isfinite(q).all(axis=1) & np.isfinite(tau).all(axis=1)
-    qc = q.copy()
-    if not finite.all():
-        for j in range(2):
-            qc[:, j] = np.interp(t, t[finite], q[finite, j])
-    q_f = signal.sosfiltfilt(sos, qc, axis=0)
-    dq_f = np.gradient(q_f, dt, axis=0)
-    ddq_f = np.gradient(dq_f, dt, axis=0)
-    t_eval, t_src = t + 0.5 * dt, t - lin.latency
-    qs, dqs, ddqs = (np.stack([np.interp(t_eval, t_src, x[:, j]) for j in range(2)], -1)
-                     for x in (q_f, dq_f, ddq_f))
-    Y, known = regressor(qs, dqs, ddqs, base.arm, base.actuator.coulomb_velocity)
-    pred = known + Y @ np.asarray(lin.theta, dtype=float)
-    measured = signal.sosfiltfilt(sos, np.where(finite[:, None], tau, 0.0), axis=0)
-    return measured, signal.sosfiltfilt(sos, pred, axis=0)

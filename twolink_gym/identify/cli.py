@@ -81,11 +81,11 @@ def _check(args: argparse.Namespace) -> None:
 
 def _design(args: argparse.Namespace) -> int:
     from ..files import output_file
-    from .api import resolve_scenario
+    from ..scenarios import get_scenario
     from .design import design_excitation, write_design
 
     path = output_file(args.design, "--design", suffix=".csv", create_folder=False)
-    scenario = resolve_scenario(args.scenario or "paper")
+    scenario = get_scenario(args.scenario or "paper", name="--scenario")
     duration = 30.0 if args.duration is None else args.duration
     traj = design_excitation(duration, scenario=scenario, seed=0 if args.seed is None
                              else args.seed)

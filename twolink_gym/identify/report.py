@@ -8,7 +8,6 @@ testable without a fit. Every file is written atomically (:mod:`twolink_gym.file
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 from collections.abc import Mapping, Sequence
@@ -17,11 +16,11 @@ from typing import Any
 
 import numpy as np
 
-from ..files import atomic_output, atomic_write_text
+from ..files import atomic_output, atomic_write_text, jsonable
 from .regressor import PARAM_NAMES
 from .regressor import PARAM_UNITS as REGRESSOR_UNITS
 
-__all__ = ["PARAM_UNITS", "param_unit", "jsonable", "write_json", "render_report",
+__all__ = ["PARAM_UNITS", "param_unit", "write_json", "render_report",
            "torque_figure", "validation_figure", "Z95"]
 
 Z95 = 1.959963984540054
@@ -36,33 +35,9 @@ def param_unit(name: str) -> str:
     return PARAM_UNITS.get(name, "")
 
 
-def jsonable(value: Any) -> Any:
-    """Plain JSON data from numpy values, tuples, dataclasses and paths; NaN and inf (JSON has
-    neither) become None."""
-    if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        return {f.name: jsonable(getattr(value, f.name)) for f in dataclasses.fields(value)}
-    if isinstance(value, Mapping):
-        return {str(k): jsonable(v) for k, v in value.items()}
-    if isinstance(value, np.ndarray):
-        return jsonable(value.tolist())
-    if isinstance(value, (list, tuple)):
-        return [jsonable(v) for v in value]
-    if isinstance(value, (bool, np.bool_)):
-        return bool(value)
-    if isinstance(value, (int, np.integer)):
-        return int(value)
-    if isinstance(value, (float, np.floating)):
-        f = float(value)
-        return f if math.isfinite(f) else None
-    if isinstance(value, Path):
-        return str(value)
-    if value is None or isinstance(value, str):
-        return value
-    return str(value)
-
-
 def write_json(path: Path, data: Mapping[str, Any]) -> Path:
-    """``data`` as indented JSON (through :func:`jsonable`), written atomically."""
+    """``data`` as indented JSON (through :func:`twolink_gym.files.jsonable`: NaN and inf as
+    null), written atomically."""
     return atomic_write_text(path, json.dumps(jsonable(data), indent=1) + "\n", name="--out")
 
 
@@ -193,7 +168,7 @@ def render_report(data: Mapping[str, Any]) -> str:
     lines += ["", "## Limits of the method", "", LIMITS_OF_THE_METHOD]
     lines += ["## Files", ""]
     lines += [f"- `{name}`: {path}" for name, path in data["files"].items()]
-    lines += ["", f"Made by twolink-gym {data['versions']['twolink_gym']} "
+    lines += ["", f"Made by twolink-gym {data['versions']['twolink-gym']} "
               f"({data['seconds']:.1f} s).", ""]
     return "\n".join(lines)
 
