@@ -21,20 +21,27 @@ import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from .workers import (
+    WorkerSpec,
+    open_worker,
+    set_numba_threads,
+    start_workers,
+    threads_per_worker,
+    wait_workers,
+)
 
 if TYPE_CHECKING:
     import optuna
 
     from twolink_gym import GainSet
 
-    from .heartbeat import Heartbeat
-    from .objective import Ensemble, Objective, ObjectiveConfig
+    from .objective import Ensemble, ObjectiveConfig
     from .report import ReportResult, Row
-    from .storage import StorageSpec
     from .study import StudySettings, Timing
 
-__all__ = ["TuneResult", "Worker", "open_worker", "stderr_log", "tune"]
+__all__ = ["TuneResult", "stderr_log", "tune"]
 
 
 def stderr_log(line: str) -> None:
@@ -94,48 +101,6 @@ class TuneResult:
     def holdout(self) -> dict[str, float | None]:
         """Label -> held-out cost J of each row of the report (None: diverged)."""
         return {r.label: r.holdout.summary()["cost"] for r in self.rows}
-
-
-@dataclass(frozen=True)
-class Worker:
-    """One worker's hold on a study: the storage, the study (its sampler seeded for this
-    worker), its settings, the objective and the heartbeat (:func:`open_worker`)."""
-
-    storage: Any
-    study: optuna.Study
-    settings: StudySettings
-    objective: Objective
-    heartbeat: Heartbeat
-
-    def run(self, trials: int, *, batch: int = 10,
-            on_batch: Callable[[int], None] | None = None) -> Timing:
-        """:func:`tuning.study.run_worker` until the study has ``trials`` finished trials
-        (``on_batch(n_finished)`` after every batch)."""
-        from .study import run_worker
-
-        return run_worker(self.study, self.objective, self.settings.space, trials,
-                          heartbeat=self.heartbeat, batch=batch, on_batch=on_batch)
-
-
-def open_worker(spec: StorageSpec, study_name: str, settings: StudySettings, *,
-                index: int = 0, seed: int = 0, sampler: str = "tpe", batch: int = 10,
-                heartbeat: int = 10, max_retry: int = 3, create: bool = True) -> Worker:
-    """Open the storage ``spec``, create or load the study, and seed its sampler for worker
-    ``index`` (:func:`tuning.workers.sampler_seed`): what every worker does before its first
-    batch, the command's own process (``create=True``) and ``--workers N``'s others alike.
-    ``heartbeat`` [s] between beats; ``max_retry`` retries of a trial whose worker died."""
-    from .heartbeat import Heartbeat
-    from .storage import open_storage
-    from .study import make_sampler, open_study
-    from .workers import sampler_seed
-
-    storage = open_storage(spec, heartbeat=heartbeat, max_retry=max_retry)
-    study, objective = open_study(storage, study_name, settings, create=create)
-    n_existing = len(study.get_trials(deepcopy=False))
-    study.sampler = make_sampler(sampler, sampler_seed(seed, index, n_existing),
-                                 settings.objective, batch)
-    return Worker(storage, study, settings, objective,
-                  Heartbeat(storage, heartbeat, max_retry=max_retry))
 
 
 def _settings(settings: StudySettings | None, controller: str | None,
@@ -212,13 +177,6 @@ def tune(settings: StudySettings | None = None, *, controller: str | None = None
 
     from .storage import resolve_storage
     from .study import SAMPLERS, study_counts
-    from .workers import (
-        WorkerSpec,
-        set_numba_threads,
-        start_workers,
-        threads_per_worker,
-        wait_workers,
-    )
 
     say = log if log is not None else (lambda _line: None)
     settings = _settings(settings, controller, ensemble, objective)

@@ -3,10 +3,12 @@
 The command's own process creates the study (so that workers never race to create it: a new
 SQLite file would not survive that), writes a :class:`WorkerSpec` as JSON, starts N - 1
 processes ``python -m tuning.workers SPEC INDEX`` and then works as worker 0 itself. Every
-worker loads the study and runs :func:`tuning.study.run_worker` until the study has its
-trials. The cores are shared out: each worker's numba kernel runs on ``cores // N`` threads
-(at least one). On other machines, run the same ``twolink tune`` command against the same
-database URL instead: each such process is a worker of its own.
+worker, the command's own process included, opens the study with :func:`open_worker` (its
+sampler seeded for that worker, :func:`sampler_seed`) and runs :func:`tuning.study.run_worker`
+(:meth:`Worker.run`) until the study has its trials. The cores are shared out: each worker's
+numba kernel runs on ``cores // N`` threads (at least one). On other machines, run the same
+``twolink tune`` command against the same database URL instead: each such process is a
+worker of its own.
 """
 
 from __future__ import annotations
@@ -19,10 +21,18 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-__all__ = ["WorkerSpec", "sampler_seed", "threads_per_worker", "set_numba_threads",
-           "start_workers", "wait_workers", "run_spec", "main"]
+if TYPE_CHECKING:
+    import optuna
+
+    from .heartbeat import Heartbeat
+    from .objective import Objective
+    from .storage import StorageSpec
+    from .study import StudySettings, Timing
+
+__all__ = ["Worker", "WorkerSpec", "main", "open_worker", "run_spec", "sampler_seed",
+           "set_numba_threads", "start_workers", "threads_per_worker", "wait_workers"]
 
 
 @dataclass(frozen=True)
@@ -91,6 +101,47 @@ def threads_per_worker(workers: int) -> int:
     return max(1, available_cores() // max(1, workers))
 
 
+@dataclass(frozen=True)
+class Worker:
+    """One worker's hold on a study: the storage, the study (its sampler seeded for this
+    worker), its settings, the objective and the heartbeat (:func:`open_worker`)."""
+
+    storage: Any
+    study: optuna.Study
+    settings: StudySettings
+    objective: Objective
+    heartbeat: Heartbeat
+
+    def run(self, trials: int, *, batch: int = 10,
+            on_batch: Callable[[int], None] | None = None) -> Timing:
+        """:func:`tuning.study.run_worker` until the study has ``trials`` finished trials
+        (``on_batch(n_finished)`` after every batch)."""
+        from .study import run_worker
+
+        return run_worker(self.study, self.objective, self.settings.space, trials,
+                          heartbeat=self.heartbeat, batch=batch, on_batch=on_batch)
+
+
+def open_worker(spec: StorageSpec, study_name: str, settings: StudySettings, *,
+                index: int = 0, seed: int = 0, sampler: str = "tpe", batch: int = 10,
+                heartbeat: int = 10, max_retry: int = 3, create: bool = True) -> Worker:
+    """Open the storage ``spec``, create or load the study, and seed its sampler for worker
+    ``index`` (:func:`sampler_seed`): what every worker does before its first
+    batch, the command's own process (``create=True``) and ``--workers N``'s others alike.
+    ``heartbeat`` [s] between beats; ``max_retry`` retries of a trial whose worker died."""
+    from .heartbeat import Heartbeat
+    from .storage import open_storage
+    from .study import make_sampler, open_study
+
+    storage = open_storage(spec, heartbeat=heartbeat, max_retry=max_retry)
+    study, objective = open_study(storage, study_name, settings, create=create)
+    n_existing = len(study.get_trials(deepcopy=False))
+    study.sampler = make_sampler(sampler, sampler_seed(seed, index, n_existing),
+                                 settings.objective, batch)
+    return Worker(storage, study, settings, objective,
+                  Heartbeat(storage, heartbeat, max_retry=max_retry))
+
+
 def start_workers(spec_path: Path, n: int, log_dir: Path) -> list[tuple[subprocess.Popen, Any]]:
     """Start workers 1..n-1 (worker 0 is the caller); their output goes to log files."""
     env = dict(os.environ)
@@ -121,7 +172,6 @@ def run_spec(spec: WorkerSpec, index: int, on_batch: Callable[[int], None] | Non
              ) -> dict[str, Any]:
     """Join the study of ``spec`` as worker ``index`` and work until it is done; this worker's
     timing (:meth:`tuning.study.Timing.as_dict`, seconds) with its index."""
-    from .api import open_worker
     from .storage import StorageSpec
     from .study import StudySettings
 
