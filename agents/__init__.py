@@ -23,7 +23,8 @@ generic top-level name that other distributions also install. Modules:
 - :mod:`agents.seeds`: one run per training seed (``twolink train --seeds``), the median seed;
 - :mod:`agents.aggregate`: the IQM and stratified bootstrap intervals over seeds x worlds;
 - :mod:`agents.model_io`: a model saved with its env settings (loading runs pickled code:
-  trusted files only);
+  trusted files only); :mod:`agents.portable`: the same agent as plain data (safetensors,
+  JSON, ONNX); :mod:`agents.formats`: either format loaded, the path telling which;
 - :mod:`agents.cli`: the commands ``TRAIN`` and ``EVALUATE``, ``train_main(argv)``,
   ``evaluate_main(argv)``.
 

@@ -29,9 +29,11 @@ from twolink_gym.files import atomic_write_text, ensure_dir
 from twolink_gym.scenarios import Scenario
 from twolink_gym.validation import check_int
 
+from . import training
 from .aggregate import Interval
-from .config import AgentConfig, load_config, parse_seeds, with_overrides
+from .config import AgentConfig, parse_seeds, progress_overrides, resolve_config, with_overrides
 from .episodes import EpisodeResults, PolicyEntry
+from .seeds import seed_models
 from .training import TrainRun
 
 __all__ = ["DEFAULT_TEST_SEEDS", "EvaluationReport", "ShiftReport", "TrainRun", "evaluate",
@@ -93,15 +95,7 @@ def train(config: AgentConfig | str | Path | None = None, *, algo: str | None = 
             "train.eval_freq=200", "model.learning_starts=100", "policy.net_arch=[16,16]"])
         action, _ = run.model.predict(obs, deterministic=True)
     """
-    from . import training
-
     check_int("verbose", verbose, low=0, high=2)
-    if progress is not None and not isinstance(progress, bool):
-        raise ValueError(f"progress must be True, False or None, got {progress!r}")
-    if isinstance(overrides, str):
-        raise ValueError(f"overrides must be a sequence of 'table.key=value' strings, got "
-                         f"the string {overrides!r}")
-    extra = [] if progress is None else [f"train.progress_bar={str(progress).lower()}"]
     if resume:
         given = [name for name, v in (("config", config), ("algo", algo), ("env", env),
                                       ("steps", steps), ("seed", seed), ("n_envs", n_envs))
@@ -111,25 +105,10 @@ def train(config: AgentConfig | str | Path | None = None, *, algo: str | None = 
                              f"does not take {', '.join(given)}")
         if out is None:
             raise ValueError("resume needs out, the folder of the run to continue")
-        cfg = with_overrides(training.resume_config(out), extra)
+        cfg = with_overrides(training.resume_config(out), progress_overrides(progress))
         return training.train(cfg, out, command=command, verbose=verbose, resume=True)
-    for name, value, low in (("steps", steps, 1), ("seed", seed, 0), ("n_envs", n_envs, 1)):
-        if value is not None:
-            check_int(name, value, low=low)
-    flags = [f"train.{key}={value}" for key, value in (("steps", steps), ("seed", seed),
-                                                       ("n_envs", n_envs))
-             if value is not None]
-    changes = [*overrides, *flags, *extra]
-    if isinstance(config, AgentConfig):
-        for key, want in (("algo", algo), ("env", env)):
-            if want is not None and getattr(config, key) != want:
-                raise ValueError(f"{key} {want!r} disagrees with the config's "
-                                 f"{getattr(config, key)!r}")
-        cfg = with_overrides(config, changes)
-    else:
-        if config is None:
-            algo, env = algo or "sac", env or "residual"
-        cfg = load_config(algo, env, config, changes)
+    cfg = resolve_config(config, algo=algo, env=env, steps=steps, seed=seed, n_envs=n_envs,
+                         overrides=overrides, progress=progress)
     run_dir = Path(out) if out is not None else Path(
         f"runs/{cfg.algo}_{cfg.env}_seed{cfg.train.seed}")
     return training.train(cfg, run_dir, command=command, verbose=verbose)
@@ -249,8 +228,6 @@ def expand_models(text: str | Path) -> tuple[str | None, list[Path]]:
     other value (a path, ``shipped`` ...) a single agent (label None)."""
     import glob
 
-    from .seeds import seed_models
-
     raw = str(text)
     if any(c in raw for c in "*?["):
         found = sorted(glob.glob(raw)) or sorted(glob.glob(raw + ".zip"))
@@ -338,7 +315,7 @@ def evaluate(models: Sequence[str | Path] = (),
     """
     from .aggregate import interval_table, policy_intervals
     from .episodes import COMMON_ENV_KEYS, baseline_entry, evaluate_policies
-    from .model_io import load_agent, load_settings
+    from .formats import load_agent, load_settings
     from .portable import is_portable, portable_label
     from .report import summary_json as summary_data
     from .report import summary_table, write_intervals, write_report

@@ -33,6 +33,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -48,7 +49,7 @@ else:  # pragma: no cover
 __all__ = [
     "ALGOS", "ENV_IDS", "MODEL_CHECKS", "AgentConfig", "InitSettings", "TrainSettings",
     "check_model_settings", "config_path", "load_config", "parse_override", "parse_seeds",
-    "with_overrides",
+    "progress_overrides", "resolve_config", "with_overrides",
 ]
 
 ALGOS: tuple[str, ...] = ("sac", "td3", "ppo")
@@ -383,6 +384,50 @@ def load_config(algo: str | None = None, env: str | None = None, path: str | Pat
         if given is not None:
             data.setdefault(name, given)
     return _from_data(data, overrides, f"--config {path}")
+
+
+def progress_overrides(progress: bool | None) -> list[str]:
+    """The override of ``train.progress_bar`` that ``progress`` asks for (None: none, the
+    config's own setting stays)."""
+    if progress is not None and not isinstance(progress, bool):
+        raise ValueError(f"progress must be True, False or None, got {progress!r}")
+    return [] if progress is None else [f"train.progress_bar={str(progress).lower()}"]
+
+
+def resolve_config(config: AgentConfig | str | Path | None = None, *,
+                   algo: str | None = None, env: str | None = None, steps: int | None = None,
+                   seed: int | None = None, n_envs: int | None = None,
+                   overrides: Sequence[str] = (), progress: bool | None = None
+                   ) -> AgentConfig:
+    """The settings of a training run from the arguments of :func:`agents.train` (``twolink
+    train``), checked (``ValueError`` naming the argument).
+
+    ``config`` is an :class:`AgentConfig`, a config TOML file, or None for the shipped
+    ``agents/configs/<algo>_<env>.toml`` (SAC on residual by default); ``algo`` and ``env``
+    given with a config must agree with it. Applied to it in turn: ``overrides``
+    (``"table.key=value"``, ``--set``), then ``steps``, ``seed``, ``n_envs`` (``train.steps``,
+    ``train.seed``, ``train.n_envs``; None: the config's) and ``progress``
+    (``train.progress_bar``; None: the config's)."""
+    if isinstance(overrides, str):
+        raise ValueError(f"overrides must be a sequence of 'table.key=value' strings, got "
+                         f"the string {overrides!r}")
+    extra = progress_overrides(progress)
+    for name, value, low in (("steps", steps, 1), ("seed", seed, 0), ("n_envs", n_envs, 1)):
+        if value is not None:
+            check_int(name, value, low=low)
+    flags = [f"train.{key}={value}" for key, value in (("steps", steps), ("seed", seed),
+                                                       ("n_envs", n_envs))
+             if value is not None]
+    changes = [*overrides, *flags, *extra]
+    if isinstance(config, AgentConfig):
+        for key, want in (("algo", algo), ("env", env)):
+            if want is not None and getattr(config, key) != want:
+                raise ValueError(f"{key} {want!r} disagrees with the config's "
+                                 f"{getattr(config, key)!r}")
+        return with_overrides(config, changes)
+    if config is None:
+        algo, env = algo or "sac", env or "residual"
+    return load_config(algo, env, config, changes)
 
 
 def with_overrides(cfg: AgentConfig, overrides: list[str] | tuple[str, ...] = ()

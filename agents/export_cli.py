@@ -100,7 +100,7 @@ def _export_model(args: argparse.Namespace, out: Path) -> int:
     from twolink_gym.export.policy import load_policy
 
     from .api import model_path
-    from .model_io import load_settings
+    from .formats import load_settings
     from .portable import export_agent
 
     path = model_path(args.model)

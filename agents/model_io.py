@@ -1,4 +1,4 @@
-"""A trained agent on disk: SB3's zip plus the settings of the env it was trained on.
+"""A trained agent as SB3's zip plus the settings of the env it was trained on.
 
 ``save_agent(model, "DIR/name", settings)`` writes ``DIR/name.zip`` (SB3's ``model.save``) and
 ``DIR/name.json`` beside it::
@@ -11,8 +11,13 @@
       "observation_layout": {...},  # names, scales, units of every observation entry
       "action_dim": 2,
       "train": {...},               # command, seed, config, training worlds, selection
-      "versions": {...}
+      "versions": {...}             # twolink-gym, stable-baselines3, torch, gymnasium, python
     }
+
+``versions`` is :func:`twolink_gym.files.package_versions` of :data:`DEPENDENCIES`, keyed by
+distribution name. Agents saved before (the shipped one among them) key it ``twolink_gym``,
+``stable_baselines3``, ``torch``, ``gymnasium``; the table is a record for people, no code
+reads its keys, so files of either kind load.
 
 :func:`load_agent` reads both back; ``twolink evaluate --model`` rebuilds the env from
 ``env_kwargs`` and refuses to run when that env's observation layout differs from the saved
@@ -21,8 +26,9 @@ one, so a model is always evaluated on the env it was trained on.
 **Security**: ``load_agent`` calls SB3's ``load``, which unpickles parts of the zip: loading a
 file runs code from it. Load only files you trust (the one shipped in ``agents/models/`` and
 your own). The portable format of :mod:`agents.portable` (``agent.json`` +
-``agent.safetensors``, made by :func:`agents.portable.export_agent`) is plain data: ``load_agent``
-and :func:`load_settings` read it without unpickling anything.
+``agent.safetensors``, made by :func:`agents.portable.export_agent`) is plain data, with the
+same settings (:class:`AgentSettings`, under its own format tag); this module reads the zip
+only, :func:`agents.formats.load_agent` and :func:`agents.formats.load_settings` either format.
 """
 
 from __future__ import annotations
@@ -35,17 +41,24 @@ from typing import Any
 from twolink_gym.files import atomic_output, atomic_write_text, read_settings
 from twolink_gym.validation import check_int
 
-__all__ = ["FORMAT", "AgentSettings", "agent_paths", "load_agent", "load_model",
-           "load_settings", "save_agent", "shipped_model"]
+from .config import ALGOS, ENV_IDS
+
+__all__ = ["DEPENDENCIES", "FORMAT", "AgentSettings", "agent_paths", "load_agent",
+           "load_model", "load_settings", "save_agent", "shipped_model"]
 
 FORMAT = "twolink-agent/1"
+"""The ``format`` entry of the JSON beside an SB3 zip."""
+DEPENDENCIES = ("twolink-gym", "stable-baselines3", "torch", "gymnasium")
+"""The distributions whose versions a saved agent records (``versions``)."""
 MODELS_DIR = Path(__file__).resolve().parent / "models"
 """The shipped trained agents (package data)."""
 
 
 @dataclass
 class AgentSettings:
-    """What travels with a trained agent (the JSON beside the zip; see the module docstring)."""
+    """What travels with a trained agent (the JSON beside the zip; see the module docstring),
+    in either format: a portable agent's ``agent.json`` (:mod:`agents.portable`) holds the same
+    entries under its own ``format`` tag."""
 
     algo: str
     env: str
@@ -56,20 +69,23 @@ class AgentSettings:
     train: dict[str, Any] = field(default_factory=dict)
     versions: dict[str, str] = field(default_factory=dict)
 
-    def to_dict(self) -> dict[str, Any]:
-        return {"format": FORMAT, "algo": self.algo, "env": self.env, "env_id": self.env_id,
+    def to_dict(self, format_tag: str = FORMAT) -> dict[str, Any]:
+        """The plain data of the settings, with ``format_tag`` as ``format`` (the zip's JSON
+        by default)."""
+        return {"format": format_tag, "algo": self.algo, "env": self.env, "env_id": self.env_id,
                 "env_kwargs": self.env_kwargs, "observation_layout": self.observation_layout,
                 "action_dim": self.action_dim, "train": self.train, "versions": self.versions}
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any], source: str = "settings") -> AgentSettings:
+    def from_dict(cls, data: dict[str, Any], source: str = "settings", *,
+                  format_tag: str = FORMAT) -> AgentSettings:
         """Check and read the plain data of :meth:`to_dict` (``ValueError`` naming ``source``
-        and the bad entry)."""
-        from .config import ALGOS, ENV_IDS
-
-        if not isinstance(data, dict) or data.get("format") != FORMAT:
+        and the bad entry); ``format`` must be ``format_tag`` (the zip's JSON by default,
+        :data:`agents.portable.FORMAT` for a portable agent)."""
+        got = data.get("format") if isinstance(data, dict) else None
+        if got != format_tag:
             raise ValueError(f"{source}: not a twolink agent settings file (format must be "
-                             f"{FORMAT!r})")
+                             f"{format_tag!r}, got {got!r})")
         missing = [k for k in ("algo", "env", "env_id", "env_kwargs", "observation_layout",
                                "action_dim") if k not in data]
         if missing:
@@ -94,19 +110,6 @@ class AgentSettings:
                    observation_layout=dict(data["observation_layout"]),
                    action_dim=a, train=dict(data.get("train", {})),
                    versions=dict(data.get("versions", {})))
-
-
-def versions() -> dict[str, str]:
-    """Versions of the packages a saved agent depends on."""
-    import gymnasium
-    import stable_baselines3
-    import torch
-
-    import twolink_gym
-
-    return {"twolink_gym": twolink_gym.__version__,
-            "stable_baselines3": stable_baselines3.__version__, "torch": torch.__version__,
-            "gymnasium": gymnasium.__version__}
 
 
 def agent_paths(path: str | Path) -> tuple[Path, Path]:
@@ -138,12 +141,8 @@ def save_agent(model: Any, path: str | Path, settings: AgentSettings) -> tuple[P
 
 
 def load_settings(path: str | Path) -> AgentSettings:
-    """The settings of the agent at ``path`` (no pickled code is run): an SB3 agent's JSON, or
-    a portable agent's ``agent.json`` (:mod:`agents.portable`)."""
-    from .portable import is_portable, load_portable_settings
-
-    if is_portable(path):
-        return load_portable_settings(path)[0]
+    """The settings of the SB3 agent at ``path``, from the JSON beside its zip (no pickled
+    code is run). :func:`agents.formats.load_settings` reads a portable agent's too."""
     zpath, jpath = agent_paths(path)
     if not jpath.is_file():
         raise ValueError(f"--model {path}: no settings file {jpath.name} beside the model; a "
@@ -153,16 +152,9 @@ def load_settings(path: str | Path) -> AgentSettings:
 
 
 def load_agent(path: str | Path, device: str = "cpu") -> tuple[Any, AgentSettings]:
-    """Load a saved agent: (SB3 model, settings). Runs pickled code: trusted files only.
-
-    A portable agent (a folder with ``agent.json`` and ``agent.safetensors``, or
-    ``NAME.safetensors``; :mod:`agents.portable`) loads as (:class:`~agents.portable
-    .PortablePolicy`, settings) instead, from JSON and raw arrays: nothing is unpickled."""
-    from .portable import is_portable, load_portable
-
-    if is_portable(path):
-        portable = load_portable(path)
-        return portable, portable.settings
+    """Load a saved SB3 agent: (SB3 model, settings). Runs pickled code: trusted files only.
+    :func:`agents.formats.load_agent` also loads a portable agent (without unpickling
+    anything)."""
     settings = load_settings(path)
     zpath, _ = agent_paths(path)
     if not zpath.is_file():

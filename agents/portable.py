@@ -26,11 +26,12 @@ other than SB3's ``FlattenExtractor`` are refused (they are no plain MLP).
 
 :func:`load_portable` reads ``agent.json`` and ``agent.safetensors`` back into a
 :class:`PortablePolicy`, with SB3's ``predict`` signature, so ``twolink evaluate --model
-DIR`` (or ``DIR/agent.safetensors``) and :func:`agents.evaluate` run it as they run a zip.
-Loading it runs no code from the files: JSON and safetensors are parsed, nothing is
-unpickled, and neither torch nor stable-baselines3 is needed. Exporting loads the zip with
-SB3 (pickled code: trusted files only). The shipped residual agent is also shipped this way,
-in ``agents/models/residual_sac/`` (``--model shipped-portable``, or
+DIR`` (or ``DIR/agent.safetensors``) and :func:`agents.evaluate` run it as they run a zip
+(:func:`agents.formats.load_agent` tells the two apart by the path). Loading it runs no
+code from the files: JSON and safetensors are parsed, nothing is unpickled, and neither
+torch nor stable-baselines3 is needed. Exporting loads the zip with SB3 (pickled code:
+trusted files only). The shipped residual agent is also shipped this way, in
+``agents/models/residual_sac/`` (``--model shipped-portable``, or
 ``--model agents/models/residual_sac/agent.safetensors``; the folder's bare name
 ``agents/models/residual_sac`` still means the zip ``residual_sac.zip`` beside it).
 """
@@ -46,10 +47,15 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from twolink_gym.export.policy import MLPPolicy, load_policy, save_policy
-from twolink_gym.files import atomic_write_bytes, atomic_write_text, ensure_dir, read_settings
+from twolink_gym.files import (
+    atomic_write_bytes,
+    atomic_write_text,
+    ensure_dir,
+    package_versions,
+    read_settings,
+)
 
-from .model_io import FORMAT as ZIP_FORMAT
-from .model_io import MODELS_DIR, AgentSettings
+from .model_io import MODELS_DIR, AgentSettings, agent_paths, load_agent
 
 if TYPE_CHECKING:  # torch only when exporting
     from torch import nn
@@ -69,6 +75,12 @@ ONNX_TOLERANCE = 1e-5
 """Largest ``|onnxruntime - torch actor|`` allowed on the actions of the checked episode."""
 NUMPY_TOLERANCE = 1e-6
 """Largest ``|numpy MLP - SB3 predict|`` allowed on the actions of the checked episode."""
+
+EXPORT_DEPENDENCIES = ("twolink-gym", "torch", "onnx", "onnxruntime", "safetensors", "numpy")
+"""The distributions whose versions ``agent.json`` records under ``export.versions``
+(:func:`twolink_gym.files.package_versions`, keyed by distribution name; agents exported
+before, the shipped one among them, key it ``twolink_gym``, ``torch`` ...: no code reads the
+keys, so files of either kind load)."""
 
 CHECK_SEED = 100
 """The world (``scenario_seed``) of the episode :func:`export_agent` checks on by default."""
@@ -289,10 +301,7 @@ def load_portable_settings(path: str | Path, name: str = "--model"
     if not jpath.is_file():
         raise ValueError(f"{name} {path}: no settings file {jpath} beside the weights")
     data = read_settings(jpath, name, formats=("json",))
-    if data.get("format") != FORMAT:
-        raise ValueError(f"{name} {jpath}: not a portable agent settings file (format must be "
-                         f"{FORMAT!r}, got {data.get('format')!r})")
-    settings = AgentSettings.from_dict({**data, "format": ZIP_FORMAT}, source=f"{name} {jpath}")
+    settings = AgentSettings.from_dict(data, source=f"{name} {jpath}", format_tag=FORMAT)
     table = data.get("policy")
     if not isinstance(table, dict):
         raise ValueError(f"{name} {jpath}: missing the table 'policy' (sizes, activation, "
@@ -391,19 +400,6 @@ def onnx_actions(onnx_model: bytes | str | Path, obs: np.ndarray) -> np.ndarray:
     return np.asarray(out[0])
 
 
-def _export_versions() -> dict[str, str]:
-    import onnx
-    import onnxruntime
-    import safetensors
-    import torch
-
-    import twolink_gym
-
-    return {"twolink_gym": twolink_gym.__version__, "torch": torch.__version__,
-            "onnx": onnx.__version__, "onnxruntime": onnxruntime.__version__,
-            "safetensors": safetensors.__version__, "numpy": np.__version__}
-
-
 def export_agent(model_path: str | Path, out: str | Path, *, check_seed: int = CHECK_SEED
                  ) -> dict[str, Path]:
     """Write the saved SB3 agent at ``model_path`` (``NAME.zip`` with ``NAME.json``, or its
@@ -421,7 +417,6 @@ def export_agent(model_path: str | Path, out: str | Path, *, check_seed: int = C
     import torch
 
     from .episodes import run_episodes
-    from .model_io import agent_paths, load_agent
 
     folder = ensure_dir(out, "out")
     if is_portable(model_path):
@@ -452,7 +447,7 @@ def export_agent(model_path: str | Path, out: str | Path, *, check_seed: int = C
     if not err_onnx <= ONNX_TOLERANCE:
         raise ValueError(f"model_path {zpath}: the ONNX graph differs from the torch actor by "
                          f"{err_onnx:.3g} > {ONNX_TOLERANCE:g} on world {check_seed}")
-    data = {**settings.to_dict(), "format": FORMAT,
+    data = {**settings.to_dict(FORMAT),
             "policy": {"file": "agent.safetensors", "sizes": list(policy.sizes),
                        "activation": policy.activation, "squash": policy.squash,
                        "action_space": {"low": -1.0, "high": 1.0},
@@ -463,7 +458,7 @@ def export_agent(model_path: str | Path, out: str | Path, *, check_seed: int = C
                        "check": {"seed": check_seed, "steps": int(len(obs)),
                                  "max_abs_numpy_vs_sb3": err_np,
                                  "max_abs_onnx_vs_torch": err_onnx},
-                       "versions": _export_versions()}}
+                       "versions": package_versions(*EXPORT_DEPENDENCIES)}}
     paths = {"safetensors": save_policy(policy, folder / "agent.safetensors"),
              "onnx": atomic_write_bytes(folder / "policy.onnx", onnx_model, "out"),
              "json": atomic_write_text(folder / "agent.json",

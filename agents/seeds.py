@@ -29,12 +29,16 @@ import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
 from twolink_gym.commands import CommandFailed
-from twolink_gym.files import atomic_write_text, ensure_dir
+from twolink_gym.files import atomic_write_text, ensure_dir, read_settings
 from twolink_gym.validation import check_int
+
+from . import training
+from .config import resolve_config, with_overrides
 
 __all__ = ["SEEDS_FILE", "MultiSeedRun", "SeedRun", "SeedRunFailed", "median_seed",
            "record_seeds", "seed_models", "train_seeds"]
@@ -75,11 +79,9 @@ class SeedRun:
             return rms / float(ref["rms_error"]) + tv / float(ref["tv_rate"])
         return rms
 
-    @property
+    @cached_property
     def selection(self) -> str:
-        """The run's ``train.selection`` (from its ``config.toml``)."""
-        from twolink_gym.files import read_settings
-
+        """The run's ``train.selection`` (from its ``config.toml``, read on first use)."""
         cfg = read_settings(self.out / "config.toml", "--out", formats=("toml",))
         return str(cfg.get("train", {}).get("selection", "tracking"))
 
@@ -138,23 +140,16 @@ def train_seeds(seeds: Sequence[int], out: str | Path, *, jobs: int = 1,
     """Train one run per seed into ``out/seed_<S>`` (module docstring) and write
     ``out/seeds.json``. The other arguments are those of :func:`agents.train` (a config file
     path, not an object, so that child processes can read it), checked before any run (a
-    bad setting is a ``ValueError``). A run that fails stops the rest
-    (:class:`SeedRunFailed` naming its log)."""
-    from .api import train
-
+    bad setting is a ``ValueError``, :func:`agents.config.resolve_config`). A run that fails
+    stops the rest (:class:`SeedRunFailed` naming its log)."""
     seeds = [check_int(f"seeds[{i}]", s, low=0) for i, s in enumerate(seeds)]
     if not seeds or len(set(seeds)) != len(seeds):
         raise ValueError(f"--seeds must hold distinct seeds, got {seeds}")
     jobs = check_int("--jobs", jobs, low=1)
-    from .config import load_config
-
+    check_int("verbose", verbose, low=0, high=2)
     # the settings are checked here, once, before any run (child processes would each fail)
-    shortcuts = [f"train.{k}={v}" for k, v in (("steps", steps), ("n_envs", n_envs))
-                 if v is not None]
-    if config is None:
-        load_config(algo or "sac", env or "residual", None, [*overrides, *shortcuts])
-    else:
-        load_config(algo, env, config, [*overrides, *shortcuts])
+    cfg = resolve_config(config, algo=algo, env=env, steps=steps, n_envs=n_envs,
+                         overrides=overrides, progress=progress)
     root = ensure_dir(out, "--out")
     args = {"config": config, "algo": algo, "env": env, "steps": steps, "n_envs": n_envs,
             "overrides": list(overrides)}
@@ -163,9 +158,8 @@ def train_seeds(seeds: Sequence[int], out: str | Path, *, jobs: int = 1,
     if jobs == 1:
         for s in seeds:
             t1 = time.perf_counter()
-            train(config, algo=algo, env=env, steps=steps, seed=s, n_envs=n_envs,
-                  out=root / f"seed_{s}", overrides=overrides, progress=progress,
-                  verbose=verbose, command=_seed_command(command, s, root))
+            training.train(with_overrides(cfg, [f"train.seed={s}"]), root / f"seed_{s}",
+                           command=_seed_command(command, s, root), verbose=verbose)
             walls[s] = time.perf_counter() - t1
     else:
         walls = _in_processes(seeds, root, jobs, args)
@@ -183,8 +177,7 @@ def record_seeds(root: str | Path, walls: dict[int, float], *, jobs: int, wall_s
     runs = tuple(SeedRun(seed=s, out=root / f"seed_{s}", summary=_summary(root / f"seed_{s}"),
                          wall_s=walls[s]) for s in seeds)
     med = median_seed({r.seed: r.score for r in runs})
-    wall = wall_s
-    data = {"format": "twolink-seeds/1", "command": command, "jobs": jobs, "wall_s": wall,
+    data = {"format": "twolink-seeds/1", "command": command, "jobs": jobs, "wall_s": wall_s,
             "median_seed": med, "score": {"tracking": "kept model's mean validation rms_error "
                                                       "[rad]",
                                           "cost": "kept model's validation rms_error / "
@@ -195,7 +188,7 @@ def record_seeds(root: str | Path, walls: dict[int, float], *, jobs: int, wall_s
                       "baseline_validation": r.summary.get("baseline_validation")}
                      for r in runs]}
     path = atomic_write_text(root / SEEDS_FILE, json.dumps(data, indent=1) + "\n", "--out")
-    return MultiSeedRun(out=root, runs=runs, median=med, jobs=jobs, wall_s=wall, path=path)
+    return MultiSeedRun(out=root, runs=runs, median=med, jobs=jobs, wall_s=wall_s, path=path)
 
 
 def _seed_command(command: str | None, seed: int, root: Path) -> str | None:

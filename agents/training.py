@@ -34,7 +34,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from twolink_gym.files import atomic_write_text, ensure_dir, read_settings
+from twolink_gym.files import atomic_write_text, ensure_dir, package_versions, read_settings
 
 from .config import AgentConfig
 from .episodes import (
@@ -45,7 +45,7 @@ from .episodes import (
     make_env,
     run_episodes,
 )
-from .model_io import AgentSettings, save_agent, versions
+from .model_io import DEPENDENCIES, AgentSettings, save_agent
 
 __all__ = ["TrainRun", "baseline_for", "env_settings", "resume_config", "train"]
 
@@ -289,7 +289,8 @@ class _Session:
         save_agent(model, path, AgentSettings(
             algo=self.cfg.algo, env=self.cfg.env, env_id=self.cfg.env_id,
             env_kwargs=self.settings, observation_layout=self.layout,
-            action_dim=self.action_dim, train=info, versions=versions()))
+            action_dim=self.action_dim, train=info,
+            versions=package_versions(*DEPENDENCIES)))
 
     def checkpoint(self, model: Any, n: int) -> None:
         """Write checkpoint ``n``: the agent, then the resume files (:mod:`agents.checkpoints`)."""

@@ -210,6 +210,22 @@ def test_save_load_round_trip_gives_identical_actions(tmp_path: Path) -> None:
     np.testing.assert_array_equal(a1, a2)
 
 
+def test_agent_settings_with_the_old_version_keys_still_load(tmp_path: Path) -> None:
+    """Agents saved before the versions came from package metadata key them by module name
+    (``twolink_gym``, ``stable_baselines3``); the shipped one does. Such a file loads, its
+    versions as written, and the settings are those of the shipped file."""
+    from agents.model_io import load_settings, shipped_model
+
+    data = json.loads(shipped_model().with_suffix(".json").read_text())
+    old = {"twolink_gym": "0.1.0", "stable_baselines3": "2.9.2", "torch": "2.13.0+cpu",
+           "gymnasium": "1.4.0"}
+    data["versions"] = old
+    (tmp_path / "agent.json").write_text(json.dumps(data))  # the JSON is read, not the zip
+    settings = load_settings(tmp_path / "agent")
+    assert settings.versions == old
+    assert settings.to_dict() == {**data, "versions": old}
+
+
 # --- evaluation ------------------------------------------------------------------------------
 
 

@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 import agents
+import twolink_gym as tg
 from agents import cli
 
 TINY = ["env_kwargs.duration=1.0", "train.eval_seeds=[1000,1001]", "train.eval_freq=200",
@@ -42,6 +43,9 @@ def _params(model) -> dict[str, np.ndarray]:
 
 
 def test_train_returns_a_run_whose_files_exist_and_whose_model_predicts(run) -> None:
+    import stable_baselines3
+    import torch
+
     assert isinstance(run, agents.TrainRun)
     for agent in (run.best, run.final):
         assert agent.with_suffix(".zip").is_file() and agent.with_suffix(".json").is_file()
@@ -55,6 +59,10 @@ def test_train_returns_a_run_whose_files_exist_and_whose_model_predicts(run) -> 
     assert run.baseline["rms_error"] == run.rows[0]["val_rms_error"]  # zero-output start
     assert run.kept_row is not None and run.kept_row["kept"]
     assert run.training_worlds and run.wall_s > 0 and 0 <= run.eval_s <= run.wall_s
+    # the versions, from the installed metadata, are the imported packages'
+    versions = json.loads(run.best.with_suffix(".json").read_text())["versions"]
+    assert versions["twolink-gym"] == tg.__version__ and versions["torch"] == torch.__version__
+    assert versions["stable-baselines3"] == stable_baselines3.__version__
     obs = np.random.default_rng(0).uniform(-1, 1, (5, 20)).astype(np.float32)
     action, _ = run.model.predict(obs, deterministic=True)
     assert action.shape == (5, 2) and np.all(np.isfinite(action))

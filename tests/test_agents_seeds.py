@@ -17,7 +17,7 @@ import pytest
 
 import twolink_gym as tg
 from agents import aggregate, cli
-from agents.seeds import median_seed
+from agents.seeds import SeedRun, median_seed
 from twolink_gym.shifts import SHIFT_NAMES, SHIFTS, shifted
 
 TINY = ["--env", "residual", "--algo", "sac", "--steps", "300",
@@ -90,6 +90,25 @@ def test_median_seed() -> None:
     assert median_seed({7: 1.0}) == 7
     with pytest.raises(ValueError):
         median_seed({})
+
+
+def test_a_seed_runs_selection_is_read_once(tmp_path: Path) -> None:
+    """``SeedRun.selection`` comes from the run's config.toml, read on first use only: the
+    scores of the runs (one per seed, each asking for it) read the file once, and a changed
+    or removed file later changes nothing."""
+    (tmp_path / "config.toml").write_text('[train]\nselection = "cost"\n')
+    summary = {"baseline_validation": {"rms_error": 0.2, "tv_rate": 400.0},
+               "kept": {"val_rms_error": 0.1, "val_tv_rate": 100.0}}
+    run = SeedRun(seed=0, out=tmp_path, summary=summary, wall_s=1.0)
+    assert run.selection == "cost"
+    assert run.score == pytest.approx(0.1 / 0.2 + 100.0 / 400.0)  # J = T + C
+    (tmp_path / "config.toml").write_text('[train]\nselection = "tracking"\n')
+    assert run.selection == "cost"
+    (tmp_path / "config.toml").unlink()
+    assert run.score == pytest.approx(0.75) and run.selection == "cost"
+    # a new run of the folder reads it anew: the tracking rule's score is the rms alone
+    (tmp_path / "config.toml").write_text('[train]\nselection = "tracking"\n')
+    assert SeedRun(seed=0, out=tmp_path, summary=summary, wall_s=1.0).score == 0.1
 
 
 # --- twolink train --seeds ------------------------------------------------------------------

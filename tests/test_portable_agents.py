@@ -194,6 +194,33 @@ def test_export_writes_the_three_files_and_checks_them(exported):
         np.testing.assert_array_equal(x, y)
 
 
+def test_export_records_the_exporting_versions(exported):
+    import onnx
+    import onnxruntime
+    import safetensors
+
+    versions = json.loads(exported["json"].read_text())["export"]["versions"]
+    assert versions["onnx"] == onnx.__version__ and versions["torch"] == torch.__version__
+    assert versions["onnxruntime"] == onnxruntime.__version__
+    assert versions["safetensors"] == safetensors.__version__
+    assert versions["numpy"] == np.__version__ and versions["python"] == sys.version.split()[0]
+
+
+def test_the_format_chooser_reads_either_format_and_the_zip_reader_only_its_own():
+    from agents import formats, model_io
+
+    zip_settings = formats.load_settings(shipped_model())
+    portable_settings = formats.load_settings(portable.shipped_portable())
+    for key in ("algo", "env", "env_id", "env_kwargs", "observation_layout", "action_dim"):
+        assert getattr(zip_settings, key) == getattr(portable_settings, key), key
+    policy, settings = formats.load_agent(portable.shipped_portable())
+    assert isinstance(policy, portable.PortablePolicy) and settings == portable_settings
+    with pytest.raises(ValueError, match=r"agent\.json: not a twolink agent settings file "
+                                         r"\(format must be 'twolink-agent/1', got "
+                                         r"'twolink-portable-agent/1'\)"):
+        model_io.load_settings(portable.shipped_portable())
+
+
 # --- evaluation without pickle ---------------------------------------------------------------
 
 
