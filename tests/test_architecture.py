@@ -11,6 +11,10 @@ across packages, words a reader can follow.
   name (a leading underscore: a module or an attribute) from another package, its own
   sub-packages and parent included, or from a third-party library; none reaches into a private
   attribute of an object it did not make (``obj._name`` on anything but ``self`` / ``cls``).
+- No import circles between the modules of ``twolink_gym``, ``tuning``, ``agents`` and
+  ``benchmarks``: the graph of every import statement (function bodies and ``TYPE_CHECKING``
+  blocks included: an import moved into a function hides a circle, it does not untie it) has
+  no cycle.
 - Code, tests and docs cite the design notes inside the repository (``docs/design.md``), and no
   tracker a reader cannot see.
 """
@@ -35,19 +39,25 @@ COMMANDS = {"reproduce", "simulate", "bench", "tune", "train", "evaluate", "expo
             "identify"}
 
 
-def _modules(*dirs: str) -> list[Path]:
-    return sorted(p for d in dirs for p in (ROOT / d).rglob("*.py"))
+def _modules(*dirs: str, root: Path = ROOT) -> list[Path]:
+    return sorted(p for d in dirs for p in (root / d).rglob("*.py"))
 
 
-def _package_of(path: Path) -> str:
+def _package_of(path: Path, root: Path = ROOT) -> str:
     """The dotted package a module file belongs to (``twolink_gym.envs``, ``benchmarks``)."""
-    return ".".join(path.relative_to(ROOT).parent.parts)
+    return ".".join(path.relative_to(root).parent.parts)
 
 
-def _imports(path: Path) -> list[tuple[int, str, list[str]]]:
+def _module_of(path: Path, root: Path = ROOT) -> str:
+    """The dotted module a file is (``agents.api``; a package's ``__init__.py``: ``agents``)."""
+    parts = path.relative_to(root).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _imports(path: Path, root: Path = ROOT) -> list[tuple[int, str, list[str]]]:
     """(line, absolute module, imported names) of every import statement of a module file."""
     tree = ast.parse(path.read_text(), filename=str(path))
-    pkg = _package_of(path)
+    pkg = _package_of(path, root)
     found = []
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
@@ -176,13 +186,102 @@ def test_no_private_name_imported_across_packages():
             mod_private = [p for p in parts if _private(p)]
             if target_pkg != pkg and mod_private:
                 bad.append(f"{path.relative_to(ROOT)}:{line} imports private module {module}")
+            # names imported from pkg itself (``from . import _mod``) are modules of pkg: fine
             if module != pkg and not (target_pkg == pkg and not mod_private):
                 for n in names:
                     if _private(n):
                         bad.append(f"{path.relative_to(ROOT)}:{line} imports {n} from {module}")
-            elif module == pkg:  # ``from . import _mod`` inside pkg: a module of pkg, fine
-                pass
     assert not bad, "\n".join(bad)
+
+
+def _import_graph(dirs: tuple[str, ...] = CODE_DIRS, root: Path = ROOT
+                  ) -> tuple[dict[str, Path], dict[str, dict[str, list[int]]]]:
+    """The house's modules (dotted name -> file) and who imports whom: module -> {imported
+    module of the house: the lines}. ``from pkg import name`` is an import of the module
+    ``pkg.name`` when there is one (``from . import api``), else of ``pkg``."""
+    files = {_module_of(p, root): p for p in _modules(*dirs, root=root)}
+    graph: dict[str, dict[str, list[int]]] = {m: {} for m in files}
+    for mod, path in files.items():
+        for line, target, names in _imports(path, root):
+            found = [f"{target}.{n}" if f"{target}.{n}" in files else target
+                     for n in names] or [target]
+            for t in found:
+                if t in files and t != mod and line not in graph[mod].get(t, []):
+                    graph[mod].setdefault(t, []).append(line)
+    return files, graph
+
+
+def _circles(graph: dict[str, dict[str, list[int]]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan's algorithm): each
+    a set of modules every one of which imports, through the others, every other."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    found: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        for w in graph[v]:
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                found.append(sorted(comp))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return sorted(found)
+
+
+def _circle_report(files: dict[str, Path], graph: dict[str, dict[str, list[int]]],
+                   root: Path = ROOT) -> list[str]:
+    """One line per circle: its files, and each import that closes it (file:line -> module)."""
+    out = []
+    for comp in _circles(graph):
+        edges = [f"{files[m].relative_to(root)}:{line} -> {t}" for m in comp
+                 for t, lines in sorted(graph[m].items()) if t in comp for line in lines]
+        out.append(f"{' <-> '.join(str(files[m].relative_to(root)) for m in comp)} "
+                   f"({'; '.join(edges)})")
+    return out
+
+
+def test_no_import_circles_between_modules():
+    files, graph = _import_graph()
+    bad = _circle_report(files, graph)
+    assert not bad, "import circles:\n" + "\n".join(bad)
+
+
+def test_the_circle_check_sees_circles_hidden_in_functions(tmp_path):
+    """The check itself: a circle closed by an import in a function body, through ``from .
+    import mod`` and ``from .sub import mod``, is found; a one-way chain is not a circle."""
+    pkg = tmp_path / "twolink_gym"
+    (pkg / "sub").mkdir(parents=True)
+    (pkg / "__init__.py").write_text("")
+    (pkg / "sub" / "__init__.py").write_text("")
+    (pkg / "a.py").write_text("from .sub import c\n")
+    (pkg / "sub" / "c.py").write_text("def f():\n    from .. import b\n    return b\n")
+    (pkg / "b.py").write_text("import os\n\n\ndef g():\n    from . import a\n    return a\n")
+    (pkg / "d.py").write_text("from twolink_gym.a import c\nfrom . import b\n")
+    files, graph = _import_graph(("twolink_gym",), tmp_path)
+    assert graph["twolink_gym.a"] == {"twolink_gym.sub.c": [1]}
+    assert graph["twolink_gym.sub.c"] == {"twolink_gym.b": [2]}
+    assert graph["twolink_gym.d"] == {"twolink_gym.a": [1], "twolink_gym.b": [2]}
+    assert _circles(graph) == [["twolink_gym.a", "twolink_gym.b", "twolink_gym.sub.c"]]
+    report = _circle_report(files, graph, tmp_path)
+    assert len(report) == 1 and "twolink_gym/b.py:5 -> twolink_gym.a" in report[0]
+    (pkg / "b.py").write_text("import os\n")
+    assert _circles(_import_graph(("twolink_gym",), tmp_path)[1]) == []
 
 
 def test_no_private_attribute_of_a_foreign_object():
