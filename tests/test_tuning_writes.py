@@ -149,6 +149,41 @@ def test_the_copy_asks_what_optuna_asks_on_the_storage_and_every_tell_is_committ
                 if k.startswith("tpe:relative_params")]
 
 
+def test_the_in_memory_storage_hands_out_ids_and_numbers_as_the_mirror_relies_on(tmp_path):
+    """tuning.mirror's module doc: InMemoryStorage gives study ids in creation order, never a
+    deleted one's again, and numbers trials in creation order. A study that is the third of
+    its database (id 3) gets a copy of id 3, holding its trials under their numbers."""
+    from optuna.storages import InMemoryStorage
+
+    memory = InMemoryStorage()
+    ids = []
+    for _ in range(3):
+        ids.append(memory.create_new_study([optuna.study.StudyDirection.MINIMIZE]))
+        memory.delete_study(ids[-1])
+    assert ids == [0, 1, 2]
+    assert memory.create_new_study([optuna.study.StudyDirection.MINIMIZE]) == 3
+
+    storage = _storage(tmp_path)
+    for name in ("a", "b"):
+        optuna.create_study(storage=storage, study_name=name)
+    study = optuna.create_study(storage=storage, study_name="c",
+                                sampler=optuna.samplers.RandomSampler(seed=1))
+    for x in (2.0, 3.0):
+        study.enqueue_trial({"x": x, "y": 0.5})
+    study.optimize(lambda t: t.suggest_float("x", 1.0, 100.0, log=True)
+                   + t.suggest_float("y", 0.0, 1.0), n_trials=3)
+    m = Mirror(study, storage)
+    assert m.study_id == storage.get_study_id_from_name("c") == 3
+    assert m.memory.get_study_id_from_name(m.copy.study_name) == 3
+    m.read()
+    copied = m.copy.get_trials(deepcopy=False)
+    assert [(t.number, t.params) for t in copied] == \
+        [(t.number, t.params) for t in study.get_trials(deepcopy=False)]
+    asked: list[Asked] = []
+    m.ask(2, DISTS, asked)
+    assert [a.number for a in asked] == [a.trial.number for a in asked] == [3, 4]
+
+
 def test_two_workers_asking_at_once_get_their_own_trial_numbers(tmp_path):
     storage = _storage(tmp_path)
     study = optuna.create_study(storage=storage, study_name="s")

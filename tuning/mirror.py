@@ -40,8 +40,20 @@ the start), and whatever a sampler writes in ``after_trial`` or to the study's o
 attributes (none of the samplers used here writes a trial there; NSGA-II caches its parent
 population in the study's attributes, which each worker then computes for itself).
 
-Only public API: ``optuna.create_study``, ``Study.ask`` / ``tell`` / ``get_trials``,
-``optuna.trial.create_trial`` and the methods of :class:`~optuna.storages.BaseStorage`.
+**What it relies on.** It calls public API only (``optuna.create_study``, ``Study.ask`` /
+``tell`` / ``get_trials``, ``optuna.trial.create_trial`` and the methods of
+:class:`~optuna.storages.BaseStorage`), and relies on Optuna's
+:class:`~optuna.storages.InMemoryStorage` handing out ids and numbers in order:
+
+- study ids 0, 1, 2, ... in the order the studies are created, a deleted study's id never
+  given again (Optuna 5 does so; its documentation does not say): that is how the copy gets
+  the study's id, :class:`Mirror` creating and deleting that many studies first. ``Mirror``
+  checks the id it got and raises ``RuntimeError`` otherwise;
+- a study's trials numbered 0, 1, ... in the order they are created (``Trial.number``
+  promises it of every storage), so that with one worker the copy's trials have the study's
+  numbers (*Same trials, same numbers* above).
+
+``tests/test_tuning_writes.py`` checks both on the installed Optuna.
 """
 
 from __future__ import annotations
