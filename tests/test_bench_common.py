@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import gc
 import json
+import sys
 import time
 
 import numpy as np
@@ -46,18 +47,42 @@ def test_summary_keeps_the_unit_and_the_load_of_times():
     assert type(s["times_s"]) is list
 
 
-def test_repeat_calls_setup_and_fn_that_many_times_and_times_only_fn():
+def _snapshots(monkeypatch, *loads: float | None) -> list[tuple]:
+    """Make ``common.cpu_snapshot`` read a machine whose other processes keep ``loads[k]``
+    cores busy over the k-th pair of readings (None: no /proc/stat), this process using half
+    a core and each pair one second apart. Returns the list of readings handed out."""
+    pairs = []
+    for k, load in enumerate(loads):
+        busy = None if load is None else 100.0 * k
+        pairs += [(busy, 10.0 * k, 2.0 * k),
+                  (None if load is None else busy + load + 0.5, 10.0 * k + 0.5, 2.0 * k + 1.0)]
+    given: list[tuple] = []
+
+    def snapshot():
+        given.append(pairs[len(given)])
+        return given[-1]
+
+    monkeypatch.setattr(common, "cpu_snapshot", snapshot)
+    return given
+
+
+def test_repeat_calls_setup_and_fn_that_many_times_and_times_only_fn(monkeypatch):
     calls: list[str] = []
 
     def setup():
         calls.append("setup")
         time.sleep(0.2)
 
+    monkeypatch.setitem(QUIET, "max_wait_s", 0.0)
+    given = _snapshots(monkeypatch, 1.25)
     times = repeat(lambda: calls.append("fn"), 4, setup=setup)
     assert calls == ["setup", "fn"] * 4
     assert isinstance(times, Times) and len(times) == 4
     assert all(0.0 <= t < 0.2 for t in times)  # the setup's sleep is not in the times
-    assert times.other_cores is None or times.other_cores >= 0.0
+    assert len(given) == 2  # one reading before the repeats, one after
+    assert times.other_cores == pytest.approx(1.25)  # the others' load over the repeats
+    _snapshots(monkeypatch, None)
+    assert repeat(lambda: None, 2).other_cores is None  # no /proc/stat: no load figure
 
 
 @pytest.mark.parametrize("enabled", [True, False])
@@ -113,16 +138,33 @@ def test_cpu_snapshot_counts_this_process():
         assert b[0] >= a[0]
 
 
-def test_wait_quiet_gives_up_after_max_wait_and_books_it(monkeypatch):
+def test_wait_quiet_waits_for_a_quiet_window_and_books_it(monkeypatch):
     monkeypatch.setitem(QUIET, "waited_s", 0.0)
     monkeypatch.setitem(QUIET, "gave_up", 0)
-    t0 = time.perf_counter()
-    load = wait_quiet(0.0, window=0.01, threshold=float("inf"))  # any load counts as quiet
-    assert time.perf_counter() - t0 < 5.0
-    assert load is None or load >= 0.0
+    given = _snapshots(monkeypatch, 1.0, 0.5, 0.05, 2.0)
+    load = wait_quiet(60.0, window=0.01, threshold=0.1)  # two busy windows, then a quiet one
+    assert load == pytest.approx(0.05) and len(given) == 6
     assert QUIET["waited_s"] > 0.0 and QUIET["gave_up"] == 0
-    wait_quiet(0.0, window=0.01, threshold=-1.0)  # never quiet: gives up at once
-    assert QUIET["gave_up"] == (0 if load is None else 1)
+    waited = QUIET["waited_s"]
+    _snapshots(monkeypatch, 1.0, 0.5)
+    t0 = time.perf_counter()
+    assert wait_quiet(0.0, window=0.01, threshold=0.1) == pytest.approx(1.0)  # gives up at once
+    assert time.perf_counter() - t0 < 5.0
+    assert QUIET["gave_up"] == 1 and QUIET["waited_s"] > waited
+    _snapshots(monkeypatch, None, 2.0)
+    assert wait_quiet(60.0, window=0.01, threshold=0.1) is None  # no /proc/stat: no waiting
+    assert QUIET["gave_up"] == 1
+
+
+def test_wait_quiet_reads_this_machines_load(monkeypatch):
+    """The real readings: on Linux the load is read from /proc/stat (a number, not None), and
+    a wait that gives up is booked."""
+    monkeypatch.setitem(QUIET, "waited_s", 0.0)
+    monkeypatch.setitem(QUIET, "gave_up", 0)
+    load = wait_quiet(0.0, window=0.05, threshold=-1.0)  # never quiet: gives up at once
+    if sys.platform.startswith("linux"):
+        assert isinstance(load, float)
+    assert QUIET["gave_up"] == (0 if load is None else 1) and QUIET["waited_s"] > 0.0
 
 
 def test_machine_info_names_the_versions_and_is_json():
