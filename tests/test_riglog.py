@@ -11,6 +11,7 @@ import pytest
 
 from twolink_gym import riglog
 from twolink_gym.cli import main
+from twolink_gym.errors import InputError
 from twolink_gym.riglog import RigLog, check_log, log_from_rollout, read_log, write_log
 from twolink_gym.rollout import simulate
 
@@ -48,6 +49,8 @@ def test_round_trip_of_a_rollout_is_bit_exact(rollout, tmp_path) -> None:
         a, b = getattr(back, f), getattr(rollout, {"q": "q_meas"}.get(f, f))
         assert a.dtype == np.float64 and a.tobytes() == np.ascontiguousarray(b).tobytes(), f
     assert back.source == str(tmp_path / "run.csv") and back.notes == ()
+    assert back.segments() == (back,) and back.conditioning.regular
+    assert back.conditioning.resampled == (False,)
     assert back.dt == pytest.approx(rollout.scenario.control_period, rel=1e-12)
     header = (tmp_path / "run.csv").read_text().splitlines()[0]
     assert header == "t,q1,q2,tau1,tau2,q1_des,q2_des,dq1_meas,dq2_meas"
@@ -70,7 +73,24 @@ def test_minimal_log_extra_columns_comments_and_window(tmp_path) -> None:
     assert check_log(_log()) is not None
     # jitter up to 5 % of the step is fine
     t = np.arange(400) * 0.01 + np.where(np.arange(400) % 2, 0.0002, 0.0)
-    assert len(check_log(RigLog(t=t, q=np.zeros((400, 2)), tau=np.zeros((400, 2))))) == 400
+    jittered = check_log(RigLog(t=t, q=np.zeros((400, 2)), tau=np.zeros((400, 2))))
+    assert len(jittered) == 400 and jittered.t.tobytes() == t.tobytes()
+
+
+def test_a_late_row_is_kept_and_the_log_resampled(tmp_path) -> None:
+    """A row 1.2 periods after the previous (refused before late rows were accepted): kept,
+    reported, and the log resampled onto the grid through the other rows."""
+    p = _csv(tmp_path / "late.csv", HEADER, _body("late"))
+    log = read_log(p)
+    c = log.conditioning
+    assert c.late_rows == (101,) and c.early_rows == () and c.gaps == ()
+    assert c.late_steps == (pytest.approx(1.2),) and c.resampled == (True,)
+    assert c.period == pytest.approx(0.01, rel=1e-12)
+    # the grid runs through rows 1-100; the rows after the late one sit 0.2 periods off it
+    assert len(log) == 400 and np.all(np.diff(log.t) == pytest.approx(0.01, rel=1e-9))
+    np.testing.assert_allclose(log.q, np.tile([1.5, 0.1], (400, 1)), rtol=1e-12)
+    np.testing.assert_allclose(log.tau, np.tile([0.5, -0.5], (400, 1)), rtol=1e-12)
+    assert "1 late" in " ".join(log.notes)
 
 
 CASES = [
@@ -87,7 +107,10 @@ CASES = [
     ("nan", HEADER, "nan", r"data row 3, column 'q1' is nan"),
     ("inf", HEADER, "inf", r"data row 3, column 'tau2' is inf"),
     ("not-increasing", HEADER, "repeat", r"strictly increasing; data row 4"),
-    ("irregular", HEADER, "gap", r"regular .*5% of the median step.*data row 101"),
+    ("no-period", HEADER, "noperiod", r"column 't' must advance by one control period per "
+     r"row: only \d+ of its 399 steps"),
+    ("segments-too-short", HEADER, "gaps", r"column 't' has 3 gaps .* before data row 101\); "
+     r"the longest segment .* data rows 1-100, covers 1 s"),
     ("too-few-rows", HEADER, "few", "150 rows; the fit needs at least 200 rows"),
     ("too-short", HEADER, "short", "covers 0.4 s; the fit needs at least 2 s"),
     ("degrees", HEADER, "degrees", r"column 'q1', data row 1 is 90: .*degrees"),
@@ -111,9 +134,14 @@ def _body(kind: str) -> list[str]:
         return [f"{i * 0.01!r},90,0.1,0.5,-0.5" for i in range(400)]
     if kind == "range":
         return [f"{i * 0.01!r},1.5,{-9 + 0.045 * i!r},0.5,-0.5" for i in range(400)]
-    if kind == "gap":
+    if kind == "late":  # one row 1.2 periods after the previous: a late row, kept
         return [f"{i * 0.01 + (0.002 if i >= 100 else 0)!r},1.5,0.1,0.5,-0.5"
                 for i in range(400)]
+    if kind == "noperiod":  # steps anywhere from 0.5 to 1.5 of the median
+        t = np.cumsum(np.random.default_rng(0).uniform(0.005, 0.015, 400))
+        return [f"{float(x)!r},1.5,0.1,0.5,-0.5" for x in t]
+    if kind == "gaps":  # 4 pieces of 1 s (100 rows) between steps of 5 periods
+        return [f"{i * 0.01 + 0.04 * (i // 100)!r},1.5,0.1,0.5,-0.5" for i in range(400)]
     bad = {"text": "0.02,1.5,abc,0.5,-0.5", "emptycell": "0.02,1.5,0.1,,-0.5",
            "shortrow": "0.02,1.5,0.1,0.5", "nan": "0.02,nan,0.1,0.5,-0.5",
            "inf": "0.02,1.5,0.1,0.5,inf", "repeat": rows[2]}[kind]
@@ -129,9 +157,10 @@ def test_read_log_refuses(tmp_path, case, header, body, needle) -> None:
         p.write_text(header)
     else:
         _csv(p, header, _body(body))
-    with pytest.raises(ValueError, match=needle) as exc:
+    with pytest.raises(InputError, match=needle) as exc:
         read_log(p, name="LOG")
     assert str(exc.value).startswith(f"LOG: {str(p)!r}")
+    assert "\n" not in str(exc.value)
 
 
 def test_read_log_refuses_paths_and_huge_files(tmp_path, monkeypatch) -> None:
