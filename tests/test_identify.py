@@ -322,9 +322,10 @@ def _bad_logs(d: Path) -> dict[str, Path]:
     t_back = t.copy()
     t_back[100] = t_back[99]
     out["non-increasing-t"] = _write_log(d / "back.csv", t=t_back)
-    t_irr = t.copy()
-    t_irr[2000:] += 0.01
-    out["irregular-t"] = _write_log(d / "irr.csv", t=t_irr)
+    t_gaps = t + 0.01 * (np.arange(4000) // 1000)  # 4 segments of 1.25 s: none long enough
+    out["segments-too-short"] = _write_log(d / "gaps.csv", t=t_gaps)
+    t_wild = np.cumsum(np.random.default_rng(0).uniform(0.5, 1.5, 4000)) * 1.25e-3
+    out["no-period"] = _write_log(d / "wild.csv", t=t_wild)
     q_nan = 1.5 + 0.3 * np.sin(t)
     q_nan[50] = np.nan
     out["nan-row"] = _write_log(d / "nan.csv", q1=q_nan)
@@ -335,8 +336,9 @@ def _bad_logs(d: Path) -> dict[str, Path]:
     return out
 
 
-BAD_LOGS = ("empty", "missing-column", "misnamed-column", "non-increasing-t", "irregular-t",
-            "nan-row", "too-short", "degrees", "all-on-the-torque-limit")
+BAD_LOGS = ("empty", "missing-column", "misnamed-column", "non-increasing-t",
+            "segments-too-short", "no-period", "nan-row", "too-short", "degrees",
+            "all-on-the-torque-limit")
 
 
 @pytest.mark.parametrize("case", BAD_LOGS)
@@ -361,7 +363,8 @@ def test_a_huge_log_is_refused_before_reading(tmp_path, monkeypatch):
 @pytest.mark.parametrize("case", ["out-under-a-file", "out-in-proc", "validate-missing",
                                   "scenario-unknown", "no-log-no-design", "log-and-design",
                                   "log-without-out", "design-with-out", "design-not-csv",
-                                  "design-folder-missing", "log-with-seed", "bad-duration"])
+                                  "design-folder-missing", "log-with-seed", "bad-duration",
+                                  "design-with-zero", "zero-sideways"])
 def test_bad_flags_are_one_line_and_exit_2(case, tmp_path):
     (tmp_path / "file.txt").write_text("x")
     log = _write_log(tmp_path / "log.csv")
@@ -378,6 +381,8 @@ def test_bad_flags_are_one_line_and_exit_2(case, tmp_path):
         "design-folder-missing": ["--design", tmp_path / "nope" / "d.csv"],
         "log-with-seed": [log, "--out", tmp_path / "o", "--seed", "3"],
         "bad-duration": ["--design", tmp_path / "d.csv", "--duration", "-1"],
+        "design-with-zero": ["--design", tmp_path / "d.csv", "--zero", "down"],
+        "zero-sideways": [log, "--out", tmp_path / "o", "--zero", "sideways"],
     }[case]
     rc, out, err = _cli("identify", *argv)
     assert rc == 2, (out, err)
@@ -395,3 +400,89 @@ def test_design_writes_a_reference_the_simulator_reads(tmp_path):
     traj = make_trajectory(str(tmp_path / "x.csv"))
     assert isinstance(traj, FourierSeries) and 0 < traj.period <= 12.0
     assert str(tmp_path / "x.csv") in out
+
+
+# --- logs as rigs write them ---------------------------------------------------------------------
+
+def test_zero_goes_from_the_command_line_to_the_reader(tmp_path, monkeypatch):
+    """--zero down reaches identify (and so read_log); without it, the upward zero."""
+    from twolink_gym.errors import InputError
+    from twolink_gym.identify import api
+
+    seen = []
+
+    def fake(*args, **kw):
+        seen.append(kw.get("zero"))
+        raise InputError("stop here")
+
+    monkeypatch.setattr(api, "identify", fake)
+    log = _write_log(tmp_path / "log.csv")
+    assert _cli("identify", log, "--out", tmp_path / "o", "--zero", "down")[0] == 2
+    assert _cli("identify", log, "--out", tmp_path / "o")[0] == 2
+    assert seen == ["down", "up"]
+
+
+def test_a_rig_log_with_late_rows_drift_a_gap_and_the_hanging_zero(tmp_path):
+    """A 500 Hz rig (tests/rig_writer.py) whose clock runs 45 ppm fast, 30 late updates, a gap,
+    angles from the hanging position and extra columns: identify fits its longest segment at the
+    log's period (the fitted scenario runs at 2000 us, not paper's 1250), and report.md and
+    fit.json say what reading did. The late rows cost the linear fit nothing: it gives the
+    values it gives on the same rig logged without them to 0.3 %, within 5 % of the truth."""
+    from dataclasses import replace
+
+    from twolink_gym.identify import identify
+
+    sys.path.insert(0, str(ROOT / "tests"))
+    try:
+        import rig_writer as W
+    finally:
+        sys.path.remove(str(ROOT / "tests"))
+    spec = W.RigSpec(duration=16.0, late=30, gaps=((12.0, 0.2),), zero="down",
+                     extra_columns=True, seed=21)
+    run = W.run_rig(spec)
+    path = run.write_csv(tmp_path / "rig.csv")
+    res = identify(path, tmp_path / "fit", refine=False, verdict=False, figures=False,
+                   zero="down")
+    clean = W.run_rig(replace(spec, late=0)).write_csv(tmp_path / "clean.csv")
+    ref = identify(clean, tmp_path / "ref", refine=False, verdict=False, figures=False,
+                   zero="down")
+    assert res.scenario.timing.control_period_us == 2000
+    assert res.scenario == Scenario.load(res.files["scenario"])
+    for name, true in (("rotor_inertia", spec.rotor_inertia), ("viscous", spec.viscous),
+                       ("coulomb", spec.coulomb)):
+        for j in range(2):
+            key = f"{name}_{j + 1}"
+            assert abs(res.parameters[key] / ref.parameters[key] - 1) < 0.003, (key, res, ref)
+            assert abs(res.parameters[key] / true[j] - 1) < 0.05, res.parameters
+    assert any("2 segments" in w and "longest" in w for w in res.warnings), res.warnings
+    assert res.improved
+    report = (tmp_path / "fit" / "report.md").read_text()
+    late = len(run.late_rows)  # the late rows logged (not in the gap)
+    assert late >= 25 and "How the log was read" in report and f"{late} late rows" in report
+    assert "hanging position" in report and "ignored columns: loop, current1, current2" in report
+    data = json.loads((tmp_path / "fit" / "fit.json").read_text())
+    cond = data["log"]["conditioning"]
+    assert tuple(cond["late_rows"]) == run.late_rows and cond["zero"] == "down"
+    assert abs(cond["drift_ppm"] - spec.clock_ppm) < 1.0
+    assert data["log"]["control_period_us"] == 2000
+
+
+def test_the_base_scenario_takes_the_logs_period():
+    """scenario_at_log_period: the log's period rounded to whole microseconds; the plant step
+    shrinks to a common divisor when it must; a period sharing no step of 10 us is refused."""
+    from twolink_gym.errors import InputError
+    from twolink_gym.identify.timebase import scenario_at_log_period
+    from twolink_gym.riglog import RigLog
+
+    def log(period: float) -> RigLog:
+        t = np.arange(400) * period
+        return RigLog(t=t, q=np.zeros((400, 2)), tau=np.zeros((400, 2)))
+
+    paper = get_scenario("paper")
+    assert scenario_at_log_period(paper, log(1.25e-3)) is paper
+    at500 = scenario_at_log_period(paper, log(2.00009e-3))
+    assert at500.timing.control_period_us == 2000 and at500.plant_step_us == 250
+    odd = scenario_at_log_period(paper, log(1.7e-3))
+    assert odd.timing.control_period_us == 1700 and odd.plant_step_us == 50
+    with pytest.raises(InputError, match=r"LOG: its control period 1003 us shares no plant step"):
+        scenario_at_log_period(paper, log(1.003e-3))

@@ -81,6 +81,24 @@ def test_sample_lags_match_the_sensor():
     q_at = r.q - lag[:, None] * r.dq
     assert np.max(np.abs(r.q_meas - q_at)) <= 0.5 * res + 1e-5
     assert np.all(sample_lags(r.t, BASE.replace(sensing={"mode": "exact"})) == 0.0)
+    # a rig clock 45 ppm fast moves no row off the tick grid: the same lags, row for row
+    drifted = r.t[0] + (r.t - r.t[0]) * (1 + 45e-6)
+    np.testing.assert_array_equal(sample_lags(drifted, BASE), lag)
+    np.testing.assert_array_equal(sample_lags(r.t[37:], BASE), lag[37:])
+
+
+def test_the_period_check_takes_the_log_to_the_half_microsecond():
+    """A log's period may be the control period to the simulator's tick (half a microsecond:
+    a clock's drift); more is refused."""
+    r = simulate("ncsmc", scenario=BASE, duration=0.5)
+    for ppm, ok in ((45.0, True), (-300.0, True), (500.0, False)):
+        t = r.t * (1 + ppm * 1e-6)  # 1250 us: 300 ppm = 0.375 us, 500 ppm = 0.625 us
+        log = SimpleNamespace(t=t, q=r.q_meas, tau=r.tau)
+        if ok:
+            assert predict(log, BASE, window_s=0.25).shape == (t.size, 2)
+        else:
+            with pytest.raises(ValueError, match="is not the base scenario's control period"):
+                predict(log, BASE, window_s=0.25)
 
 
 def test_refine_recovers_the_parameters(ncsmc_log):

@@ -410,7 +410,7 @@ def hold_mean(t: np.ndarray, y: np.ndarray, grid: np.ndarray, period: float,
 
 def resample(t: np.ndarray, grid: np.ndarray, period: float, *, angles: dict[str, Any],
              torques: dict[str, Any], angle_method: str = "cubic",
-             torque_method: str = "mean") -> dict[str, np.ndarray | None]:
+             torque_method: str = "mean") -> dict[str, Any]:
     """Every array of ``angles`` (angles, references, speeds: :func:`interpolate`) and of
     ``torques`` (held from row to row: :func:`hold_mean`), sampled at the rows ``t`` (n,) [s],
     on the uniform ``grid`` (m,) [s] of step ``period`` [s]; None values stay None. Returns one

@@ -28,6 +28,7 @@ from ..scenarios import SCENARIO_NAMES, Scenario, get_scenario
 from ..verdict import Run, Verdict
 from . import report as R
 from .fit import TYPICAL, LinearFit
+from .timebase import scenario_at_log_period, segment_notes
 
 __all__ = ["IdentifyResult", "identify", "HOLDOUT_FRACTION", "VALIDATION_WINDOW_S",
            "FITTED_NAME", "linear_torque", "verdict_lines", "resolve_scenario",
@@ -140,9 +141,9 @@ def write_scenario(path: Path, fitted: Scenario, base: Scenario) -> Scenario:
     """Write ``fitted`` as TOML and return it as ``Scenario.load`` reads it back (equal to
     ``fitted``, exactly).
 
-    When ``fitted`` is a built-in scenario (the base's name, else any) with only ``payload``
-    and the actuator's ``rotor_inertia``, ``viscous``, ``coulomb`` changed, the file says
-    ``extends = "<built-in>"`` and those fields; otherwise it holds the whole scenario.
+    When ``fitted`` is a built-in scenario (the base's name, else any) with only ``payload``,
+    the actuator's ``rotor_inertia``, ``viscous``, ``coulomb`` and the timing changed, the file
+    says ``extends = "<built-in>"`` and those fields; otherwise it holds the whole scenario.
     """
     import tomli_w
 
@@ -154,6 +155,8 @@ def write_scenario(path: Path, fitted: Scenario, base: Scenario) -> Scenario:
         data: dict[str, Any] = {
             "extends": builtin, "name": fitted.name, "payload": float(fitted.payload),
             "actuator": {f: _pair(getattr(fitted.actuator, f)) for f in _ACTUATOR_FIELDS}}
+        if fitted.timing != get_scenario(builtin).timing:  # the log's control period
+            data["timing"] = {k: v for k, v in vars(fitted.timing).items() if v is not None}
         text = header + tomli_w.dumps(data)
         if _loads(text, path) == fitted:
             break
@@ -236,6 +239,7 @@ def identify(
     verdict: bool = True,
     figures: bool = True,
     say: Any = None,
+    zero: str = "up",
 ) -> IdentifyResult:
     """Fit the rig behind ``log`` and write the fitted scenario and the report into ``out``.
 
@@ -245,7 +249,10 @@ def identify(
     nominal masses, the sensing and the timing. ``validate``: a second log to predict instead
     of the last 20 % of ``log``. ``refine=False`` keeps the linear fit; ``verdict=False`` skips
     the paper's verdict and the controller ranking on the fitted rig; ``figures=False`` writes
-    no PNGs. ``say``: a function of one string for progress lines (None: quiet).
+    no PNGs. ``say``: a function of one string for progress lines (None: quiet). ``zero``:
+    where the CSV logs' angle zero is, ``"up"`` or ``"down"`` (:func:`~twolink_gym.riglog.
+    read_log`). The base runs at the log's control period (:mod:`.timebase`); a log cut by gaps
+    is fitted on its longest segment (a warning says so).
 
     Every input is checked, and ``out`` created, before the fit. Writes ``scenario.toml``,
     ``fit.json``, ``report.md`` and (with ``figures``) ``torque_fit.png`` and
@@ -271,10 +278,12 @@ def identify(
         clock = now
 
     base = resolve_scenario(scenario)
-    rig = log if isinstance(log, RigLog) else read_log(log, "LOG")
+    rig = log if isinstance(log, RigLog) else read_log(log, "LOG", zero=zero)
     second = None
     if validate is not None:
-        second = validate if isinstance(validate, RigLog) else read_log(validate, "--validate")
+        second = (validate if isinstance(validate, RigLog)
+                  else read_log(validate, "--validate", zero=zero))
+    base = scenario_at_log_period(base, rig)  # the fitted scenario runs at the log's period
     folder = ensure_dir(out, "--out")
     fit_part, held, fit_desc, held_desc = _split(rig, second)
     lap("read")
@@ -301,7 +310,7 @@ def identify(
         rms_lin = _rms(predict(held, lin_scen, window_s=VALIDATION_WINDOW_S), held.q)
     lap("validation")
 
-    warnings = [str(w) for w in lin.warnings]
+    warnings = segment_notes(rig) + [str(w) for w in lin.warnings]
     warnings += [str(w) for w in getattr(ref, "warnings", ())]
     if rms_lin is not None and np.mean(rms_lin) < np.mean(rms_fit):
         warnings.append("the linear fit alone predicts the held-out data better than the "
@@ -375,7 +384,11 @@ def identify(
     seconds["total"] = sum(seconds.values())
     data = {
         "log": {"source": rig.source, "samples": len(rig.t), "duration_s": rig.t[-1] - rig.t[0],
-                "dt_s": rig.dt, "notes": list(rig.notes)},
+                "dt_s": rig.dt, "notes": list(rig.notes),
+                "control_period_us": base.timing.control_period_us,
+                "conditioning": rig.conditioning,
+                "conditioning_lines": [] if rig.conditioning is None else
+                rig.conditioning.lines()},
         "base_scenario": base.name,
         "fit_window": {"description": fit_desc, "start_s": fit_part.t[0],
                        "stop_s": fit_part.t[-1]},

@@ -1,7 +1,7 @@
 """``twolink identify``: calibrate the simulator to a rig from a logged run, or design the run.
 
     twolink identify LOG.csv --out DIR [--scenario BASE] [--validate LOG2.csv] [--no-refine]
-                     [--no-figures]
+                     [--no-figures] [--zero {up,down}]
     twolink identify --design OUT.csv [--duration 30] [--scenario S] [--seed N]
 
 The first fits (:func:`twolink_gym.identify.identify`) and writes ``DIR/scenario.toml``,
@@ -16,6 +16,7 @@ import argparse
 import math
 
 from ..commands import Command, UsageError, new_parser
+from ..riglog import ZEROS
 from ..validation import real_arg, seed_arg
 
 __all__ = ["COMMAND"]
@@ -23,8 +24,10 @@ __all__ = ["COMMAND"]
 _EPILOG = """\
 The log is a CSV with a header row, SI units, one row per control step: t [s], q1, q2 (the
 measured angles [rad]), tau1, tau2 (the applied joint torques [N m]); q1_des, q2_des,
-dq1_meas, dq2_meas are optional. twolink simulate ... --log FILE.csv writes one.
-docs/identify.md describes the method and its limits.
+dq1_meas, dq2_meas are optional. t is the controller's clock: late rows, clock drift
+and gaps are accepted (resampled, split; report.md says what was done), and the fitted
+scenario runs at the log's period. twolink simulate ... --log FILE.csv writes one.
+docs/identify.md describes the method, the log conventions and the limits.
 
 examples:
   twolink identify --design excitation.csv --duration 30
@@ -49,6 +52,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--no-refine", action="store_true",
                    help="keep the linear fit (no refinement by simulation)")
     p.add_argument("--no-figures", action="store_true", help="no PNGs")
+    p.add_argument("--zero", choices=ZEROS, default=None,
+                   help="where the logs' angle zero is: up (default; from the upward vertical, "
+                        "the simulator's) or down (q1 from the hanging position, same sense; "
+                        "q2 relative to link 1 either way)")
     d = p.add_argument_group("design (instead of LOG)")
     d.add_argument("--design", metavar="OUT.csv",
                    help="write an excitation reference here (the folder must exist)")
@@ -66,7 +73,8 @@ def _check(args: argparse.Namespace) -> None:
     if args.design is not None:
         given = [flag for flag, v in (("--out", args.out), ("--validate", args.validate),
                                       ("--no-refine", args.no_refine),
-                                      ("--no-figures", args.no_figures)) if v]
+                                      ("--no-figures", args.no_figures),
+                                      ("--zero", args.zero)) if v]
         if given:
             raise UsageError(f"{', '.join(given)} go with LOG.csv, not with --design")
     else:
@@ -108,7 +116,7 @@ def _run(args: argparse.Namespace) -> int:
 
     res = identify(args.log, args.out, scenario=args.scenario or "paper",
                    validate=args.validate, refine=not args.no_refine,
-                   figures=not args.no_figures, say=None)
+                   figures=not args.no_figures, say=None, zero=args.zero or "up")
     units = {n: u for n, u in zip(res.names, _units(res.names), strict=True)}
     print(f"fitted {res.source} on the base '{res.base.name}' in "
           f"{res.seconds['total']:.1f} s:")

@@ -65,6 +65,7 @@ from scipy import optimize, signal
 
 from ..scenarios import Scenario
 from .regressor import I_B, I_FC, I_J, I_PAYLOAD, N_PARAMS, PARAM_NAMES, regressor
+from .timebase import grid_ticks
 
 __all__ = ["LinearFit", "fit_linear", "choose_cutoff", "TYPICAL"]
 
@@ -183,12 +184,14 @@ def choose_cutoff(q: np.ndarray, dt: float, resolution: float = 0.0) -> float:
 
 def _latency(t: np.ndarray, base: Scenario) -> float:
     """Mean age [s] of the angle read at each row: the sensor samples every ``period_us`` on
-    the simulator's tick grid from t = 0 and the controller reads the latest sample."""
+    the simulator's tick grid from t = 0 and the controller reads the latest sample; the rows
+    sit on the tick grid as :func:`~twolink_gym.identify.timebase.grid_ticks` puts them (one
+    control period apart from the first, so that a drifting rig clock does not move them)."""
     if base.sensing.mode == "exact":
         return 0.0
-    ts = base.sensing.period_us * 1e-6
-    age = t - ts * np.floor(t / ts + 1e-9)
-    return float(np.mean(age))
+    step = base.plant_step_us
+    age_ticks = np.mod(grid_ticks(t, base), base.sensing.period_us // step)
+    return float(np.mean(age_ticks)) * step * 1e-6
 
 
 def _check_log(log: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:

@@ -52,6 +52,7 @@ from scipy import optimize
 from ..rollout import BatchSimulator
 from ..scenarios import Scenario, Uncertainty
 from .regressor import PARAM_NAMES
+from .timebase import grid_ticks
 
 __all__ = ["PARAM_NAMES", "Refinement", "refine", "predict", "scenario_params",
            "with_params", "sample_lags"]
@@ -147,8 +148,10 @@ def _log_arrays(log: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def _check_period(t: np.ndarray, base: Scenario) -> float:
+    """The log's period [s]: its median step, which must be ``base``'s control period to the
+    half microsecond (the simulator's tick; a rig clock's drift of tens of ppm is below it)."""
     dt = float(np.median(np.diff(t)))
-    if not math.isclose(dt, base.control_period, rel_tol=1e-6):
+    if not abs(dt - base.control_period) <= 0.5e-6 + 1e-9 * base.control_period:
         raise ValueError(f"log: its period {dt:g} s is not the base scenario's control period "
                          f"{base.control_period:g} s")
     return dt
@@ -156,16 +159,16 @@ def _check_period(t: np.ndarray, base: Scenario) -> float:
 
 def sample_lags(t: np.ndarray, base: Scenario) -> np.ndarray:
     """Age [s] of the Hall sample a logged row holds: ``t_k`` minus the latest sensing instant at
-    or before it, on the simulator's tick grid (sensing and control clocks aligned at t = 0).
+    or before it, on the simulator's tick grid (sensing and control clocks aligned at t = 0;
+    rows on the tick grid as :func:`~twolink_gym.identify.timebase.grid_ticks` puts them).
 
     Zero everywhere for exact sensing. ``t`` (n,) [s]; returns (n,).
     """
     if base.sensing.mode != "hall":
         return np.zeros(np.shape(t))
     step = base.plant_step_us
-    ticks = np.rint(np.asarray(t, dtype=np.float64) / (step * 1e-6)).astype(np.int64)
     n_sens = base.sensing.period_us // step
-    return (ticks % n_sens) * step * 1e-6
+    return (grid_ticks(t, base) % n_sens) * step * 1e-6
 
 
 def _start_state(t: np.ndarray, q: np.ndarray, ts: np.ndarray, k0: int,

@@ -126,6 +126,11 @@ def render_report(data: Mapping[str, Any]) -> str:
              f"(dt = {data['log']['dt_s'] * 1e3:.3g} ms). Fitted on "
              f"{data['fit_window']['description']}; checked on {val['description']}.", "",
              "## Parameters", ""]
+    read = data["log"].get("conditioning_lines") or []
+    if read:  # what reading did to the log (twolink_gym.logtime.LogConditioning)
+        at = lines.index("## Parameters")
+        lines[at:at] = ["How the log was read (docs/identify.md, \"Log conventions\"):", "",
+                        *[f"- {x}" for x in read], ""]
     lines += _param_rows(data["parameters"])
     lin = data["linear"]
     lines += ["", f"Condition number of the regressor: {_num(lin['condition_number'], 3)}. "
