@@ -61,6 +61,7 @@ mean over each grid step, the default) or ``sample`` (the value in force at each
 instant)."""
 
 _ON_GRID = 1e-6  # a row within this fraction of a period of a grid instant is on it
+_CHUNK = 1 << 18  # grid instants interpolated at a time
 
 
 @dataclass(frozen=True)
@@ -367,16 +368,20 @@ def interpolate(t: np.ndarray, y: np.ndarray, grid: np.ndarray,
     y = np.asarray(y, dtype=np.float64)
     g = np.asarray(grid, dtype=np.float64)
     npts = 4 if method == "cubic" and t.size >= 4 else 2
-    i = np.searchsorted(t, g, side="right") - 1  # t[i] <= g < t[i + 1]
-    lo = np.clip(i - (npts // 2 - 1), 0, t.size - npts)
-    idx = lo[:, None] + np.arange(npts)[None, :]  # (m, npts)
-    tn = t[idx]
-    w = np.ones((g.size, npts))
-    for j in range(npts):
-        for k in range(npts):
-            if k != j:
-                w[:, j] *= (g - tn[:, k]) / (tn[:, j] - tn[:, k])
-    return np.einsum("mj,mj...->m...", w, y[idx])
+    out = np.empty(g.shape + y.shape[1:])
+    for a in range(0, g.size, _CHUNK):  # in blocks: the stencils of 2e7 rows would not fit
+        gc = g[a:a + _CHUNK]
+        i = np.searchsorted(t, gc, side="right") - 1  # t[i] <= g < t[i + 1]
+        lo = np.clip(i - (npts // 2 - 1), 0, t.size - npts)
+        idx = lo[:, None] + np.arange(npts)[None, :]  # (m, npts)
+        tn = t[idx]
+        w = np.ones((gc.size, npts))
+        for j in range(npts):
+            for k in range(npts):
+                if k != j:
+                    w[:, j] *= (gc - tn[:, k]) / (tn[:, j] - tn[:, k])
+        out[a:a + _CHUNK] = np.einsum("mj,mj...->m...", w, y[idx])
+    return out
 
 
 def hold_mean(t: np.ndarray, y: np.ndarray, grid: np.ndarray, period: float,
