@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -52,6 +53,8 @@ from ..files import atomic_write_text, ensure_dir
 from ..params import GainSet
 from ..scenarios import Scenario, get_scenario
 from ..trig import CEPHES_CONSTANTS
+from .cbuild import BUILD_FLAGS, build_shared
+from .clit import c_literal
 
 __all__ = ["EXPORTABLE_CONTROLLERS", "ExportedController", "build_command", "controller_sources",
            "export_controller"]
@@ -63,11 +66,6 @@ HEADER_NAME = "twolink_controller.h"
 SOURCE_NAME = "twolink_controller.c"
 EXAMPLE_NAME = "example.c"
 README_NAME = "README.txt"
-
-BUILD_FLAGS = ("-std=c99", "-O2", "-ffp-contract=off")
-"""Flags of the documented build: C99, optimised, no fused multiply-add (so the C rounds as
-the simulator does)."""
-
 
 def build_command(compiler: str = "cc") -> str:
     """The one-line shell command that builds and runs ``example.c`` in the export folder."""
@@ -86,20 +84,9 @@ class _Real:
         self.t = "float" if float32 else "double"
 
     def lit(self, x: float) -> str:
-        """A C literal for ``x``: exact for double (shortest round trip), rounded for float."""
-        x = float(x)
-        if math.isnan(x):
-            raise ValueError("a constant of the controller is NaN")
-        if math.isinf(x):
-            huge = "HUGE_VALF" if self.f32 else "HUGE_VAL"
-            return huge if x > 0 else f"(-{huge})"
-        if self.f32:
-            text = f"{float(np.float32(x)):.9g}"
-        else:
-            text = repr(x)
-        if not any(c in text for c in ".en"):
-            text += ".0"
-        return text + ("f" if self.f32 else "")
+        """A C literal for ``x`` (:func:`~twolink_gym.export.clit.c_literal`): exact for
+        double (shortest round trip), rounded for float."""
+        return c_literal(x, self.f32)
 
     def fn(self, name: str) -> str:
         """The math function ``name`` of this precision (``sin`` or ``sinf``)."""
@@ -753,10 +740,10 @@ twolink_init. The simulator stops such an arm as diverged.
 class ExportedController:
     """What :func:`export_controller` wrote.
 
-    ``folder`` holds ``header``, ``source``, ``example`` and ``readme``; ``build_command`` is
-    the documented one-line build (run in ``folder``); ``controller`` and ``scenario`` name
-    what was exported, ``gains`` the gain set, ``source`` where the gains came from;
-    ``float32`` says whether reals are ``float``.
+    ``folder`` holds ``header``, ``source`` (the ``.c`` file), ``example`` and ``readme``;
+    ``build_command`` is the documented one-line build (run in ``folder``); ``controller`` and
+    ``scenario`` name what was exported, ``gains`` the gain set, ``gains_source`` where the
+    gains came from; ``float32`` says whether reals are ``float``.
     """
 
     folder: Path
@@ -777,8 +764,6 @@ class ExportedController:
 
         Default name ``folder/libtwolink_controller-<hash>.so``: a new name for new code, as
         a process cannot load two libraries of one path."""
-        from .cbuild import build_shared
-
         return build_shared([self.source], output, include_dirs=[self.folder],
                             compiler=compiler, strict=strict)
 
@@ -796,21 +781,21 @@ def _check_controller(controller: Any, gains: Any) -> tuple[KernelController, st
     elif controller.name not in EXPORTABLE_CONTROLLERS:
         raise ValueError(f"controller {controller.name!r} has no gains: there is nothing to "
                          f"export (one of {list(EXPORTABLE_CONTROLLERS)})")
-    gains_source = "the controller's defaults"
     base = make_controller(controller)
     assert isinstance(base, KernelController)  # from a name or a KernelController
     gt = base.gains_type
     assert gt is not None  # the exportable controllers have gains
-    if isinstance(gains, (str, os.PathLike)):
+    if gains is None:
+        gains_source = "the controller's defaults"
+    elif isinstance(gains, (str, os.PathLike)):
         gains_source = str(gains)
         gains = gt.load(Path(gains), name="gains")
+    else:
+        gains_source = "given in Python"
     try:
         ctrl = base if gains is None else base.with_gains(gains)
     except (ValueError, TypeError) as exc:
         raise ValueError(f"gains: {exc}") from None
-    if gains is not None and not isinstance(gains, (str, os.PathLike)) and \
-            gains_source == "the controller's defaults":
-        gains_source = "given in Python"
     return ctrl, gains_source
 
 
@@ -824,7 +809,9 @@ def controller_sources(controller: Any = "ncsmc", gains: Any = None,
     return _prepare(controller, gains, scenario, float32, source)[3]
 
 
-def _prepare(controller: Any, gains: Any, scenario: Any, float32: Any, source: Any
+def _prepare(controller: str | KernelController,
+             gains: GainSet | Mapping[str, Any] | str | os.PathLike[str] | None,
+             scenario: str | Scenario | os.PathLike[str], float32: bool, source: str | None
              ) -> tuple[KernelController, str, Scenario, dict[str, str]]:
     ctrl, gains_source = _check_controller(controller, gains)
     if not isinstance(float32, bool):
@@ -866,7 +853,8 @@ def export_controller(controller: Any = "ncsmc", gains: Any = None,
     ``scenario`` (name, TOML path or :class:`~twolink_gym.scenarios.Scenario`, Hall sensing)
     gives the sensing chain, the timing and the torque limit; the controller's model of the arm
     is its own (docs/design.md §3). ``float32``: every real a ``float``. ``source``: where the
-    gains came from, for the header comment (default: the gains file, or "defaults").
+    gains came from, for the header comment (default: the gains file's path, "given in Python"
+    or "the controller's defaults").
 
     Returns the :class:`ExportedController`. Bad input -- an unknown controller, ``passive``
     (no gains), NaN or negative gains, a scenario with exact sensing, an output folder that

@@ -1,50 +1,40 @@
-"""Calibrate the simulator to a rig from a logged run: :func:`identify`.
+"""Calibrate the simulator to a rig from logged runs: :func:`identify`.
 
-The steps (docs/identify.md): read the log (:func:`twolink_gym.riglog.read_log`), hold out its
-last 20 % (or take a second log) for validation, fit the rig's actuator parameters and payload
-by least squares on the arm's inverse dynamics (:func:`twolink_gym.identify.fit.fit_linear`),
-refine them by simulating the logged torques (:func:`twolink_gym.identify.refine.refine`),
-predict the held-out angles with the fitted and with the base scenario
-(:func:`twolink_gym.identify.refine.predict`), judge the paper's verdict and rank the
-controllers on the fitted rig (:mod:`twolink_gym.verdict`), and write ``scenario.toml``,
-``fit.json``, ``report.md`` and two figures into the output folder, each atomically.
+The steps (docs/identify.md): read the logs (:func:`twolink_gym.riglog.read_log`; the base
+scenario runs at the logs' control period, :mod:`twolink_gym.identify.timebase`), hold out the
+last 20 % of each (or take other logs) for validation, fit, check the fit on the held-out data,
+judge the paper's verdict and rank the controllers on the fitted rig (:mod:`twolink_gym.verdict`),
+and write ``scenario.toml``, ``fit.json``, ``report.md`` and figures into the output folder,
+each atomically. Two models (:data:`MODELS`): the rigid arm's base parameters from every
+segment of every log (:mod:`twolink_gym.identify.rigid_run`), or the base's point-mass arm with
+its actuators and payload fitted to one log (:mod:`twolink_gym.identify.pointmass_run`).
 """
 
 from __future__ import annotations
 
 import math
 import os
-import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from ..errors import InputError
-from ..files import atomic_write_text, ensure_dir
-from ..riglog import RigLog, read_log
-from ..scenarios import SCENARIO_NAMES, Scenario, get_scenario
+from ..riglog import ZEROS, RigLog, read_log
+from ..scenarios import Scenario, get_scenario
 from ..verdict import Run, Verdict
-from . import report as R
-from .fit import TYPICAL, LinearFit
+from .baseparams import BASE_NAMES, LinkParams, base_of_scenario
+from .fit import LinearFit
 from .outputs import FITTED_NAME, verdict_lines, write_scenario
-from .rigid import TORQUE_WEIGHT
-from .rigid_run import identify_rigid
+from .pointmass_run import HOLDOUT_FRACTION, VALIDATION_WINDOW_S, identify_point_mass
+from .refine import Refinement, Shot, scenario_params
+from .rigid import TORQUE_WEIGHT, BaseFit
+from .rigid_run import LogCheck, RigidRun, identify_rigid
+from .timebase import scenario_at_log_period
 
 __all__ = ["IdentifyResult", "identify", "HOLDOUT_FRACTION", "VALIDATION_WINDOW_S", "MODELS",
-           "FITTED_NAME", "linear_torque", "verdict_lines", "resolve_scenario",
-           "scenario_value", "write_scenario"]
-
-HOLDOUT_FRACTION = 0.2
-"""The share of the log (its end) kept out of the fit and predicted for validation."""
-
-VALIDATION_WINDOW_S = 0.5
-"""The held-out log is replayed in windows this long [s], each from the measured state: the
-arm is open-loop unstable about the upright, so one replay of the whole part would measure how
-fast it falls, not the model."""
+           "FITTED_NAME", "verdict_lines", "scenario_value", "write_scenario"]
 
 MODELS = ("rigid", "point-mass")
 """What ``identify`` fits: ``"rigid"`` -- the base parameters of a rigid arm with distributed
@@ -52,36 +42,38 @@ links (:mod:`twolink_gym.identify.rigid`); ``"point-mass"`` -- the base scenario
 (point masses, known masses) with rotor inertia, friction and the tip payload fitted
 (:mod:`twolink_gym.identify.fit`)."""
 
+LogLike = RigLog | str | os.PathLike[str]
 
 
 @dataclass(frozen=True, eq=False)
 class IdentifyResult:
     """What :func:`identify` found and wrote.
 
-    - ``source``: the log's name (its path, or the RigLog's ``source``).
+    - ``source``: the logs' names (paths, or the RigLogs' ``source``).
     - ``scenario``: the fitted scenario, exactly as ``Scenario.load(files["scenario"])`` reads
-      it; ``base``: the base scenario it extends.
-    - ``names``: the parameters (``payload`` [kg], per joint ``rotor_inertia`` [kg m^2],
-      ``viscous`` [N m s/rad], ``coulomb`` [N m]); ``values``: their fitted values (refined,
-      unless ``refine=False``), ``stderr`` their standard errors (the refinement's, else the
-      linear fit's block jackknife), ``identified`` whether the log determined each (by the
-      linear fit, or by the refinement with a standard error below half the parameter's
-      typical size, ``fit.TYPICAL``); ``base_values`` the base scenario's.
-    - ``linear``: the :class:`~twolink_gym.identify.fit.LinearFit`; ``refinement``: the
-      :class:`~twolink_gym.identify.refine.Refinement` (None with ``refine=False``).
+      it; ``base``: the base scenario it extends (at the logs' control period).
+    - ``model``: ``"rigid"`` or ``"point-mass"`` (:data:`MODELS`).
+    - ``names``: the parameters -- with ``"rigid"`` the base parameters
+      (``baseparams.BASE_NAMES``: ``inertia_11``, ``inertia_12``, ``inertia_22`` [kg m^2],
+      ``moment_1``, ``moment_2`` [kg m], ``viscous_j`` [N m s/rad], ``coulomb_j`` [N m]); with
+      ``"point-mass"`` ``payload`` [kg] and per joint ``rotor_inertia`` [kg m^2], ``viscous``,
+      ``coulomb``. ``values``: their fitted values (refined, unless ``refine=False``),
+      ``stderr`` their standard errors, ``identified`` whether the logs determined each;
+      ``base_values`` the base scenario's.
+    - ``linear``: the least-squares fit (``rigid.BaseFit`` or ``fit.LinearFit``);
+      ``refinement``: the refinement (``refine.Shot`` or ``refine.Refinement``; None with
+      ``refine=False``).
     - ``rms_fitted`` / ``rms_base``: RMS angle error per joint [rad] predicting the held-out
-      data with the fitted / the base scenario; ``held_out``: its (start, stop) times [s] and
-      ``held_out_source`` where it came from.
+      data in 0.5 s windows with the fitted / the base scenario; ``held_out``: its (start,
+      stop) times [s] (one log; NaN for several) and ``held_out_source`` where it came from.
     - ``verdict``: :func:`twolink_gym.verdict.paper_verdict` on the fitted scenario,
       ``ranking`` / ``ranking_table``: the controllers ranked there (None with
       ``verdict=False``).
+    - ``links``: with ``"rigid"``, the consistent ``baseparams.LinkParams``; ``per_log`` each
+      log's (segment's) ``rigid_run.LogCheck``.
     - ``warnings``: everything the user should read; ``files``: what was written, by key
       (``scenario``, ``fit_json``, ``report``, ``torque_fit``, ``validation``);
       ``seconds``: wall time per step [s].
-    - ``model``: ``"rigid"`` or ``"point-mass"`` (:data:`MODELS`). With ``"rigid"``,
-      ``names`` are the base parameters (``baseparams.BASE_NAMES``), ``linear`` the
-      ``rigid.BaseFit``, ``refinement`` the ``refine.Shot``, ``links`` the consistent
-      ``baseparams.LinkParams`` and ``per_log`` each log's ``rigid_run.LogCheck``.
     """
 
     scenario: Scenario
@@ -92,21 +84,21 @@ class IdentifyResult:
     stderr: np.ndarray
     identified: np.ndarray
     base_values: np.ndarray
-    linear: Any
-    refinement: Any | None
+    linear: LinearFit | BaseFit
+    refinement: Refinement | Shot | None
     rms_fitted: np.ndarray
     rms_base: np.ndarray
     held_out: tuple[float, float]
     held_out_source: str
-    verdict: Any | None
-    ranking: Any | None
+    verdict: Verdict | None
+    ranking: list[Run] | None
     ranking_table: str | None
     warnings: tuple[str, ...]
     files: dict[str, Path]
     seconds: dict[str, float]
     model: str = "point-mass"
-    links: Any = None
-    per_log: tuple[Any, ...] = ()
+    links: LinkParams | None = None
+    per_log: tuple[LogCheck, ...] = ()
 
     @property
     def parameters(self) -> dict[str, float]:
@@ -120,406 +112,119 @@ class IdentifyResult:
         return bool(np.all(self.rms_fitted < self.rms_base))
 
 
-# --- scenarios -------------------------------------------------------------------------------
-
-def resolve_scenario(spec: str | os.PathLike[str] | Scenario, name: str = "--scenario"
-                     ) -> Scenario:
-    """A built-in name, a .toml file (errors name ``name``) or a :class:`Scenario`."""
-    if isinstance(spec, Scenario):
-        return spec
-    if isinstance(spec, os.PathLike) or (isinstance(spec, str) and spec.endswith(".toml")):
-        return Scenario.load(Path(spec), name=name)
-    if isinstance(spec, str) and spec in SCENARIO_NAMES:
-        return get_scenario(spec)
-    raise ValueError(f"{name} must be one of {list(SCENARIO_NAMES)} or a .toml file, got "
-                     f"{spec!r}")
-
-
 def scenario_value(scenario: Scenario, name: str) -> float:
-    """The value in ``scenario`` of the fitted parameter ``name`` (of ``PARAM_NAMES``; units in
-    :class:`IdentifyResult`)."""
-    from .refine import scenario_params
-
+    """The value in ``scenario`` of the point-mass parameter ``name`` (of
+    ``regressor.PARAM_NAMES``; units in :class:`IdentifyResult`)."""
     values = scenario_params(scenario)
     if name not in values:
         raise ValueError(f"unknown parameter {name!r}; known: {list(values)}")
     return float(values[name])
 
 
-# --- the log ---------------------------------------------------------------------------------
-
-def _split(log: RigLog, validate: RigLog | None) -> tuple[RigLog, RigLog, str, str]:
-    """(fit part, held-out part, their descriptions)."""
-    t0, t1 = float(log.t[0]), float(log.t[-1])
-    if validate is not None:
-        return (log, validate, f"the whole log ({t1 - t0:.3g} s)",
-                f"the second log {validate.source} ({validate.t[-1] - validate.t[0]:.3g} s)")
-    n = len(log)
-    cut = int(round((1.0 - HOLDOUT_FRACTION) * n))
-    fit_part = log.window(0, cut)
-    held = log.window(cut, n)
-    tc = float(log.t[cut])
-    return (fit_part, held, f"t = {t0:.3g} to {tc:.3g} s of the log",
-            f"the last {100 * HOLDOUT_FRACTION:g} % of the log (t = {tc:.3g} to {t1:.3g} s)")
+def _as_list(x: LogLike | Sequence[LogLike] | None) -> list[LogLike] | None:
+    if x is None:
+        return None
+    if isinstance(x, (RigLog, str, os.PathLike)):
+        return [x]
+    return list(x)
 
 
-def _rms(pred: np.ndarray, q: np.ndarray) -> np.ndarray:
-    err = np.asarray(pred, dtype=float) - q
-    ok = np.all(np.isfinite(err), axis=1)
-    if not np.any(ok):
-        return np.full(2, np.inf)
-    return np.sqrt(np.mean(err[ok] ** 2, axis=0))
+def _read(logs: Sequence[LogLike], name: str, zero: str) -> list[RigLog]:
+    return [lg if isinstance(lg, RigLog) else read_log(lg, name, zero=zero) for lg in logs]
 
 
-def _versions() -> dict[str, str]:
-    out = {}
-    for key, dist in (("twolink_gym", "twolink-gym"), ("numpy", "numpy"), ("scipy", "scipy"),
-                      ("numba", "numba")):
-        try:
-            out[key] = version(dist)
-        except PackageNotFoundError:
-            out[key] = "unknown"
-    import platform
-
-    out["python"] = platform.python_version()
-    return out
-
-
-def _estimate(value: float, stderr: float) -> dict[str, Any]:
-    se = float(stderr)
-    half = R.Z95 * se if math.isfinite(se) else math.inf
-    return {"value": float(value), "stderr": se, "ci95": [value - half, value + half]}
-
-
-# --- identify --------------------------------------------------------------------------------
-
-def identify(
-    log: RigLog | str | os.PathLike[str] | Sequence[RigLog | str | os.PathLike[str]],
-    out: str | os.PathLike[str],
-    *,
-    scenario: str | os.PathLike[str] | Scenario = "paper",
-    validate: (RigLog | str | os.PathLike[str] | Sequence[RigLog | str | os.PathLike[str]]
-               | None) = None,
-    model: str = "rigid",
-    refine: bool = True,
-    verdict: bool = True,
-    figures: bool = True,
-    torque_weight: float | None = None,
-    say: Any = None,
-) -> IdentifyResult:
-    """Fit the rig behind ``log`` and write the fitted scenario and the report into ``out``.
-
-    ``log``: a :class:`~twolink_gym.riglog.RigLog` or a CSV path (docs/identify.md gives the
-    format; a bad file raises ``ValueError`` naming ``LOG``), or a list of them, fitted
-    together (``model="rigid"``; no derivative or window spans two logs). ``scenario``: the
-    base -- a built-in name, a .toml file or a :class:`Scenario` -- which gives the arm's
-    lengths (and the values kept where the logs say nothing), the sensing and the timing.
-    ``validate``: other log(s) to predict instead of the last 20 % of each log. ``model``: one
-    of :data:`MODELS`. ``refine=False`` keeps the least-squares fit; ``verdict=False`` skips
-    the paper's verdict and the controller ranking on the fitted rig; ``figures=False`` writes
-    no PNGs; ``torque_weight``: the torque term's weight in the rigid refinement's criterion
-    (default ``rigid.TORQUE_WEIGHT``). ``say``: a function of one string for progress lines.
-
-    Every input is checked, and ``out`` created, before the fit. Writes ``scenario.toml``,
-    ``fit.json``, ``report.md`` and (with ``figures``) the figures. Returns an
-    :class:`IdentifyResult`.
-    """
+def _check_flags(refine: bool, verdict: bool, figures: bool, model: str, say: object,
+                 zero: str) -> None:
     for flag, v in (("refine", refine), ("verdict", verdict), ("figures", figures)):
         if not isinstance(v, bool):
             raise InputError(f"{flag} must be True or False, got {v!r}")
     if model not in MODELS:
         raise InputError(f"--model must be one of {list(MODELS)}, got {model!r}")
+    if zero not in ZEROS:
+        raise InputError(f"--zero must be one of {list(ZEROS)}, got {zero!r}")
     if say is not None and not callable(say):
         raise InputError(f"say must be a function of one string or None, got {say!r}")
-    logs: list[Any] = list(log) if isinstance(log, (list, tuple)) else [log]
-    held: list[Any] | None = (None if validate is None else
-            list(validate) if isinstance(validate, (list, tuple)) else [validate])
+
+
+def identify(
+    log: LogLike | Sequence[LogLike],
+    out: str | os.PathLike[str],
+    *,
+    scenario: str | os.PathLike[str] | Scenario = "paper",
+    validate: LogLike | Sequence[LogLike] | None = None,
+    model: str = "rigid",
+    refine: bool = True,
+    verdict: bool = True,
+    figures: bool = True,
+    torque_weight: float | None = None,
+    say: Callable[[str], None] | None = None,
+    zero: str = "up",
+) -> IdentifyResult:
+    """Fit the rig behind ``log`` and write the fitted scenario and the report into ``out``.
+
+    ``log``: a :class:`~twolink_gym.riglog.RigLog` or a CSV path (docs/identify.md gives the
+    format; a bad file raises :class:`~twolink_gym.errors.InputError` naming ``LOG``), or a
+    list of them, fitted together with ``model="rigid"`` (every segment of every log its own
+    stretch: no derivative or window spans two). ``scenario``: the base -- a built-in name, a
+    .toml file or a :class:`Scenario` -- which gives the arm's lengths (and the values kept
+    where the logs say nothing), the sensing and the timing; it runs at the first log's
+    control period. ``validate``: other log(s) to predict instead of the last 20 % of each.
+    ``model``: one of :data:`MODELS`. ``refine=False`` keeps the least-squares fit;
+    ``verdict=False`` skips the paper's verdict and the controller ranking on the fitted rig;
+    ``figures=False`` writes no PNGs; ``torque_weight``: the torque term's weight in the rigid
+    refinement's criterion (default :data:`~twolink_gym.identify.rigid.TORQUE_WEIGHT`).
+    ``say``: a function of one string for progress lines (None: quiet). ``zero``: where the
+    CSV logs' angle zero is, ``"up"`` or ``"down"`` (:func:`~twolink_gym.riglog.read_log`).
+
+    Every input is checked, and ``out`` created, before the fit. Returns an
+    :class:`IdentifyResult`.
+    """
+    _check_flags(refine, verdict, figures, model, say, zero)
+    logs, held = _as_list(log), _as_list(validate)
     if not logs:
         raise InputError("LOG: give at least one log")
-    base = resolve_scenario(scenario)
+    base = get_scenario(scenario, name="--scenario")
+    if model == "point-mass":
+        if len(logs) != 1 or (held is not None and len(held) != 1):
+            raise InputError("--model point-mass fits one LOG (and one --validate log); give "
+                             "several logs with --model rigid")
+        if torque_weight is not None:
+            raise InputError("--torque-weight goes with --model rigid")
+    tw = TORQUE_WEIGHT if torque_weight is None else torque_weight
+    if isinstance(tw, bool) or not isinstance(tw, (int, float)) or not (
+            math.isfinite(tw) and tw >= 0):
+        raise InputError(f"--torque-weight must be a finite number >= 0, got {torque_weight!r}")
+    rigs = _read(logs, "LOG", zero)
+    others = None if held is None else _read(held, "--validate", zero)
+    base = scenario_at_log_period(base, rigs[0])  # the fitted scenario runs at the log's period
     if model == "rigid":
-        tw = TORQUE_WEIGHT if torque_weight is None else float(torque_weight)
-        if not (math.isfinite(tw) and tw >= 0):
-            raise InputError(f"--torque-weight must be a finite number >= 0, got "
-                             f"{torque_weight!r}")
-        data = identify_rigid(logs, out, base, validate=held, refine=refine, verdict=verdict,
-                              figures=figures, torque_weight=tw, say=say)
-        return _rigid_result(data, base)
-    if len(logs) != 1 or (held is not None and len(held) != 1):
-        raise InputError("--model point-mass fits one LOG (and one --validate log); give "
-                         "several logs with --model rigid")
-    if torque_weight is not None:
-        raise InputError("--torque-weight goes with --model rigid")
-    return _identify_point_mass(logs[0], out, base=base,
-                                validate=None if held is None else held[0], refine=refine,
-                                verdict=verdict, figures=figures, say=say)
-
-
-def _rigid_result(data: dict[str, Any], base: Scenario) -> IdentifyResult:
-    """The :class:`IdentifyResult` of :func:`~twolink_gym.identify.rigid_run.identify_rigid`'s
-    data."""
-    from .baseparams import BASE_NAMES, base_of_scenario
-
-    fit = data["_fit"]
-    val = data["validation"]
+        run = identify_rigid(rigs, out, base, validate=others, refine=refine,
+                             verdict=verdict, figures=figures, torque_weight=float(tw), say=say)
+        return _rigid_result(run, rigs, base)
+    pm = identify_point_mass(rigs[0], out, base, validate=None if others is None else others[0],
+                             refine_fit=refine, verdict=verdict, figures=figures, say=say)
     return IdentifyResult(
-        scenario=data["_scenario"], base=base,
-        source=", ".join(lg["source"] for lg in data["logs"]), names=BASE_NAMES,
-        values=np.asarray(fit.theta, dtype=float), stderr=np.asarray(fit.stderr, dtype=float),
+        scenario=pm.loaded, base=base, source=pm.source, names=pm.names, values=pm.values,
+        stderr=pm.stderr, identified=pm.identified, base_values=pm.base_values,
+        linear=pm.fit.linear, refinement=pm.fit.refinement, rms_fitted=pm.check.rms_fitted,
+        rms_base=pm.check.rms_base, held_out=pm.held_out, held_out_source=pm.held_out_source,
+        verdict=pm.verdict, ranking=pm.ranking, ranking_table=pm.ranking_table,
+        warnings=pm.warnings, files=pm.files, seconds=pm.seconds, model="point-mass")
+
+
+def _rigid_result(run: RigidRun, rigs: list[RigLog], base: Scenario) -> IdentifyResult:
+    """The :class:`IdentifyResult` of a rigid run."""
+    fit = run.fit
+    val = run.data["validation"]
+    return IdentifyResult(
+        scenario=run.loaded, base=base, source=", ".join(str(lg.source) for lg in rigs),
+        names=BASE_NAMES, values=np.asarray(fit.theta, dtype=float),
+        stderr=np.asarray(fit.stderr, dtype=float),
         identified=np.asarray(fit.linear.identified, dtype=bool),
         base_values=base_of_scenario(base), linear=fit.linear, refinement=fit.shot,
         rms_fitted=np.asarray(val["rms_fitted_rad"], dtype=float),
         rms_base=np.asarray(val["rms_base_rad"], dtype=float), held_out=(math.nan, math.nan),
-        held_out_source=val["description"], verdict=data["_verdict"], ranking=None,
-        ranking_table=data.get("ranking_table"), warnings=tuple(data["warnings"]),
-        files=data["_files"], seconds=dict(data["seconds_by_step"]), model="rigid",
-        links=fit.links, per_log=tuple(data["_checks"]))
-
-
-def _identify_point_mass(
-    log: RigLog | str | os.PathLike[str],
-    out: str | os.PathLike[str],
-    *,
-    base: Scenario,
-    validate: RigLog | str | os.PathLike[str] | None,
-    refine: bool,
-    verdict: bool,
-    figures: bool,
-    say: Any,
-) -> IdentifyResult:
-    """The point-mass fit (``model="point-mass"``): the base arm kept, rotor inertia, friction
-    and payload fitted to one log (:mod:`twolink_gym.identify.fit`, then
-    :mod:`twolink_gym.identify.refine`)."""
-    from .fit import fit_linear
-    from .refine import predict
-    from .refine import refine as run_refine
-
-    tell = say if say is not None else (lambda _msg: None)
-    clock = time.perf_counter()
-    seconds: dict[str, float] = {}
-
-    def lap(step: str) -> None:
-        nonlocal clock
-        now = time.perf_counter()
-        seconds[step] = now - clock
-        clock = now
-
-    rig = log if isinstance(log, RigLog) else read_log(log, "LOG")
-    second = None
-    if validate is not None:
-        second = validate if isinstance(validate, RigLog) else read_log(validate, "--validate")
-    folder = ensure_dir(out, "--out")
-    fit_part, held, fit_desc, held_desc = _split(rig, second)
-    lap("read")
-
-    tell(f"linear fit on {fit_desc} ...")
-    lin = fit_linear(fit_part, base)
-    lap("linear_fit")
-    ref = None
-    fitted = lin.scenario(base)
-    if refine:
-        tell("refining by simulation ...")
-        ref = run_refine(fit_part, base, lin)
-        fitted = ref.scenario(base)
-        lap("refine")
-    fitted = fitted.replace(name=FITTED_NAME)
-
-    tell(f"predicting {held_desc} ...")
-    q_fit = np.asarray(predict(held, fitted, window_s=VALIDATION_WINDOW_S), dtype=float)
-    q_base = np.asarray(predict(held, base, window_s=VALIDATION_WINDOW_S), dtype=float)
-    rms_fit, rms_base = _rms(q_fit, held.q), _rms(q_base, held.q)
-    rms_lin = None
-    if ref is not None:
-        lin_scen = lin.scenario(base)
-        rms_lin = _rms(predict(held, lin_scen, window_s=VALIDATION_WINDOW_S), held.q)
-    lap("validation")
-
-    warnings = [str(w) for w in lin.warnings]
-    warnings += [str(w) for w in getattr(ref, "warnings", ())]
-    if rms_lin is not None and np.mean(rms_lin) < np.mean(rms_fit):
-        warnings.append("the linear fit alone predicts the held-out data better than the "
-                        f"refinement (RMS {_mrad(rms_lin)} vs {_mrad(rms_fit)} mrad): the "
-                        "rig may have effects the model lacks (e.g. Stribeck friction), which "
-                        "the refinement absorbs into the parameters; compare with --no-refine")
-    moved = refinement_moved(lin, ref)
-    if moved:
-        warnings.append("the refinement moved " + ", ".join(moved) + " more than "
-                        f"{MOVED_FRACTION:.0%} away from the linear fit: the rig's friction or "
-                        "inertia likely does not follow the simulator's law (e.g. a Stribeck "
-                        "breakaway peak). The refined values predict the rig's angles best (use "
-                        "them to simulate it); the linear ones, which leave slow motion out, are "
-                        "closer to the physical values on such a rig (fit.json holds both; "
-                        "--no-refine writes them)")
-    if not np.all(rms_fit < rms_base):
-        warnings.append("the fitted scenario does not predict the held-out data better than the "
-                        f"base on every joint (RMS {_mrad(rms_fit)} vs {_mrad(rms_base)} mrad)")
-
-    the_verdict: Verdict | None = None
-    ranking: list[Run] | None = None
-    ranking_table = verdict_table = None
-    if verdict:
-        tell("the verdict and the ranking on the fitted rig ...")
-        from ..verdict import paper_verdict, rank_controllers, ranking_markdown, verdict_markdown
-
-        the_verdict = paper_verdict(fitted)
-        ranking = rank_controllers(fitted)
-        ranking_table = ranking_markdown(ranking)
-        verdict_table = verdict_markdown(the_verdict)
-        lap("verdict")
-
-    files = {"scenario": folder / "scenario.toml", "fit_json": folder / "fit.json",
-             "report": folder / "report.md"}
-    if figures:
-        files["torque_fit"] = folder / "torque_fit.png"
-        files["validation"] = folder / "validation.png"
-    loaded = write_scenario(files["scenario"], fitted, base)
-
-    names = tuple(str(n) for n in lin.names)
-    values = np.array([scenario_value(loaded, n) for n in names])
-    base_values = np.array([scenario_value(base, n) for n in names])
-    lin_identified = np.asarray(lin.identified, dtype=bool).reshape(-1)
-    identified = lin_identified.copy()
-    lin_se = _quoted_stderr(lin)
-    stderr = lin_se.copy()
-    params = []
-    for i, n in enumerate(names):
-        entry: dict[str, Any] = {
-            "name": n, "unit": R.param_unit(n), "base": base_values[i], "value": values[i],
-            "identified_linear": bool(lin_identified[i]),
-            "linear": {**_estimate(float(lin.theta[i]), lin_se[i]),
-                       "stderr_white": float(lin.stderr[i])},
-            "refined": None}
-        if ref is not None and n in ref.names:
-            k = list(ref.names).index(n)
-            entry["refined"] = _estimate(float(ref.theta[k]), float(ref.stderr[k]))
-            stderr[i] = float(ref.stderr[k])
-            identified[i] = bool(np.isfinite(stderr[i]) and stderr[i] < 0.5 * TYPICAL[i])
-        entry["identified"] = bool(identified[i])
-        params.append(entry)
-
-    if figures:
-        tell("figures ...")
-        tau_f, tau_fit = linear_torque(lin, fit_part, base)
-        R.torque_figure(files["torque_fit"], fit_part.t, tau_f, tau_fit,
-                        np.asarray(lin.mask, dtype=bool))
-        R.validation_figure(files["validation"], held.t, held.q, q_fit, q_base, base.name)
-        lap("figures")
-
-    seconds["total"] = sum(seconds.values())
-    data = {
-        "log": {"source": rig.source, "samples": len(rig.t), "duration_s": rig.t[-1] - rig.t[0],
-                "dt_s": rig.dt, "notes": list(rig.notes)},
-        "base_scenario": base.name,
-        "fit_window": {"description": fit_desc, "start_s": fit_part.t[0],
-                       "stop_s": fit_part.t[-1]},
-        "parameters": params,
-        "linear": {"condition_number": lin.condition_number,
-                   "residual_rms_n_m": lin.residual_rms, "cutoff_hz": lin.cutoff_hz,
-                   "speed_threshold_rad_per_s": lin.speed_threshold, "latency_s": lin.latency,
-                   "samples_used": int(np.count_nonzero(lin.mask)),
-                   "samples_total": int(np.size(lin.mask)),
-                   "excluded": dict(lin.excluded),
-                   "stderr_note": "stderr: block jackknife over 10 time blocks where it "
-                                  "exists (stderr_white: the white-residual one, optimistic)"},
-        "refinement": None if ref is None else {
-            "params": list(ref.names), "fixed": ref.fixed,
-            "cost_before_rad": ref.cost_before, "cost_after_rad": ref.cost_after,
-            "windows": len(ref.windows), "window_times_s": ref.windows,
-            "excluded_windows": [{"start_s": a, "stop_s": b, "reason": why}
-                                 for a, b, why in ref.excluded],
-            "nfev": ref.nfev, "njev": ref.njev, "seconds": ref.seconds,
-            "message": ref.message},
-        "validation": {"description": held_desc, "window_s": VALIDATION_WINDOW_S,
-                       "start_s": held.t[0], "stop_s": held.t[-1],
-                       "rms_fitted_rad": rms_fit, "rms_base_rad": rms_base,
-                       "rms_linear_fit_rad": rms_lin,
-                       "improved": bool(np.all(rms_fit < rms_base))},
-        "warnings": warnings,
-        "verdict": None if the_verdict is None else {
-            **the_verdict.to_dict(), "lines": verdict_lines(the_verdict),
-            "table": verdict_table},
-        "ranking": None if ranking is None else [_run_data(r) for r in ranking],
-        "ranking_table": ranking_table,
-        "files": {k: p.name for k, p in files.items()},
-        "versions": _versions(),
-        "seconds": seconds["total"],
-        "seconds_by_step": seconds,
-    }
-    R.write_json(files["fit_json"], data)
-    atomic_write_text(files["report"], R.render_report(data), name="--out")
-    return IdentifyResult(
-        scenario=loaded, base=base, source=str(rig.source), names=names, values=values,
-        stderr=stderr, identified=identified, base_values=base_values, linear=lin, refinement=ref,
-        rms_fitted=rms_fit, rms_base=rms_base, held_out=(float(held.t[0]), float(held.t[-1])),
-        held_out_source=held_desc, verdict=the_verdict, ranking=ranking,
-        ranking_table=ranking_table, warnings=tuple(warnings), files=files, seconds=seconds)
-
-
-MOVED_FRACTION = 0.25
-"""A refined parameter this far from the linear fit (relative, with a floor of a tenth of the
-parameter's typical size, ``fit.TYPICAL``) is named in a warning (:func:`refinement_moved`)."""
-
-
-def refinement_moved(lin: LinearFit, ref: Any | None) -> list[str]:
-    """The identified parameters whose refined value differs from the linear fit's by more than
-    :data:`MOVED_FRACTION` (``name linear -> refined``): a sign that the rig is not the
-    simulator's model, so that fitting its predictions and fitting its torques disagree."""
-    from .fit import TYPICAL
-
-    if ref is None:
-        return []
-    out = []
-    for k, name in enumerate(lin.names):
-        if not lin.identified[k] or name not in ref.names:
-            continue
-        a, b = float(lin.theta[k]), float(ref.theta[list(ref.names).index(name)])
-        if abs(b - a) > MOVED_FRACTION * max(abs(a), 0.1 * TYPICAL[k]):
-            out.append(f"{name} {a:.4g} -> {b:.4g}")
-    return out
-
-
-def _mrad(v: np.ndarray) -> str:
-    return " / ".join(f"{x * 1e3:.3g}" for x in v)
-
-
-def _run_data(r: Run) -> dict[str, Any]:
-    return {"controller": r.controller, "label": r.label, "rms_error_rad": r.rms_error,
-            "tv_rate_n_m_per_s": r.tv_rate, "saturation_fraction": r.saturation,
-            "kept": r.kept, "lost": r.lost}
-
-
-def _quoted_stderr(lin: LinearFit) -> np.ndarray:
-    """The linear fit's standard errors to quote: the block jackknife's where it has one (it
-    accounts for the filter's correlation of the residuals), else the white-residual one."""
-    blocks = np.asarray(lin.stderr_blocks, dtype=float).reshape(-1)
-    white = np.asarray(lin.stderr, dtype=float).reshape(-1)
-    return np.where(np.isfinite(blocks), blocks, white)
-
-
-def linear_torque(lin: LinearFit, log: RigLog, base: Scenario) -> tuple[np.ndarray, np.ndarray]:
-    """``(measured, predicted)`` torque [N m], shape (n, 2), of the linear fit on ``log``: both
-    through the fit's zero-phase filter (:mod:`twolink_gym.identify.fit`, steps 1-3), the
-    prediction the nominal arm's inverse dynamics plus the regressor times the fitted
-    parameters."""
-    from scipy import signal
-
-    from .fit import FILTER_ORDER
-    from .regressor import regressor
-
-    t, q, tau, dt = log.t, log.q, log.tau, log.dt
-    sos = signal.butter(FILTER_ORDER, lin.cutoff_hz, fs=1.0 / dt, output="sos")
-    finite = np.isfinite(q).all(axis=1) & np.isfinite(tau).all(axis=1)
-    qc = q.copy()
-    if not finite.all():
-        for j in range(2):
-            qc[:, j] = np.interp(t, t[finite], q[finite, j])
-    q_f = signal.sosfiltfilt(sos, qc, axis=0)
-    dq_f = np.gradient(q_f, dt, axis=0)
-    ddq_f = np.gradient(dq_f, dt, axis=0)
-    t_eval, t_src = t + 0.5 * dt, t - lin.latency
-    qs, dqs, ddqs = (np.stack([np.interp(t_eval, t_src, x[:, j]) for j in range(2)], -1)
-                     for x in (q_f, dq_f, ddq_f))
-    Y, known = regressor(qs, dqs, ddqs, base.arm, base.actuator.coulomb_velocity)
-    pred = known + Y @ np.asarray(lin.theta, dtype=float)
-    measured = signal.sosfiltfilt(sos, np.where(finite[:, None], tau, 0.0), axis=0)
-    return measured, signal.sosfiltfilt(sos, pred, axis=0)
+        held_out_source=val["description"], verdict=run.verdict, ranking=run.ranking,
+        ranking_table=run.data.get("ranking_table"), warnings=tuple(run.data["warnings"]),
+        files=run.files, seconds=dict(run.data["seconds_by_step"]), model="rigid",
+        links=fit.links, per_log=tuple(run.checks))

@@ -24,22 +24,27 @@ measured angles and applied torques in five steps:
    uncertain at its limit); ``"slow"`` -- rows with :math:`|\dot q_j| < v_{min}`, where the
    smooth Coulomb term changes sign and a stick phase, the filter's smoothing of a reversal and
    the sign of a near-zero velocity estimate make :math:`F_c s(\dot q)` unreliable.
-   :math:`v_{min}` defaults to :math:`\max(10 v_c, 0.05\ \mathrm{rad/s}, 5\sigma_v)` with
-   :math:`\sigma_v` the velocity noise left by the filter
-   (:math:`\sigma_v^2 = (2\pi)^2 S f_c^3/3`, :math:`S = \Delta^2/(6 f_s)` the quantisation
-   noise density of resolution :math:`\Delta`). ``"not_finite"`` counts rows with NaN/inf.
+   :math:`v_{min}` defaults, per joint j, to :math:`\max(10 v_c, 5\sigma_v, 0.25\,v_{95,j})`:
+   :math:`v_c` the smooth Coulomb term's ``coulomb_velocity``, :math:`\sigma_v` the velocity
+   noise left by the filter (:math:`\sigma_v^2 = (2\pi)^2 S f_c^3/3`, :math:`S =
+   \Delta^2/(6 f_s)` the quantisation noise density of the base scenario's Hall resolution
+   :math:`\Delta`; 0 for exact sensing) and :math:`v_{95,j}` the 95th percentile of
+   :math:`|\dot q_j|` off the filter edges (``SPEED_FRACTION`` = 0.25 of it: the slowest quarter
+   of the motion is left out). ``"not_finite"`` counts rows with NaN/inf.
 5. **Solve.** Columns are scaled to unit norm; parameters that the data do not excite
    (see below) are fixed at the base scenario's value and moved to the known side; the rest are
    solved by ``scipy.optimize.lsq_linear`` with bounds :math:`\theta \ge 0` (all seven are
    physically non-negative). A parameter on its bound is reported in ``warnings``.
 
 **Cutoff rule** (``cutoff_hz=None``): the highest frequency below 40 Hz at which the Welch power
-spectral density of the (linearly detrended) angles exceeds 100 times the quantisation noise
-floor :math:`S = \Delta^2/(6 f_s)` (the white-noise density of a uniform rounding error of
-width :math:`\Delta`; :math:`\Delta` from the base scenario's Hall resolution, or, for exact
-sensing, the median PSD between :math:`f_s/4` and :math:`f_s/2`), clipped to [5, 15] Hz. Above
-it the angles are mostly quantisation noise, which the double differentiation amplifies by
-:math:`(2\pi f)^4`; below it the filter would cut real motion and bias the nonlinear terms.
+spectral density of the (linearly detrended) angles, the larger of the two joints', exceeds
+``CUTOFF_FLOOR_RATIO`` = 10 times the quantisation noise floor :math:`S = \Delta^2/(6 f_s)` (the
+white-noise density of a uniform rounding error of width :math:`\Delta`; :math:`\Delta` from the
+base scenario's Hall resolution, or, for exact sensing, :math:`S` the median PSD between
+:math:`f_s/4` and :math:`f_s/2`), clipped to ``CUTOFF_RANGE`` = [5, 25] Hz (its top at most
+:math:`0.4 f_s`); the top of that range when no frequency qualifies. Above it the angles are
+mostly quantisation noise, which the double differentiation amplifies by :math:`(2\pi f)^4`;
+below it the filter would cut real motion and bias the nonlinear terms.
 
 **Not excited** (kept at the base value, ``identified`` False, a warning): a column whose
 contribution at a typical value (:data:`TYPICAL`) is below :math:`10^{-3}` of the torque RMS on
@@ -65,8 +70,10 @@ from scipy import optimize, signal
 
 from ..scenarios import Scenario
 from .regressor import I_B, I_FC, I_J, I_PAYLOAD, N_PARAMS, PARAM_NAMES, regressor
+from .timebase import grid_ticks
 
-__all__ = ["LinearFit", "fit_linear", "choose_cutoff", "prepare", "Prepared", "TYPICAL"]
+__all__ = ["LinearFit", "fit_linear", "choose_cutoff", "linear_torque", "log_arrays", "prepare",
+           "Prepared", "TYPICAL", "MIN_LOG_ROWS"]
 
 TYPICAL: tuple[float, ...] = (0.1, 0.1, 0.1, 0.1, 0.5, 0.5, 0.1)
 """A typical magnitude per parameter (units of ``PARAM_UNITS``), the yardstick of the
@@ -183,29 +190,37 @@ def choose_cutoff(q: np.ndarray, dt: float, resolution: float = 0.0) -> float:
 
 def _latency(t: np.ndarray, base: Scenario) -> float:
     """Mean age [s] of the angle read at each row: the sensor samples every ``period_us`` on
-    the simulator's tick grid from t = 0 and the controller reads the latest sample."""
+    the simulator's tick grid from t = 0 and the controller reads the latest sample; the rows
+    sit on the tick grid as :func:`~twolink_gym.identify.timebase.grid_ticks` puts them (one
+    control period apart from the first, so that a drifting rig clock does not move them)."""
     if base.sensing.mode == "exact":
         return 0.0
-    ts = base.sensing.period_us * 1e-6
-    age = t - ts * np.floor(t / ts + 1e-9)
-    return float(np.mean(age))
+    step = base.plant_step_us
+    age_ticks = np.mod(grid_ticks(t, base), base.sensing.period_us // step)
+    return float(np.mean(age_ticks)) * step * 1e-6
 
 
-def _check_log(log: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+MIN_LOG_ROWS = 8
+"""The fewest rows :func:`log_arrays` accepts (the fit and the refinement need far more and
+say so; this only keeps an empty or one-row log out)."""
+
+
+def log_arrays(log: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(t (n,) [s], q (n, 2) [rad], tau (n, 2) [N m])`` of a log as float64 arrays: a
+    :class:`~twolink_gym.riglog.RigLog`, or anything with those attributes. ``ValueError``
+    naming ``log`` for missing attributes, wrong shapes or fewer than :data:`MIN_LOG_ROWS`
+    rows."""
     try:
         t = np.asarray(log.t, dtype=np.float64)
         q = np.asarray(log.q, dtype=np.float64)
         tau = np.asarray(log.tau, dtype=np.float64)
-        dt = float(log.dt)
-    except AttributeError as exc:
-        raise ValueError(f"log must have t, q, tau and dt (a RigLog): {exc}") from None
-    n = t.shape[0]
-    if t.ndim != 1 or q.shape != (n, 2) or tau.shape != (n, 2):
-        raise ValueError(f"log arrays must be t (n,), q (n, 2), tau (n, 2); got {t.shape}, "
-                         f"{q.shape}, {tau.shape}")
-    if not (math.isfinite(dt) and dt > 0):
-        raise ValueError(f"log.dt must be a finite number > 0, got {dt!r}")
-    return t, q, tau, dt
+    except AttributeError:
+        raise ValueError("log must have t (n,), q (n, 2) and tau (n, 2) (a RigLog)") from None
+    n = t.shape[0] if t.ndim == 1 else -1
+    if n < MIN_LOG_ROWS or q.shape != (n, 2) or tau.shape != (n, 2):
+        raise ValueError(f"log: t must be (n,) with n >= {MIN_LOG_ROWS} and q, tau (n, 2); got "
+                         f"{t.shape}, {q.shape}, {tau.shape}")
+    return t, q, tau
 
 
 @dataclass(frozen=True)
@@ -236,6 +251,40 @@ class Prepared:
         return signal.sosfiltfilt(self.sos, x, axis=0)
 
 
+def _log_dt(log: Any) -> float:
+    """The control period ``log.dt`` [s] of a log, checked finite and > 0."""
+    try:
+        dt = float(log.dt)
+    except AttributeError:
+        raise ValueError("log must have dt, its control period [s] (a RigLog)") from None
+    if not (math.isfinite(dt) and dt > 0):
+        raise ValueError(f"log.dt must be a finite number > 0, got {dt!r}")
+    return dt
+
+
+def _filtered_state(t: np.ndarray, q: np.ndarray, tau: np.ndarray, dt: float, sos: np.ndarray,
+                    latency: float
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Steps 1-2 of the module docstring: ``(finite (n,) the rows without NaN/inf, q, dq, ddq
+    (n, 2) the filtered state at the torque's time t + dt/2 [rad, rad/s, rad/s^2], tau (n, 2)
+    with the non-finite rows zeroed)``; ``sos`` the zero-phase filter, ``latency`` [s] the
+    angles' mean age."""
+    finite = np.isfinite(q).all(axis=1) & np.isfinite(tau).all(axis=1)
+    qc = np.where(finite[:, None], q, np.nan)
+    if not finite.all():  # bridge gaps for the filter; the rows stay excluded
+        for j in range(2):
+            qc[:, j] = np.interp(t, t[finite], q[finite, j])
+    q_f = signal.sosfiltfilt(sos, qc, axis=0)
+    dq_f = np.gradient(q_f, dt, axis=0)
+    ddq_f = np.gradient(dq_f, dt, axis=0)
+    # to the torque's time t + dt/2 from the angles' time t - latency
+    t_eval = t + 0.5 * dt
+    t_src = t - latency
+    qs, dqs, ddqs = (np.stack([np.interp(t_eval, t_src, x[:, j]) for j in range(2)], -1)
+                     for x in (q_f, dq_f, ddq_f))
+    return finite, qs, dqs, ddqs, np.where(finite[:, None], tau, 0.0)
+
+
 def prepare(log: _Log, base: Scenario, *, cutoff_hz: float | None = None,
             latency: float | None = None, min_rows: int = 10 * N_PARAMS) -> Prepared:
     """Filter and differentiate ``log``'s angles (steps 1-2 of the module docstring).
@@ -244,7 +293,8 @@ def prepare(log: _Log, base: Scenario, *, cutoff_hz: float | None = None,
     [s] the mean age of the angles (default from ``base``'s sensing); the log must have more
     than ``2 n_edge + min_rows`` rows.
     """
-    t, q, tau, dt = _check_log(log)
+    t, q, tau = log_arrays(log)
+    dt = _log_dt(log)
     n = t.shape[0]
     fs = 1.0 / dt
     if cutoff_hz is None:
@@ -259,21 +309,9 @@ def prepare(log: _Log, base: Scenario, *, cutoff_hz: float | None = None,
                          f"than {2 * n_edge + min_rows}")
     lat = _latency(t, base) if latency is None else float(latency)
     sos = signal.butter(FILTER_ORDER, cutoff, fs=fs, output="sos")
-    finite = np.isfinite(q).all(axis=1) & np.isfinite(tau).all(axis=1)
-    qc = np.where(finite[:, None], q, np.nan)
-    if not finite.all():  # bridge gaps for the filter; the rows stay excluded
-        for j in range(2):
-            qc[:, j] = np.interp(t, t[finite], q[finite, j])
-    q_f = signal.sosfiltfilt(sos, qc, axis=0)
-    dq_f = np.gradient(q_f, dt, axis=0)
-    ddq_f = np.gradient(dq_f, dt, axis=0)
-    # to the torque's time t + dt/2 from the angles' time t - latency
-    t_eval = t + 0.5 * dt
-    t_src = t - lat
-    qs, dqs, ddqs = (np.stack([np.interp(t_eval, t_src, x[:, j]) for j in range(2)], -1)
-                     for x in (q_f, dq_f, ddq_f))
-    return Prepared(t=t, dt=dt, q=qs, dq=dqs, ddq=ddqs,
-                    tau=np.where(finite[:, None], tau, 0.0), finite=finite, cutoff_hz=cutoff,
+    finite, qs, dqs, ddqs, tau_c = _filtered_state(t, q, tau, dt, sos, lat)
+    return Prepared(t=t, dt=dt, q=qs, dq=dqs, ddq=ddqs, tau=tau_c, finite=finite,
+                    cutoff_hz=cutoff,
                     n_edge=n_edge, latency=lat, sos=sos)
 
 
@@ -391,7 +429,7 @@ def fit_linear(log: _Log, base: Scenario, *, cutoff_hz: float | None = None,
     for _ in range(3):  # the std-error check may fix more parameters
         th, active, r, scale = solve(free)
         ok = free & ~active
-        cov, _, _ = _covariance(A[:, ok], r, A.shape[0] - int(free.sum()))
+        cov = _covariance(A[:, ok], r, A.shape[0] - int(free.sum()))
         se = np.full(N_PARAMS, np.nan)
         se[ok] = np.sqrt(np.diag(cov))
         weak = ok & (se > 0.5 * np.asarray(TYPICAL))
@@ -412,7 +450,7 @@ def fit_linear(log: _Log, base: Scenario, *, cutoff_hz: float | None = None,
     sc[sc == 0] = 1.0
     cond = float(np.linalg.cond(Ao / sc)) if ok.any() else float("nan")
     r_free = b - A @ theta
-    cov, _, _ = _covariance(Ao, r_free, A.shape[0] - int(ok.sum()))
+    cov = _covariance(Ao, r_free, A.shape[0] - int(ok.sum()))
     stderr = np.full(N_PARAMS, np.nan)
     stderr[ok] = np.sqrt(np.diag(cov))
     stderr_blocks = np.full(N_PARAMS, np.nan)
@@ -432,13 +470,26 @@ def fit_linear(log: _Log, base: Scenario, *, cutoff_hz: float | None = None,
     )
 
 
-def _covariance(A: np.ndarray, r: np.ndarray, dof: int) -> tuple[np.ndarray, float, int]:
+def linear_torque(lin: LinearFit, log: _Log, base: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """``(measured, predicted)`` torque [N m], shape (n, 2), of the linear fit ``lin`` on
+    ``log``: both through the fit's zero-phase filter (module docstring, steps 1-3), the
+    prediction the nominal arm's inverse dynamics plus the regressor times the fitted
+    parameters, :math:`\tau_0 + Y\theta`."""
+    t, q, tau = log_arrays(log)
+    dt = _log_dt(log)
+    sos = signal.butter(FILTER_ORDER, lin.cutoff_hz, fs=1.0 / dt, output="sos")
+    _, qs, dqs, ddqs, tau_c = _filtered_state(t, q, tau, dt, sos, lin.latency)
+    Y, known = regressor(qs, dqs, ddqs, base.arm, base.actuator.coulomb_velocity)
+    pred = known + Y @ np.asarray(lin.theta, dtype=float)
+    return signal.sosfiltfilt(sos, tau_c, axis=0), signal.sosfiltfilt(sos, pred, axis=0)
+
+
+def _covariance(A: np.ndarray, r: np.ndarray, dof: int) -> np.ndarray:
     """sigma^2 (A^T A)^-1 with sigma^2 = |r|^2 / dof (white-residual assumption)."""
-    p = A.shape[1]
-    if p == 0:
-        return np.zeros((0, 0)), 0.0, dof
+    if A.shape[1] == 0:
+        return np.zeros((0, 0))
     s2 = float(r @ r) / max(dof, 1)
-    return s2 * np.linalg.pinv(A.T @ A), s2, dof
+    return s2 * np.linalg.pinv(A.T @ A)
 
 
 def _jackknife(A: np.ndarray, b: np.ndarray, time_of_row: np.ndarray, n: int) -> np.ndarray:

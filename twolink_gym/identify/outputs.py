@@ -4,23 +4,23 @@ verdict's lines."""
 from __future__ import annotations
 
 import math
-import os
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import tomli_w
 
 from ..files import atomic_write_text
-from ..scenarios import SCENARIO_NAMES, Scenario
+from ..scenarios import SCENARIO_NAMES, Scenario, get_scenario
 from ..verdict import Verdict
+from .report import Z95
 
-__all__ = ["FITTED_NAME", "write_scenario", "verdict_lines"]
+__all__ = ["FITTED_NAME", "write_scenario", "verdict_lines", "estimate", "mrad"]
 
 FITTED_NAME = "fitted"
 """The ``name`` of the fitted scenario in ``scenario.toml``."""
 
 _ACTUATOR_FIELDS = ("rotor_inertia", "viscous", "coulomb")
-
 
 
 def _pair(v: Any) -> list[float]:
@@ -31,12 +31,11 @@ def write_scenario(path: Path, fitted: Scenario, base: Scenario) -> Scenario:
     """Write ``fitted`` as TOML and return it as ``Scenario.load`` reads it back (equal to
     ``fitted``, exactly).
 
-    When ``fitted`` is a built-in scenario (the base's name, else any) with only ``payload``
-    and the actuator's ``rotor_inertia``, ``viscous``, ``coulomb`` changed, the file says
-    ``extends = "<built-in>"`` and those fields; otherwise it holds the whole scenario.
+    When ``fitted`` is a built-in scenario (the base's name, else any) with only ``payload``,
+    the actuator's ``rotor_inertia``, ``viscous``, ``coulomb`` and the timing changed, the file
+    says ``extends = "<built-in>"`` and those fields; otherwise (e.g. a rigid fit's links) it
+    holds the whole scenario.
     """
-    import tomli_w
-
     header = ("# The rig fitted by twolink identify (report.md beside this file). Load it\n"
               "# with --scenario / --scenarios, or twolink_gym.Scenario.load.\n")
     candidates = [base.name] if base.name in SCENARIO_NAMES else []
@@ -45,9 +44,14 @@ def write_scenario(path: Path, fitted: Scenario, base: Scenario) -> Scenario:
         data: dict[str, Any] = {
             "extends": builtin, "name": fitted.name, "payload": float(fitted.payload),
             "actuator": {f: _pair(getattr(fitted.actuator, f)) for f in _ACTUATOR_FIELDS}}
+        if fitted.timing != get_scenario(builtin).timing:  # the log's control period
+            data["timing"] = {k: v for k, v in vars(fitted.timing).items() if v is not None}
         text = header + tomli_w.dumps(data)
-        if _loads(text, path) == fitted:
-            break
+        try:
+            if Scenario.loads(text) == fitted:
+                break
+        except ValueError:  # the fitted values do not fit this built-in: try the next
+            pass
     else:
         text = header + "# (the whole scenario: it is no built-in one with a few changes)\n" + \
             tomli_w.dumps(fitted.to_dict())
@@ -58,16 +62,17 @@ def write_scenario(path: Path, fitted: Scenario, base: Scenario) -> Scenario:
     return loaded
 
 
-def _loads(text: str, near: Path) -> Scenario | None:
-    """The scenario a TOML text loads as (None if it does not load), through a scratch file."""
-    scratch = near.with_name(f".{near.stem}.check-{os.getpid()}.toml")
-    try:
-        scratch.write_text(text, encoding="utf-8")
-        return Scenario.load(scratch)
-    except ValueError:
-        return None
-    finally:
-        scratch.unlink(missing_ok=True)
+def estimate(value: float, stderr: float) -> dict[str, Any]:
+    """``{"value", "stderr", "ci95"}`` of an estimate: the 95 % interval value +- Z95 stderr
+    (infinite without a finite standard error)."""
+    se = float(stderr)
+    half = Z95 * se if math.isfinite(se) else math.inf
+    return {"value": float(value), "stderr": se, "ci95": [value - half, value + half]}
+
+
+def mrad(v: Any) -> str:
+    """Angles [rad] per joint as ``"a / b"`` in mrad, three significant digits."""
+    return " / ".join(f"{x * 1e3:.3g}" for x in np.asarray(v, dtype=float).reshape(-1))
 
 
 def verdict_lines(v: Verdict) -> list[str]:

@@ -49,9 +49,12 @@ from typing import Any
 import numpy as np
 from scipy import optimize
 
+from ..riglog import RigLog
 from ..rollout import BatchSimulator
 from ..scenarios import Scenario, Uncertainty
+from .fit import LinearFit, log_arrays
 from .regressor import PARAM_NAMES
+from .timebase import grid_ticks
 
 __all__ = ["PARAM_NAMES", "Refinement", "refine", "predict", "scenario_params",
            "with_params", "sample_lags", "shoot", "Shot", "ParamSpace", "TorqueTerm"]
@@ -131,24 +134,11 @@ def _scale(name: str, value: float) -> float:
 # --- the log -----------------------------------------------------------------------------------
 
 
-def _log_arrays(log: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(t (n,), q (n, 2), tau (n, 2))`` of a log (a RigLog, or anything with those)."""
-    try:
-        t = np.asarray(log.t, dtype=np.float64)
-        q = np.asarray(log.q, dtype=np.float64)
-        tau = np.asarray(log.tau, dtype=np.float64)
-    except AttributeError:
-        raise ValueError("log must have t (n,), q (n, 2) and tau (n, 2)") from None
-    n = t.shape[0] if t.ndim == 1 else -1
-    if n < 8 or q.shape != (n, 2) or tau.shape != (n, 2):
-        raise ValueError(f"log: t must be (n,) with n >= 8 and q, tau (n, 2); got "
-                         f"{t.shape}, {q.shape}, {tau.shape}")
-    return t, q, tau
-
-
 def _check_period(t: np.ndarray, base: Scenario) -> float:
+    """The log's period [s]: its median step, which must be ``base``'s control period to the
+    half microsecond (the simulator's tick; a rig clock's drift of tens of ppm is below it)."""
     dt = float(np.median(np.diff(t)))
-    if not math.isclose(dt, base.control_period, rel_tol=1e-6):
+    if not abs(dt - base.control_period) <= 0.5e-6 + 1e-9 * base.control_period:
         raise ValueError(f"log: its period {dt:g} s is not the base scenario's control period "
                          f"{base.control_period:g} s")
     return dt
@@ -156,16 +146,16 @@ def _check_period(t: np.ndarray, base: Scenario) -> float:
 
 def sample_lags(t: np.ndarray, base: Scenario) -> np.ndarray:
     """Age [s] of the Hall sample a logged row holds: ``t_k`` minus the latest sensing instant at
-    or before it, on the simulator's tick grid (sensing and control clocks aligned at t = 0).
+    or before it, on the simulator's tick grid (sensing and control clocks aligned at t = 0;
+    rows on the tick grid as :func:`~twolink_gym.identify.timebase.grid_ticks` puts them).
 
     Zero everywhere for exact sensing. ``t`` (n,) [s]; returns (n,).
     """
     if base.sensing.mode != "hall":
         return np.zeros(np.shape(t))
     step = base.plant_step_us
-    ticks = np.rint(np.asarray(t, dtype=np.float64) / (step * 1e-6)).astype(np.int64)
     n_sens = base.sensing.period_us // step
-    return (ticks % n_sens) * step * 1e-6
+    return (grid_ticks(t, base) % n_sens) * step * 1e-6
 
 
 def _start_state(t: np.ndarray, q: np.ndarray, ts: np.ndarray, k0: int,
@@ -403,7 +393,7 @@ def _datasets(logs: Sequence[Any], base: Scenario, window_s: float, smooth_s: fl
     excluded: list[tuple[float, float, str]] = []
     scen_of: dict[int, Scenario] = {}
     for i, lg in enumerate(logs):
-        t, q, tau = _log_arrays(lg)
+        t, q, tau = log_arrays(lg)
         if match_period:
             dt = _check_period(t, base)
             scen = base
@@ -715,15 +705,15 @@ def shoot(logs: Sequence[Any], base: Scenario, space: ParamSpace, *, window_s: f
 
 
 def refine(
-    log: Any,
+    log: RigLog,
     base: Scenario,
-    start: Any = None,
+    start: Scenario | Mapping[str, float] | LinearFit | None = None,
     *,
     window_s: float = 0.5,
     params: Sequence[str] = PARAM_NAMES,
     fit_start: bool = True,
     smooth_s: float = 0.03,
-    sample_lag: Any = None,
+    sample_lag: float | np.ndarray | None = None,
     exclude_saturated: bool = True,
     max_nfev: int = 30,
     rel_step: float = 1e-5,
@@ -804,7 +794,7 @@ class _Projector:
         return r + np.einsum("wri,wik->wrk", self.b, x)
 
 
-def _lags(t: np.ndarray, base: Scenario, sample_lag: Any) -> np.ndarray:
+def _lags(t: np.ndarray, base: Scenario, sample_lag: float | np.ndarray | None) -> np.ndarray:
     if sample_lag is None:
         return sample_lags(t, base)
     lag = np.broadcast_to(np.asarray(sample_lag, dtype=np.float64), t.shape).copy()
@@ -829,7 +819,7 @@ def predict(log: Any, scenario: Scenario, *, window_s: float | None = None,
     """
     if not isinstance(scenario, Scenario):
         raise ValueError(f"scenario must be a Scenario, got {type(scenario).__name__}")
-    t, q, tau = _log_arrays(log)
+    t, q, tau = log_arrays(log)
     if match_period:
         dt = _check_period(t, scenario)
     else:

@@ -8,7 +8,6 @@ testable without a fit. Every file is written atomically (:mod:`twolink_gym.file
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 from collections.abc import Mapping, Sequence
@@ -17,12 +16,11 @@ from typing import Any
 
 import numpy as np
 
-from ..files import atomic_output, atomic_write_text
+from ..files import atomic_output, atomic_write_text, jsonable
 from .regressor import PARAM_NAMES
 from .regressor import PARAM_UNITS as REGRESSOR_UNITS
 
-__all__ = ["PARAM_UNITS", "param_unit", "jsonable", "write_json", "render_report",
-           "render_rigid_report",
+__all__ = ["PARAM_UNITS", "param_unit", "write_json", "render_report", "render_rigid_report",
            "torque_figure", "validation_figure", "Z95"]
 
 Z95 = 1.959963984540054
@@ -37,33 +35,9 @@ def param_unit(name: str) -> str:
     return PARAM_UNITS.get(name, "")
 
 
-def jsonable(value: Any) -> Any:
-    """Plain JSON data from numpy values, tuples, dataclasses and paths; NaN and inf (JSON has
-    neither) become None."""
-    if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        return {f.name: jsonable(getattr(value, f.name)) for f in dataclasses.fields(value)}
-    if isinstance(value, Mapping):
-        return {str(k): jsonable(v) for k, v in value.items()}
-    if isinstance(value, np.ndarray):
-        return jsonable(value.tolist())
-    if isinstance(value, (list, tuple)):
-        return [jsonable(v) for v in value]
-    if isinstance(value, (bool, np.bool_)):
-        return bool(value)
-    if isinstance(value, (int, np.integer)):
-        return int(value)
-    if isinstance(value, (float, np.floating)):
-        f = float(value)
-        return f if math.isfinite(f) else None
-    if isinstance(value, Path):
-        return str(value)
-    if value is None or isinstance(value, str):
-        return value
-    return str(value)
-
-
 def write_json(path: Path, data: Mapping[str, Any]) -> Path:
-    """``data`` as indented JSON (through :func:`jsonable`), written atomically."""
+    """``data`` as indented JSON (through :func:`twolink_gym.files.jsonable`: NaN and inf as
+    null), written atomically."""
     return atomic_write_text(path, json.dumps(jsonable(data), indent=1) + "\n", name="--out")
 
 
@@ -127,6 +101,11 @@ def render_report(data: Mapping[str, Any]) -> str:
              f"(dt = {data['log']['dt_s'] * 1e3:.3g} ms). Fitted on "
              f"{data['fit_window']['description']}; checked on {val['description']}.", "",
              "## Parameters", ""]
+    read = data["log"].get("conditioning_lines") or []
+    if read:  # what reading did to the log (twolink_gym.logtime.LogConditioning)
+        at = lines.index("## Parameters")
+        lines[at:at] = ["How the log was read (docs/identify.md, \"Log conventions\"):", "",
+                        *[f"- {x}" for x in read], ""]
     lines += _param_rows(data["parameters"])
     lin = data["linear"]
     lines += ["", f"Condition number of the regressor: {_num(lin['condition_number'], 3)}. "
@@ -194,7 +173,7 @@ def render_report(data: Mapping[str, Any]) -> str:
     lines += ["", "## Limits of the method", "", LIMITS_OF_THE_METHOD]
     lines += ["## Files", ""]
     lines += [f"- `{name}`: {path}" for name, path in data["files"].items()]
-    lines += ["", f"Made by twolink-gym {data['versions']['twolink_gym']} "
+    lines += ["", f"Made by twolink-gym {data['versions']['twolink-gym']} "
               f"({data['seconds']:.1f} s).", ""]
     return "\n".join(lines)
 
@@ -299,10 +278,19 @@ def render_rigid_report(data: Mapping[str, Any]) -> str:
              f"`{data['files']['scenario']}` (`Scenario.load` reads it, and every `twolink` "
              f"command that takes `--scenario`/`--scenarios` accepts it). Fitted on "
              f"{data['fit_window']['description']}; checked on {val['description']}.", "",
-             "| log | samples | duration [s] | dt [ms] | notes |", "|---|---:|---:|---:|---|"]
+             f"The fitted scenario runs at the logs' control period, "
+             f"{data['control_period_us']} us.", "",
+             "| log | samples | duration [s] | dt [ms] | segments | notes |",
+             "|---|---:|---:|---:|---:|---|"]
     for lg in logs:
         lines.append(f"| {lg['source']} | {lg['samples']} | {lg['duration_s']:.3g} "
-                     f"| {1e3 * lg['dt_s']:.4g} | {'; '.join(lg['notes']) or '-'} |")
+                     f"| {1e3 * lg['dt_s']:.4g} | {lg['segments']} "
+                     f"| {'; '.join(lg['notes']) or '-'} |")
+    for lg in logs:
+        read = lg.get("conditioning_lines") or []
+        if read:  # what reading did to the log (twolink_gym.logtime.LogConditioning)
+            lines += ["", f"How {lg['source']} was read (docs/identify.md, \"Log "
+                      "conventions\"):", "", *[f"- {x}" for x in read]]
     lines += ["", "## Base parameters", "",
               "| parameter | unit | base | least squares | fitted | 95 % interval | "
               "identified |", "|---|---|---:|---:|---:|---|---|"]
@@ -314,7 +302,7 @@ def render_rigid_report(data: Mapping[str, Any]) -> str:
                      f"| {'yes' if p['identified'] else '**no** (the base value)'} |")
     lin = data["linear"]
     lines += ["", f"Condition number of the scaled regressor: {_num(lin['condition_number'], 3)}."
-              f" Filter cut-off per log: {_nm(lin['cutoff_hz_per_log'])} Hz.", ""]
+              f" Filter cut-off per stretch: {_nm(lin['cutoff_hz_per_stretch'])} Hz.", ""]
     if lin.get("excluded"):
         lines += ["Samples left out of the least squares, and why:", ""]
         lines += [f"- {k}: {v}" for k, v in lin["excluded"].items()] + [""]
@@ -339,7 +327,7 @@ def render_rigid_report(data: Mapping[str, Any]) -> str:
                      f"| {'yes' if p['separately_identifiable'] else 'no'} |")
     if data.get("links_note"):
         lines += ["", f"Note: {data['links_note']}."]
-    lines += ["", "## Each log", "",
+    lines += ["", "## Each log (every segment, the part fitted and the part held out)", "",
               "Torque RMS of the inverse dynamics [N m] and angle RMS of 0.5 s replays [mrad], "
               "joint 1 / 2:", "",
               "| log | role | torque fitted | torque base | angle fitted | angle least squares "

@@ -59,17 +59,27 @@ from .baseparams import (
     base_regressor,
     consistent_links,
 )
-from .fit import N_BLOCKS, Prepared, prepare
+from .fit import CUTOFF_RANGE, N_BLOCKS, Prepared, prepare
 from .refine import ParamSpace, Shot, TorqueTerm, shoot
 
 __all__ = ["BaseFit", "fit_base", "refine_base", "equivalent_row", "TORQUE_WEIGHT",
-           "base_rows", "base_space", "links_of_base", "torque_rms"]
+           "base_rows", "base_space", "links_of_base", "torque_rms", "min_rows"]
 
 TORQUE_WEIGHT = 1.0
 r"""The default :math:`\lambda` of the refinement's criterion (module docstring)."""
 
 SPEED_FRACTION = 0.05
 """The slow-row threshold's share of a joint's 95th-percentile speed."""
+
+
+def min_rows(dt: float, window_s: float = 0.5) -> int:
+    """The fewest rows a stretch at the control period ``dt`` [s] needs to be fitted, whatever
+    its filter's cutoff: the filter's edges at the lowest cutoff (``CUTOFF_RANGE[0]``) at both
+    ends, ``10 x 9`` rows for the least squares, and at least one replay window of
+    ``window_s`` [s]."""
+    fs = 1.0 / dt
+    edges = 2 * math.ceil(2.0 * fs / CUTOFF_RANGE[0])
+    return max(edges + 10 * N_BASE + 1, int(math.ceil(window_s * fs)))
 
 
 @dataclass(frozen=True)

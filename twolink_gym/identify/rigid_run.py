@@ -1,7 +1,8 @@
 """``twolink identify --model rigid`` (the default): the steps of :func:`identify_rigid`.
 
-1. :func:`read_logs` -- the logs to fit and the logs to check on (``--validate``, else the
-   last 20 % of every log);
+1. :func:`read_logs` -- the stretches to fit and to check on: every segment of every log
+   (:meth:`~twolink_gym.riglog.RigLog.segments`, each its own stretch: no derivative or window
+   spans two), held out by ``--validate``, else by the last 20 % of each segment;
 2. :func:`fit_rigid` -- the base parameters by least squares, refined by the output error
    (:mod:`twolink_gym.identify.rigid`), and the consistent link parameters;
 3. :func:`check_logs` -- each log's torque and simulation error, fitted and base;
@@ -12,18 +13,27 @@
 
 from __future__ import annotations
 
-import math
 import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ..errors import InputError
 from ..files import atomic_write_text, ensure_dir, package_versions
-from ..riglog import RigLog, read_log
+from ..riglog import RigLog
 from ..scenarios import Scenario
+from ..verdict import (
+    Run,
+    Verdict,
+    paper_verdict,
+    rank_controllers,
+    ranking_markdown,
+    verdict_markdown,
+)
 from . import report as R
 from .baseparams import (
     BASE_NAMES,
@@ -33,24 +43,27 @@ from .baseparams import (
     LinkParams,
     base_of_scenario,
     identifiability,
+    links_of_scenario,
     mass_matrix_pd,
     scenario_with_links,
 )
-from .outputs import FITTED_NAME, verdict_lines, write_scenario
-from .refine import _with_period, predict
+from .outputs import FITTED_NAME, estimate, mrad, verdict_lines, write_scenario
+from .refine import predict
 from .rigid import (
     TORQUE_WEIGHT,
     BaseFit,
     base_space,
     fit_base,
     links_of_base,
+    min_rows,
     refine_base,
     torque_rms,
 )
+from .timebase import scenario_at_log_period
 
 __all__ = ["identify_rigid", "read_logs", "fit_rigid", "check_logs", "rigid_warnings",
-           "RigidFit", "LogCheck", "HOLDOUT_FRACTION", "VALIDATION_WINDOW_S",
-           "WORSE_MARGIN", "MOVED_SIGMAS"]
+           "RigidFit", "RigidRun", "LogCheck", "Stretch", "HOLDOUT_FRACTION",
+           "VALIDATION_WINDOW_S", "WORSE_MARGIN", "MOVED_SIGMAS"]
 
 HOLDOUT_FRACTION = 0.2
 """Without ``--validate``, the share of every log (its end) kept out of the fit."""
@@ -70,12 +83,14 @@ least-squares value is named in a warning."""
 
 @dataclass(frozen=True)
 class LogCheck:
-    """One log's errors: ``torque_rms`` [N m] (2,) of the inverse dynamics, ``sim_rms`` [rad]
-    (2,) of the replay in 0.5 s windows, each for the fitted model, the least-squares model
-    (``*_linear``) and the base scenario (``*_base``)."""
+    """One stretch's errors: ``torque_rms`` [N m] (2,) of the inverse dynamics, ``sim_rms``
+    [rad] (2,) of the replay in 0.5 s windows, each for the fitted model, the least-squares
+    model (``*_linear``) and the base scenario (``*_base``); ``source`` the stretch's label,
+    ``role`` ``"fit"`` or ``"validation"``, ``rows`` its length."""
 
     source: str
     role: str
+    rows: int
     torque_rms: np.ndarray
     torque_rms_linear: np.ndarray
     torque_rms_base: np.ndarray
@@ -103,31 +118,51 @@ class RigidFit:
     scenario: Scenario
 
 
-def read_logs(logs: Sequence[RigLog | str | os.PathLike[str]],
-              validate: Sequence[RigLog | str | os.PathLike[str]] | None
-              ) -> tuple[list[RigLog], list[RigLog], str, str]:
-    """(logs to fit, logs to check on, their descriptions); paths are read with
-    :func:`~twolink_gym.riglog.read_log` (errors name ``LOG`` / ``--validate``)."""
-    rigs = [lg if isinstance(lg, RigLog) else read_log(lg, "LOG") for lg in logs]
+@dataclass(frozen=True)
+class Stretch:
+    """One segment of one log, or a part of it: ``log`` (a uniform RigLog), its ``label``
+    (the source, with the segment's number when the log has several) and ``role``
+    (``"fit"`` or ``"validation"``)."""
+
+    log: RigLog
+    label: str
+    role: str
+
+
+def _segments(lg: RigLog) -> list[tuple[str, RigLog]]:
+    parts = lg.segments()
+    if len(parts) == 1:
+        return [(str(lg.source), parts[0])]
+    return [(f"{lg.source} [segment {k + 1}/{len(parts)}]", p) for k, p in enumerate(parts)]
+
+
+def read_logs(logs: Sequence[RigLog], validate: Sequence[RigLog] | None
+              ) -> tuple[list[Stretch], list[Stretch], str, str]:
+    """(stretches to fit, stretches to check on, their descriptions): every segment of every
+    log; with ``validate``, the logs whole and every segment of ``validate`` to check on, else
+    the first 80 % of each segment to fit and its last :data:`HOLDOUT_FRACTION` to check on."""
+    pieces = [p for lg in logs for p in _segments(lg)]
+    n_logs = f"{len(logs)} log(s)" + (f", {len(pieces)} segments" if len(pieces) > len(logs)
+                                      else "")
     if validate:
-        held = [lg if isinstance(lg, RigLog) else read_log(lg, "--validate") for lg in validate]
-        return (rigs, held, f"{len(rigs)} whole log(s)",
-                f"{len(held)} other log(s) (--validate)")
+        held = [Stretch(p, label, "validation") for lg in validate for label, p in _segments(lg)]
+        return ([Stretch(p, label, "fit") for label, p in pieces], held,
+                f"{n_logs}, whole", f"{len(validate)} other log(s) (--validate)")
     fit, held = [], []
-    for lg in rigs:
-        n = len(lg)
+    for label, p in pieces:
+        n = len(p)
         cut = int(round((1.0 - HOLDOUT_FRACTION) * n))
-        fit.append(lg.window(0, cut))
-        held.append(lg.window(cut, n))
-    return (fit, held, f"the first {100 * (1 - HOLDOUT_FRACTION):g} % of {len(rigs)} log(s)",
-            f"the last {100 * HOLDOUT_FRACTION:g} % of each log")
+        fit.append(Stretch(p.window(0, cut), label, "fit"))
+        held.append(Stretch(p.window(cut, n), label, "validation"))
+    return (fit, held, f"the first {100 * (1 - HOLDOUT_FRACTION):g} % of every segment of "
+            f"{n_logs}", f"the last {100 * HOLDOUT_FRACTION:g} % of each")
 
 
 def fit_rigid(logs: Sequence[RigLog], base: Scenario, *, refine: bool = True,
               torque_weight: float = TORQUE_WEIGHT, max_nfev: int = 30) -> RigidFit:
-    """Steps 1-3 of :mod:`twolink_gym.identify.rigid` on ``logs``: least squares, the
-    refinement (``refine``), consistent link parameters; the fitted scenario keeps ``base``'s
-    every other field, with the first log's control period."""
+    """Steps 1-3 of :mod:`twolink_gym.identify.rigid` on ``logs`` (each a uniform stretch):
+    least squares, the refinement (``refine``), consistent link parameters; the fitted
+    scenario keeps ``base``'s every other field, at the first log's control period."""
     lin = fit_base(logs, base)
     theta, stderr, shot = lin.theta.copy(), lin.stderr.copy(), None
     if refine:
@@ -139,14 +174,18 @@ def fit_rigid(logs: Sequence[RigLog], base: Scenario, *, refine: bool = True,
         theta[free] = shot.values
         stderr[free] = shot.stderr
     links, achieved, note = links_of_base(theta, base)
-    scen = scenario_with_links(base, links, theta[5:7], theta[7:9])
-    scen = _with_period(scen, float(np.median(np.diff(logs[0].t))))
+    scen = scenario_with_links(scenario_at_log_period(base, logs[0]), links, theta[5:7],
+                               theta[7:9])
     return RigidFit(linear=lin, shot=shot, theta=theta, stderr=stderr, links=links,
                     achieved=achieved, links_note=note,
                     identifiable=identifiability(links, base), scenario=scen)
 
 
 def _sim_rms(log: RigLog, base: Scenario, theta: np.ndarray | None) -> np.ndarray:
+    """RMS angle error per joint [rad] of ``log`` replayed in 0.5 s windows, under the base
+    parameters ``theta`` (None: ``base`` itself); NaN for a log shorter than one window."""
+    if len(log) * log.dt < VALIDATION_WINDOW_S:
+        return np.full(2, np.nan)
     space = None if theta is None else base_space(theta, base)
     pred = predict(log, base if theta is None else base.replace(payload=0.0),
                    window_s=VALIDATION_WINDOW_S, space=space, match_period=False)
@@ -157,18 +196,24 @@ def _sim_rms(log: RigLog, base: Scenario, theta: np.ndarray | None) -> np.ndarra
     return np.sqrt(np.mean(err[ok] ** 2, axis=0))
 
 
-def check_logs(logs: Sequence[RigLog], role: str, base: Scenario, fit: RigidFit
-               ) -> list[LogCheck]:
-    """Each log's errors (:class:`LogCheck`) under the fitted, the least-squares and the base
-    model; ``role`` is ``"fit"`` or ``"validation"``."""
+def _torque_rms(log: RigLog, base: Scenario, theta: np.ndarray) -> np.ndarray:
+    if len(log) < min_rows(log.dt):
+        return np.full(2, np.nan)
+    return torque_rms(log, base, theta)
+
+
+def check_logs(stretches: Sequence[Stretch], base: Scenario, fit: RigidFit) -> list[LogCheck]:
+    """Each stretch's errors (:class:`LogCheck`) under the fitted, the least-squares and the
+    base model (NaN where a stretch is too short to check)."""
     th_base = base_of_scenario(base)
     out = []
-    for lg in logs:
+    for st in stretches:
+        lg = st.log
         out.append(LogCheck(
-            source=str(lg.source), role=role,
-            torque_rms=torque_rms(lg, base, fit.theta),
-            torque_rms_linear=torque_rms(lg, base, fit.linear.theta),
-            torque_rms_base=torque_rms(lg, base, th_base),
+            source=st.label, role=st.role, rows=len(lg),
+            torque_rms=_torque_rms(lg, base, fit.theta),
+            torque_rms_linear=_torque_rms(lg, base, fit.linear.theta),
+            torque_rms_base=_torque_rms(lg, base, th_base),
             sim_rms=_sim_rms(lg, base, fit.theta),
             sim_rms_linear=(_sim_rms(lg, base, fit.linear.theta) if fit.shot is not None
                             else _sim_rms(lg, base, fit.theta)),
@@ -177,7 +222,13 @@ def check_logs(logs: Sequence[RigLog], role: str, base: Scenario, fit: RigidFit
 
 
 def _pooled(checks: Sequence[LogCheck], field: str) -> np.ndarray:
-    return np.sqrt(np.mean([np.asarray(getattr(c, field)) ** 2 for c in checks], axis=0))
+    """The RMS over the checks' rows of ``field`` (each check weighted by its rows; NaN
+    entries left out)."""
+    vals = np.array([np.asarray(getattr(c, field), dtype=float) for c in checks])
+    w = np.array([c.rows for c in checks], dtype=float)[:, None] * np.isfinite(vals)
+    if not np.any(w > 0):
+        return np.full(2, np.nan)
+    return np.sqrt(np.nansum(w * np.nan_to_num(vals) ** 2, axis=0) / np.sum(w, axis=0))
 
 
 def rigid_warnings(fit: RigidFit, held: Sequence[LogCheck]) -> list[str]:
@@ -195,7 +246,7 @@ def rigid_warnings(fit: RigidFit, held: Sequence[LogCheck]) -> list[str]:
     if fit.shot is not None:
         if np.mean(sim_lin) < (1.0 - WORSE_MARGIN) * np.mean(sim_fit):
             w.append("the least-squares fit alone predicts the held-out angles clearly better "
-                     f"than the refinement (RMS {_mrad(sim_lin)} vs {_mrad(sim_fit)} mrad): the "
+                     f"than the refinement (RMS {mrad(sim_lin)} vs {mrad(sim_fit)} mrad): the "
                      "rig may have effects the model lacks (e.g. Stribeck friction, backlash), "
                      "which the refinement absorbs into the parameters; compare with "
                      "--no-refine")
@@ -212,41 +263,29 @@ def rigid_warnings(fit: RigidFit, held: Sequence[LogCheck]) -> list[str]:
                      "this model (e.g. friction that is not viscous plus Coulomb, a torque "
                      "offset, or a logged torque that is not the applied one)")
     sim_base = _pooled(held, "sim_rms_base")
-    if not np.all(_pooled(held, "sim_rms") < sim_base):
+    if not np.all(sim_fit < sim_base):
         w.append("the fitted scenario does not predict the held-out angles better than the base "
-                 f"on every joint (RMS {_mrad(sim_fit)} vs {_mrad(sim_base)} mrad)")
+                 f"on every joint (RMS {mrad(sim_fit)} vs {mrad(sim_base)} mrad)")
     return w
 
 
-def _mrad(v: np.ndarray) -> str:
-    return " / ".join(f"{x * 1e3:.3g}" for x in np.asarray(v, dtype=float))
-
-
 def _check_data(c: LogCheck) -> dict[str, Any]:
-    return {"source": c.source, "role": c.role, "torque_rms_n_m": c.torque_rms,
-            "torque_rms_linear_n_m": c.torque_rms_linear,
+    return {"source": c.source, "role": c.role, "rows": c.rows,
+            "torque_rms_n_m": c.torque_rms, "torque_rms_linear_n_m": c.torque_rms_linear,
             "torque_rms_base_n_m": c.torque_rms_base, "sim_rms_rad": c.sim_rms,
             "sim_rms_linear_rad": c.sim_rms_linear, "sim_rms_base_rad": c.sim_rms_base}
 
 
 def _parameters(fit: RigidFit, base: Scenario) -> list[dict[str, Any]]:
     th_base = base_of_scenario(base)
-    out = []
-    for k, name in enumerate(BASE_NAMES):
-        se = float(fit.stderr[k])
-        half = R.Z95 * se if math.isfinite(se) else math.inf
-        out.append({"name": name, "unit": BASE_UNITS[k], "base": th_base[k],
-                    "value": fit.theta[k], "stderr": se,
-                    "ci95": [fit.theta[k] - half, fit.theta[k] + half],
-                    "linear": {"value": fit.linear.theta[k],
-                               "stderr": fit.linear.stderr[k]},
-                    "identified": bool(fit.linear.identified[k])})
-    return out
+    return [{"name": name, "unit": BASE_UNITS[k], "base": th_base[k],
+             **estimate(float(fit.theta[k]), float(fit.stderr[k])),
+             "linear": {"value": fit.linear.theta[k], "stderr": fit.linear.stderr[k]},
+             "identified": bool(fit.linear.identified[k])}
+            for k, name in enumerate(BASE_NAMES)]
 
 
 def _links(fit: RigidFit, base: Scenario) -> list[dict[str, Any]]:
-    from .baseparams import links_of_scenario
-
     ref = links_of_scenario(base).as_array()
     x = fit.links.as_array()
     return [{"name": n, "unit": u, "value": x[k], "base": ref[k],
@@ -254,15 +293,52 @@ def _links(fit: RigidFit, base: Scenario) -> list[dict[str, Any]]:
             for k, (n, u) in enumerate(zip(LINK_NAMES, LINK_UNITS, strict=True))]
 
 
-def identify_rigid(logs: Sequence[RigLog | str | os.PathLike[str]],
-                   out: str | os.PathLike[str], base: Scenario, *,
-                   validate: Sequence[RigLog | str | os.PathLike[str]] | None = None,
-                   refine: bool = True, verdict: bool = True, figures: bool = True,
+def _usable(stretches: list[Stretch]) -> tuple[list[Stretch], list[str]]:
+    """The stretches long enough to fit (:func:`~twolink_gym.identify.rigid.min_rows`), and a
+    note per stretch left out."""
+    keep, notes = [], []
+    for st in stretches:
+        need = min_rows(st.log.dt)
+        if len(st.log) >= need:
+            keep.append(st)
+        else:
+            notes.append(f"{st.label}: {len(st.log)} rows to fit, fewer than the {need} the "
+                         "filter and a 0.5 s window need; left out of the fit")
+    if not keep:
+        raise InputError("LOG: no segment is long enough to fit (" + "; ".join(notes) + ")")
+    return keep, notes
+
+
+@dataclass(frozen=True)
+class RigidRun:
+    """What :func:`identify_rigid` did: the ``fit``, the per-stretch ``checks``, the scenario
+    as written and read back (``loaded``), the ``verdict`` and ``ranking`` (None without),
+    the ``files`` written and the ``data`` of ``fit.json``."""
+
+    fit: RigidFit
+    checks: list[LogCheck]
+    loaded: Scenario
+    verdict: Verdict | None
+    ranking: list[Run] | None
+    files: dict[str, Path]
+    data: dict[str, Any]
+
+
+def _log_data(lg: RigLog) -> dict[str, Any]:
+    cond = lg.conditioning
+    return {"source": str(lg.source), "samples": len(lg), "dt_s": lg.dt,
+            "duration_s": float(lg.t[-1] - lg.t[0]), "segments": len(lg.segments()),
+            "notes": list(lg.notes), "conditioning": cond,
+            "conditioning_lines": [] if cond is None else cond.lines()}
+
+
+def identify_rigid(logs: Sequence[RigLog], out: str | os.PathLike[str], base: Scenario, *,
+                   validate: Sequence[RigLog] | None = None, refine: bool = True,
+                   verdict: bool = True, figures: bool = True,
                    torque_weight: float = TORQUE_WEIGHT,
-                   say: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """The rigid-arm calibration of ``logs`` on ``base`` into the folder ``out`` (module
-    docstring); returns the ``fit.json`` data, with the :class:`RigidFit` under ``"_fit"``
-    and the checks under ``"_checks"`` (not written)."""
+                   say: Callable[[str], None] | None = None) -> RigidRun:
+    """The rigid-arm calibration of ``logs`` on ``base`` (at the logs' control period) into
+    the folder ``out`` (module docstring)."""
     tell = say if say is not None else (lambda _msg: None)
     seconds: dict[str, float] = {}
     clock = time.perf_counter()
@@ -273,26 +349,26 @@ def identify_rigid(logs: Sequence[RigLog | str | os.PathLike[str]],
         seconds[step] = now - clock
         clock = now
 
-    fit_logs, held_logs, fit_desc, held_desc = read_logs(logs, validate)
+    fit_st, held_st, fit_desc, held_desc = read_logs(logs, validate)
+    fit_st, left_out = _usable(fit_st)
     folder = ensure_dir(out, "--out")
     lap("read")
     tell(f"least squares and refinement on {fit_desc} ...")
-    fit = fit_rigid(fit_logs, base, refine=refine, torque_weight=torque_weight)
+    fit = fit_rigid([st.log for st in fit_st], base, refine=refine,
+                    torque_weight=torque_weight)
     lap("fit")
     tell(f"checking on {held_desc} ...")
-    checks = check_logs(fit_logs, "fit", base, fit) + check_logs(held_logs, "validation",
-                                                                    base, fit)
+    checks = check_logs(fit_st, base, fit) + check_logs(held_st, base, fit)
     held = [c for c in checks if c.role == "validation"]
     lap("validation")
-    warnings = rigid_warnings(fit, held)
+    warnings = left_out + rigid_warnings(fit, held)
     fitted = fit.scenario.replace(name=FITTED_NAME)
-    the_verdict = ranking_table = verdict_table = None
+    the_verdict = ranking = ranking_table = verdict_table = None
     if verdict:
         tell("the verdict and the ranking on the fitted rig ...")
-        from ..verdict import paper_verdict, rank_controllers, ranking_markdown, verdict_markdown
-
         the_verdict = paper_verdict(fitted)
-        ranking_table = ranking_markdown(rank_controllers(fitted))
+        ranking = rank_controllers(fitted)
+        ranking_table = ranking_markdown(ranking)
         verdict_table = verdict_markdown(the_verdict)
         lap("verdict")
     files = {"scenario": folder / "scenario.toml", "fit_json": folder / "fit.json",
@@ -301,7 +377,7 @@ def identify_rigid(logs: Sequence[RigLog | str | os.PathLike[str]],
         files["validation"] = folder / "validation.png"
     loaded = write_scenario(files["scenario"], fitted, base)
     if figures:
-        lg = held_logs[0]
+        lg = max((st.log for st in held_st), key=len)
         q_fit = predict(lg, base.replace(payload=0.0), window_s=VALIDATION_WINDOW_S,
                         space=base_space(fit.theta, base), match_period=False)
         q_base = predict(lg, base, window_s=VALIDATION_WINDOW_S, match_period=False)
@@ -311,17 +387,16 @@ def identify_rigid(logs: Sequence[RigLog | str | os.PathLike[str]],
     shot = fit.shot
     data: dict[str, Any] = {
         "model": "rigid",
-        "logs": [{"source": str(lg.source), "samples": len(lg), "dt_s": lg.dt,
-                  "duration_s": float(lg.t[-1] - lg.t[0]), "notes": list(lg.notes)}
-                 for lg in fit_logs],
+        "logs": [_log_data(lg) for lg in logs],
+        "control_period_us": fitted.timing.control_period_us,
         "base_scenario": base.name,
-        "fit_window": {"description": fit_desc},
+        "fit_window": {"description": fit_desc, "stretches": len(fit_st)},
         "base_parameters": _parameters(fit, base),
         "links": _links(fit, base),
         "links_note": fit.links_note,
         "linear": {"condition_number": fit.linear.condition_number,
-                   "residual_rms_n_m_per_log": fit.linear.residual_rms,
-                   "cutoff_hz_per_log": fit.linear.cutoff_hz,
+                   "residual_rms_n_m_per_stretch": fit.linear.residual_rms,
+                   "cutoff_hz_per_stretch": fit.linear.cutoff_hz,
                    "excluded": dict(fit.linear.excluded),
                    "stderr_note": "block jackknife over 10 stretches of the stacked logs"},
         "refinement": None if shot is None else {
@@ -329,7 +404,8 @@ def identify_rigid(logs: Sequence[RigLog | str | os.PathLike[str]],
                          "+ torque_weight x weighted torque residual over its RMS there",
             "torque_weight": torque_weight,
             "cost_before_rad": shot.cost_before, "cost_after_rad": shot.cost_after,
-            "per_log_before_rad": shot.per_log_before, "per_log_after_rad": shot.per_log_after,
+            "per_stretch_before_rad": shot.per_log_before,
+            "per_stretch_after_rad": shot.per_log_after,
             "windows": len(shot.windows),
             "excluded_windows": [{"start_s": a, "stop_s": b, "reason": why}
                                  for a, b, why in shot.excluded],
@@ -356,7 +432,5 @@ def identify_rigid(logs: Sequence[RigLog | str | os.PathLike[str]],
     }
     R.write_json(files["fit_json"], data)
     atomic_write_text(files["report"], R.render_rigid_report(data), name="--out")
-    data["_fit"], data["_checks"], data["_scenario"] = fit, checks, loaded
-    data["_files"], data["_verdict"] = files, the_verdict
-    return data
-
+    return RigidRun(fit=fit, checks=checks, loaded=loaded, verdict=the_verdict,
+                    ranking=ranking, files=files, data=data)
