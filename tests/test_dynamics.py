@@ -273,7 +273,8 @@ def rk4_fast():
     validated numpy API that takes ~10 s, compiled it takes milliseconds (plus ~1-2 s to
     compile). ``test_rk4_fast_matches_public_api`` ties the two integrators together.
     Returns ``run(X0, prm, dt, n, every) -> (max |E - E0| per row, E0, X_end)`` with
-    ``X0`` rows (q1, q2, dq1, dq2) and ``prm`` rows (L1, L2, m1, m2, g, J1, J2).
+    ``X0`` rows (q1, q2, dq1, dq2) and ``prm`` rows (a1, a2, a3, g b1, g b2, J1, J2): the
+    arm's ``dynamics_constants()`` and the rotor inertias.
     """
     numba = pytest.importorskip("numba")
     acc = numba.njit(dyn.accel_terms)
@@ -287,24 +288,24 @@ def rk4_fast():
         E0 = np.zeros(rows)
         X_end = np.zeros((rows, 4))
         for i in range(rows):
-            L1, L2, m1, m2, g, J1, J2 = prm[i]
+            A1, A2, A3, G1, G2, J1, J2 = prm[i]
             x1, x2, v1, v2 = X0[i]
-            kin, pot = en(x1, x2, v1, v2, L1, L2, m1, m2, g, J1, J2)
+            kin, pot = en(x1, x2, v1, v2, A1, A2, A3, G1, G2, J1, J2)
             E0[i] = kin + pot
             for k in range(n):
-                a1, b1 = acc(x1, x2, v1, v2, 0.0, 0.0, L1, L2, m1, m2, g, 0, J1, J2)
+                a1, b1 = acc(x1, x2, v1, v2, 0.0, 0.0, A1, A2, A3, G1, G2, 0, J1, J2)
                 p1, p2, w1, w2 = x1 + h * v1, x2 + h * v2, v1 + h * a1, v2 + h * b1
-                a2, b2 = acc(p1, p2, w1, w2, 0.0, 0.0, L1, L2, m1, m2, g, 0, J1, J2)
+                a2, b2 = acc(p1, p2, w1, w2, 0.0, 0.0, A1, A2, A3, G1, G2, 0, J1, J2)
                 r1, r2, u1, u2 = x1 + h * w1, x2 + h * w2, v1 + h * a2, v2 + h * b2
-                a3, b3 = acc(r1, r2, u1, u2, 0.0, 0.0, L1, L2, m1, m2, g, 0, J1, J2)
+                a3, b3 = acc(r1, r2, u1, u2, 0.0, 0.0, A1, A2, A3, G1, G2, 0, J1, J2)
                 s1, s2, y1, y2 = x1 + dt * u1, x2 + dt * u2, v1 + dt * a3, v2 + dt * b3
-                a4, b4 = acc(s1, s2, y1, y2, 0.0, 0.0, L1, L2, m1, m2, g, 0, J1, J2)
+                a4, b4 = acc(s1, s2, y1, y2, 0.0, 0.0, A1, A2, A3, G1, G2, 0, J1, J2)
                 x1 = x1 + dt / 6 * (v1 + 2.0 * (w1 + u1) + y1)
                 x2 = x2 + dt / 6 * (v2 + 2.0 * (w2 + u2) + y2)
                 v1 = v1 + dt / 6 * (a1 + 2.0 * (a2 + a3) + a4)
                 v2 = v2 + dt / 6 * (b1 + 2.0 * (b2 + b3) + b4)
                 if (k + 1) % every == 0 or k == n - 1:
-                    kin, pot = en(x1, x2, v1, v2, L1, L2, m1, m2, g, J1, J2)
+                    kin, pot = en(x1, x2, v1, v2, A1, A2, A3, G1, G2, J1, J2)
                     worst[i] = max(worst[i], abs(kin + pot - E0[i]))
             X_end[i, 0], X_end[i, 1], X_end[i, 2], X_end[i, 3] = x1, x2, v1, v2
         return worst, E0, X_end
@@ -313,7 +314,7 @@ def rk4_fast():
 
 
 def _prm_rows(arms_J):
-    return np.array([[a.L1, a.L2, a.m1, a.m2, a.g, j[0], j[1]] for a, j in arms_J], dtype=float)
+    return np.array([[*a.dynamics_constants(), j[0], j[1]] for a, j in arms_J], dtype=float)
 
 
 def test_forward_dynamics_is_accel_terms():
@@ -321,7 +322,7 @@ def test_forward_dynamics_is_accel_terms():
     q, dq, tau = _states(rng, 50)
     for J in ((0.0, 0.0), (0.135, 0.2)):
         a1, a2 = dyn.accel_terms(q[:, 0], q[:, 1], dq[:, 0], dq[:, 1], tau[:, 0], tau[:, 1],
-                                 PAPER.L1, PAPER.L2, PAPER.m1, PAPER.m2, PAPER.g, 0, *J)
+                                 *PAPER.dynamics_constants(), 0, *J)
         np.testing.assert_array_equal(dyn.forward_dynamics(q, dq, tau, PAPER, J),
                                       np.stack([a1, a2], -1))
 
@@ -358,8 +359,7 @@ def test_energy_conserved_by_rk4_over_10s(rk4_fast):
         assert dyn.energy(x[:2], x[2:], a, rotor_inertia=j) == pytest.approx(e0, rel=1e-14)
 
     worst, E0, X = rk4_fast(X0, prm, 2.5e-4, 40_000, 10)
-    L1, L2, m1, m2, g = prm[:, :5].T
-    S = (m1 + m2) * g * L1 + m2 * g * L2
+    S = prm[:, 3] + prm[:, 4]  # g b1 + g b2: (m1 + m2) g L1 + m2 g L2 for point masses
     rel = worst / np.maximum(np.abs(E0), S)
     assert np.all(rel < 1e-6), rel
     # The motion was not trivial: every arm ended far from where it started.

@@ -108,7 +108,7 @@ N_FIELDS = _TP + N_TRAJ_PARAMS
 # plant row index of each _PL field
 _PL_ROWS = np.array(list(range(15)) + list(range(L.P_D0, L.N_PLANT)), dtype=np.int64)
 # offsets of the plant fields inside _PL
-_L1, _L2, _M1, _M2, _G, _MODE, _J1, _J2 = range(_PL, _PL + 8)
+_A1, _A2, _A3, _GB1, _GB2, _MODE, _J1, _J2 = range(_PL, _PL + 8)  # arm: dynamics_constants
 _B1, _B2, _FC1, _FC2, _VEPS, _TMAX1, _TMAX2 = range(_PL + 8, _PL + 15)
 _D0, _DA, _DW, _DP = _PL + 15, _PL + 17, _PL + 19, _PL + 21
 
@@ -123,7 +123,7 @@ _traj_lane = njit_inline(traj_terms)
 
 
 @njit_inline_fma
-def _deriv(t, s1, c1, s2, c2, dq1, dq2, tc1, tc2, L1, L2, m1, m2, g, mode, J1, J2, b1, b2, fc1,
+def _deriv(t, s1, c1, s2, c2, dq1, dq2, tc1, tc2, A1, A2, A3, G1, G2, mode, J1, J2, b1, b2, fc1,
            fc2, ve, dist, disturbed):
     """Time derivative (dq, ddq) of the plant under the held torque; no motor electrics.
 
@@ -142,7 +142,7 @@ def _deriv(t, s1, c1, s2, c2, dq1, dq2, tc1, tc2, L1, L2, m1, m2, g, mode, J1, J
         d2 = d02 + da2 * tsin(dw2 * t + dp2) if da2 != 0.0 else d02
     s12 = s1 * c2 + c1 * s2  # sin(q1 + q2)
     a1, a2 = accel_terms_trig(s1, s12, s2, c2, dq1, dq2, tc1 - f1 + d1, tc2 - f2 + d2,
-                              L1, L2, m1, m2, g, mode, J1, J2)
+                              A1, A2, A3, G1, G2, mode, J1, J2)
     return dq1, dq2, a1, a2
 
 
@@ -167,9 +167,10 @@ def _tick(buf, nb, h, qmax, dqmax, vlim, disturbed):
         dq1, dq2 = buf[_DQ1 * _SLOT + l], buf[_DQ2 * _SLOT + l]
         tick = buf[_TICK * _SLOT + l]
         tc1, tc2 = buf[_TAU * _SLOT + l], buf[_TAU * _SLOT + _SLOT + l]
-        L1, L2 = buf[_L1 * _SLOT + l], buf[_L2 * _SLOT + l]
-        m1, m2 = buf[_M1 * _SLOT + l], buf[_M2 * _SLOT + l]
-        g, mode = buf[_G * _SLOT + l], buf[_MODE * _SLOT + l]
+        # the arm's constants (a1, a2, a3, g b1, g b2): computed once per arm, not per tick
+        A1, A2, A3 = buf[_A1 * _SLOT + l], buf[_A2 * _SLOT + l], buf[_A3 * _SLOT + l]
+        G1, G2 = buf[_GB1 * _SLOT + l], buf[_GB2 * _SLOT + l]
+        mode = buf[_MODE * _SLOT + l]
         J1, J2 = buf[_J1 * _SLOT + l], buf[_J2 * _SLOT + l]
         b1, b2 = buf[_B1 * _SLOT + l], buf[_B2 * _SLOT + l]
         fc1, fc2 = buf[_FC1 * _SLOT + l], buf[_FC2 * _SLOT + l]
@@ -183,25 +184,25 @@ def _tick(buf, nb, h, qmax, dqmax, vlim, disturbed):
         hh = 0.5 * h
         s1, c1 = sincos(q1)
         s2, c2 = sincos(q2)
-        a0, a1, a2, a3 = _deriv(t, s1, c1, s2, c2, dq1, dq2, tc1, tc2, L1, L2, m1, m2, g, mode,
+        a0, a1, a2, a3 = _deriv(t, s1, c1, s2, c2, dq1, dq2, tc1, tc2, A1, A2, A3, G1, G2, mode,
                                 J1, J2, b1, b2, fc1, fc2, ve, dist, disturbed)
         x1, x2 = hh * a0, hh * a1
         u1, v1 = _turn(s1, c1, x1)
         u2, v2 = _turn(s2, c2, x2)
         b0_, b1_, b2_, b3_ = _deriv(t + hh, u1, v1, u2, v2, dq1 + hh * a2, dq2 + hh * a3, tc1,
-                                    tc2, L1, L2, m1, m2, g, mode, J1, J2, b1, b2, fc1, fc2, ve,
+                                    tc2, A1, A2, A3, G1, G2, mode, J1, J2, b1, b2, fc1, fc2, ve,
                                     dist, disturbed)
         y1, y2 = hh * b0_, hh * b1_
         u1, v1 = _turn(s1, c1, y1)
         u2, v2 = _turn(s2, c2, y2)
         c0, c1_, c2_, c3 = _deriv(t + hh, u1, v1, u2, v2, dq1 + hh * b2_, dq2 + hh * b3_, tc1,
-                                  tc2, L1, L2, m1, m2, g, mode, J1, J2, b1, b2, fc1, fc2, ve,
+                                  tc2, A1, A2, A3, G1, G2, mode, J1, J2, b1, b2, fc1, fc2, ve,
                                   dist, disturbed)
         z1, z2 = h * c0, h * c1_
         u1, v1 = _turn(s1, c1, z1)
         u2, v2 = _turn(s2, c2, z2)
         d0, d1, d2, d3 = _deriv(t + h, u1, v1, u2, v2, dq1 + h * c2_, dq2 + h * c3, tc1, tc2,
-                                L1, L2, m1, m2, g, mode, J1, J2, b1, b2, fc1, fc2, ve, dist,
+                                A1, A2, A3, G1, G2, mode, J1, J2, b1, b2, fc1, fc2, ve, dist,
                                 disturbed)
         s = h / 6.0
         n0 = q1 + s * (a0 + 2.0 * (b0_ + c0) + d0)

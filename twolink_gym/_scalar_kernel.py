@@ -62,7 +62,7 @@ def _deriv(t, q1, q2, dq1, dq2, i1, i2, tc1, tc2, v1, v2, pp, elec):
     if pp[L.P_DA + 1] != 0.0:
         d2 += pp[L.P_DA + 1] * np.sin(pp[L.P_DW + 1] * t + pp[L.P_DP + 1])
     a1, a2 = accel_terms(q1, q2, dq1, dq2, tm1 - f1 + d1, tm2 - f2 + d2,
-                         pp[L.P_L1], pp[L.P_L2], pp[L.P_M1], pp[L.P_M2], pp[L.P_G],
+                         pp[L.P_A1], pp[L.P_A2], pp[L.P_A3], pp[L.P_GB1], pp[L.P_GB2],
                          pp[L.P_MODE], pp[L.P_J1], pp[L.P_J2])
     return dq1, dq2, a1, a2, di1, di2
 

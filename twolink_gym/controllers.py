@@ -134,7 +134,8 @@ def model_trig(qm1, qm2):
 def control_law_lane(cid, cp, model, trig, meas, ref, state, dt, linear):
     """:func:`control_law` on tuples of scalars: the form the rollout kernel runs on SIMD lanes.
 
-    ``cp`` = the 12 packed gains, ``model`` = (L1, L2, m1, m2, g, coriolis mode), ``trig`` =
+    ``cp`` = the 12 packed gains, ``model`` = (a1, a2, a3, g b1, g b2, coriolis mode) of the
+    controller's arm model (:meth:`KernelController.model_params`), ``trig`` =
     (sin qm1, sin(qm1 + qm2), sin qm2, cos qm2) of the measured angles, ``meas`` = (qm1, qm2,
     dqm1, dqm2), ``ref`` = (qd1, qd2, dqd1, dqd2, ddqd1, ddqd2), ``state`` = (i1, i2, v1, v2);
     ``linear`` is True when alpha = 1 (NSMC, NCSMC) so that no ``pow`` is needed.
@@ -142,11 +143,11 @@ def control_law_lane(cid, cp, model, trig, meas, ref, state, dt, linear):
     e1, e2 = ref[0] - meas[0], ref[1] - meas[1]
     de1, de2 = ref[2] - meas[2], ref[3] - meas[3]
     i1, i2, v1, v2 = state
-    L1, L2, m1, m2, g, mode = model
+    a1, a2, a3, gb1, gb2, mode = model
     if cid == CTRL_PASSIVE:
         return 0.0, 0.0, i1, i2, v1, v2, 0.0, 0.0
     if cid == CTRL_PDG:
-        gr1, gr2 = gravity_terms_trig(trig[0], trig[1], L1, L2, m1, m2, g)
+        gr1, gr2 = gravity_terms_trig(trig[0], trig[1], gb1, gb2)
         t1 = cp[0] * e1 + cp[2] * de1 + gr1
         t2 = cp[1] * e2 + cp[3] * de2 + gr2
         return t1, t2, i1, i2, v1, v2, 0.0, 0.0
@@ -155,7 +156,7 @@ def control_law_lane(cid, cp, model, trig, meas, ref, state, dt, linear):
     u2, i2n, v2n, f2 = _joint_accel(cid, cp[1], cp[3], cp[5], cp[7], cp[9], cp[10], cp[11], e2,
                                     de2, ref[5], i2, v2, dt, linear)
     t1, t2 = inverse_terms_trig(trig[0], trig[1], trig[2], trig[3], meas[2], meas[3], u1, u2,
-                                L1, L2, m1, m2, g, mode)
+                                a1, a2, a3, gb1, gb2, mode)
     return t1, t2, i1n, i2n, v1n, v2n, f1, f2
 
 
@@ -165,7 +166,8 @@ def control_law(cid, cp, model, qm1, qm2, dqm1, dqm2, qd1, qd2, dqd1, dqd2, ddqd
     """Torque command of controller ``cid`` on the measured state (before saturation).
 
     ``cp`` holds the gains, slot s of joint j at ``cp[2*s + j]`` (then alpha and the switch of
-    NSMC); ``model`` = (L1, L2, m1, m2, g, coriolis mode) of the controller's arm model. Returns
+    NSMC); ``model`` = (a1, a2, a3, g b1, g b2, coriolis mode) of the controller's arm model
+    (:meth:`KernelController.model_params`). Returns
     ``(tau1, tau2, i1', i2', v1', v2', f1, f2)``: torques [N m], updated integrators, and the
     sliding variables for the record.
     """
@@ -295,9 +297,12 @@ class KernelController(Controller):
         return cp
 
     def model_params(self) -> np.ndarray:
-        """The controller's arm model packed for the kernel, shape (6,)."""
+        """The controller's arm model packed for the kernel, shape (6,): ``(a1, a2, a3, g b1,
+        g b2, coriolis mode)``, its :meth:`ArmParams.dynamics_constants` (computed once here,
+        not at every control step; for point masses the same numbers the point-mass terms
+        formed) and :attr:`ArmParams.coriolis_mode`."""
         m = self.model
-        return np.array([m.L1, m.L2, m.m1, m.m2, m.g, m.coriolis_mode], dtype=np.float64)
+        return np.array([*m.dynamics_constants(), m.coriolis_mode], dtype=np.float64)
 
     def with_gains(self, gains: Any) -> KernelController:
         """A copy with other gains (a gain set of this controller's type, or a dict)."""

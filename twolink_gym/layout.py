@@ -12,7 +12,9 @@ constants (plant, configuration and state rows) are the kernel's own: build thos
 """
 
 # --- per-arm plant, actuator and disturbance parameters: plant[n, P_*] ------------------------
-P_L1, P_L2, P_M1, P_M2, P_G, P_MODE = 0, 1, 2, 3, 4, 5  # true arm (P_M2 includes the payload)
+# the true arm (payload folded into link 2): its ArmParams.dynamics_constants() a1, a2, a3
+# [kg m^2], g b1, g b2 [N m], and the Coriolis mode
+P_A1, P_A2, P_A3, P_GB1, P_GB2, P_MODE = 0, 1, 2, 3, 4, 5
 P_J1, P_J2 = 6, 7  # reflected rotor inertia on the joint diagonal [kg m^2]
 P_B1, P_B2 = 8, 9  # viscous friction [N m s/rad]
 P_FC1, P_FC2 = 10, 11  # Coulomb friction [N m]
@@ -28,7 +30,7 @@ P_DP = 30  # 30, 31: its phase [rad]
 N_PLANT = 32
 
 # --- controller's model of the arm: model[n, :] ------------------------------------------------
-N_MODEL = 6  # L1, L2, m1, m2, g, coriolis mode
+N_MODEL = 6  # a1, a2, a3, g b1, g b2, coriolis mode (as the plant's P_A1 .. P_MODE)
 
 # --- shared float configuration: fcfg[F_*] -----------------------------------------------------
 F_DT = 0  # plant step [s]

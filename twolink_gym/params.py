@@ -11,14 +11,15 @@ import dataclasses
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar, NamedTuple, TypeVar
 
 import numpy as np
 
+from .errors import InputError
 from .files import atomic_write_text, check_finite_tree, read_settings
 from .validation import check_choice, check_fields, check_per_joint, check_real
 
-__all__ = ["ArmParams", "Gains", "GainSet", "PerJoint"]
+__all__ = ["ArmParams", "BaseParameters", "Gains", "GainSet", "LC_MAX", "PerJoint"]
 
 PerJoint = float | tuple[float, float]
 """A gain: a scalar (the same on both joints) or a per-joint pair (joint 1, joint 2)."""
@@ -26,17 +27,69 @@ PerJoint = float | tuple[float, float]
 _G = TypeVar("_G", bound="GainSet")
 
 
+class BaseParameters(NamedTuple):
+    """The base (identifiable) inertial parameters of the planar two-link arm.
+
+    The equations of motion depend on the masses, centres of mass and inertias only through
+    these five numbers (:mod:`twolink_gym.dynamics`, docs/model.md):
+
+    - ``a1`` [kg m^2] = m1 lc1^2 + I1 + m2 (L1^2 + lc2^2) + I2: M11 = a1 + 2 a2 cos q2;
+    - ``a2`` [kg m^2] = m2 L1 lc2: the coupling, in M11, M12 and the Coriolis vector;
+    - ``a3`` [kg m^2] = m2 lc2^2 + I2: M22 = a3, M12 = a3 + a2 cos q2;
+    - ``b1`` [kg m] = m1 lc1 + m2 L1: link 1's first moment (the elbow's mass at L1 included);
+    - ``b2`` [kg m] = m2 lc2: link 2's first moment; V = g (b1 cos q1 + b2 cos(q1 + q2)).
+
+    A tip payload counts as part of link 2 (:meth:`ArmParams.with_payload`). For a rigid arm
+    with its centres of mass on the links' lines, ``a2 = L1 b2`` always: with L1 known, four of
+    the five are independent (a1, a3, b1, b2), which is what a calibration can identify.
+    """
+
+    a1: float
+    a2: float
+    a3: float
+    b1: float
+    b2: float
+
+
+LC_MAX = 1.5
+"""A centre of mass may lie at most ``LC_MAX`` link lengths from its joint (docs/model.md)."""
+
+
 @dataclass(frozen=True)
 class ArmParams:
-    """Geometry and masses of the two-link arm (paper section 5.3, Appendix A).
+    r"""Geometry and inertia of the two-link arm (paper section 5.3, Appendix A, generalised).
 
-    Point masses ``m1``, ``m2`` [kg] sit at the ends of links of length ``L1``, ``L2`` [m]; the
-    arm moves in the vertical plane under gravity ``g`` [m/s^2]. Angles are measured from the
-    upward vertical (docs/design.md §1), so ``q = 0`` is the arm straight up.
+    Links of length ``L1``, ``L2`` [m] and masses ``m1``, ``m2`` [kg] move in the vertical plane
+    under gravity ``g`` [m/s^2]. Angles are measured from the upward vertical (docs/design.md
+    §1), so ``q = 0`` is the arm straight up.
+
+    Link ``j``'s centre of mass lies on the link's line at ``lcj`` [m] from its joint, with the
+    inertia ``Ij`` [kg m^2] about it (perpendicular to the plane). The defaults ``lcj = None``
+    (the link's end, ``lcj = Lj``, following a change of ``Lj``) and ``Ij = 0`` are the
+    paper's point masses: with them every formula is the point-mass one, to the last bit
+    (:meth:`dynamics_constants`). A motor at the elbow is part of link 1's mass at ``lc1 =
+    L1`` (fold it in by the usual centre-of-mass and parallel-axis sums). A centre of mass off
+    the link's line (a perpendicular offset) is not modelled: it would add ``sin q2`` terms to
+    the inertia matrix and a fifth base parameter.
+
+    Ranges: ``0 <= lcj <= 1.5 Lj`` (:data:`LC_MAX`; a centre beyond the end is physical -- a
+    gripper or motor past the last joint -- but not by more than half a link, which catches a
+    value in the wrong unit), ``Ij >= 0``, and each link must have inertia about its own joint
+    (``mj lcj^2 + Ij > 0``), which keeps the inertia matrix positive definite at every q.
 
     ``coriolis`` selects the velocity-product vector: ``"lagrange"`` (default, the
     Euler-Lagrange result, energy-consistent) or ``"appendix"`` (the paper's Appendix A as
-    printed, whose second row ``-m2 L1 L2 sin(q2) dq1 dq2`` is not energy-consistent).
+    printed, whose second row ``-a2 sin(q2) dq1 dq2`` is not energy-consistent).
+
+    Examples
+
+    >>> from twolink_gym import ArmParams
+    >>> paper = ArmParams()
+    >>> paper.centres_of_mass, paper.is_point_mass       # [m]
+    ((0.32, 0.36), True)
+    >>> rig = paper.replace(lc1=0.14, I1=3.3e-3, lc2=0.17, I2=7.8e-3)
+    >>> [round(x, 5) for x in rig.base_parameters()]     # a1, a2, a3 [kg m^2], b1, b2 [kg m]
+    [0.11346, 0.03928, 0.02867, 0.28508, 0.12274]
     """
 
     L1: float = 0.320
@@ -45,6 +98,10 @@ class ArmParams:
     m2: float = 0.722
     g: float = 9.81
     coriolis: str = "lagrange"
+    lc1: float | None = None
+    lc2: float | None = None
+    I1: float = 0.0
+    I2: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("L1", "L2", "m1", "m2"):
@@ -53,14 +110,137 @@ class ArmParams:
             )
         object.__setattr__(self, "g", check_real("g", self.g, low=0.0))
         check_choice("coriolis", self.coriolis, ("lagrange", "appendix"))
+        for j in ("1", "2"):
+            length = getattr(self, "L" + j)
+            lc = getattr(self, "lc" + j)
+            if lc is not None:
+                object.__setattr__(self, "lc" + j, check_real(
+                    f"lc{j} (centre of mass of link {j} [m], at most {LC_MAX:g} L{j})", lc,
+                    low=0.0, high=LC_MAX * length))
+            object.__setattr__(self, "I" + j, check_real(
+                f"I{j} (inertia of link {j} about its centre of mass [kg m^2])",
+                getattr(self, "I" + j), low=0.0))
+            lc_v = length if getattr(self, "lc" + j) is None else getattr(self, "lc" + j)
+            if getattr(self, "m" + j) * lc_v * lc_v + getattr(self, "I" + j) <= 0.0:
+                raise InputError(f"lc{j} = 0 needs I{j} > 0: link {j} must have inertia "
+                                 f"about its joint (m{j} lc{j}^2 + I{j} > 0), got lc{j} = "
+                                 f"{lc_v!r}, I{j} = {getattr(self, 'I' + j)!r}")
 
     @property
     def coriolis_mode(self) -> int:
         """0 for ``"lagrange"``, 1 for ``"appendix"`` (the kernel's encoding)."""
         return 0 if self.coriolis == "lagrange" else 1
 
+    @property
+    def centres_of_mass(self) -> tuple[float, float]:
+        """``(lc1, lc2)`` [m], ``None`` resolved to the link's end (``L1``, ``L2``)."""
+        return (self.L1 if self.lc1 is None else self.lc1,
+                self.L2 if self.lc2 is None else self.lc2)
+
+    @property
+    def is_point_mass(self) -> bool:
+        """True for the paper's arm: each mass at its link's end, no link inertia."""
+        lc1, lc2 = self.centres_of_mass
+        return lc1 == self.L1 and lc2 == self.L2 and self.I1 == 0.0 and self.I2 == 0.0
+
+    def base_parameters(self) -> BaseParameters:
+        """``(a1, a2, a3, b1, b2)``, the arm's base parameters (:class:`BaseParameters`).
+
+        ``a1 = m1 lc1^2 + I1 + m2 (L1^2 + lc2^2) + I2``, ``a2 = m2 L1 lc2``,
+        ``a3 = m2 lc2^2 + I2`` [kg m^2], ``b1 = m1 lc1 + m2 L1``, ``b2 = m2 lc2`` [kg m];
+        evaluated as :meth:`dynamics_constants` does (with ``g`` divided out: ``b`` exactly).
+        """
+        n1, n2, _, _ = self._moments()
+        a1, a2, a3, _, _ = self.dynamics_constants()
+        return BaseParameters(a1, a2, a3, n1 * self.L1, n2 * self.L2)
+
+    def dynamics_constants(self) -> tuple[float, float, float, float, float]:
+        r"""``(a1, a2, a3, g b1, g b2)``: the five numbers every formula of
+        :mod:`twolink_gym.dynamics` takes (the kernels and the exported C too).
+
+        With :math:`\rho_j = lc_j / L_j` they are evaluated as
+        :math:`b_1 = (m_1\rho_1 + m_2) L_1`, :math:`b_2 = m_2\rho_2 L_2`,
+        :math:`a_2 = (m_2\rho_2 L_1) L_2`,
+        :math:`a_3 = (m_2\rho_2^2 L_2) L_2 + I_2`,
+        :math:`a_1 = ((m_1\rho_1^2 + m_2) L_1) L_1 + a_3 + I_1` and
+        :math:`g b_1 = ((m_1\rho_1 + m_2) g) L_1`, :math:`g b_2 = (m_2\rho_2 g) L_2` -- the
+        textbook sums, to round-off, arranged so that for point masses (:math:`\rho = 1`,
+        :math:`I = 0`, multiplications by 1 and additions of 0 being exact) each is the very
+        product the point-mass formulas form (e.g. :math:`(m_1 + m_2) L_1 L_1 + m_2 L_2 L_2`):
+        the paper's arm computes bit for bit what it did with those formulas.
+        """
+        n1, n2, w1, w2 = self._moments()
+        L1, L2 = self.L1, self.L2
+        a3 = w2 * L2 * L2 + self.I2
+        a1 = w1 * L1 * L1 + a3 + self.I1
+        a2 = n2 * L1 * L2
+        return a1, a2, a3, n1 * self.g * L1, n2 * self.g * L2
+
+    def _moments(self) -> tuple[float, float, float, float]:
+        """``(m1 rho1 + m2, m2 rho2, m1 rho1^2 + m2, m2 rho2^2)`` with rho_j = lc_j / L_j."""
+        lc1, lc2 = self.centres_of_mass
+        r1, r2 = lc1 / self.L1, lc2 / self.L2
+        return (self.m1 * r1 + self.m2, self.m2 * r2, self.m1 * r1 * r1 + self.m2,
+                self.m2 * r2 * r2)
+
+    def with_payload(self, payload: float) -> ArmParams:
+        """The arm with a point mass ``payload`` [kg] at the tip, folded into link 2.
+
+        ``m2' = m2 + mp``; a point-mass link 2 (``lc2`` None, ``I2 = 0``) stays one, else
+        ``lc2' = (m2 lc2 + mp L2) / m2'`` and ``I2' = I2 + m2 (lc2 - lc2')^2 + mp (L2 -
+        lc2')^2`` (parallel axes): the base parameters gain ``mp (L1^2 + L2^2)``, ``mp L1 L2``,
+        ``mp L2^2``, ``mp L1``, ``mp L2``. ``payload`` must be >= 0.
+        """
+        mp = check_real("payload", payload, low=0.0)
+        if mp == 0.0:
+            return self
+        m2 = self.m2 + mp
+        if self.lc2 is None and self.I2 == 0.0:
+            return dataclasses.replace(self, m2=m2)
+        lc2 = self.centres_of_mass[1]
+        c = (self.m2 * lc2 + mp * self.L2) / m2
+        inertia = self.I2 + self.m2 * (lc2 - c) ** 2 + mp * (self.L2 - c) ** 2
+        return dataclasses.replace(self, m2=m2, lc2=c, I2=inertia)  # c lies in [lc2, L2]
+
+    @classmethod
+    def from_base_parameters(cls, base: BaseParameters | tuple[float, ...], *, L1: float,
+                             L2: float, m1: float, m2: float, g: float = 9.81,
+                             coriolis: str = "lagrange", rtol: float = 1e-9) -> ArmParams:
+        """The arm with base parameters ``base`` = (a1, a2, a3, b1, b2), the lengths [m] and the
+        link masses [kg] given (the base parameters fix the centres of mass and inertias only
+        once the masses are known: ``lc2 = b2 / m2``, ``I2 = a3 - m2 lc2^2``, ``lc1 = (b1 - m2
+        L1) / m1``, ``I1 = a1 - a3 - m2 L1^2 - m1 lc1^2``).
+
+        A rigid arm without perpendicular offsets has ``a2 = L1 b2``: ``InputError`` when
+        ``base`` breaks that by more than ``rtol`` (relative), or when the masses make a
+        centre of mass or an inertia out of range (e.g. a negative inertia: the masses are
+        too large for these moments).
+        """
+        if len(base) != 5:
+            raise InputError(f"base must be (a1, a2, a3, b1, b2), got {len(base)} values")
+        a1, a2, a3, b1, b2 = (check_real(n, v) for n, v in zip(
+            ("a1", "a2", "a3", "b1", "b2"), base, strict=True))
+        L1 = check_real("L1", L1, low=0.0, low_open=True)
+        m1 = check_real("m1", m1, low=0.0, low_open=True)
+        m2 = check_real("m2", m2, low=0.0, low_open=True)
+        if abs(a2 - L1 * b2) > rtol * max(abs(a2), abs(L1 * b2), 1e-300):
+            raise InputError(f"base: a2 must equal L1 b2 for a rigid arm (centres of mass on "
+                             f"the links' lines), got a2 = {a2!r}, L1 b2 = {L1 * b2!r}")
+        lc2 = b2 / m2
+        lc1 = (b1 - m2 * L1) / m1
+        inertia2 = a3 - m2 * lc2 * lc2
+        inertia1 = a1 - a3 - m2 * L1 * L1 - m1 * lc1 * lc1
+        # a difference below zero by round-off (a point mass: I = 0) is 0
+        tol = 1e-12 * max(abs(a1), abs(a3))
+        inertia1 = 0.0 if -tol <= inertia1 < 0.0 else inertia1
+        inertia2 = 0.0 if -tol <= inertia2 < 0.0 else inertia2
+        return cls(L1=L1, L2=L2, m1=m1, m2=m2, g=g, coriolis=coriolis, lc1=lc1, lc2=lc2,
+                   I1=inertia1, I2=inertia2)
+
     def replace(self, **changes: Any) -> ArmParams:
-        """A copy with some fields changed (validated again; unknown names raise ValueError)."""
+        """A copy with some fields changed (validated again; unknown names raise ValueError).
+
+        A centre of mass left at ``None`` follows its link's length."""
         check_fields("ArmParams", changes, [f.name for f in dataclasses.fields(self)])
         return dataclasses.replace(self, **changes)
 

@@ -209,7 +209,9 @@ class Uncertainty:
     """What :meth:`Scenario.realize` draws, uniformly, from a seed.
 
     Relative mismatch of the true masses and lengths (``mass_rel``, ``length_rel``: each
-    m_i (1 + U(-r, r))), a tip ``payload`` U(0, payload_max) [kg] added to m2, friction scaled
+    m_i (1 + U(-r, r)); a link's centre of mass moves with its length and its inertia scales
+    by mass times length squared), a tip ``payload`` U(0, payload_max) [kg] folded into link 2
+    (:meth:`ArmParams.with_payload`), friction scaled
     by (1 + U(-friction_rel, friction_rel)), and an external torque with constant part
     U(-c, c) (added to the scenario's own), amplitude U(0, a), frequency U(f_lo, f_hi) [Hz] and a
     uniform phase, per joint (this sinusoid replaces the scenario's own when a > 0).
@@ -400,8 +402,14 @@ class Scenario:
         rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
         a = self.arm
         r = rng.uniform(-1.0, 1.0, size=4)
-        arm = a.replace(m1=a.m1 * (1 + u.mass_rel * r[0]), m2=a.m2 * (1 + u.mass_rel * r[1]),
-                        L1=a.L1 * (1 + u.length_rel * r[2]), L2=a.L2 * (1 + u.length_rel * r[3]))
+        # each link scaled as a body: mass by fm, every length by fl (a centre of mass left at
+        # None, the link's end, follows its length), the inertia about its centre by fm fl^2
+        fm = (1 + u.mass_rel * r[0], 1 + u.mass_rel * r[1])
+        fl = (1 + u.length_rel * r[2], 1 + u.length_rel * r[3])
+        arm = a.replace(m1=a.m1 * fm[0], m2=a.m2 * fm[1], L1=a.L1 * fl[0], L2=a.L2 * fl[1],
+                        lc1=None if a.lc1 is None else a.lc1 * fl[0],
+                        lc2=None if a.lc2 is None else a.lc2 * fl[1],
+                        I1=a.I1 * fm[0] * fl[0] * fl[0], I2=a.I2 * fm[1] * fl[1] * fl[1])
         payload = self.payload + rng.uniform(0.0, u.payload_max)
         fr = 1 + u.friction_rel * rng.uniform(-1.0, 1.0, size=2)
         act = dataclasses.replace(
@@ -507,8 +515,8 @@ class Scenario:
         """Per-arm plant parameters for the kernel, shape (N_PLANT,). Needs a realised world."""
         a, act, d = self.arm, self.actuator, self.disturbance
         p = np.zeros(L.N_PLANT)
-        p[[L.P_L1, L.P_L2, L.P_M1, L.P_M2, L.P_G, L.P_MODE]] = (
-            a.L1, a.L2, a.m1, a.m2 + self.payload, a.g, a.coriolis_mode)
+        p[[L.P_A1, L.P_A2, L.P_A3, L.P_GB1, L.P_GB2, L.P_MODE]] = (
+            *a.with_payload(self.payload).dynamics_constants(), a.coriolis_mode)
         p[L.P_VEPS] = act.coulomb_velocity
         p[L.P_N1] = p[L.P_N2] = act.gear_ratio
         p[L.P_KT], p[L.P_R], p[L.P_LIND] = act.torque_constant, act.resistance, act.inductance

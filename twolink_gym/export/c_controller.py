@@ -49,7 +49,7 @@ import numpy as np
 from .. import layout as L
 from ..controllers import NSMC, KernelController, make_controller
 from ..files import atomic_write_text, ensure_dir
-from ..params import GainSet
+from ..params import ArmParams, GainSet
 from ..scenarios import Scenario, get_scenario
 from ..trig import CEPHES_CONSTANTS
 
@@ -129,7 +129,8 @@ class _Spec:
     gains: dict[str, np.ndarray]
     alpha: float
     switch_on_surface: bool
-    model: np.ndarray  # L1, L2, m1, m2, g, coriolis mode
+    model: np.ndarray  # a1, a2, a3, g b1, g b2, coriolis mode (KernelController.model_params)
+    arm: ArmParams  # the controller's model of the arm, for the comments
     ts: float  # sensing period [s]
     dt: float  # control period [s]
     res: float  # Hall resolution [rad]
@@ -151,7 +152,8 @@ def _spec(ctrl: KernelController, scen: Scenario) -> _Spec:
         name=ctrl.name, gains=_gain_slots(ctrl),
         alpha=float(cp[10]) if isinstance(ctrl, NSMC) else 1.0,
         switch_on_surface=isinstance(ctrl, NSMC) and cp[11] > 0.5,
-        model=ctrl.model_params(), ts=float(fcfg[L.F_TS]), dt=float(fcfg[L.F_TC]),
+        model=ctrl.model_params(), arm=ctrl.model, ts=float(fcfg[L.F_TS]),
+        dt=float(fcfg[L.F_TC]),
         res=float(fcfg[L.F_RES]), filt_vel=bool(icfg[L.I_FILT_VEL]),
         filt_ang=bool(icfg[L.I_FILT_ANG]), vf=fcfg[L.F_VF:L.F_VF + 5].copy(),
         vz=fcfg[L.F_VZ:L.F_VZ + 2].copy(), af=fcfg[L.F_AF:L.F_AF + 5].copy(),
@@ -354,14 +356,22 @@ def _source(spec: _Spec, r: _Real, prov: str) -> str:
             f"static const {t} TL_AF[5] = {r.table(spec.af)}; /* angle filter b0 b1 b2 a1 a2 */",
             f"static const {t} TL_AZ[2] = {r.table(spec.az)}; /* its rest state per unit input */",
         ]
+    a = spec.arm
+    lc1, lc2 = a.centres_of_mass
     model_consts = (
-        f"static const {t} TL_L1 = {L(m[0])}; /* link lengths [m] */\n"
-        f"static const {t} TL_L2 = {L(m[1])};\n"
-        f"static const {t} TL_M1 = {L(m[2])}; /* point masses [kg] */\n"
-        f"static const {t} TL_M2 = {L(m[3])};\n"
-        f"static const {t} TL_G = {L(m[4])}; /* gravity [m/s^2] */"
-    )
+        f"/* ArmParams(L1={a.L1!r}, L2={a.L2!r}, m1={a.m1!r}, m2={a.m2!r}, g={a.g!r},\n"
+        f" *           lc1={lc1!r}, lc2={lc2!r}, I1={a.I1!r}, I2={a.I2!r}) [m, kg, m/s^2, kg m^2]\n"
+        f" * as ArmParams.dynamics_constants: the base parameters a1 a2 a3, g b1, g b2 */\n")
     if spec.name != "pd":  # PD compensates gravity only
+        model_consts += (
+            f"static const {t} TL_A1 = {L(m[0])}; "
+            "/* m1 lc1^2 + I1 + m2 (L1^2 + lc2^2) + I2 [kg m^2] */\n"
+            f"static const {t} TL_A2 = {L(m[1])}; /* m2 L1 lc2 [kg m^2] */\n"
+            f"static const {t} TL_A3 = {L(m[2])}; /* m2 lc2^2 + I2 [kg m^2] */\n")
+    model_consts += (
+        f"static const {t} TL_GB1 = {L(m[3])}; /* g (m1 lc1 + m2 L1) [N m] */\n"
+        f"static const {t} TL_GB2 = {L(m[4])}; /* g m2 lc2 [N m] */")
+    if spec.name != "pd":
         model_consts += (f"\nstatic const {t} TL_MODE = {L(m[5])}; "
                          "/* Coriolis: 0 Lagrange, 1 Appendix A row 2 */")
     quant = (f"    return TL_RES * {fn('floor')}(x / TL_RES + {L(0.5)});" if spec.res > 0
@@ -458,24 +468,25 @@ static void tl_trig({t} q1, {t} q2, {t} *s1, {t} *s12, {t} *s2, {t} *c2)
     *s12 = *s1 * *c2 + c1 * *s2;
 }}
 
-/* Gravity vector G(q) of the model [N m] (Appendix A), from s1 = sin q1, s12 = sin(q1+q2). */
+/* Gravity vector G(q) = dV/dq of the model [N m], V = g (b1 cos q1 + b2 cos(q1+q2)), from
+ * s1 = sin q1, s12 = sin(q1+q2) (twolink_gym.dynamics.gravity_terms). */
 static void tl_gravity({t} s1, {t} s12, {t} *g1, {t} *g2)
 {{
-    *g2 = -TL_M2 * TL_G * TL_L2 * s12;
-    *g1 = -(TL_M1 + TL_M2) * TL_G * TL_L1 * s1 + *g2;
+    *g2 = -TL_GB2 * s12;
+    *g1 = -TL_GB1 * s1 + *g2;
 }}
 """)
     if spec.name != "pd":
         parts.append(f"""
-/* tau = M(q) u + c(q, dq) + G(q) of the model [N m] (twolink_gym.dynamics.inverse_terms). */
+/* tau = M(q) u + c(q, dq) + G(q) of the model [N m] (twolink_gym.dynamics.inverse_terms):
+ * M11 = a1 + 2 a2 cos q2, M12 = a3 + a2 cos q2, M22 = a3, c from a2 sin q2. */
 static void tl_torque_map({t} s1, {t} s12, {t} s2, {t} c2, {t} dq1, {t} dq2, {t} u1, {t} u2,
                           {t} *t1, {t} *t2)
 {{
-    const {t} h = TL_M2 * TL_L1 * TL_L2;
-    const {t} m22 = TL_M2 * TL_L2 * TL_L2 + {L(0.0)} * c2;
-    const {t} m12 = TL_M2 * TL_L2 * TL_L2 + h * c2;
-    const {t} m11 = (TL_M1 + TL_M2) * TL_L1 * TL_L1 + TL_M2 * TL_L2 * TL_L2 + {L(2.0)} * h * c2;
-    const {t} hs = TL_M2 * TL_L1 * TL_L2 * s2;
+    const {t} m22 = TL_A3 + {L(0.0)} * c2;
+    const {t} m12 = TL_A3 + TL_A2 * c2;
+    const {t} m11 = TL_A1 + {L(2.0)} * TL_A2 * c2;
+    const {t} hs = TL_A2 * s2;
     const {t} cc1 = -hs * ({L(2.0)} * dq1 * dq2 + dq2 * dq2);
     const {t} cc2 = hs * (({L(1.0)} - TL_MODE) * dq1 * dq1 - TL_MODE * dq1 * dq2);
     {t} g1, g2;

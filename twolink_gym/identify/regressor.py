@@ -15,10 +15,12 @@ the actuator's ``coulomb_velocity`` [rad/s]) and
 :math:`\theta = (J_1, J_2, b_1, b_2, F_{c1}, F_{c2}, m_p)`: reflected rotor inertias
 [kg·m²], viscous coefficients [N·m·s/rad], Coulomb levels [N·m] and the tip payload [kg].
 The payload column :math:`M_1\ddot q + c_1 + G_1` is the inverse dynamics of a unit point mass
-at the tip (the arm with ``m1 = 0``, ``m2 = 1``, ``g`` kept): the payload adds to ``m2`` in the
-plant, and ``M``, ``c`` and ``G`` are linear in ``m2``, so the column is
-``inverse_dynamics(arm with m2 + 1) - inverse_dynamics(arm)`` -- exact up to round-off, with
-:mod:`twolink_gym.dynamics` the only copy of the formulas.
+at the tip: the plant folds the payload into link 2 (:meth:`ArmParams.with_payload`), which adds
+:math:`m_p (L_1^2 + L_2^2, L_1 L_2, L_2^2, L_1, L_2)` to the base parameters, and the inverse
+dynamics is linear in them, so the column is the base regressor
+(:func:`twolink_gym.dynamics.base_regressor`) times that vector -- with
+:mod:`twolink_gym.dynamics` the only copy of the formulas, for point-mass and distributed links
+alike.
 
 Row ``j`` of ``Y`` (joint ``j``'s equation) holds ``ddq_j`` in the ``J_j`` column, ``dq_j`` in
 the ``b_j`` column, ``s(dq_j)`` in the ``F_cj`` column, the payload column, and zeros in the
@@ -30,7 +32,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ..dynamics import inverse_dynamics
+from ..dynamics import base_regressor, inverse_dynamics
 from ..params import ArmParams
 
 __all__ = ["PARAM_NAMES", "PARAM_UNITS", "N_PARAMS", "regressor", "smooth_sign"]
@@ -82,8 +84,10 @@ def regressor(q: ArrayLike, dq: ArrayLike, ddq: ArrayLike, arm: ArmParams,
         raise ValueError(f"q, dq, ddq must all have shape (n, 2), got {q.shape}, {dq.shape}, "
                          f"{ddq.shape}")
     known = inverse_dynamics(q, dq, ddq, arm)
-    # linear in m2: the difference is exactly the unit tip mass's inverse dynamics
-    unit_tip = inverse_dynamics(q, dq, ddq, arm.replace(m2=arm.m2 + 1.0)) - known
+    # a unit tip mass adds (L1^2 + L2^2, L1 L2, L2^2, L1, L2) to the base parameters
+    L1, L2 = arm.L1, arm.L2
+    unit_tip = base_regressor(q, dq, ddq, arm) @ np.array([L1 * L1 + L2 * L2, L1 * L2, L2 * L2,
+                                                            L1, L2])
     n = q.shape[0]
     Y = np.zeros((n, 2, N_PARAMS))
     s = smooth_sign(dq, vc)
