@@ -30,7 +30,7 @@ import pytest
 import twolink_gym as tg
 from twolink_gym.controllers import sig
 
-# --- the reference model (Appendix A, by hand) -------------------------------------------------
+# --- the reference model (Appendix A generalised to distributed links, by hand) ----------------
 
 PAPER_ARM = {"L1": 0.320, "L2": 0.360, "m1": 0.386, "m2": 0.722, "g": 9.81,
              "coriolis": "lagrange"}
@@ -48,21 +48,29 @@ N_INPUTS = 500
 RTOL = 1e-12
 
 
+def _links(p):
+    """(L1, m1, lc1, I1, L2, m2, lc2, I2): a missing lc is the link's end, a missing I zero
+    (the paper's point masses)."""
+    return (p["L1"], p["m1"], p.get("lc1", p["L1"]), p.get("I1", 0.0),
+            p["L2"], p["m2"], p.get("lc2", p["L2"]), p.get("I2", 0.0))
+
+
 def ref_mass(q, p):
-    """M(q) of Appendix A, shape (n, 2, 2)."""
-    L1, L2, m1, m2 = p["L1"], p["L2"], p["m1"], p["m2"]
+    """M(q) of links with distributed mass (Appendix A for point masses), shape (n, 2, 2)."""
+    L1, m1, lc1, I1, L2, m2, lc2, I2 = _links(p)
     cos2 = np.cos(q[:, 1])
     M = np.empty((q.shape[0], 2, 2))
-    M[:, 0, 0] = (m1 + m2) * L1**2 + m2 * L2**2 + 2.0 * m2 * L1 * L2 * cos2
-    M[:, 0, 1] = m2 * L2**2 + m2 * L1 * L2 * cos2
+    M[:, 0, 0] = (m1 * lc1**2 + I1 + m2 * (L1**2 + lc2**2 + 2.0 * L1 * lc2 * cos2) + I2)
+    M[:, 0, 1] = m2 * lc2**2 + I2 + m2 * L1 * lc2 * cos2
     M[:, 1, 0] = M[:, 0, 1]
-    M[:, 1, 1] = m2 * L2**2
+    M[:, 1, 1] = m2 * lc2**2 + I2
     return M
 
 
 def ref_coriolis(q, dq, p):
     """c(q, dq): Euler-Lagrange, or the Appendix's printed second row."""
-    h = p["m2"] * p["L1"] * p["L2"]
+    L1, _, _, _, _, m2, lc2, _ = _links(p)
+    h = m2 * L1 * lc2
     s2 = np.sin(q[:, 1])
     c = np.empty_like(dq)
     c[:, 0] = -h * s2 * (2.0 * dq[:, 0] * dq[:, 1] + dq[:, 1] ** 2)
@@ -74,11 +82,13 @@ def ref_coriolis(q, dq, p):
 
 
 def ref_gravity(q, p):
-    """G(q) of Appendix A, angles from the upward vertical."""
-    L1, L2, m1, m2, g = p["L1"], p["L2"], p["m1"], p["m2"], p["g"]
+    """G(q) = dV/dq, V = g (m1 lc1 y1 + m2 (L1 y1 + lc2 y12)), angles from the upward vertical."""
+    L1, m1, lc1, _, _, m2, lc2, _ = _links(p)
+    g = p["g"]
     G = np.empty_like(q)
-    G[:, 1] = -m2 * g * L2 * np.sin(q[:, 0] + q[:, 1])
-    G[:, 0] = -(m1 + m2) * g * L1 * np.sin(q[:, 0]) - m2 * g * L2 * np.sin(q[:, 0] + q[:, 1])
+    G[:, 1] = -m2 * g * lc2 * np.sin(q[:, 0] + q[:, 1])
+    G[:, 0] = (-(m1 * lc1 + m2 * L1) * g * np.sin(q[:, 0])
+               - m2 * g * lc2 * np.sin(q[:, 0] + q[:, 1]))
     return G
 
 
@@ -242,6 +252,17 @@ def test_controller_model_is_used_not_the_paper_arm():
     for name in ("nsmc", "ncsmc", "smc", "sta", "pd"):
         raw = random_gains(np.random.default_rng(3), name)
         run_case(name, raw, 11, arm=arm, model=model)
+
+
+def test_distributed_controller_model_is_used():
+    """A controller model with distributed links (centres of mass inside and beyond the links,
+    link inertias): every model-based law maps through its M, c and G."""
+    arm = {"L1": 0.41, "L2": 0.27, "m1": 1.3, "m2": 0.52, "g": 9.81, "coriolis": "lagrange",
+           "lc1": 0.17, "lc2": 0.33, "I1": 0.021, "I2": 0.0043}
+    model = tg.ArmParams(**arm)
+    for name in ("nsmc", "ncsmc", "smc", "blsmc", "sta", "pd"):
+        raw = random_gains(np.random.default_rng(4), name)
+        run_case(name, raw, 12, arm=arm, model=model)
 
 
 def test_switch_data_is_discriminating():

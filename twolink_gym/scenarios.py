@@ -31,6 +31,7 @@ import numpy as np
 import tomllib
 
 from . import layout as L
+from .errors import InputError
 from .files import atomic_write_text, check_finite_tree, read_settings
 from .params import ArmParams, PerJoint
 from .sensing import biquad_steady_state, design_lowpass, hall_resolution
@@ -497,7 +498,7 @@ class Scenario:
             base = _builtin(base_name) if base_name else None
             return cls.from_dict(data, base=base)
         except ValueError as exc:
-            raise ValueError(f"{name} {str(path)!r}: {exc}") from None
+            raise InputError(f"{name} {str(path)!r}: {exc}") from None
 
     def save(self, path: str | Path) -> None:
         """Write the scenario as TOML, atomically (a temporary file renamed over ``path``)."""
@@ -569,13 +570,14 @@ class Scenario:
 
 
 def _in_section(sec: str, build: Any) -> Any:
-    """``build()``, with a ValueError's message prefixed by the section, ``[sec]``."""
+    """``build()``, with a ValueError's message prefixed by the section, ``[sec]`` (raised as
+    :class:`InputError`: a section's value is the user's input)."""
     try:
         return build()
     except ValueError as exc:
-        raise ValueError(f"[{sec}] {exc}") from None
+        raise InputError(f"[{sec}] {exc}") from None
     except TypeError as exc:  # dataclasses.replace with a field that cannot be set
-        raise ValueError(f"[{sec}] {exc}") from None
+        raise InputError(f"[{sec}] {exc}") from None
 
 
 def _builtin_dir() -> Any:
