@@ -1,11 +1,13 @@
 """The controllers as C99 (twolink_gym.export), checked in the loop against the kernel.
 
-Every controller with gains is exported for `paper` and `uncertain`, compiled with the system
-``cc`` and run AS the simulator's controller (twolink_gym.export.loop.run_in_loop) on
-`paper` and three `uncertain` worlds for 10 s, all 24 (controller, world) pairs as arms of
-one simulator. In double precision the C's torque equals the built-in controller's at every
-control step (measured: identical, a largest difference of 0.0 N m), and what its law used
-equals the kernel's sensed angle and velocity. float32 is checked for keeping the arm, and
+Every controller with gains is exported for `paper`, `uncertain` and `rig` (`uncertain` with a
+distributed arm: centres of mass inside the links, link inertias; the controller's model is
+that arm), compiled with the system ``cc`` and run AS the simulator's controller
+(twolink_gym.export.loop.run_in_loop) on `paper`, three `uncertain` worlds and one `rig` world
+for 10 s, all 30 (controller, world) pairs as arms of one simulator. In double precision the
+C's torque equals the built-in controller's at every control step (measured: identical, a
+largest difference of 0.0 N m), and what its law used equals the kernel's sensed angle and
+velocity. float32 is checked for keeping the arm, and
 against bounds measured on these runs (in the tests' docstrings).
 """
 
@@ -19,7 +21,7 @@ import subprocess
 import numpy as np
 import pytest
 
-from twolink_gym import get_scenario
+from twolink_gym import ArmParams, get_scenario, make_controller
 from twolink_gym.export import (
     EXPORTABLE_CONTROLLERS,
     CController,
@@ -38,8 +40,16 @@ if shutil.which("cc") is None and os.environ.get("CI"):  # CI machines have cc: 
 pytestmark = pytest.mark.skipif(shutil.which("cc") is None,
                                 reason="needs the system C compiler (cc), absent here")
 
-WORLDS = [("paper", 0), ("uncertain", 0), ("uncertain", 1), ("uncertain", 2)]
+RIG_ARM = ArmParams(L1=0.32, L2=0.36, m1=0.9, m2=0.7, lc1=0.13, lc2=0.21, I1=0.006, I2=0.004)
+SCENARIOS = {"paper": "paper", "uncertain": "uncertain",
+             "rig": get_scenario("uncertain").replace(name="rig", arm=RIG_ARM)}
+WORLDS = [("paper", 0), ("uncertain", 0), ("uncertain", 1), ("uncertain", 2), ("rig", 3)]
 ARMS = [(c, sc, sd) for c in EXPORTABLE_CONTROLLERS for sc, sd in WORLDS]
+
+
+def _controller(name, scenario):
+    """The controller of an arm: on `rig` it knows the rig's distributed arm as its model."""
+    return make_controller(name, model=RIG_ARM) if scenario == "rig" else name
 
 
 @pytest.fixture(scope="module")
@@ -49,16 +59,17 @@ def libs(tmp_path_factory):
     out = {}
     for f32 in (False, True):
         for c in EXPORTABLE_CONTROLLERS:
-            for sc in ("paper", "uncertain"):
-                ex = export_controller(c, scenario=sc, out=root / f"{c}_{sc}_{int(f32)}",
-                                       float32=f32)
+            for sc in SCENARIOS:
+                ex = export_controller(_controller(c, sc), scenario=SCENARIOS[sc],
+                                       out=root / f"{c}_{sc}_{int(f32)}", float32=f32)
                 out[c, sc, f32] = ex.build()
     return out
 
 
 @pytest.fixture(scope="module")
 def reference():
-    return run_reference([a[0] for a in ARMS], [a[1] for a in ARMS], [a[2] for a in ARMS])
+    return run_reference([_controller(c, sc) for c, sc, _ in ARMS],
+                         [SCENARIOS[a[1]] for a in ARMS], [a[2] for a in ARMS])
 
 
 def _bank(libs, f32, **kw):
@@ -66,19 +77,22 @@ def _bank(libs, f32, **kw):
 
 
 def _loop(control, init):
-    return run_in_loop(control, [a[1] for a in ARMS], [a[2] for a in ARMS], init=init)
+    return run_in_loop(control, [SCENARIOS[a[1]] for a in ARMS], [a[2] for a in ARMS],
+                       init=init)
 
 
 def test_c_equals_kernel_in_the_loop(libs, reference):
     """Double: the C's torque equals the kernel's at every one of the 8000 control steps of all
-    24 arms (largest difference measured: 0.0 N m, bound 1e-9); the sensed state its law used
-    equals the kernel's; every Hall sample fed is the quantised true angle.
+    30 arms, the distributed rig's included (largest difference measured: 0.0 N m, bound
+    1e-9); the sensed state its law used equals the kernel's; every Hall sample fed is the
+    quantised true angle.
 
     The float32 export shadows on the same inputs (its torque not applied). Measured: within
-    6e-3 N m at every step (median 1e-4 to 6e-4 N m), except at 4 of the 32 000 NSMC/NCSMC
-    steps where e is within float32 rounding of 0 and Kr sign(e) flips (11.2 N m, one switch
-    of Kr = 30 rad/s^2 through the model's inertia). Bounds: 1e-2 N m on the continuous laws
-    and SMC, the same bound on 99.9 % of the switching laws' steps."""
+    6e-3 N m at every step (median 1e-4 to 6e-4 N m), except at 12 of the 120 000 NSMC, NCSMC
+    and SMC steps where e (s for SMC) is within float32 rounding of 0 and the switching term
+    flips (6.7 to 12.3 N m: one switch of 30 rad/s^2 through the model's inertia). Bounds:
+    1e-2 N m on the continuous laws (BL-SMC, super-twisting, PD), the same bound on 99.9 %
+    of the switching laws' steps."""
     bank = _bank(libs, False, log_measured=True)
     shadow = _bank(libs, True)
     diffs = []
@@ -107,7 +121,7 @@ def test_c_equals_kernel_in_the_loop(libs, reference):
         for key in ("rms_error", "tv_rate"):
             np.testing.assert_array_equal(a[key], b[key])
     d32 = np.array(diffs)  # (control steps, arms)
-    switching = np.array([c in ("nsmc", "ncsmc") for c, _, _ in ARMS])
+    switching = np.array([c in ("nsmc", "ncsmc", "smc") for c, _, _ in ARMS])
     assert d32[:, ~switching].max() < 1e-2, d32[:, ~switching].max()
     assert np.quantile(d32[:, switching], 0.999) < 1e-2
     assert (d32[:, switching] > 1e-2).mean() < 1e-3
@@ -117,7 +131,7 @@ def test_float32_keeps_the_arm(libs, reference):
     """float32 in the loop: every arm is kept, and rms_error and tv_rate stay near the kernel's.
     The chattering laws (NSMC limit cycle between the +-40 N m limits) make the pointwise
     torque diverge from the double run's within seconds, so only the metrics compare. Measured
-    over the 24 runs: rms_error within 13 %, tv_rate within 17 %, of the double run's
+    over the 30 runs: rms_error within 12 %, tv_rate within 13 %, of the double run's
     (bounds: 30 %, 40 %)."""
     bank = _bank(libs, True)
     run = _loop(bank, bank.init)
