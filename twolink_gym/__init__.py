@@ -40,7 +40,7 @@ from .envs import (  # registers the Gymnasium ids twolink_gym/Gains-v0, Residua
     TorqueVectorEnv,
 )
 from .metrics import METRIC_KEYS, compute_metrics, metrics_table
-from .params import ArmParams, Gains, GainSet
+from .params import ArmParams, BaseParameters, Gains, GainSet
 from .rollout import (
     STATUS_REASONS,
     BatchSimulator,
@@ -74,7 +74,8 @@ from .trajectories import (
 __version__ = "0.1.0"
 
 __all__ = [
-    "ActuatorParams", "ArmParams", "BatchSimulator", "BoundaryLayerGains", "BoundaryLayerSMC",
+    "ActuatorParams", "ArmParams", "BaseParameters", "BatchSimulator", "BoundaryLayerGains",
+    "BoundaryLayerSMC",
     "CONTROLLERS", "CartesianCircle", "Disturbance", "EvaluationResult", "GainSet", "Gains",
     "KernelController", "Limits", "METRIC_KEYS", "MinimumJerk", "NCSMC", "NSMC", "PDGains",
     "PDGravity", "Passive", "PythonController", "Rollout", "SCENARIO_NAMES", "SMC", "SMCGains",

@@ -19,8 +19,10 @@ the link ends, :math:`l_{cj} = L_j`, :math:`I_j = 0`.
 .. math::
 
     T = \tfrac12 m_1|\dot p_1|^2 + \tfrac12 I_1\dot q_1^2 + \tfrac12 m_2|\dot p_2|^2
-        + \tfrac12 I_2(\dot q_1+\dot q_2)^2 = \tfrac12\dot q^\top M(q)\dot q, \qquad
-    V = g\,(m_1 l_{c1} y_1 + \dots) = g\,(b_1\cos q_1 + b_2\cos(q_1+q_2)),
+        + \tfrac12 I_2(\dot q_1+\dot q_2)^2 = \tfrac12\dot q^\top M(q)\dot q,
+
+    V = g\,(m_1 l_{c1}\cos q_1 + m_2(L_1\cos q_1 + l_{c2}\cos(q_1+q_2)))
+      = g\,(b_1\cos q_1 + b_2\cos(q_1+q_2)),
 
 and the Euler-Lagrange equations give Eq. (1) with the **base parameters**
 (:meth:`ArmParams.base_parameters`)
