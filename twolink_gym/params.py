@@ -120,11 +120,12 @@ class ArmParams:
             object.__setattr__(self, "I" + j, check_real(
                 f"I{j} (inertia of link {j} about its centre of mass [kg m^2])",
                 getattr(self, "I" + j), low=0.0))
-            lc_v = length if getattr(self, "lc" + j) is None else getattr(self, "lc" + j)
-            if getattr(self, "m" + j) * lc_v * lc_v + getattr(self, "I" + j) <= 0.0:
+            # m > 0: the inertia about the joint, m lc^2 + I, is > 0 unless lc = I = 0 (tested
+            # so, not by its value, which underflows for absurd but valid arms)
+            if getattr(self, "lc" + j) == 0.0 and getattr(self, "I" + j) == 0.0:
                 raise InputError(f"lc{j} = 0 needs I{j} > 0: link {j} must have inertia "
-                                 f"about its joint (m{j} lc{j}^2 + I{j} > 0), got lc{j} = "
-                                 f"{lc_v!r}, I{j} = {getattr(self, 'I' + j)!r}")
+                                 f"about its joint (m{j} lc{j}^2 + I{j} > 0), got lc{j} = 0, "
+                                 f"I{j} = 0")
 
     @property
     def coriolis_mode(self) -> int:
