@@ -1,23 +1,26 @@
 """The rigid-arm calibration (``twolink identify --model rigid``): the base-parameter model, the
 consistent link parameters, and the round trip on arms simulated by the project.
 
-Worlds: arms with other masses and lengths than the paper's, payloads, rotor inertias and
-per-joint friction, driven by NCSMC along a three-harmonic excitation about the upright
-(q1 = pi/2, horizontal) or about the hanging position (q1 = pi), logged with Hall-quantised
-angles as a rig logs them, 10 s each. The fit must give every base parameter within 2 %. (A
-viscous coefficient far below its joint's Coulomb level -- 0.05 N m s/rad beside 3 N m -- is
-not determined that well by 10 s of this motion; the worlds' viscous coefficients are 0.1 N m
-s/rad or more.)
+Worlds: ten arms with distributed links (centres of mass part-way along the links, link
+inertias) and other masses and lengths than the paper's, payloads, rotor inertias and per-joint
+friction. Each rig runs its own controller (PD + gravity on its arm, tuned to its inertia) along
+the excitation ``twolink identify --design`` writes for the rigid model about its posture (the
+upright, q1 = pi/2, or hanging, q1 = pi), logged with Hall-quantised angles as a rig logs them,
+10 s each. The fit (least squares, refinement at the default torque weight) must give every base
+parameter within 2 %.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import math
 
 import numpy as np
 import pytest
 
 import twolink_gym as tg
+from twolink_gym.controllers import PDGains
 from twolink_gym.dynamics import inverse_dynamics
 from twolink_gym.identify.baseparams import (
     INERTIAL,
@@ -32,9 +35,11 @@ from twolink_gym.identify.baseparams import (
     mass_matrix_pd,
     scenario_with_links,
 )
+from twolink_gym.identify.design import design_excitation
 from twolink_gym.identify.regressor import smooth_sign
-from twolink_gym.identify.rigid_run import fit_rigid
-from twolink_gym.riglog import log_from_rollout
+from twolink_gym.identify.rigid import fit_base
+from twolink_gym.identify.rigid_run import fit_rigid, read_logs
+from twolink_gym.riglog import RigLog, log_from_rollout
 from twolink_gym.trajectories import FourierSeries
 
 PAPER = tg.get_scenario("paper")
@@ -130,25 +135,26 @@ def test_only_the_second_rotor_inertia_is_separately_identifiable():
 
 # --- the round trip on the project's worlds ------------------------------------------------------
 
-def _excitation(hanging: bool, scale: float) -> FourierSeries:
-    return FourierSeries(period=6.0, offset=(math.pi if hanging else math.pi / 2, 0.0),
-                         a1=(0.5 * scale, 0.2 * scale, 0.1), b1=(0.0, 0.1, 0.1 * scale),
-                         a2=(0.6 * scale, 0.1, 0.15), b2=(0.1, 0.3 * scale, 0.0))
-
-
-WORLDS = [  # name, arm changes, payload, rotor inertia, viscous, coulomb, hanging
-    ("light-upright", dict(m1=0.3, m2=0.5), 0.0, (0.2, 0.1), (0.2, 0.1), (1.0, 0.5), False),
-    ("heavy-upright", dict(m1=1.2, m2=0.9), 0.2, (0.3, 0.25), (0.3, 0.3), (2.0, 1.5), False),
-    ("long-upright", dict(L1=0.45, L2=0.4), 0.1, (0.15, 0.15), (0.1, 0.2), (0.5, 1.0), False),
-    ("short-hanging", dict(L1=0.25, L2=0.2), 0.05, (0.1, 0.2), (0.15, 0.1), (0.8, 0.6), True),
+WORLDS = [  # name, arm (distributed links), payload, rotor inertia, viscous, coulomb, hanging
+    ("light-upright", dict(m1=0.3, m2=0.5, lc1=0.16, lc2=0.2, I1=2e-3, I2=4e-3), 0.0,
+     (0.2, 0.1), (0.2, 0.1), (1.0, 0.5), False),
+    ("heavy-upright", dict(m1=1.2, m2=0.9, lc1=0.2, lc2=0.25, I1=8e-3, I2=6e-3), 0.2,
+     (0.3, 0.25), (0.3, 0.3), (2.0, 1.5), False),
+    ("long-upright", dict(L1=0.45, L2=0.4, lc1=0.3, lc2=0.3, I1=5e-3, I2=5e-3), 0.1,
+     (0.15, 0.15), (0.1, 0.2), (0.5, 1.0), False),
+    ("short-hanging", dict(L1=0.25, L2=0.2, lc1=0.12, lc2=0.12, I1=1e-3, I2=1e-3), 0.05,
+     (0.1, 0.2), (0.15, 0.1), (0.8, 0.6), True),
     ("paper-hanging", {}, 0.0, (0.214, 0.214), (0.3, 0.3), (1.0, 1.0), True),
-    ("payload-hanging", dict(m2=0.4), 0.4, (0.2, 0.1), (0.2, 0.05), (1.5, 0.3), True),
-    ("sticky-upright", {}, 0.1, (0.25, 0.2), (0.15, 0.1), (3.0, 2.5), False),
-    ("viscous-hanging", dict(m1=0.8), 0.1, (0.2, 0.3), (0.5, 0.4), (0.3, 0.3), True),
-    ("odd-upright", dict(L1=0.3, L2=0.5, m1=0.5, m2=0.3), 0.0, (0.1, 0.3), (0.2, 0.1),
-     (1.2, 0.4), False),
-    ("mixed-hanging", dict(L1=0.4, m2=1.0), 0.15, (0.3, 0.1), (0.15, 0.25), (0.6, 1.8),
-     True),
+    ("payload-hanging", dict(m2=0.4, lc2=0.18, I2=3e-3), 0.4, (0.2, 0.1), (0.2, 0.05),
+     (1.5, 0.3), True),
+    ("sticky-upright", dict(lc1=0.2, I1=5e-3), 0.1, (0.25, 0.2), (0.15, 0.1), (3.0, 2.5),
+     False),
+    ("viscous-hanging", dict(m1=0.8, lc1=0.1, lc2=0.3, I1=4e-3, I2=2e-3), 0.1, (0.2, 0.3),
+     (0.5, 0.4), (0.3, 0.3), True),
+    ("odd-upright", dict(L1=0.3, L2=0.5, m1=0.5, m2=0.3, lc1=0.15, lc2=0.6, I1=3e-3,
+                         I2=6e-3), 0.0, (0.1, 0.3), (0.2, 0.1), (1.2, 0.4), False),
+    ("mixed-hanging", dict(L1=0.4, m2=1.0, lc1=0.25, lc2=0.15, I1=6e-3, I2=8e-3), 0.15,
+     (0.3, 0.1), (0.15, 0.25), (0.6, 1.8), True),
 ]
 
 
@@ -157,22 +163,45 @@ def _world(arm, payload, j, b, fc) -> tg.Scenario:
                          actuator=dict(rotor_inertia=j, viscous=b, coulomb=fc))
 
 
-MISSES = {"light-upright": "viscous_1 about -2.7 %: a light arm's joint 1 carries little "
-                           "viscous torque on this motion",
-          "short-hanging": "inertia_12 about +2.2 %: short, light link 2 (Z2 = 0.03 kg m^2)"}
-"""Worlds where the fit misses 2 % today (measured), kept visible as strict expected failures."""
+def _lengths_only(truth: tg.Scenario) -> tg.Scenario:
+    """What the user knows: the paper's arm with the rig's link lengths."""
+    return PAPER.replace(arm=PAPER.arm.replace(L1=truth.arm.L1, L2=truth.arm.L2))
 
 
-@pytest.mark.parametrize("world", [
-    pytest.param(w, marks=pytest.mark.xfail(reason=MISSES[w[0]], strict=True))
-    if w[0] in MISSES else w for w in WORLDS], ids=[w[0] for w in WORLDS])
+@functools.cache
+def _design(hanging: bool, L1: float, L2: float, duration: float = 10.0) -> FourierSeries:
+    """The excitation ``twolink identify --design`` would write for the rigid model, about the
+    rig's posture, for an arm of these lengths (the paper's masses: the truth is unknown)."""
+    base = PAPER.replace(arm=PAPER.arm.replace(L1=L1, L2=L2))
+    return design_excitation(duration, scenario=base, seed=0, model="rigid",
+                             center=(math.pi if hanging else math.pi / 2, 0.0))
+
+
+def _rig_controller(truth: tg.Scenario, omega: float = 9.0) -> tg.KernelController:
+    """The rig's own controller: PD + gravity on its arm, each joint tuned to ``omega`` [rad/s]
+    and damping 0.7 on its inertia (M11 at the straight elbow plus the rotor; M22 plus its)."""
+    th = base_of_scenario(truth)
+    inertia = np.array([th[0] + 2 * truth.arm.L1 * th[4], th[2]])
+    gains = PDGains(Kp=tuple(inertia * omega ** 2), Kd=tuple(2 * 0.7 * omega * inertia))
+    return tg.make_controller("pd", gains=gains, model=truth.arm.with_payload(truth.payload))
+
+
+def _rig_log(truth: tg.Scenario, hanging: bool, duration: float = 10.0):
+    """10 s of the designed excitation on the rig, logged as a rig logs (Hall-quantised
+    angles, the applied torque)."""
+    traj = _design(hanging, truth.arm.L1, truth.arm.L2, duration)
+    run = tg.simulate(_rig_controller(truth), scenario=truth, trajectory=traj,
+                      duration=duration, seed=0)
+    return log_from_rollout(run)
+
+
+@pytest.mark.parametrize("world", WORLDS, ids=[w[0] for w in WORLDS])
 def test_round_trip_base_parameters_within_2_percent(world):
+    """Every base parameter of a distributed arm, hanging or upright, with payload, rotors and
+    friction, within 2 % from one 10 s log (least squares, refinement, default weight)."""
     name, arm, payload, j, b, fc, hanging = world
     truth = _world(arm, payload, j, b, fc)
-    base = PAPER.replace(arm=PAPER.arm.replace(L1=truth.arm.L1, L2=truth.arm.L2))
-    run = tg.simulate("ncsmc", scenario=truth, trajectory=_excitation(hanging, 1.3),
-                      duration=10.0, seed=0)
-    fit = fit_rigid([log_from_rollout(run)], base)
+    fit = fit_rigid([_rig_log(truth, hanging)], _lengths_only(truth))
     want = base_of_scenario(truth)
     err = np.abs(fit.theta - want) / want
     assert np.all(err < 0.02), dict(zip(fit.linear.names, np.round(100 * err, 2), strict=True))
@@ -181,16 +210,37 @@ def test_round_trip_base_parameters_within_2_percent(world):
 def test_several_logs_fit_better_than_each_alone():
     """Two short logs of different motions (about the upright and hanging): fitted together
     they give the base parameters better than either does alone (RMS relative error)."""
-    truth = _world(dict(m1=0.6), 0.1, (0.2, 0.15), (0.2, 0.1), (1.0, 0.8))
-    logs = [log_from_rollout(tg.simulate("ncsmc", scenario=truth, duration=4.0, seed=0,
-                                         trajectory=_excitation(h, 1.3)))
-            for h in (False, True)]
+    truth = _world(dict(m1=0.6, lc1=0.2, I1=3e-3, lc2=0.25, I2=2e-3), 0.1, (0.2, 0.15),
+                   (0.2, 0.1), (1.0, 0.8))
+    logs = [_rig_log(truth, h, duration=4.0) for h in (False, True)]
     want = base_of_scenario(truth)
+    base = _lengths_only(truth)
 
     def error(logs_) -> float:
-        fit = fit_rigid(logs_, PAPER, max_nfev=10)
+        fit = fit_rigid(logs_, base, max_nfev=10)
         return float(np.sqrt(np.mean(((fit.theta - want) / want) ** 2)))
 
     both = error(logs)
     alone = [error([lg]) for lg in logs]
     assert both < min(alone), (both, alone)
+
+
+def test_every_segment_is_its_own_stretch():
+    """A log cut by a gap is fitted on both segments, each filtered alone: the least squares
+    equals that of the two segments given as two logs, bit for bit, and differs from the rows
+    laid end to end as one log (a derivative across the gap)."""
+    truth = _world(dict(lc1=0.2, I1=5e-3), 0.1, (0.2, 0.2), (0.2, 0.2), (1.0, 1.0))
+    lg = _rig_log(truth, False, duration=8.0)
+    n = len(lg)
+    first, second = lg.window(0, n // 2), lg.window(n // 2 + 40, n)  # 40 rows lost: a gap
+    cut = dataclasses.replace(first, parts=(first, second))
+    stretches = [st.log for st in read_logs([cut], [lg])[0]]
+    assert len(stretches) == 2
+    base = _lengths_only(truth)
+    got = fit_base(stretches, base, cutoff_hz=8.0)
+    alone = fit_base([first, second], base, cutoff_hz=8.0)
+    np.testing.assert_array_equal(got.theta, alone.theta)
+    glued = RigLog(t=np.arange(len(first) + len(second)) * lg.dt,
+                             q=np.concatenate([first.q, second.q]),
+                             tau=np.concatenate([first.tau, second.tau]))
+    assert not np.allclose(fit_base([glued], base, cutoff_hz=8.0).theta, got.theta)

@@ -58,7 +58,7 @@ def _parser() -> argparse.ArgumentParser:
                         "friction and the tip payload fitted to one log")
     p.add_argument("--torque-weight", type=real_arg(0.0), default=None,
                    help="the torque term's weight in the rigid refinement's criterion "
-                        "(default 1; 0: the simulated angles alone)")
+                        "(default 0.03; 0: the simulated angles alone)")
     p.add_argument("--no-refine", action="store_true",
                    help="keep the linear fit (no refinement by simulation)")
     p.add_argument("--no-figures", action="store_true", help="no PNGs")

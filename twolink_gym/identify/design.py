@@ -2,19 +2,23 @@ r"""An excitation to run on the rig before ``twolink identify`` fits its log.
 
 :func:`design_excitation` picks the coefficients of a :class:`~twolink_gym.trajectories.
 FourierSeries` (three harmonics per joint, period = the run's duration) that make the
-identification well posed: it minimises the condition number of the regressor
-:math:`Y(q, \dot q, \ddot q)` of :mod:`twolink_gym.identify.regressor` (columns: per joint
-:math:`\ddot q_j` for the rotor inertia, :math:`\dot q_j` viscous, :math:`s(\dot q_j)` Coulomb,
-and the tip payload's inverse dynamics), evaluated along the reference over one period, each
-column scaled to unit norm first (so the number measures how independent the columns are, not
-their units). The search is random (seeded, so a seed gives the same design, bit for bit) and
-then refined by random perturbations of the best candidate.
+identification well posed: it minimises the condition number of the fit's regressor
+:math:`Y(q, \dot q, \ddot q)` evaluated along the reference over one period, each column
+scaled to unit norm first (so the number measures how independent the columns are, not their
+units). The regressor is the fitted model's (:data:`MODELS`): ``"point-mass"`` -- that of
+:mod:`twolink_gym.identify.regressor` (columns: per joint :math:`\ddot q_j` for the rotor
+inertia, :math:`\dot q_j` viscous, :math:`s(\dot q_j)` Coulomb, and the tip payload's inverse
+dynamics); ``"rigid"`` -- the nine base parameters' of
+:func:`twolink_gym.identify.baseparams.calibration_regressor`. The search is random (seeded, so
+a seed gives the same design, bit for bit) and then refined by random perturbations of the best
+candidate.
 
 Constraints, all met along the whole reference (checked on a fine grid):
 
-- the angles stay inside a box about the default reference's posture (docs/design.md §4):
-  :math:`q_1 \in \pi/2 \pm` :data:`Q1_HALF_RANGE`, :math:`q_2 \in 0 \pm`
-  :data:`Q2_HALF_RANGE` [rad] (the offsets are the box's centre);
+- the angles stay inside a box about a posture, by default the default reference's
+  (docs/design.md §4): :math:`q_1 \in \pi/2 \pm` :data:`Q1_HALF_RANGE`, :math:`q_2 \in 0 \pm`
+  :data:`Q2_HALF_RANGE` [rad] (the offsets are the box's centre; ``center`` moves it, e.g.
+  to the hanging arm, :math:`q_1 = \pi`);
 - the joint speeds stay below ``max_speed`` [rad/s], by default :data:`SPEED_MARGIN` (50 %)
   of the scenario's ``limits.max_speed`` (docs/design.md §6).
 
@@ -42,10 +46,11 @@ from ..trajectories import (
     N_HARMONICS,
     FourierSeries,
 )
-from ..validation import check_int, check_real, check_seed
+from ..validation import check_choice, check_int, check_real, check_seed
+from .baseparams import calibration_regressor
 from .regressor import regressor
 
-__all__ = ["design_excitation", "write_design", "regressor_condition", "Q1_CENTER",
+__all__ = ["design_excitation", "write_design", "regressor_condition", "MODELS", "Q1_CENTER",
            "Q1_HALF_RANGE", "Q2_CENTER", "Q2_HALF_RANGE", "SPEED_MARGIN", "MAX_DESIGN_ROWS"]
 
 Q1_CENTER = math.pi / 2
@@ -58,6 +63,8 @@ Q2_HALF_RANGE = 1.0
 """Joint 2 stays within ``Q2_CENTER +- Q2_HALF_RANGE`` [rad]."""
 SPEED_MARGIN = 0.5
 """By default the joint speeds stay below this fraction of the scenario's limits.max_speed."""
+MODELS = ("point-mass", "rigid")
+"""The regressors a design can condition: the point-mass fit's or the rigid arm's."""
 MAX_DESIGN_ROWS = 20_000_000
 """Most rows :func:`write_design` writes (the rig-log reader's limit)."""
 
@@ -68,12 +75,12 @@ _N_REFINE = 192        # perturbations of the best one
 
 
 def regressor_condition(traj: FourierSeries, scenario: str | Scenario = "paper",
-                        n_samples: int = _N_GRID) -> float:
+                        n_samples: int = _N_GRID, model: str = "point-mass") -> float:
     """Condition number of the identification regressor along ``traj`` over one period.
 
-    ``Y`` of :func:`twolink_gym.identify.regressor.regressor` (the scenario's arm and its
-    actuator's ``coulomb_velocity``) at ``n_samples`` evenly spaced times of one period, the
-    two joints' equations stacked (shape (2 n, 7)), each column scaled to unit 2-norm; the
+    ``Y`` of ``model``'s fit (module docstring; the scenario's arm and its actuator's
+    ``coulomb_velocity``) at ``n_samples`` evenly spaced times of one period, the two joints'
+    equations stacked (shape (2 n, 7) or (2 n, 9)), each column scaled to unit 2-norm; the
     ratio of its largest to smallest singular value (dimensionless, >= 1; inf when a column
     vanishes).
     """
@@ -81,13 +88,19 @@ def regressor_condition(traj: FourierSeries, scenario: str | Scenario = "paper",
         raise ValueError(f"traj must be a FourierSeries, got {type(traj).__name__}")
     scen = get_scenario(scenario)
     n = check_int("n_samples", n_samples, low=8)
+    check_choice("model", model, MODELS)
     t = np.arange(n) * (traj.period / n)
     q, dq, ddq = traj.evaluate(t)
-    return _condition(q, dq, ddq, scen)
+    return _condition(q, dq, ddq, scen, model)
 
 
-def _condition(q: np.ndarray, dq: np.ndarray, ddq: np.ndarray, scen: Scenario) -> float:
-    Y, _ = regressor(q, dq, ddq, scen.arm, scen.actuator.coulomb_velocity)
+def _condition(q: np.ndarray, dq: np.ndarray, ddq: np.ndarray, scen: Scenario,
+               model: str) -> float:
+    vc = scen.actuator.coulomb_velocity
+    if model == "rigid":
+        Y = calibration_regressor(q, dq, ddq, scen.arm, vc)
+    else:
+        Y, _ = regressor(q, dq, ddq, scen.arm, vc)
     A = Y.reshape(-1, Y.shape[-1])
     norms = np.linalg.norm(A, axis=0)
     if np.any(norms == 0.0) or not np.all(np.isfinite(A)):
@@ -137,7 +150,8 @@ DEFAULT_PERIOD = 10.0
 
 def design_excitation(duration: float = 30.0, *, scenario: str | Scenario = "paper",
                       seed: int = 0, max_speed: float | None = None,
-                      period: float | None = None) -> FourierSeries:
+                      period: float | None = None, model: str = "point-mass",
+                      center: tuple[float, float] | None = None) -> FourierSeries:
     """A Fourier-series excitation for identifying a rig, ``duration`` [s] long.
 
     Its base ``period`` [s] defaults to ``min(duration, DEFAULT_PERIOD)``: a 30 s run repeats
@@ -151,7 +165,10 @@ def design_excitation(duration: float = 30.0, *, scenario: str | Scenario = "pap
     [rad/s] (default: :data:`SPEED_MARGIN` of ``scenario``'s ``limits.max_speed``).
     ``scenario`` (a name, a .toml path or a :class:`~twolink_gym.scenarios.Scenario`) gives
     the nominal arm and speed limit; ``seed`` (an integer in [0, 2**63)) the random search,
-    so the same arguments give the same series. Each joint is scaled so its excursion or its
+    so the same arguments give the same series. ``model``: the regressor conditioned
+    (:data:`MODELS`); ``center``: the angle box's centre (q1, q2) [rad] (default
+    (:data:`Q1_CENTER`, :data:`Q2_CENTER`), the arm horizontal; (pi, 0) swings it about the
+    hanging position). Each joint is scaled so its excursion or its
     speed reaches its bound (a larger motion excites the friction and inertia terms more).
     ``ValueError`` naming the argument for a bad one.
     """
@@ -167,7 +184,12 @@ def design_excitation(duration: float = 30.0, *, scenario: str | Scenario = "pap
     if period is None:
         period = min(duration, DEFAULT_PERIOD)
     period = check_real("period", period, low=0.0, high=duration, low_open=True)
-    center = np.array([Q1_CENTER, Q2_CENTER])
+    check_choice("model", model, MODELS)
+    if center is None:
+        center = (Q1_CENTER, Q2_CENTER)
+    if len(center) != 2:
+        raise ValueError(f"center must be (q1, q2) [rad], got {center!r}")
+    centre = np.array([check_real("center[0]", center[0]), check_real("center[1]", center[1])])
     half = np.array([Q1_HALF_RANGE, Q2_HALF_RANGE])
     omega = 2.0 * math.pi / period
     t = np.arange(_N_GRID) * (period / _N_GRID)
@@ -175,10 +197,10 @@ def design_excitation(duration: float = 30.0, *, scenario: str | Scenario = "pap
     weight = 1.0 / np.arange(1, N_HARMONICS + 1)[None, :, None]  # favour the low harmonics
 
     def cost(x: np.ndarray) -> float:
-        q = center + np.einsum("nkc,jkc->nj", bq, x)
+        q = centre + np.einsum("nkc,jkc->nj", bq, x)
         dq = np.einsum("nkc,jkc->nj", bdq, x)
         ddq = np.einsum("nkc,jkc->nj", bddq, x)
-        return _condition(q, dq, ddq, scen)
+        return _condition(q, dq, ddq, scen, model)
 
     rng = np.random.default_rng([seed_v, 0x65786369])  # "exci": this search's own stream
     best_x = _scaled(rng.normal(size=(2, N_HARMONICS, 2)) * weight, bq, bdq, half, vmax)
@@ -203,7 +225,7 @@ def design_excitation(duration: float = 30.0, *, scenario: str | Scenario = "pap
     tf = np.arange(_N_CHECK) * (period / _N_CHECK)
     fq, fdq, _ = _basis(omega, tf)
     final = _scaled(best_x, fq, fdq, half, vmax) * (1.0 - 1e-6)
-    return _series(final, period, center)
+    return _series(final, period, centre)
 
 
 def write_design(path: str | os.PathLike[str], traj: FourierSeries, duration: float,

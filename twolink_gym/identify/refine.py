@@ -229,8 +229,15 @@ class _Replay:
 
     def __init__(self, base: Scenario, win: _Windows, tau: np.ndarray, lags: np.ndarray,
                  n_blocks: int, row_of: Callable[[Scenario, np.ndarray], np.ndarray]
-                 | None = None, names: Sequence[str] = PARAM_NAMES) -> None:
-        self.base = base.replace(limits={"max_error": math.inf}, uncertainty=Uncertainty())
+                 | None = None, names: Sequence[str] = PARAM_NAMES,
+                 max_speed: float | None = None) -> None:
+        # a replay follows the logged torque, not a reference: no tracking bound; an arm is lost
+        # beyond max_speed (lost_speed: well above what the log shows, so a real arm swinging
+        # faster than the paper's motor allows is replayed, and one spinning off is not)
+        limits = {"max_error": math.inf}
+        if max_speed is not None:
+            limits["max_speed"] = max_speed
+        self.base = base.replace(limits=limits, uncertainty=Uncertainty())
         self.win = win
         self.n_blocks = n_blocks
         self.names = tuple(names)
@@ -282,6 +289,20 @@ class _Replay:
         self.n_sims += 1
         arms = out.reshape(nb, w, m, 4)
         return arms[..., 0:2] - self.lag * arms[..., 2:4]
+
+
+LOST_SPEED_FACTOR = 5.0
+"""A replayed arm faster than this many times the log's peak measured speed (and than the
+scenario's ``limits.max_speed``) is lost (:func:`lost_speed`)."""
+
+
+def lost_speed(q: np.ndarray, dt: float, base: Scenario) -> float:
+    """The speed [rad/s] beyond which a replay of the log with angles ``q`` (n, 2) [rad] every
+    ``dt`` [s] has lost the arm: :data:`LOST_SPEED_FACTOR` times its peak measured speed, at
+    least ``base.limits.max_speed``."""
+    step = np.abs(np.diff(np.asarray(q, dtype=np.float64), axis=0))
+    peak = float(np.max(step[np.isfinite(step)], initial=0.0)) / dt
+    return max(float(base.limits.max_speed), LOST_SPEED_FACTOR * peak)
 
 
 def _per_joint_rms(r: np.ndarray) -> np.ndarray:
@@ -445,7 +466,8 @@ def _drop_lost(data: list[_Data], space: ParamSpace,
     out = []
     vals = dict(zip(space.names, space.values.tolist(), strict=True))
     for d in data:
-        probe = _Replay(d.scenario, d.win, d.tau, d.lags, 1, space.row_of, space.names)
+        probe = _Replay(d.scenario, d.win, d.tau, d.lags, 1, space.row_of, space.names,
+                        lost_speed(d.q, d.dt, d.scenario))
         sim0 = probe.run([vals], d.win.q0[None], d.win.dq0[None])[0]
         lost = ~np.all(np.isfinite(sim0), axis=(1, 2))
         for w in np.flatnonzero(lost):
@@ -468,10 +490,16 @@ class _Shooting:
     :meth:`jacobian` of the scaled parameters ``z`` (values = z * scale), the start states
     eliminated by variable projection, window by window (Gauss-Newton steps on them, warm
     started from the best point so far). ``sim_weight`` multiplies the angle residual;
-    ``torque`` adds a linear term."""
+    ``torque`` adds a linear term.
 
-    inner_iter = 4
-    inner_tol = 1e-2  # Gauss-Newton steps on the starts; tol in scaled units
+    The start states are converged to ``inner_tol`` (in units of ``_START_SCALE``) within
+    ``inner_iter`` steps: the projected residual then hardly depends on where the steps were
+    warm started, so it is a function of ``z`` that the trust region can rely on. (At 4 steps
+    and 1e-2 it was not: two 4 s logs that each refine well stopped, together, at the least
+    squares' values after 48 evaluations.)"""
+
+    inner_iter = 6
+    inner_tol = 1e-3  # Gauss-Newton steps on the starts; tol in scaled units
 
     def __init__(self, data: list[_Data], space: ParamSpace, *, fit_start: bool,
                  rel_step: float, sim_weight: float = 1.0,
@@ -482,9 +510,10 @@ class _Shooting:
         self.p = len(space.names)
         self.n_start = 4 if fit_start else 0
         self.fun_sim = [_Replay(d.scenario, d.win, d.tau, d.lags, 1 + self.n_start,
-                                space.row_of, space.names) for d in data]
+                                space.row_of, space.names, lost_speed(d.q, d.dt, d.scenario))
+                        for d in data]
         self.jac_sim = [_Replay(d.scenario, d.win, d.tau, d.lags, self.p, space.row_of,
-                                space.names) for d in data]
+                                space.names, lost_speed(d.q, d.dt, d.scenario)) for d in data]
         self.q_log = [d.q[d.win.starts[:, None] + np.arange(d.win.m)[None, :]] for d in data]
         self.offsets = [np.zeros((d.win.starts.size, 4)) for d in data]
         self.best_cost = np.inf
@@ -828,10 +857,11 @@ def predict(log: Any, scenario: Scenario, *, window_s: float | None = None,
     lags = _lags(t, scenario, sample_lag)
     win = _cut(t, q, tau, t - lags, scenario, window_s, smooth_s, dt, False)
     if space is None:
-        rep = _Replay(scenario, win, tau, lags, 1)
+        rep = _Replay(scenario, win, tau, lags, 1, max_speed=lost_speed(q, dt, scenario))
         sim = rep.run([scenario_params(scenario)], win.q0[None], win.dq0[None])[0]
     else:
-        rep = _Replay(scenario, win, tau, lags, 1, space.row_of, space.names)
+        rep = _Replay(scenario, win, tau, lags, 1, space.row_of, space.names,
+                      lost_speed(q, dt, scenario))
         vals = dict(zip(space.names, space.values.tolist(), strict=True))
         sim = rep.run([vals], win.q0[None], win.dq0[None])[0]
     out = np.full((t.size, 2), np.nan)

@@ -12,6 +12,16 @@ Step by step (docs/identify.md):
    are weighted by the inverse of its residual RMS from a first, unweighted solve (the joints'
    torque noise differs). Bounds: every base parameter :math:`\ge 0`. Standard errors: the
    delete-one-block jackknife over 10 blocks of the stacked rows.
+
+   The filter's cutoff is chosen by the output error: the least squares is solved at each of
+   :data:`CUTOFFS_HZ` and the solution whose 0.5 s replays of the logs (from the smoothed
+   measured state, :func:`replay_rms`) are closest to the measured angles is kept. Noise in
+   the differentiated angles biases a torque least squares towards zero (errors in the
+   variables; worse in closed loop, where the controller feeds that noise into the torque),
+   and more so the higher the cutoff, while too low a cutoff distorts the motion: on the real
+   arm of ``benchmarks/bench_identify_real.py`` a fixed 25 Hz cutoff gave inertias a quarter
+   of the builders', 3-5 Hz gave theirs to a few per cent; the replay picks that band there
+   and higher cutoffs on faster motions.
 2. :func:`refine_base` -- the output-error refinement: multiple shooting over 0.5 s windows
    of every log (:func:`twolink_gym.identify.refine.shoot`), each window's start state fitted,
    with the criterion
@@ -24,10 +34,12 @@ Step by step (docs/identify.md):
    -- the angle error of the replayed windows plus the weighted torque residual of step 1,
    each over its own size at the least-squares solution (:math:`\sigma_q` the RMS angle
    error, :math:`\sigma_\tau` the weighted torque RMS there), so the two terms start equal
-   and :math:`\lambda` (default :data:`TORQUE_WEIGHT` = 1) trades them. The torque term keeps
+   and :math:`\lambda` (default :data:`TORQUE_WEIGHT`) trades them. The torque term keeps
    the parameters that the angles of a freely swinging arm hardly see where the torques put
-   them; the angle term makes the arm simulate well. Bounds: the inertial base parameters
-   above 1 % of their least-squares value, friction :math:`\ge 0`.
+   them; the angle term makes the arm simulate well, and it is free of the least squares'
+   errors-in-the-variables bias (the measured angles are its output, not its regressor).
+   Bounds: the inertial base parameters above 1 % of their least-squares value, friction
+   :math:`\ge 0`.
 3. :func:`consistent_links` -- the link parameters (:class:`LinkParams`) that give the
    refined base parameters and are closest to the base scenario's.
 
@@ -39,6 +51,7 @@ writes from :math:`\theta` (:math:`a_1 = Z_1`, :math:`a_2 = L_1 P_2`, :math:`a_3
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -59,13 +72,22 @@ from .baseparams import (
     consistent_links,
 )
 from .fit import CUTOFF_RANGE, N_BLOCKS, Prepared, prepare
-from .refine import ParamSpace, Shot, TorqueTerm, shoot
+from .refine import ParamSpace, Shot, TorqueTerm, predict, shoot
 
 __all__ = ["BaseFit", "fit_base", "refine_base", "base_row", "TORQUE_WEIGHT",
            "base_rows", "base_space", "links_of_base", "torque_rms", "min_rows"]
 
-TORQUE_WEIGHT = 1.0
-r"""The default :math:`\lambda` of the refinement's criterion (module docstring)."""
+TORQUE_WEIGHT = 0.03
+r"""The default :math:`\lambda` of the refinement's criterion (module docstring), chosen on
+measurements (benchmarks/IDENTIFY.md): on a real arm's logs, left one out, every
+:math:`\lambda` from 0.03 to 1 simulates the held-out log as well as its builders' model and
+predicts its torque as well, while :math:`\lambda = 0` (the angles alone) predicts the torque
+20 % worse; on the project's simulated rigs, whose least squares is biased by the Hall
+quantisation fed back through the controller, the smallest of them keeps every base parameter
+within 2 % (at 0.1 one of ten is off by 2.0 %)."""
+
+CUTOFFS_HZ = (3.0, 5.0, 8.0, 12.0, 18.0, 25.0)
+"""The filter cutoffs [Hz] :func:`fit_base` chooses among (module docstring)."""
 
 SPEED_FRACTION = 0.05
 """The slow-row threshold's share of a joint's 95th-percentile speed."""
@@ -104,7 +126,8 @@ class BaseFit:
     ``condition_number`` of the column-scaled regressor; ``residual_rms`` (n_logs, 2) [N m]
     the filtered torque residual per log and joint on the rows used; ``excluded`` reason ->
     (row, joint) pairs left out; ``cutoff_hz`` (n_logs,) the filter cutoffs; ``warnings``;
-    ``rows`` the stacked rows (for the refinement's torque term).
+    ``rows`` the stacked rows (for the refinement's torque term); ``cutoff_scores`` the
+    replay RMS [rad] of the fit at each candidate cutoff [Hz] when the cutoff was chosen.
     """
 
     names: tuple[str, ...]
@@ -117,6 +140,7 @@ class BaseFit:
     cutoff_hz: np.ndarray
     warnings: tuple[str, ...]
     rows: Rows = field(repr=False)
+    cutoff_scores: dict[float, float] = field(default_factory=dict)
 
 
 def _filtered_rows(pre: Prepared, base: Scenario, exclude_speed: float | None,
@@ -239,20 +263,66 @@ def _typical(base: Scenario) -> np.ndarray:
     return out
 
 
+def replay_rms(logs: Sequence[Any], base: Scenario, theta: np.ndarray,
+               window_s: float = 0.5) -> float:
+    """RMS angle error [rad] over both joints of ``logs`` replayed in windows of ``window_s``
+    [s] from the smoothed measured state (:func:`~twolink_gym.identify.refine.predict`) under
+    the base parameters ``theta``; a row of a window whose simulated arm is lost counts pi (a
+    tail shorter than a window is left out)."""
+    base0 = base.replace(payload=0.0)
+    space = base_space(theta, base)
+    sse, n = 0.0, 0
+    for lg in logs:
+        m = int(round(window_s / float(np.median(np.diff(lg.t)))))
+        cover = (len(lg.t) // m) * m
+        if cover == 0:
+            continue
+        err = (predict(lg, base0, window_s=window_s, space=space, match_period=False)
+               - np.asarray(lg.q, dtype=float))[:cover]
+        err = np.where(np.isfinite(err), np.clip(err, -math.pi, math.pi), math.pi)
+        sse += float(np.sum(err * err))
+        n += err.size
+    return math.sqrt(sse / n) if n else math.inf
+
+
 def fit_base(logs: Sequence[Any], base: Scenario, *, cutoff_hz: float | None = None,
              exclude_speed: float | None = None, torque_margin: float = 1e-3) -> BaseFit:
     """Fit the nine base parameters to ``logs`` by weighted, bounded least squares (step 1 of
-    the module docstring).
+    the module docstring), at the filter cutoff whose fit replays the logs best.
 
     ``logs``: RigLogs (or anything with ``t``, ``q``, ``tau``, ``dt``) at any control period;
     ``base``: the arm's ``L1``, ``g``, ``coulomb_velocity``, torque limit and sensing, and the
-    values kept for what the logs do not excite. ``cutoff_hz`` [Hz] overrides the data-driven
-    filter cutoff, ``exclude_speed`` [rad/s] the slow-row threshold.
+    values kept for what the logs do not excite. ``cutoff_hz`` [Hz] fixes the cutoff (None:
+    each of :data:`CUTOFFS_HZ` up to 0.4 of the highest sampling rate is tried and the fit with
+    the smallest :func:`replay_rms` kept; ``BaseFit.cutoff_scores`` holds every candidate's),
+    ``exclude_speed`` [rad/s] the slow-row threshold.
     """
     if not isinstance(base, Scenario):
         raise ValueError(f"base must be a Scenario, got {type(base).__name__}")
     if not logs:
         raise ValueError("logs: give at least one log")
+    if cutoff_hz is not None:
+        return _fit_at(logs, base, cutoff_hz, exclude_speed, torque_margin)
+    fs = min(1.0 / float(np.median(np.diff(np.asarray(lg.t, dtype=float)))) for lg in logs)
+    fits: list[tuple[float, BaseFit]] = []
+    failed: list[str] = []
+    for cut in (c for c in CUTOFFS_HZ if c <= 0.4 * fs):
+        try:
+            fit = _fit_at(logs, base, cut, exclude_speed, torque_margin)
+        except ValueError as exc:  # a stretch too short for this cutoff's filter edges
+            failed.append(f"{cut:g} Hz: {exc}")
+            continue
+        fits.append((replay_rms(logs, base, fit.theta), fit))
+    if not fits:
+        raise ValueError("logs: no filter cutoff fits: " + "; ".join(failed))
+    scores = {float(f.cutoff_hz[0]): r for r, f in fits}
+    best = min(fits, key=lambda rf: rf[0])[1]
+    return dataclasses.replace(best, cutoff_scores=scores)
+
+
+def _fit_at(logs: Sequence[Any], base: Scenario, cutoff_hz: float,
+            exclude_speed: float | None, torque_margin: float) -> BaseFit:
+    """:func:`fit_base` at the filter cutoff ``cutoff_hz`` [Hz]."""
     As, bs, idx, excluded, cutoffs, lengths = base_rows(
         logs, base, cutoff_hz=cutoff_hz, exclude_speed=exclude_speed,
         torque_margin=torque_margin)
