@@ -294,7 +294,8 @@ def test_the_refinement_on_the_stribeck_rig_predicts_best_and_says_it_moved(stri
     lin = identify(path, tmp_path / "lin", model="point-mass", refine=False, verdict=False,
                    figures=False)
     assert np.mean(res.rms_fitted) < np.mean(lin.rms_fitted)
-    moved = [w for w in res.warnings if w.startswith("the refinement moved")]
+    moved = [w for w in res.warnings if w.startswith("the rig may have effects the model lacks")
+             and "the refinement moved" in w]
     assert moved and "rotor_inertia_1" in moved[0], res.warnings
     data = json.loads((tmp_path / "fit" / "fit.json").read_text())
     assert "Stribeck" in " ".join(data["warnings"])

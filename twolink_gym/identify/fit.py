@@ -426,6 +426,7 @@ def fit_linear(log: _Log, base: Scenario, *, cutoff_hz: float | None = None,
         return th, active, rhs - Af @ th[free], scale
 
     free = ~fixed
+    candidates = free.copy()  # what the log excites: the condition number's columns
     for _ in range(3):  # the std-error check may fix more parameters
         th, active, r, scale = solve(free)
         ok = free & ~active
@@ -446,9 +447,13 @@ def fit_linear(log: _Log, base: Scenario, *, cutoff_hz: float | None = None,
                         f"fixed at 0")
     ok = free & ~active
     Ao = A[:, ok]
-    sc = np.linalg.norm(Ao, axis=0)
+    # the condition of every excited column, those the checks then fixed or bounded included:
+    # near-dependent columns end on a bound or with a large error, and then the rest alone
+    # would look well conditioned
+    Ac = A[:, candidates]
+    sc = np.linalg.norm(Ac, axis=0)
     sc[sc == 0] = 1.0
-    cond = float(np.linalg.cond(Ao / sc)) if ok.any() else float("nan")
+    cond = float(np.linalg.cond(Ac / sc)) if candidates.any() else float("nan")
     r_free = b - A @ theta
     cov = _covariance(Ao, r_free, A.shape[0] - int(ok.sum()))
     stderr = np.full(N_PARAMS, np.nan)

@@ -45,7 +45,7 @@ from .timebase import segment_notes
 __all__ = ["identify_point_mass", "split_log", "fit_point_mass", "check_point_mass",
            "point_mass_warnings", "parameter_table", "refinement_moved", "PointMassFit",
            "PointMassCheck", "PointMassRun", "HOLDOUT_FRACTION", "VALIDATION_WINDOW_S",
-           "MOVED_FRACTION"]
+           "MOVED_FRACTION", "MOVED_SIGMAS", "WORSE_MARGIN", "LACKS"]
 
 HOLDOUT_FRACTION = 0.2
 """The share of the log (its end) kept out of the fit and predicted for validation."""
@@ -55,9 +55,20 @@ VALIDATION_WINDOW_S = 0.5
 arm is open-loop unstable about the upright, so one replay of the whole part would measure how
 fast it falls, not the model."""
 
+LACKS = "the rig may have effects the model lacks (e.g. Stribeck friction)"
+"""The start of the warning that fitting the rig's torques and its angles disagree."""
+
+WORSE_MARGIN = 0.25
+"""The linear fit must predict the held-out angles this much better (relative) than the
+refinement to count as a sign of effects the model lacks: a refinement a little worse on one
+joint is noise."""
+
 MOVED_FRACTION = 0.25
 """A refined parameter this far from the linear fit (relative, with a floor of a tenth of the
 parameter's typical size, ``fit.TYPICAL``) is named in a warning (:func:`refinement_moved`)."""
+
+MOVED_SIGMAS = 5.0
+"""... and this many of the linear fit's standard errors (:func:`refinement_moved`)."""
 
 
 @dataclass(frozen=True)
@@ -157,41 +168,45 @@ def check_point_mass(held: RigLog, base: Scenario, fit: PointMassFit) -> PointMa
 
 def refinement_moved(lin: LinearFit, ref: Refinement | None) -> list[str]:
     """The identified parameters whose refined value differs from the linear fit's by more than
-    :data:`MOVED_FRACTION` (``name linear -> refined``): a sign that the rig is not the
-    simulator's model, so that fitting its predictions and fitting its torques disagree."""
+    :data:`MOVED_FRACTION` and more than :data:`MOVED_SIGMAS` of the linear fit's (block
+    jackknife) standard errors (``name linear -> refined``): a sign that the rig is not the
+    simulator's model, so that fitting its predictions and fitting its torques disagree -- not
+    that the log determined the linear value poorly, which the refinement then corrects."""
     if ref is None:
         return []
+    se = _quoted_stderr(lin)
     out = []
     for k, name in enumerate(lin.names):
         if not lin.identified[k] or name not in ref.names:
             continue
         a, b = float(lin.theta[k]), float(ref.theta[list(ref.names).index(name)])
-        if abs(b - a) > MOVED_FRACTION * max(abs(a), 0.1 * TYPICAL[k]):
-            out.append(f"{name} {a:.4g} -> {b:.4g}")
+        margin = MOVED_FRACTION * max(abs(a), 0.1 * TYPICAL[k])
+        if abs(b - a) > max(margin, MOVED_SIGMAS * se[k] if np.isfinite(se[k]) else 0.0):
+            out.append(f"{name} {a:.4g} -> {b:.4g} (+- {se[k]:.2g})")
     return out
 
 
 def point_mass_warnings(log: RigLog, fit: PointMassFit, check: PointMassCheck) -> list[str]:
-    """The warnings of a point-mass fit: the log's segments, the linear fit's, a refinement
-    that predicts worse than the least squares or moved far from it, a fit that does not
-    predict the held-out data better than the base."""
+    """The warnings of a point-mass fit: the log's segments, the linear fit's, effects the
+    model lacks (a refinement that moved far from the linear fit, :data:`MOVED_FRACTION`, or
+    that predicts clearly worse than it, :data:`WORSE_MARGIN`), a fit that does not predict
+    the held-out data better than the base."""
     lin, ref = fit.linear, fit.refinement
     warnings = segment_notes(log) + [str(w) for w in lin.warnings]
     rms_lin, rms_fit, rms_base = check.rms_linear, check.rms_fitted, check.rms_base
-    if rms_lin is not None and np.mean(rms_lin) < np.mean(rms_fit):
-        warnings.append("the linear fit alone predicts the held-out data better than the "
-                        f"refinement (RMS {mrad(rms_lin)} vs {mrad(rms_fit)} mrad): the "
-                        "rig may have effects the model lacks (e.g. Stribeck friction), which "
-                        "the refinement absorbs into the parameters; compare with --no-refine")
+    lacks = []
     moved = refinement_moved(lin, ref)
     if moved:
-        warnings.append("the refinement moved " + ", ".join(moved) + " more than "
-                        f"{MOVED_FRACTION:.0%} away from the linear fit: the rig's friction or "
-                        "inertia likely does not follow the simulator's law (e.g. a Stribeck "
-                        "breakaway peak). The refined values predict the rig's angles best (use "
-                        "them to simulate it); the linear ones, which leave slow motion out, are "
-                        "closer to the physical values on such a rig (fit.json holds both; "
-                        "--no-refine writes them)")
+        lacks.append("the refinement moved " + ", ".join(moved) + " more than "
+                     f"{MOVED_FRACTION:.0%} away from the linear fit")
+    if rms_lin is not None and np.mean(rms_lin) < (1.0 - WORSE_MARGIN) * np.mean(rms_fit):
+        lacks.append("the linear fit alone predicts the held-out data clearly better than the "
+                     f"refinement (RMS {mrad(rms_lin)} vs {mrad(rms_fit)} mrad)")
+    if lacks:
+        warnings.append(LACKS + ": " + "; ".join(lacks) + ". The refined values predict the "
+                        "rig's angles best (use them to simulate it); the linear ones, which "
+                        "leave slow motion out, are closer to the physical values on such a rig "
+                        "(fit.json holds both; --no-refine writes them)")
     if not np.all(rms_fit < rms_base):
         warnings.append("the fitted scenario does not predict the held-out data better than the "
                         f"base on every joint (RMS {mrad(rms_fit)} vs {mrad(rms_base)} mrad)")

@@ -84,7 +84,8 @@ measurements (benchmarks/IDENTIFY.md): on a real arm's logs, left one out, every
 predicts its torque as well, while :math:`\lambda = 0` (the angles alone) predicts the torque
 20 % worse; on the project's simulated rigs, whose least squares is biased by the Hall
 quantisation fed back through the controller, the smallest of them keeps every base parameter
-within 2 % (at 0.1 one of ten is off by 2.0 %)."""
+within 2 % (max 1.7 % over the ten arms of tests/test_identify_rigid.py with the excitation's
+seeds 0 and 1; at 0.1, 2.0 % on one arm with seed 1)."""
 
 CUTOFFS_HZ = (3.0, 5.0, 8.0, 12.0, 18.0, 25.0)
 """The filter cutoffs [Hz] :func:`fit_base` chooses among (module docstring)."""
@@ -373,10 +374,12 @@ def _fit_at(logs: Sequence[Any], base: Scenario, cutoff_hz: float,
     for w in np.nonzero(weak)[0]:
         warnings.append(f"{BASE_NAMES[w]} poorly determined (standard error {stderr[w]:.3g}, "
                         f"above half its yardstick {typical[w]:.3g})")
-    Ao = rows.A[:, ok]
-    sc = np.linalg.norm(Ao, axis=0)
+    # the condition of every excited column, those ending on a bound or weak included (near-
+    # dependent columns end there, and the rest alone would then look well conditioned)
+    Ac = rows.A[:, ~fixed]
+    sc = np.linalg.norm(Ac, axis=0)
     sc[sc == 0] = 1.0
-    cond = float(np.linalg.cond(Ao / sc)) if ok.any() else float("nan")
+    cond = float(np.linalg.cond(Ac / sc)) if (~fixed).any() else float("nan")
     if cond > 1e4:
         warnings.append(f"the scaled regressor is ill-conditioned (condition number {cond:.3g}):"
                         f" the logs do not separate the base parameters well")

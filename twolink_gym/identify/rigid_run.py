@@ -62,7 +62,8 @@ from .rigid import (
 from .timebase import scenario_at_log_period
 
 __all__ = ["identify_rigid", "read_logs", "fit_rigid", "check_logs", "rigid_warnings",
-           "RigidFit", "RigidRun", "LogCheck", "Stretch", "HOLDOUT_FRACTION",
+           "RigidFit", "RigidRun", "LogCheck", "Stretch", "HOLDOUT_FRACTION", "LACKS",
+           "model_mismatch",
            "VALIDATION_WINDOW_S", "WORSE_MARGIN", "MOVED_SIGMAS"]
 
 HOLDOUT_FRACTION = 0.2
@@ -231,37 +232,53 @@ def _pooled(checks: Sequence[LogCheck], field: str) -> np.ndarray:
     return np.sqrt(np.nansum(w * np.nan_to_num(vals) ** 2, axis=0) / np.sum(w, axis=0))
 
 
+LACKS = "the rig may have effects the model lacks (e.g. Stribeck friction, backlash, a torque "\
+    "offset, a logged torque that is not the applied one)"
+"""The start of the warning that the logs disagree under the model (:func:`model_mismatch`)."""
+
+
+def model_mismatch(fit: RigidFit, held: Sequence[LogCheck]) -> list[str]:
+    """The signs, in the logs, that the rig is not the model: the refinement moved a base
+    parameter more than :data:`MOVED_SIGMAS` least-squares standard errors and 10 % from the
+    least squares (the angles and the torques then want different arms; on a rig the model
+    describes, the least squares' bias from the noise of the differentiated angles stays inside
+    that), or the least squares predicts the held-out angles better than the refinement by
+    :data:`WORSE_MARGIN`. Empty without a refinement."""
+    if fit.shot is None:
+        return []
+    out = []
+    moved = []
+    for k, name in enumerate(BASE_NAMES):
+        a, b, se = fit.linear.theta[k], fit.theta[k], fit.linear.stderr[k]
+        if np.isfinite(se) and abs(b - a) > max(MOVED_SIGMAS * se, 0.1 * abs(a)):
+            moved.append(f"{name} {a:.4g} -> {b:.4g} (+- {se:.2g})")
+    if moved:
+        out.append("the refinement moved " + ", ".join(moved) + " far outside the "
+                   "least-squares uncertainty")
+    sim_fit, sim_lin = _pooled(held, "sim_rms"), _pooled(held, "sim_rms_linear")
+    if np.mean(sim_lin) < (1.0 - WORSE_MARGIN) * np.mean(sim_fit):
+        out.append("the least-squares fit alone predicts the held-out angles clearly better "
+                   f"than the refinement (RMS {mrad(sim_lin)} vs {mrad(sim_fit)} mrad)")
+    return out
+
+
 def rigid_warnings(fit: RigidFit, held: Sequence[LogCheck]) -> list[str]:
     """The warnings of a rigid fit: the least-squares fit's, the consistent-links note, a
-    mass matrix that is not positive definite, a refinement that the held-out data do not
-    support or that moved far (:data:`WORSE_MARGIN`, :data:`MOVED_SIGMAS`), and a fit that does
-    not predict the held-out data better than the base."""
+    mass matrix that is not positive definite, effects the model lacks
+    (:func:`model_mismatch`), and a fit that does not predict the held-out data better than the
+    base."""
     w = [str(x) for x in fit.linear.warnings]
     if fit.links_note:
         w.append(fit.links_note)
     if not mass_matrix_pd(fit.theta, fit.scenario.arm.L1):
         w.append("the fitted mass matrix is not positive definite at every elbow angle: the "
                  "logs do not determine the inertia; do not trust the values")
-    sim_fit, sim_lin = _pooled(held, "sim_rms"), _pooled(held, "sim_rms_linear")
-    if fit.shot is not None:
-        if np.mean(sim_lin) < (1.0 - WORSE_MARGIN) * np.mean(sim_fit):
-            w.append("the least-squares fit alone predicts the held-out angles clearly better "
-                     f"than the refinement (RMS {mrad(sim_lin)} vs {mrad(sim_fit)} mrad): the "
-                     "rig may have effects the model lacks (e.g. Stribeck friction, backlash), "
-                     "which the refinement absorbs into the parameters; compare with "
-                     "--no-refine")
-        moved = []
-        for k, name in enumerate(BASE_NAMES):
-            a, b, se = fit.linear.theta[k], fit.theta[k], fit.linear.stderr[k]
-            if not np.isfinite(se):
-                continue
-            if abs(b - a) > max(MOVED_SIGMAS * se, 0.1 * abs(a)):
-                moved.append(f"{name} {a:.4g} -> {b:.4g} (+- {se:.2g})")
-        if moved:
-            w.append("the refinement moved " + ", ".join(moved) + " far outside the "
-                     "least-squares uncertainty: the rig's angles and torques disagree under "
-                     "this model (e.g. friction that is not viscous plus Coulomb, a torque "
-                     "offset, or a logged torque that is not the applied one)")
+    sim_fit = _pooled(held, "sim_rms")
+    lacks = model_mismatch(fit, held)
+    if lacks:
+        w.append(LACKS + ": " + "; ".join(lacks) + ". The refined values predict the rig's "
+                 "angles best (use them to simulate it); the least squares' values are in "
+                 "fit.json (--no-refine writes them)")
     sim_base = _pooled(held, "sim_rms_base")
     if not np.all(sim_fit < sim_base):
         w.append("the fitted scenario does not predict the held-out angles better than the base "
