@@ -168,14 +168,17 @@ def test_an_arm_no_consistent_link_set_has_is_said_and_its_mass_matrix_checked(t
     assert not ok.warnings, ok.warnings
 
 
-def test_a_fit_that_does_not_beat_the_base_on_held_out_data_is_said(tmp_path):
+@pytest.mark.parametrize("model", ["rigid", "point-mass"])
+def test_a_fit_that_does_not_beat_the_base_on_held_out_data_is_said(tmp_path, model):
     """fires: the held-out log is of another arm -- the base scenario's own -- so the base
     predicts it better than the fit; quiet: the held-out log of the fitted rig."""
+    rig = base_of_scenario(RIG if model == "rigid" else PM_RIG)
     other = _synthetic("rich", base_of_scenario(BASE))
-    res = _identify([_synthetic("rich")], tmp_path / "a", refine=False, validate=[other])
-    assert _has(res.warnings, "does not predict the held-out angles better than the base")
-    same = _identify([_synthetic("rich")], tmp_path / "b", refine=False,
-                     validate=[_synthetic("rich", duration=6.0)])
+    res = _identify(_synthetic("rich", rig), tmp_path / "a", model=model, refine=False,
+                    validate=other)
+    assert _has(res.warnings, "does not predict the held-out", "better than the base")
+    same = _identify(_synthetic("rich", rig), tmp_path / "b", model=model, refine=False,
+                     validate=_synthetic("rich", rig, duration=6.0))
     assert not same.warnings, same.warnings
 
 
