@@ -42,6 +42,9 @@ myst_heading_anchors = 4
 # The notebooks are shown with the outputs they were committed with (.ci/run executes them).
 nb_execution_mode = "off"
 nb_merge_streams = True
+# A notebook's Markdown outputs (its metrics tables) are parsed as MyST, as the pages are:
+# CommonMark, myst-nb's default for outputs, has no tables and shows them as raw text.
+nb_render_markdown_format = "myst"
 
 # undoc-members: a public name without a docstring is listed, so twolink_docs can fail on it
 autodoc_default_options = {"members": True, "undoc-members": True}
@@ -49,6 +52,8 @@ autodoc_member_order = "bysource"
 autodoc_typehints = "description"
 autodoc_typehints_format = "short"
 autodoc_preserve_defaults = True
+# numpy's ArrayLike as its name, not the union it stands for (the modules annotate lazily)
+autodoc_type_aliases = {"ArrayLike": "ArrayLike"}
 
 # maths rendered to MathML at build time (twolink_docs): no MathJax from a CDN, works offline
 math_renderer = "mathml"
@@ -56,5 +61,6 @@ html_favicon = "_static/favicon.png"
 html_theme = "furo"
 html_title = f"twolink-gym {release}"
 html_static_path = ["_static"]
+html_css_files = ["twolink.css"]   # code blocks wrap instead of running off the page
 html_theme_options = {"navigation_with_keys": True}
 html_show_sourcelink = False

@@ -9,6 +9,15 @@
 - **Missing docstrings**: every public name autodoc documents (the ``__all__`` of the modules
   in ``docs/api/*.md``) must have a docstring of its own; one without is a warning, so the
   ``-W`` build fails on it.
+- **Repository paths as links**: a path such as ``docs/design.md``, ``benchmarks/RESULTS.md``
+  or ``tests/test_envs.py`` in a page or a docstring, as text or as code, links to the page
+  that shows it: the page itself for ``docs/*.md``, the page that includes it, the rendered
+  notebook, else a source page ``docs/generated/source/<path>.md`` written at each build.
+- **The API index** (``twolink-api-index``, in ``docs/api.md``): one table per module of the
+  API pages, each public name with the first sentence of its docstring (autosummary), read off
+  the ``automodule`` directives of those pages, so the index lists exactly what they document.
+- **Docstrings on the site**: a dataclass's fields are listed once, as attributes (not again
+  as constructor parameters); units written ``[kg m^2]`` in a docstring show as ``[kg m²]``.
 - **Maths as MathML** (``math_renderer = "mathml"``): every ``:math:`` role, ``$...$`` and
   math block is converted to MathML at build time by docutils' LaTeX converter, which the
   browser renders natively: the site needs no JavaScript from a CDN and renders offline. A
@@ -19,14 +28,28 @@
 
 from __future__ import annotations
 
+import dataclasses
+import importlib
 import inspect
+import posixpath
+import re
 import shutil
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
+import numpy as np
 from docutils import nodes
+from docutils.statemachine import StringList
+from docutils.utils.math import latex2mathml
 from sphinx.application import Sphinx
+from sphinx.pycode import ModuleAnalyzer
+from sphinx.transforms.post_transforms import SphinxPostTransform
 from sphinx.util import logging
+from sphinx.util.docutils import SphinxDirective
+from sphinx.util.matching import Matcher
+
+import twolink_gym.envs as envs
 
 logger = logging.getLogger(__name__)
 
@@ -39,8 +62,6 @@ ENV_PAGES = (
 
 def _space(space: Any) -> str:
     """A Gymnasium space as its constructor, bounds shortened when they are uniform."""
-    import numpy as np
-
     low, high = np.unique(space.low), np.unique(space.high)
     lo = f"{low[0]:g}" if low.size == 1 else "low"
     hi = f"{high[0]:g}" if high.size == 1 else "high"
@@ -49,10 +70,6 @@ def _space(space: Any) -> str:
 
 def env_page(env_id: str, cls_name: str, vec_name: str) -> str:
     """The Markdown page of one environment: a summary table from a live env, then its docstring."""
-    import gymnasium as gym
-
-    import twolink_gym.envs as envs
-
     cls = getattr(envs, cls_name)
     env = gym.make(env_id)
     try:
@@ -75,8 +92,58 @@ def env_page(env_id: str, cls_name: str, vec_name: str) -> str:
             f"{table}\n\n{doc}\n")
 
 
+# a path inside the repository, as pages and docstrings write it (``docs/design.md``)
+REPO_PATH = re.compile(r"(?<![\w/.~<-])((?:\.ci|docs|benchmarks|tests|twolink_gym|tuning|agents"
+                       r"|notebooks)/[\w./-]*\w)")
+SOURCE_LANGUAGES = {".py": "python", ".toml": "toml", ".json": "json", ".md": "markdown",
+                    ".c": "c", ".h": "c", ".csv": "text", ".txt": "text", "": "bash"}
+INCLUDE = re.compile(r"^```\{include\}\s+(\S+)", re.M)
+
+
+def _doc_sources(src: Path) -> list[Path]:
+    return [p for p in sorted(src.rglob("*.md"))
+            if not {"_build", "generated"} & set(p.relative_to(src).parts)]
+
+
+def path_targets(src: Path, exclude_patterns: list[str]) -> tuple[dict[str, str], list[str]]:
+    """The repository paths the pages and docstrings name, and where each is shown.
+
+    Returns ``(included, sources)``: ``included`` maps a file that a page pulls in with
+    ``{include}`` (``benchmarks/RESULTS.md``) to that page's docname; ``sources`` are the
+    other named text files outside ``docs/``'s pages, which get a source page each.
+    """
+    root = src.parent
+    excluded = Matcher(exclude_patterns)
+    included: dict[str, str] = {}
+    for page in _doc_sources(src):
+        for m in INCLUDE.finditer(page.read_text(encoding="utf-8")):
+            target = (page.parent / m.group(1)).resolve()
+            if target.is_relative_to(root):
+                docname = page.relative_to(src).with_suffix("").as_posix()
+                included[target.relative_to(root).as_posix()] = docname
+    texts = [p.read_text(encoding="utf-8") for p in _doc_sources(src)]
+    texts += [p.read_text(encoding="utf-8") for pkg in ("twolink_gym", "tuning", "agents")
+              for p in sorted((root / pkg).rglob("*.py"))]
+    texts += [(root / p).read_text(encoding="utf-8") for p in included]
+    named = {m.group(1) for text in texts for m in REPO_PATH.finditer(text)}
+    sources = sorted(p for p in named
+                     if (root / p).is_file() and p not in included
+                     and Path(p).suffix in SOURCE_LANGUAGES
+                     and not (p.startswith("docs/") and p.endswith(".md")
+                              and not excluded(p[5:]))
+                     and not p.startswith("notebooks/"))
+    return included, sources
+
+
+def source_page(path: str) -> str:
+    """The page that shows one repository file as it is."""
+    lang = SOURCE_LANGUAGES[Path(path).suffix]
+    return (f"---\norphan: true\n---\n\n# `{path}`\n\n<!-- generated by docs/_ext/twolink_docs.py"
+            f" -->\n\n```{{literalinclude}} /../{path}\n:language: {lang}\n```\n")
+
+
 def generate(app: Sphinx) -> None:
-    """Write ``docs/generated/``: the env pages and the notebook copies."""
+    """Write ``docs/generated/``: the env pages, the notebook copies and the source pages."""
     if not app.config.twolink_generate_pages:
         return
     src = Path(app.srcdir)
@@ -90,6 +157,196 @@ def generate(app: Sphinx) -> None:
     (out / "notebooks").mkdir()
     for nb in sorted((src.parent / "notebooks").glob("*.ipynb")):
         shutil.copy2(nb, out / "notebooks" / nb.name)
+    included, sources = path_targets(src, app.config.exclude_patterns)
+    for path in sources:
+        page = out / "source" / f"{path}.md"
+        page.parent.mkdir(parents=True, exist_ok=True)
+        page.write_text(source_page(path), encoding="utf-8")
+    app.env.twolink_included = included  # type: ignore[attr-defined]
+
+
+def path_docname(app: Sphinx, path: str) -> str | None:
+    """The docname of the page that shows the repository file ``path``, if there is one."""
+    all_docs = app.env.all_docs
+    included = getattr(app.env, "twolink_included", {})
+    stem = posixpath.splitext(path)[0]
+    for docname in (included.get(path),
+                    stem[5:] if path.startswith("docs/") and path.endswith(".md") else None,
+                    f"generated/{stem}" if path.startswith("notebooks/") else None,
+                    f"generated/source/{path}"):
+        if docname and docname in all_docs:
+            return docname
+    return None
+
+
+class RepoPathLinks(SphinxPostTransform):
+    """Repository paths in text and in inline code become links to the page that shows them
+    (:func:`path_docname`); a page never links to itself, code blocks are left alone."""
+
+    default_priority = 900
+    builders = ("html", "dirhtml", "singlehtml")
+    SKIP = (nodes.reference, nodes.literal_block, nodes.title, nodes.raw, nodes.math,
+            nodes.math_block, nodes.comment)
+
+    def _skipped(self, node: nodes.Node) -> bool:
+        parent = node.parent
+        while parent is not None:
+            if isinstance(parent, self.SKIP) or (parent.tagname.startswith("desc_")
+                                                 and parent.tagname != "desc_content"):
+                return True
+            parent = parent.parent
+        return False
+
+    def _ref(self, path: str, child: nodes.Node) -> nodes.Node | None:
+        docname = path_docname(self.app, path)
+        here = self.env.docname
+        if docname is None or docname == here:
+            return None
+        uri = self.app.builder.get_relative_uri(here, docname)
+        ref = nodes.reference("", "", internal=True, refuri=uri, classes=["repo-path"])
+        ref += child
+        return ref
+
+    def run(self, **kwargs: Any) -> None:
+        if self.env.docname.startswith("generated/source/"):
+            return
+        for lit in list(self.document.findall(nodes.literal)):
+            text = lit.astext()
+            m = REPO_PATH.match(text)  # a path, or a test in it (``tests/test_x.py::test_y``)
+            if m and text[m.end():][:2] in ("", "::") and not self._skipped(lit):
+                copy = lit.deepcopy()
+                ref = self._ref(m.group(1), copy)
+                if ref is not None:
+                    lit.replace_self(ref)
+        for text in list(self.document.findall(nodes.Text)):
+            value = str(text)
+            if "/" not in value or not REPO_PATH.search(value) or self._skipped(text) \
+                    or isinstance(text.parent, nodes.literal):
+                continue
+            parts: list[nodes.Node] = []
+            last = 0
+            for m in REPO_PATH.finditer(value):
+                ref = self._ref(m.group(1), nodes.Text(m.group(1)))
+                if ref is None:
+                    continue
+                parts += [nodes.Text(value[last:m.start()]), ref]
+                last = m.end()
+            if parts:
+                parts.append(nodes.Text(value[last:]))
+                text.parent.replace(text, parts)
+
+
+AUTOMODULE = re.compile(r"^\.\. automodule:: (\S+)\n((?:[ \t]+:[\w-]+:.*\n)*)", re.M)
+
+
+def first_sentence(lines: list[str]) -> str:
+    """The first sentence of a docstring's first paragraph, as one line of reST: cut at the
+    first full stop followed by a space that is not inside inline code or a role."""
+    para: list[str] = []
+    for line in lines:
+        if not line.strip():
+            if para:
+                break
+            continue
+        para.append(line.strip())
+    text = " ".join(para)
+    masked = re.sub(r"``.*?``|`[^`]*`", lambda m: "x" * len(m.group()), text)
+    for stop in SENTENCE_END.finditer(masked):
+        if stop.group(1).lower() not in ABBREVIATIONS:
+            return text[:stop.end(1) + 1]
+    return text
+
+
+# a full stop, then the end or a capital: "Eq. (6)" and "a vs. b" do not end a sentence
+SENTENCE_END = re.compile(r"(\S*)\.(?=$|\s+[A-Z`:])")
+ABBREVIATIONS = {"eq", "eqs", "fig", "figs", "e.g", "i.e", "cf", "vs", "sec", "no", "(e.g",
+                 "(i.e", "(cf", "(eq", "(fig"}
+
+
+class ApiIndex(SphinxDirective):
+    """``.. twolink-api-index:: api/simulator api/envs ...``: for each API page, each module
+    it documents with ``automodule`` and each public name of that module's ``__all__`` the
+    page documents (less ``:exclude-members:``), in a table with the first sentence of the
+    name's docstring (as the page shows it: ``autodoc-process-docstring`` applied)."""
+
+    required_arguments = 1
+    final_argument_whitespace = True
+
+    def summary(self, modname: str, name: str, attr_docs: dict[tuple[str, str], list[str]]
+                ) -> str | None:
+        """The first sentence of the name's docstring; None for a constant that autodoc does
+        not document (no comment-string in this module)."""
+        obj = getattr(importlib.import_module(modname), name)
+        if inspect.isclass(obj):
+            what = "exception" if issubclass(obj, BaseException) else "class"
+        elif inspect.isfunction(obj) or inspect.isbuiltin(obj):
+            what = "function"
+        else:
+            what = "data"
+        if what == "data":  # autodoc documents a constant by the comment-string under it
+            doc = attr_docs.get(("", name))
+            if doc is None:
+                return None
+            lines = list(doc)
+        else:
+            lines = (inspect.getdoc(obj) or "").splitlines()
+        self.env.app.emit("autodoc-process-docstring", what, f"{modname}.{name}", obj, {},
+                          lines)
+        return first_sentence(lines)
+
+    def run(self) -> list[nodes.Node]:
+        lines: list[str] = []
+        for page in self.arguments[0].split():
+            path = Path(self.env.srcdir) / f"{page}.md"
+            self.env.note_dependency(str(path))
+            text = path.read_text(encoding="utf-8")
+            lines += [f".. rubric:: :doc:`/{page}`", ""]
+            for m in AUTOMODULE.finditer(text):
+                modname = m.group(1)
+                excluded = set()
+                for opt in m.group(2).splitlines():
+                    if opt.strip().startswith(":exclude-members:"):
+                        excluded = {n.strip() for n in opt.split(":", 2)[2].split(",")}
+                module = importlib.import_module(modname)
+                names = [n for n in getattr(module, "__all__", ())
+                         if n not in excluded and not inspect.ismodule(getattr(module, n))]
+                attr_docs = ModuleAnalyzer.for_module(modname).find_attr_docs()
+                rows = [(n, self.summary(modname, n, attr_docs)) for n in names]
+                rows = [(n, text) for n, text in rows if text is not None]
+                if not rows:
+                    continue
+                lines += [f".. list-table:: :mod:`{modname}`", "   :widths: 1 3",
+                          "   :class: api-index", ""]
+                for n, text in rows:
+                    lines += [f"   * - :py:obj:`~{modname}.{n}`", f"     - {text}"]
+                lines.append("")
+        node = nodes.container(classes=["api-index"])
+        self.state.nested_parse(StringList(lines, source=self.get_source_info()[0]),
+                                self.content_offset, node)
+        return [node]
+
+
+def drop_dataclass_field_types(app: Sphinx, what: str, name: str, obj: Any, options: Any,
+                               args: str | None, retann: str | None) -> None:
+    """A dataclass's own fields are documented as its attributes, with their types and
+    defaults; they are not listed a second time as the constructor's parameters. (Inherited
+    fields, which autodoc does not show as attributes, stay listed as parameters.)"""
+    if what == "class" and dataclasses.is_dataclass(obj):
+        annotations = app.env.current_document.autodoc_annotations.get(name, {})
+        for field in vars(obj).get("__annotations__", {}):
+            annotations.pop(field, None)
+
+
+UNIT = re.compile(r"\[([^\]`:]*\^[^\]`:]*)\]")
+SUPERSCRIPT = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
+
+
+def _units(line: str) -> str:
+    """``[kg m^2]`` -> ``[kg m²]``: exponents inside a bracketed unit as superscripts."""
+    def unit(m: re.Match[str]) -> str:
+        return "[" + re.sub(r"\^(-?\d+)", lambda e: e.group(1).translate(SUPERSCRIPT),
+                            m.group(1)) + "]"
+    return UNIT.sub(unit, line)
 
 
 def process_docstring(app: Sphinx, what: str, name: str, obj: Any, options: Any,
@@ -101,6 +358,7 @@ def process_docstring(app: Sphinx, what: str, name: str, obj: Any, options: Any,
             lines[:] = [f"The ``{env_id}`` environment; its docstring is its page, "
                         f":doc:`/generated/envs/{slug}`.", ""]
             return
+    lines[:] = [_units(line) for line in lines]
     if what not in ("module", "class", "function", "method", "exception", "property"):
         return  # data and attributes: their docstrings are the comment-strings under them
     if name.rsplit(".", 1)[-1].startswith("_"):
@@ -111,12 +369,10 @@ def process_docstring(app: Sphinx, what: str, name: str, obj: Any, options: Any,
 
 
 def _mathml(self: Any, node: nodes.Element, block: bool) -> None:
-    from docutils.utils.math import latex2mathml
-
     tex = node.astext()
     try:
         ml = latex2mathml.tex2mathml(tex, as_block=block)
-    except SyntaxError as exc:
+    except (SyntaxError, ValueError) as exc:  # docutils raises MathError, a ValueError
         logger.warning("math %r: %s", tex, exc, location=node, type="twolink", subtype="math")
         ml = f"<code>{self.encode(tex)}</code>"
     self.body.append(f'<div class="math">{ml}</div>' if block else ml)
@@ -138,4 +394,7 @@ def setup(app: Sphinx) -> dict[str, Any]:
     app.add_config_value("twolink_generate_pages", True, "env")
     app.connect("builder-inited", generate)
     app.connect("autodoc-process-docstring", process_docstring)
+    app.connect("autodoc-process-signature", drop_dataclass_field_types, priority=600)
+    app.add_directive("twolink-api-index", ApiIndex)
+    app.add_post_transform(RepoPathLinks)
     return {"parallel_read_safe": True, "parallel_write_safe": True}
