@@ -185,9 +185,10 @@ _control_law_nb = njit(control_law)
 
 @dataclass(frozen=True)
 class SMCGains(GainSet):
-    """Conventional SMC: ``lam`` [1/s] (surface s = de + lam e) and switching gain ``K``
-    [rad/s^2]. Defaults: ``lam = 20`` (close to the slow pole, 18.3 rad/s, of the paper's NSMC
-    surface s^2 + 50 s + 580) and ``K = 30`` (the paper's ``Kr``). The paper gives neither."""
+    r"""Conventional SMC: ``lam`` [1/s] (surface :math:`s = \dot e + \lambda e`) and switching
+    gain ``K`` [rad/s^2]. Defaults: ``lam = 20`` (close to the slow pole, 18.3 rad/s, of the
+    paper's NSMC surface :math:`s^2 + 50 s + 580`) and ``K = 30`` (the paper's ``Kr``). The
+    paper gives neither."""
 
     _strict: ClassVar[tuple[str, ...]] = ("lam", "K")
     lam: PerJoint = 20.0
@@ -208,9 +209,11 @@ class BoundaryLayerGains(GainSet):
 
 @dataclass(frozen=True)
 class SuperTwistingGains(GainSet):
-    """Super-twisting: ``lam`` [1/s], ``alpha`` [(rad/s)^(1/2)/s], ``beta`` [rad/s^3].
-    Defaults follow Levant's rule alpha = 1.5 sqrt(C), beta = 1.1 C for an assumed bound
-    C = 20 rad/s^3 on the derivative of the unmodelled acceleration: alpha = 6.7, beta = 22."""
+    r"""Super-twisting: ``lam`` [1/s], ``alpha`` [:math:`\sqrt{\mathrm{rad/s}}/\mathrm{s}`],
+    ``beta`` [rad/s^3].
+    Defaults follow Levant's rule :math:`\alpha = 1.5 \sqrt{C}`, :math:`\beta = 1.1\, C` for an
+    assumed bound :math:`C` = 20 rad/s^3 on the derivative of the unmodelled acceleration:
+    alpha = 6.7, beta = 22."""
 
     _strict: ClassVar[tuple[str, ...]] = ("lam", "alpha", "beta")
     lam: PerJoint = 20.0

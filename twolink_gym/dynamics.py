@@ -137,7 +137,8 @@ def inverse_terms(q1, q2, dq1, dq2, u1, u2, L1, L2, m1, m2, g, mode):
 
 @jitable
 def energy_terms(q1, q2, dq1, dq2, L1, L2, m1, m2, g, J1, J2):
-    """Kinetic energy 1/2 dq^T (M + diag J) dq and potential energy V [J]."""
+    r"""Kinetic energy :math:`\tfrac12 \dot q^T (M + \operatorname{diag} J)\, \dot q` and potential
+    energy V [J]."""
     m11, m12, m22 = mass_terms(q2, L1, L2, m1, m2)
     kin = 0.5 * ((m11 + J1) * dq1 * dq1 + 2.0 * m12 * dq1 * dq2 + (m22 + J2) * dq2 * dq2)
     pot = (m1 + m2) * g * L1 * np.cos(q1) + m2 * g * L2 * np.cos(q1 + q2)
@@ -194,7 +195,8 @@ def gravity(q: ArrayLike, params: ArmParams | None = None) -> np.ndarray:
 def forward_dynamics(q: ArrayLike, dq: ArrayLike, tau: ArrayLike,
                      params: ArmParams | None = None,
                      rotor_inertia: ArrayLike = (0.0, 0.0)) -> np.ndarray:
-    """Accelerations ddq = (M + diag J)^-1 (tau - c - G), Eq. (2), shape (..., 2) [rad/s^2].
+    r"""Accelerations :math:`\ddot q = (M + \operatorname{diag} J)^{-1} (\tau - c - G)`, Eq. (2),
+    shape (..., 2) [rad/s^2].
 
     ``rotor_inertia`` (J1, J2) [kg·m^2] adds reflected actuator inertia to M's diagonal.
     """
@@ -222,7 +224,7 @@ def inverse_dynamics(q: ArrayLike, dq: ArrayLike, ddq: ArrayLike,
 
 def kinetic_energy(q: ArrayLike, dq: ArrayLike, params: ArmParams | None = None,
                    rotor_inertia: ArrayLike = (0.0, 0.0)) -> np.ndarray:
-    """T = 1/2 dq^T (M(q) + diag J) dq, shape (...) [J]."""
+    r""":math:`T = \tfrac12 \dot q^T (M(q) + \operatorname{diag} J)\, \dot q`, shape (...) [J]."""
     return _energies(q, dq, params, rotor_inertia)[0]
 
 

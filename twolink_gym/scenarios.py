@@ -68,34 +68,37 @@ def _arr(v: PerJoint) -> np.ndarray:
 
 @dataclass(frozen=True)
 class ActuatorParams:
-    """Maxon EC 45 flat motor + harmonic drive per joint, seen from the joint (docs/design.md §2).
+    r"""Maxon EC 45 flat motor + harmonic drive per joint, seen from the joint (docs/design.md §2).
 
     The paper names only "Maxon EC45 + harmonic drive"; the defaults are the EC 45 flat 50 W,
     24 V winding (maxon catalogue page "EC 45 flat, 50 W") behind a Harmonic Drive CSF-17-100
     (HD product page / CSF-CSG catalogue, rating table 1). ``docs/hardware.md`` lists every
     number with its source and how certain it is. Field by field:
 
-    - ``rotor_inertia`` [kg m^2]: (J_rotor + J_wave_generator) N^2 = (135 g cm^2, maxon; + 79
-      g cm^2, CSF-17 rating table) x 100^2 = 0.214. Added to the *plant's* inertia diagonal only
-      (the controller's model does not know it).
-    - ``viscous`` [N m s/rad] 0.3 and ``coulomb`` [N m] 1.0: joint friction tau_f = b dq +
-      F_c s(dq), s(v) = v / sqrt(v^2 + v_c^2), ``coulomb_velocity`` v_c = 0.01 rad/s (a
-      modelling choice). The paper gives no friction. The datasheets bound Coulomb friction at
-      the joint to 0.86 N m (motor no-load current x k_t x N) up to 3.4 N m (the gear's
-      starting torque x N); the motor's no-load loss alone is 0.13 N m s/rad viscous. The
+    - ``rotor_inertia`` [kg m^2]: :math:`(J_\mathrm{rotor} + J_\mathrm{wave\ generator})\,N^2
+      = (135 + 79)\,\mathrm{g\,cm^2} \times 100^2 = 0.214\,\mathrm{kg\,m^2}` (rotor: maxon;
+      wave generator: CSF-17 rating table). Added to the *plant's* inertia diagonal only (the
+      controller's model does not know it).
+    - ``viscous`` [N m s/rad] 0.3 and ``coulomb`` [N m] 1.0: joint friction
+      :math:`\tau_f = b\,\dot q + F_c\,s(\dot q)`, :math:`s(v) = v / \sqrt{v^2 + v_c^2}`,
+      ``coulomb_velocity`` :math:`v_c` = 0.01 rad/s (a modelling choice). The paper gives no
+      friction. The datasheets bound Coulomb friction at the joint to 0.86 N m (the motor's
+      no-load current :math:`\times\, k_t N`) up to 3.4 N m (the gear's starting torque
+      :math:`\times\, N`); the motor's no-load loss alone is 0.13 N m s/rad viscous. The
       defaults are estimates inside those bounds; ``benchmarks/CALIBRATION.md`` shows how the
       comparison changes across them.
-    - ``torque_limit`` [N m] 40: the drive's 15 A peak (ESCON 50/5 class, an assumption) x
-      k_t x N x 0.7 efficiency = 38 N m, below the gear's 54 N m repeated peak, rounded to 40
-      (which also matches the swing of the paper's Fig. 9).
+    - ``torque_limit`` [N m] 40: the drive's 15 A peak (ESCON 50/5 class, an assumption)
+      :math:`\times\, k_t N \times` 0.7 efficiency = 38 N m, below the gear's 54 N m repeated
+      peak, rounded to 40 (which also matches the swing of the paper's Fig. 9).
     - ``gear_ratio`` 100 (CSF-17-100; the paper gives none); ``torque_constant`` 0.036 N m/A
       (= back-EMF constant in SI), ``resistance`` 0.94 ohm, ``inductance`` 0.36 mH (maxon, 24 V
       winding, phase to phase); ``supply_voltage`` 24 V (the winding's nominal voltage).
-    - ``current_loop=True``: L di/dt = V - R i - k_t N dq per motor, a PI current controller at
-      the plant rate (20 kHz at the 50 us step) on the current filtered by a 2nd-order filter
-      (zeta = 0.9, omega0 = 3000 rad/s, paper section 5.2), PI gains from pole-zero
-      cancellation at ``current_bandwidth`` = 1000 rad/s (Kp = L w, Ki = R w; a choice: below
-      the 3000 rad/s feedback filter). The current limit is ``torque_limit / (k_t N)``.
+    - ``current_loop=True``: :math:`L\,di/dt = V - R\,i - k_t N \dot q` per motor, a PI
+      current controller at the plant rate (20 kHz at the 50 us step) on the current filtered
+      by a 2nd-order filter (:math:`\zeta` = 0.9, :math:`\omega_0` = 3000 rad/s, paper section
+      5.2), PI gains from pole-zero cancellation at ``current_bandwidth`` :math:`\omega` = 1000
+      rad/s (:math:`K_p = L\omega`, :math:`K_i = R\omega`; a choice: below the 3000 rad/s
+      feedback filter). The current limit is ``torque_limit / (k_t N)``.
     """
 
     enabled: bool = True

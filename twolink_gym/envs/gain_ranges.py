@@ -88,10 +88,11 @@ class GainRange:
 
 def gain_ranges(controller: str, overrides: Mapping[str, tuple[float, float]] | None = None
                 ) -> tuple[GainRange, ...]:
-    """The ranges of ``controller``'s tuned gains, in action order.
+    r"""The ranges of ``controller``'s tuned gains, in action order.
 
     ``overrides`` maps a gain name to its own ``(low, high)``, 0 < low <= high: centre
-    sqrt(low high), factor sqrt(high / low) (low == high fixes the gain).
+    :math:`\sqrt{\mathrm{low} \cdot \mathrm{high}}`, factor :math:`\sqrt{\mathrm{high} /
+    \mathrm{low}}` (low == high fixes the gain).
     """
     if controller not in GAIN_RANGE_FACTORS:
         raise ValueError(f"controller must be one of {sorted(GAIN_RANGE_FACTORS)} for the gains "

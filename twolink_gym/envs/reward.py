@@ -92,13 +92,16 @@ class RewardWeights:
 
 @dataclass(frozen=True)
 class RewardRefs:
-    """Normalising references of the reward, measured at the baseline (:func:`measure_reward_refs`).
+    r"""Normalising references of the reward, measured at the baseline
+    (:func:`measure_reward_refs`).
 
-    ``error`` e_ref [rad] = sqrt(mean_j rms_error_j^2); ``tv_rate`` TV_ref [N m/s] =
-    mean_j tv_rate_j; ``dtau_sq`` [N^2 m^2] = mean over joints and control steps of the squared
-    torque change; ``torque`` tau_ref [N m] = sqrt(mean_j rms_torque_j^2). Means are also over
-    the seeds the references were measured on. Each in [1e-9, 1e9] (the lower bound keeps a
-    normalised term finite: 1e-200 would overflow).
+    ``error`` :math:`e_\mathrm{ref} = \sqrt{\operatorname{mean}_j \mathrm{rms\_error}_j^2}` [rad];
+    ``tv_rate`` :math:`\mathrm{TV}_\mathrm{ref} = \operatorname{mean}_j \mathrm{tv\_rate}_j`
+    [N m/s]; ``dtau_sq`` [N^2 m^2] = mean over joints and control steps of the squared torque
+    change; ``torque``
+    :math:`\tau_\mathrm{ref} = \sqrt{\operatorname{mean}_j \mathrm{rms\_torque}_j^2}` [N m].
+    Means are also over the seeds the references were measured on. Each in [1e-9, 1e9] (the
+    lower bound keeps a normalised term finite: 1e-200 would overflow).
     """
 
     error: float
