@@ -3,15 +3,24 @@
 The site is built once per session, exactly as ``CONTRIBUTING.md`` says
 (``sphinx-build -W --keep-going -b html docs OUT``), in a fresh process; a warning (a broken
 cross-reference, a dead internal link, a public name without a docstring, a docstring that is
-not valid reStructuredText) fails the build. It is then served on loopback and opened in
-headless Chromium (tests/browser_util.py): the front page with its figure, the
-getting-started page, the environments page and a generated env page, and the search page
-finding an API name; no console or page error and no failed request may occur. Screenshots go
-to ``$TWOLINK_ARTIFACTS/docs`` (else the test's tmp folder).
+not valid reStructuredText, a formula the MathML converter cannot read) fails the build.
+
+On the built pages: the notebooks keep their committed figures; the API reference shows numpy's
+``ArrayLike`` by name, lists a dataclass's fields once, has an index of every name it
+documents, and links every repository path it names; no page writes maths as ASCII
+``sqrt(...)``. The site is then served on loopback and opened in headless Chromium
+(tests/browser_util.py) at 1280 px wide: the front page with its figure, the getting-started
+page, the environments page and a generated env page, each notebook page with every table its
+outputs display rendered as a table (counted from the notebook's own outputs), no code block
+wider than its box on the pages with long commands, and the search page finding an API name;
+no console or page error and no failed request may occur. Screenshots go to
+``$TWOLINK_ARTIFACTS/docs`` (else the test's tmp folder).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import html
 import json
 import re
 import subprocess
@@ -22,6 +31,8 @@ from pathlib import Path
 
 import pytest
 
+import twolink_gym
+
 ROOT = Path(__file__).resolve().parents[1]
 TESTS = Path(__file__).resolve().parent
 sys.path.insert(0, str(TESTS))
@@ -29,6 +40,43 @@ try:
     from browser_util import artifacts_dir, browser_page, free_port, server
 finally:
     sys.path.remove(str(TESTS))
+sys.path.insert(0, str(ROOT / "docs" / "_ext"))
+try:  # a repository path as the pages write it, and the text files a source page can show
+    from twolink_docs import REPO_PATH, SOURCE_LANGUAGES
+finally:
+    sys.path.remove(str(ROOT / "docs" / "_ext"))
+
+
+NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
+# the pages with the longest command lines: none may run out of its box
+WIDE_CODE_PAGES = ("getting-started", "contributing", "tuning", "agents", "deploy",
+                   "identify", "api/simulator")
+
+
+def displayed_tables(ipynb: Path) -> int:
+    """How many tables the notebook's saved outputs display: GitHub-style tables in its
+    Markdown outputs, ``<table>`` elements in its HTML outputs (HTML wins where both are)."""
+    from markdown_it import MarkdownIt  # noqa: PLC0415  the docs extra (myst-parser's parser)
+
+    md = MarkdownIt("commonmark").enable("table")
+    n = 0
+    for cell in json.loads(ipynb.read_text(encoding="utf-8"))["cells"]:
+        for out in cell.get("outputs", []):
+            data = out.get("data", {})
+            if "text/html" in data:
+                n += "".join(data["text/html"]).count("<table")
+            elif "text/markdown" in data:
+                n += sum(tok.type == "table_open"
+                         for tok in md.parse("".join(data["text/markdown"])))
+    return n
+
+
+def prose(page_html: str) -> str:
+    """The text of a page's article without its code blocks, maths and signatures."""
+    body = page_html[page_html.find("<article"):page_html.find("</article>")]
+    for pattern in (r"<math.*?</math>", r"<pre.*?</pre>", r'<dt class="sig.*?</dt>'):
+        body = re.sub(pattern, " ", body, flags=re.S)
+    return html.unescape(re.sub(r"<[^>]+>", "", body))
 
 
 def sphinx_build(src: Path, out: Path) -> subprocess.CompletedProcess:
@@ -62,7 +110,7 @@ def test_the_site_has_its_pages(site):
         assert f'id="{name}"' in api, f"{name} is not in the API reference"
     # the notebooks are rendered with their committed outputs, not re-executed: every figure
     # saved in a notebook is an image file on its page
-    for ipynb in sorted((ROOT / "notebooks").glob("*.ipynb")):
+    for ipynb in NOTEBOOKS:
         saved = sum("image/png" in out.get("data", {})
                     for cell in json.loads(ipynb.read_text(encoding="utf-8"))["cells"]
                     for out in cell.get("outputs", []))
@@ -70,6 +118,69 @@ def test_the_site_has_its_pages(site):
         imgs = re.findall(r'<img[^>]*src="([^"]+)"', html.read_text(encoding="utf-8"))
         assert saved > 0 and len(imgs) == saved, (ipynb.name, saved, imgs)
         assert all((html.parent / src).is_file() for src in imgs), imgs
+
+
+def test_the_api_reference_reads_well(site):
+    pages = {p.stem: p.read_text(encoding="utf-8") for p in sorted((site / "api").glob("*.html"))}
+    api = "".join(pages.values())
+    # numpy's ArrayLike by its name, not the union it stands for
+    assert "ArrayLike" in api and "_SupportsArray" not in api
+    # a dataclass's fields once: its own as attributes (not again as the constructor's
+    # parameters), inherited ones (autodoc shows no attribute for them) as parameters
+    dataclasses_shown = 0
+    for name in twolink_gym.__all__:
+        obj = getattr(twolink_gym, name)
+        start = api.find(f'id="twolink_gym.{name}"')
+        if not (isinstance(obj, type) and dataclasses.is_dataclass(obj)) or start < 0:
+            continue
+        own_fields = set(vars(obj).get("__annotations__", {}))
+        head = api[start:api.find(f'id="twolink_gym.{name}.', start)]  # before its members
+        for field in (f.name for f in dataclasses.fields(obj) if not f.name.startswith("_")):
+            attribute = f'id="twolink_gym.{name}.{field}"' in api
+            parameter = f"<strong>{field}</strong>" in head
+            assert attribute != parameter and attribute == (field in own_fields), (
+                f"{name}.{field}: shown as attribute {attribute}, as parameter {parameter}")
+        dataclasses_shown += 1
+    assert dataclasses_shown >= 5
+    # the index: one row per name the API pages document, each a link with a summary
+    index = (site / "api.html").read_text(encoding="utf-8")
+    index = index[index.find("<article"):index.find("</article>")]
+    rows = re.findall(r"<tr[^>]*>\s*<td>(.*?)</td>\s*<td>(.*?)</td>", index, re.S)
+    linked = {m.group(1).split("#")[1] for cell, _ in rows
+              for m in [re.search(r'href="([^"]+#[^"]+)"', cell)] if m}
+    assert all(re.sub(r"<[^>]+>", "", summary).strip() for _, summary in rows)
+    modules = {m for text in pages.values() for m in re.findall(r'id="module-([\w.]+)"', text)}
+    documented = {i for text in pages.values() for i in re.findall(
+        r'<dl class="py (?:function|class|data|exception)">\s*<dt class="sig sig-object py" '
+        r'id="([\w.]+)"', text) if i.rsplit(".", 1)[0] in modules}
+    assert len(documented) > 100 and linked == documented, (
+        sorted(documented - linked)[:10], sorted(linked - documented)[:10])
+    # every repository path an API page names is a link to the page that shows the file (a
+    # binary file, a model's weights, has no page)
+    for stem, text in pages.items():
+        unlinked = [m.group(1) for m in REPO_PATH.finditer(prose(re.sub(
+            r"<a [^>]*>.*?</a>", " ", text, flags=re.S)))
+            if (ROOT / m.group(1)).is_file()
+            and Path(m.group(1)).suffix in {*SOURCE_LANGUAGES, ".ipynb"}]
+        assert not unlinked, f"api/{stem}: repository paths as plain text: {unlinked}"
+    links = re.findall(r'<a class="repo-path[^"]*" href="([^"#]+)', pages["simulator"])
+    assert len(links) >= 10 and all((site / "api" / h).is_file() for h in links), links
+
+
+def test_the_pages_write_maths_as_maths(site):
+    """Formulas are MathML (``$...$`` on the pages, ``:math:`` in docstrings), not ASCII."""
+    for page in sorted(site.rglob("*.html")):
+        rel = page.relative_to(site).as_posix()
+        if rel.startswith(("_modules/", "generated/source/", "_static/")):
+            continue
+        text = prose(page.read_text(encoding="utf-8"))
+        assert "sqrt(" not in text, f"{rel}: {text[text.find('sqrt(') - 60:][:120]!r}"
+    for md in sorted((ROOT / "docs").glob("*.md")):
+        page = site / f"{md.stem}.html"
+        text = prose(page.read_text(encoding="utf-8"))
+        carets = re.findall(r"\S*\^\S*", text)
+        assert not carets, f"{md.name}: ASCII powers {carets[:5]}"
+    assert "<math" in (site / "design.html").read_text(encoding="utf-8")
 
 
 def test_a_public_name_without_a_docstring_fails_the_build(tmp_path):
@@ -104,7 +215,8 @@ def test_the_site_renders_in_a_browser(site, tmp_path):
     base = f"http://127.0.0.1:{port}"
     cmd = [sys.executable, "-m", "http.server", str(port), "--bind", "127.0.0.1",
            "--directory", str(site)]
-    with server(cmd, f"{base}/index.html", tmp_path / "http.log"), browser_page() as b:
+    with server(cmd, f"{base}/index.html", tmp_path / "http.log"), \
+            browser_page(width=1280, height=900) as b:
         page = b.page
         page.goto(f"{base}/index.html", wait_until="networkidle")
         assert "twolink-gym" in page.title()
@@ -126,6 +238,30 @@ def test_the_site_renders_in_a_browser(site, tmp_path):
         assert page.locator("h2", has_text="Action Space").count() == 1
         assert page.locator("table").count() >= 2
         page.screenshot(path=str(shots / "residual-v0.png"), full_page=True)
+
+        # every table a notebook's outputs display is a table on its page, not raw text
+        for ipynb in NOTEBOOKS:
+            page.goto(f"{base}/generated/notebooks/{ipynb.stem}.html", wait_until="networkidle")
+            tables = page.locator("div.cell_output table")
+            expected = displayed_tables(ipynb)
+            assert tables.count() == expected, (ipynb.name, tables.count(), expected)
+            raw = page.locator("div.cell_output p", has_text=re.compile(r"\|\s*-{3}"))
+            assert raw.count() == 0, (ipynb.name, raw.first.inner_text()[:200])
+            if expected:
+                tables.first.scroll_into_view_if_needed()
+                assert tables.first.is_visible()
+                page.screenshot(path=str(shots / f"{ipynb.stem}-table.png"), full_page=False)
+
+        # no code block runs out of its box at 1280 px (a cut-off command looks complete)
+        for name in WIDE_CODE_PAGES:
+            page.goto(f"{base}/{name}.html", wait_until="networkidle")
+            wide = page.evaluate("""() => [...document.querySelectorAll("article pre")]
+                .filter(p => p.scrollWidth > p.clientWidth + 1)
+                .map(p => p.innerText.split("\\n")[0].slice(0, 80))""")
+            assert page.locator("article pre").count() > 0, name
+            assert wide == [], f"{name}: code blocks wider than their box: {wide}"
+        page.goto(f"{base}/getting-started.html#install", wait_until="networkidle")
+        page.screenshot(path=str(shots / "getting-started-install.png"), full_page=False)
 
         # the search box of the API reference: Sphinx's search index, in the browser
         page.goto(f"{base}/api.html", wait_until="networkidle")
