@@ -236,14 +236,15 @@ def robust_std(x: np.ndarray) -> float:
 
 
 def estimate_period(t: np.ndarray, regular: np.ndarray) -> PeriodEstimate:
-    """The period [s] of the rows ``t`` (n,) [s] from its ``regular`` (n - 1,) steps (module
+    r"""The period [s] of the rows ``t`` (n,) [s] from its ``regular`` (n - 1,) steps (module
     docstring). Outliers are left out first: steps (and, for the line, rows) more than 5
     robust standard deviations (1.4826 MAD) plus two timestamp quanta from the rest. With
     independent jitter of the instants (lag-1 correlation of the steps under -1/4), the common
-    slope of a line through each run of regular rows, ``P = sum_r sum_i (i - i_r)(t_i - t_r) /
-    sum_r sum_i (i - i_r)^2``, with standard error ``s / sqrt(sum (i - i_r)^2)`` (``s`` the
-    residuals' standard deviation); with independent steps, their mean, with standard error
-    ``std / sqrt(count)``. ``regular`` needs at least 2 steps."""
+    slope of a line through each run :math:`r` of regular rows,
+    :math:`P = \sum_r \sum_i (i - i_r)(t_i - t_r) / \sum_r \sum_i (i - i_r)^2`, with standard
+    error :math:`s / \sqrt{\sum (i - i_r)^2}` (:math:`s` the residuals' standard deviation);
+    with independent steps, their mean, with standard error :math:`\sigma / \sqrt{n}`.
+    ``regular`` needs at least 2 steps."""
     t = np.asarray(t, dtype=np.float64)
     dt = np.diff(t)
     s = dt[regular]
