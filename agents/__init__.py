@@ -28,29 +28,13 @@ generic top-level name that other distributions also install. Modules:
 - :mod:`agents.cli`: the commands ``TRAIN`` and ``EVALUATE``, ``train_main(argv)``,
   ``evaluate_main(argv)``.
 
-Importing ``agents`` imports neither torch nor stable-baselines3: the names above are loaded
-on first use (PEP 562), and the modules that need SB3 import it. ``agents`` imports
-``twolink_gym`` and never ``tuning``.
+Importing ``agents`` imports neither torch nor stable-baselines3: :mod:`agents.api` and the
+modules it loads import them inside the functions that build, train or export a model.
+``agents`` imports ``twolink_gym`` and never ``tuning``.
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from .api import EvaluationReport, TrainRun, evaluate, train
 
 __all__ = ["EvaluationReport", "TrainRun", "evaluate", "train"]
-
-if TYPE_CHECKING:
-    from .api import EvaluationReport, TrainRun, evaluate, train
-
-
-def __getattr__(name: str) -> Any:
-    """The public API, imported from :mod:`agents.api` on first use."""
-    if name in __all__:
-        from . import api
-
-        return getattr(api, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted([*globals(), *__all__])

@@ -23,6 +23,8 @@ The bootstrap is seeded (``seed``): the same scores give the same intervals, bit
 
 from __future__ import annotations
 
+import csv
+import io
 import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -30,6 +32,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy.stats import trim_mean
+
+from twolink_gym.errors import InputError
 
 __all__ = ["Interval", "iqm", "interval_estimates", "plot_intervals", "policy_intervals",
            "interval_table", "interval_csv", "score_matrices", "BOOTSTRAP_REPS",
@@ -80,18 +85,16 @@ def iqm(scores: np.ndarray) -> float:
     """The interquartile mean of all entries of ``scores``: the mean of the entries between
     the 25th and 75th percentiles, as ``scipy.stats.trim_mean(x, 0.25)`` (rliable's
     ``aggregate_iqm``): with n entries, the int(0.25 n) smallest and largest are dropped."""
-    from scipy.stats import trim_mean
-
     return float(trim_mean(np.asarray(scores, dtype=np.float64).reshape(-1), 0.25))
 
 
 def _matrix(name: str, scores: Any) -> np.ndarray:
     m = np.asarray(scores, dtype=np.float64)
     if m.ndim != 2 or m.shape[0] < 1 or m.shape[1] < 1:
-        raise ValueError(f"scores of {name!r} must be a (runs, worlds) matrix, got shape "
+        raise InputError(f"scores of {name!r} must be a (runs, worlds) matrix, got shape "
                          f"{m.shape}")
     if np.isnan(m).any():
-        raise ValueError(f"scores of {name!r} hold NaN")
+        raise InputError(f"scores of {name!r} hold NaN")
     return m
 
 
@@ -101,13 +104,13 @@ def interval_estimates(scores: Mapping[str, Any], *, reps: int = BOOTSTRAP_REPS,
     score matrix (module docstring), by name. All matrices must have the same worlds
     (columns). A matrix with inf entries (diverged episodes) is not bootstrapped: its
     :class:`Interval` is inf with the count in ``diverged``."""
-    from rliable import library as rly
-    from rliable import metrics
+    from rliable import library as rly  # noqa: PLC0415  optional: the rl extra
+    from rliable import metrics  # noqa: PLC0415  optional: the rl extra
 
     mats = {name: _matrix(name, s) for name, s in scores.items()}
     widths = {m.shape[1] for m in mats.values()}
     if len(widths) > 1:
-        raise ValueError(f"every policy must be scored on the same worlds, got "
+        raise InputError(f"every policy must be scored on the same worlds, got "
                          f"{ {k: m.shape[1] for k, m in mats.items()} }")
     out = {}
     for name, m in mats.items():  # one seeded bootstrap per policy: independent of the others
@@ -138,8 +141,9 @@ def plot_intervals(intervals: Mapping[str, Mapping[str, Interval]], path: str | 
                    highlight: Sequence[str] = ()) -> Path:
     """An interval plot: one panel per metric (``intervals[metric][policy]``), each policy's
     IQM as a dot with its 95 % interval as a bar (rliable's style), written to ``path``."""
-    import matplotlib.style
-    from matplotlib.figure import Figure  # no pyplot: no global backend or figure state
+    # matplotlib (~0.35 s) only when a figure is drawn; no pyplot: no global backend or state
+    import matplotlib.style  # noqa: PLC0415  lazy: import cost, only for a figure
+    from matplotlib.figure import Figure  # noqa: PLC0415  lazy: import cost, only for a figure
 
     metrics_ = list(intervals)
     names = list(next(iter(intervals.values())))
@@ -201,9 +205,6 @@ def interval_table(intervals: Mapping[str, Mapping[str, Interval]]) -> str:
 
 def interval_csv(intervals: Mapping[str, Mapping[str, Interval]]) -> str:
     """CSV: policy, runs, worlds, then per metric iqm, ci_low, ci_high, diverged."""
-    import csv
-    import io
-
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(["policy", "runs", "worlds"] + [f"{k}_{c}" for k in intervals

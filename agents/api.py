@@ -18,6 +18,7 @@ pickled code (SB3's ``load``): trusted files only; an agent in the portable form
 
 from __future__ import annotations
 
+import glob
 import json
 import math
 from collections.abc import Mapping, Sequence
@@ -25,14 +26,29 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from twolink_gym.controllers import CONTROLLERS
+from twolink_gym.errors import InputError
 from twolink_gym.files import atomic_write_text, ensure_dir
-from twolink_gym.scenarios import Scenario
+from twolink_gym.scenarios import Scenario, get_scenario
+from twolink_gym.shifts import SHIFT_NAMES, SHIFTS, shifted
 from twolink_gym.validation import check_int
 
 from . import training
-from .aggregate import Interval
+from .aggregate import Interval, interval_table, policy_intervals
 from .config import AgentConfig, parse_seeds, progress_overrides, resolve_config, with_overrides
-from .episodes import EpisodeResults, PolicyEntry
+from .episodes import (
+    COMMON_ENV_KEYS,
+    EpisodeResults,
+    PolicyEntry,
+    baseline_entry,
+    evaluate_policies,
+    make_env,
+)
+from .formats import load_agent, load_settings
+from .model_io import shipped_model
+from .portable import is_portable, portable_label, shipped_portable
+from .report import summary_json as summary_data
+from .report import summary_table, write_intervals, write_report
 from .seeds import seed_models
 from .training import TrainRun
 
@@ -101,10 +117,10 @@ def train(config: AgentConfig | str | Path | None = None, *, algo: str | None = 
                                       ("steps", steps), ("seed", seed), ("n_envs", n_envs))
                  if v is not None] + (["overrides"] if overrides else [])
         if given:
-            raise ValueError(f"resume continues the run in out with its own config.toml; it "
+            raise InputError(f"resume continues the run in out with its own config.toml; it "
                              f"does not take {', '.join(given)}")
         if out is None:
-            raise ValueError("resume needs out, the folder of the run to continue")
+            raise InputError("resume needs out, the folder of the run to continue")
         cfg = with_overrides(training.resume_config(out), progress_overrides(progress))
         return training.train(cfg, out, command=command, verbose=verbose, resume=True)
     cfg = resolve_config(config, algo=algo, env=env, steps=steps, seed=seed, n_envs=n_envs,
@@ -159,9 +175,6 @@ def model_path(text: str | Path) -> Path:
     agent shipped in ``agents/models/`` (the SB3 zip, which can also resume training), or
     ``shipped-portable`` / ``shipped-portable:NAME`` for the same agent in the portable format
     (``agents/models/NAME/``: JSON and safetensors, loaded without unpickling anything)."""
-    from .model_io import shipped_model
-    from .portable import shipped_portable
-
     text = str(text)
     if text == "shipped-portable" or text.startswith("shipped-portable:"):
         return shipped_portable(text.split(":", 1)[1] if ":" in text else "residual_sac")
@@ -174,10 +187,8 @@ def parse_baselines(baselines: Sequence[str | tuple[str, str | Path | None]],
                     gains: str | Path | None = None) -> list[tuple[str, str | None]]:
     """(controller name, gains file or None) of every ``--baseline NAME[=FILE]`` (or a pair),
     ``gains`` (``--gains``: needs exactly one baseline) applied to one without a file."""
-    from twolink_gym.controllers import CONTROLLERS
-
     if gains is not None and len(baselines) != 1:
-        raise ValueError("--gains needs exactly one --baseline (the controller the gains are "
+        raise InputError("--gains needs exactly one --baseline (the controller the gains are "
                          "for); with several, write --baseline NAME=FILE")
     texts = [spec if isinstance(spec, str) else
              f"{spec[0]}={'' if spec[1] is None else spec[1]}" for spec in baselines]
@@ -186,24 +197,22 @@ def parse_baselines(baselines: Sequence[str | tuple[str, str | Path | None]],
         name, _, file = text.partition("=")
         name = name.strip().lower()
         if name not in CONTROLLERS or CONTROLLERS[name].gains_type is None:
-            raise ValueError(f"--baseline must be a controller with gains, one of "
+            raise InputError(f"--baseline must be a controller with gains, one of "
                              f"{sorted(c for c, k in CONTROLLERS.items() if k.gains_type)}, "
                              f"optionally =GAINS_FILE; got {text!r}")
         out.append((name, file or (None if gains is None else str(gains)) or None))
     if len(set(out)) != len(out):
-        raise ValueError(f"--baseline: the same baseline twice in {texts}")
+        raise InputError(f"--baseline: the same baseline twice in {texts}")
     return out
 
 
 def check_layout(settings: Any, kwargs: dict[str, Any], path: Path) -> None:
     """The env rebuilt from an agent's saved settings (``kwargs``: with ``--scenario`` and
     ``--duration`` applied) must observe and act as the model was trained to."""
-    from .episodes import make_env
-
     try:
         env = make_env(settings.env_id, kwargs)
     except ValueError as exc:
-        raise ValueError(f"--model {path}: its settings (with --scenario, --duration "
+        raise InputError(f"--model {path}: its settings (with --scenario, --duration "
                          f"applied) do not make a {settings.env_id} env ({exc})") from None
     try:
         now = env.observation_layout.to_dict()
@@ -212,11 +221,11 @@ def check_layout(settings: Any, kwargs: dict[str, Any], path: Path) -> None:
         env.close()
     saved = settings.observation_layout
     if now["names"] != saved.get("names") or now["scales"] != saved.get("scales"):
-        raise ValueError(f"--model {path}: the env rebuilt from its settings observes "
+        raise InputError(f"--model {path}: the env rebuilt from its settings observes "
                          f"{now['names']} with scales {now['scales']}, but the model was "
                          f"trained on {saved.get('names')} / {saved.get('scales')}")
     if act != settings.action_dim:
-        raise ValueError(f"--model {path}: action dimension {act} != the model's "
+        raise InputError(f"--model {path}: action dimension {act} != the model's "
                          f"{settings.action_dim}")
 
 
@@ -226,13 +235,11 @@ def expand_models(text: str | Path) -> tuple[str | None, list[Path]]:
     a glob (``runs/x/seed_*/best_model``: matching the models' files or their names without
     ``.zip``) one policy over its matches, in sorted order; any
     other value (a path, ``shipped`` ...) a single agent (label None)."""
-    import glob
-
     raw = str(text)
     if any(c in raw for c in "*?["):
         found = sorted(glob.glob(raw)) or sorted(glob.glob(raw + ".zip"))
         if not found:
-            raise ValueError(f"--model: no file or folder matches {raw!r}")
+            raise InputError(f"--model: no file or folder matches {raw!r}")
         paths: list[Path] = []
         for f in found:
             stem = f.removesuffix(".zip").removesuffix(".json")
@@ -313,21 +320,14 @@ def evaluate(models: Sequence[str | Path] = (),
     >>> sorted(report.paths)                          # the files written into out
     ['episodes.csv', 'intervals.csv', 'intervals.md', 'results.json', 'table.csv', 'table.md']
     """
-    from .aggregate import interval_table, policy_intervals
-    from .episodes import COMMON_ENV_KEYS, baseline_entry, evaluate_policies
-    from .formats import load_agent, load_settings
-    from .portable import is_portable, portable_label
-    from .report import summary_json as summary_data
-    from .report import summary_table, write_intervals, write_report
-
     if isinstance(models, (str, Path)) or isinstance(baselines, str):
-        raise ValueError("models and baselines must be sequences (of paths, of names), not "
+        raise InputError("models and baselines must be sequences (of paths, of names), not "
                          "one value")
     models, baselines = list(models), list(baselines)
     if not models and not baselines:
-        raise ValueError("give --model PATH and/or --baseline NAME")
+        raise InputError("give --model PATH and/or --baseline NAME")
     if gains is not None and len(baselines) != 1:
-        raise ValueError("--gains needs exactly one --baseline (the controller the gains are "
+        raise InputError("--gains needs exactly one --baseline (the controller the gains are "
                          "for); with several, write --baseline NAME=FILE")
     seed_list = parse_seeds(seeds if isinstance(seeds, (str, int)) else list(seeds), "--seeds")
     specs = parse_baselines(baselines, gains)
@@ -336,10 +336,10 @@ def evaluate(models: Sequence[str | Path] = (),
         ensure_dir(Path(summary_json).parent, "--json")
     record_seed = seed_list[0] if figure_seed is None else figure_seed
     if record_seed not in seed_list:
-        raise ValueError(f"--figure-seed must be one of --seeds, got {record_seed}")
+        raise InputError(f"--figure-seed must be one of --seeds, got {record_seed}")
     if duration is not None and not (isinstance(duration, (int, float))
                                      and 0 < duration < math.inf):
-        raise ValueError(f"--duration must be a finite number > 0 s, got {duration}")
+        raise InputError(f"--duration must be a finite number > 0 s, got {duration}")
 
     agent_entries: list[PolicyEntry] = []
     notes: list[str] = []
@@ -365,7 +365,7 @@ def evaluate(models: Sequence[str | Path] = (),
             settings.train.get("validation_seeds", []))
         clash = sorted(seen & set(seed_list))
         if clash and not allow_training_worlds:
-            raise ValueError(f"--seeds: worlds {clash} were used in training or validation of "
+            raise InputError(f"--seeds: worlds {clash} were used in training or validation of "
                              f"{path}; choose others (or --allow-training-worlds)")
         check_layout(settings, kwargs, path)
         model, _ = load_agent(path)  # a portable agent: JSON and safetensors, no pickle
@@ -419,17 +419,13 @@ def evaluate(models: Sequence[str | Path] = (),
 
 def _baseline(name: str, gains_file: str | None, common: dict[str, Any]) -> PolicyEntry:
     """Baseline ``name`` with its default gains or those of ``gains_file``, on ``common``."""
-    from .episodes import baseline_entry
-
     gains = None
     if gains_file is not None:
-        from twolink_gym.controllers import CONTROLLERS
-
         gt = CONTROLLERS[name].gains_type
         if gt is None:
-            raise ValueError(f"--baseline {name}: controller {name!r} takes no gains")
+            raise InputError(f"--baseline {name}: controller {name!r} takes no gains")
         if not Path(gains_file).is_file():
-            raise ValueError(f"--baseline/--gains {gains_file}: no such file")
+            raise InputError(f"--baseline/--gains {gains_file}: no such file")
         gains = gt.load(gains_file)
     label = f"{name.upper()} ({gains_file or 'default gains'})"
     return baseline_entry(name, common, gains=gains, label=label,
@@ -464,16 +460,13 @@ def evaluate_shifts(models: Sequence[str | Path] = (),
     ``out/shifts.md`` and ``out/shifts.csv``: per policy and world family, the IQM of
     rms_error and tv_rate with its 95 % interval. ``kwargs`` go to :func:`evaluate`
     (``seeds``, ``duration``, ``gains`` ...; not ``scenario``, which the shifts set)."""
-    from twolink_gym.scenarios import get_scenario
-    from twolink_gym.shifts import SHIFT_NAMES, SHIFTS, shifted
-
     if "scenario" in kwargs:
-        raise ValueError("--scenario does not go with --shift (the shifts set the scenario; "
+        raise InputError("--scenario does not go with --shift (the shifts set the scenario; "
                          "--shift-base names the one they shift)")
     names = list(SHIFT_NAMES if shifts is None else shifts)
     for n in names:
         if n not in SHIFT_NAMES:
-            raise ValueError(f"--shift must name shifts among {list(SHIFT_NAMES)}, got {n!r}")
+            raise InputError(f"--shift must name shifts among {list(SHIFT_NAMES)}, got {n!r}")
     root = ensure_dir(out, "--out")
     families: list[tuple[str, Any]] = [(IN_DISTRIBUTION, get_scenario(base))]
     families += [(n, shifted(n, base)) for n in names]

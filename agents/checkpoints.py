@@ -48,6 +48,7 @@ from typing import Any
 
 import numpy as np
 
+from twolink_gym.errors import InputError
 from twolink_gym.files import atomic_output, atomic_write_text
 
 __all__ = ["FORMAT", "checkpoint_paths", "env_generators", "get_rng_state",
@@ -71,7 +72,7 @@ def checkpoint_paths(folder: Path, n: int) -> dict[str, Path]:
 
 def get_rng_state() -> dict[str, Any]:
     """Python's, numpy's global and torch's CPU generator states, as JSON-ready data."""
-    import torch
+    import torch  # noqa: PLC0415  optional: the rl extra (agents.training loads this module)
 
     # SB3 samples replay batches and TD3 noise from the legacy global generator
     name, keys, pos, has_gauss, cached = np.random.get_state()  # noqa: NPY002
@@ -83,7 +84,7 @@ def get_rng_state() -> dict[str, Any]:
 
 def restore_rng_state(state: dict[str, Any]) -> None:
     """Inverse of :func:`get_rng_state`."""
-    import torch
+    import torch  # noqa: PLC0415  optional: the rl extra (agents.training loads this module)
 
     version, internal, gauss = state["python"]
     random.setstate((version, tuple(internal), gauss))
@@ -116,7 +117,7 @@ def restore_env_generators(venv: Any, states: list[dict[str, Any] | None]) -> No
     draws the world the saved run would have drawn next."""
     env = _arms(venv)
     if len(states) != env.num_envs:
-        raise ValueError(f"the checkpoint has {len(states)} arms' generators, the env "
+        raise InputError(f"the checkpoint has {len(states)} arms' generators, the env "
                          f"{env.num_envs} arms")
     env.set_arm_rng_states(list(states))
 
@@ -145,9 +146,9 @@ def read_state(path: Path) -> dict[str, Any]:
     try:
         data = json.loads(Path(path).read_text(encoding="utf-8"), object_hook=_decode)
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ValueError(f"--resume: cannot read checkpoint state {path}: {exc}") from None
+        raise InputError(f"--resume: cannot read checkpoint state {path}: {exc}") from None
     if not isinstance(data, dict) or data.get("format") != FORMAT:
-        raise ValueError(f"--resume: {path} is not a twolink checkpoint state (format "
+        raise InputError(f"--resume: {path} is not a twolink checkpoint state (format "
                          f"{FORMAT!r})")
     return data
 
@@ -193,7 +194,7 @@ def newest_complete(folder: Path, off_policy: bool) -> tuple[int, dict[str, Any]
             if state.get("best_row") is None or (p["best_zip"].is_file()
                                                  and p["best_json"].is_file()):
                 return n, state
-    raise ValueError(f"--resume: no complete checkpoint in {folder} (a run writes one every "
+    raise InputError(f"--resume: no complete checkpoint in {folder} (a run writes one every "
                      f"train.checkpoint_freq env steps; train.checkpoint_freq = 0 writes none)")
 
 

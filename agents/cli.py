@@ -9,7 +9,7 @@ diverged, 130 when interrupted. ``twolink train --resume OUT`` continues the kil
 from its newest complete checkpoint (:mod:`agents.checkpoints`).
 
 This module imports neither torch nor stable-baselines3 (``twolink --help`` works without
-them); the commands import them when they run.
+them; :mod:`agents.api` loads none of them either): the commands import them when they run.
 """
 
 from __future__ import annotations
@@ -20,7 +20,9 @@ from typing import Any
 from twolink_gym.commands import Command, UsageError, new_parser, run_command
 from twolink_gym.validation import int_arg
 
-from .config import ALGOS, ENV_IDS
+from .api import evaluate, evaluate_shifts, train
+from .config import ALGOS, ENV_IDS, parse_seeds
+from .seeds import train_seeds
 
 __all__ = ["EVALUATE", "TRAIN", "build_evaluate_parser", "build_train_parser",
            "evaluate_main", "train_main"]
@@ -70,8 +72,6 @@ def build_train_parser() -> argparse.ArgumentParser:
 
 def _train(args: argparse.Namespace) -> int:
     """Run ``twolink train`` on parsed flags; print the run's summary."""
-    from .api import train
-
     command = args.command_line
     progress = False if args.no_progress else None
     if args.jobs is not None and args.seeds is None:
@@ -98,9 +98,6 @@ def _train(args: argparse.Namespace) -> int:
 
 def _train_seeds(args: argparse.Namespace, progress: bool | None) -> int:
     """``twolink train --seeds``: one run per seed (:func:`agents.seeds.train_seeds`)."""
-    from .config import parse_seeds
-    from .seeds import train_seeds
-
     for flag, value in (("--seed", args.seed), ("--resume", args.resume)):
         if value is not None:
             raise UsageError(f"--seeds does not go with {flag}")
@@ -192,8 +189,6 @@ def build_evaluate_parser() -> argparse.ArgumentParser:
 
 def _evaluate(args: argparse.Namespace) -> int:
     """Run ``twolink evaluate`` on parsed flags; print the summary table and the files."""
-    from .api import evaluate
-
     if not args.model and not args.baseline:
         raise UsageError("give --model PATH and/or --baseline NAME")
     if args.shift is not None:
@@ -214,8 +209,6 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 def _evaluate_shifts(args: argparse.Namespace) -> int:
     """``twolink evaluate --shift``: the base scenario and its shifts."""
-    from .api import evaluate_shifts
-
     if args.scenario is not None:
         raise UsageError("--scenario does not go with --shift (use --shift-base)")
     if args.json is not None:

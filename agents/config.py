@@ -38,8 +38,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from twolink_gym.errors import InputError
 from twolink_gym.files import check_finite_tree, read_settings
 from twolink_gym.validation import check_int
+
+from .selection import SELECTIONS
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -75,7 +78,7 @@ def parse_seeds(text: str | int | list[int] | tuple[int, ...], name: str = "seed
     Each seed must be an integer >= 0; the list must not be empty or repeat a seed.
     """
     if isinstance(text, bool):
-        raise ValueError(f"{name} must be seeds like '100-109' or '1,2,3', got {text!r}")
+        raise InputError(f"{name} must be seeds like '100-109' or '1,2,3', got {text!r}")
     if isinstance(text, int):
         items: list[int] = [text]
     elif isinstance(text, (list, tuple)):
@@ -95,24 +98,24 @@ def parse_seeds(text: str | int | list[int] | tuple[int, ...], name: str = "seed
                 else:
                     items.append(int(part))
             except ValueError:
-                raise ValueError(f"{name} must be seeds like '100-109' (a range, inclusive) or "
+                raise InputError(f"{name} must be seeds like '100-109' (a range, inclusive) or "
                                  f"'1,2,3' (a list) of integers >= 0, got {text!r}") from None
     else:
-        raise ValueError(f"{name} must be a string like '100-109' or a list of ints, got "
+        raise InputError(f"{name} must be a string like '100-109' or a list of ints, got "
                          f"{type(text).__name__}")
     for s in items:
         if isinstance(s, bool) or not isinstance(s, int) or s < 0:
-            raise ValueError(f"{name} must hold integers >= 0, got {s!r}")
+            raise InputError(f"{name} must hold integers >= 0, got {s!r}")
     if not items:
-        raise ValueError(f"{name} must hold at least one seed, got {text!r}")
+        raise InputError(f"{name} must hold at least one seed, got {text!r}")
     if len(set(items)) != len(items):
-        raise ValueError(f"{name} must not repeat a seed, got {text!r}")
+        raise InputError(f"{name} must not repeat a seed, got {text!r}")
     return tuple(items)
 
 
 def _check_float(name: str, value: Any, low: float, high: float) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not low <= value <= high:
-        raise ValueError(f"{name} must be a number in [{low:g}, {high:g}], got {value!r}")
+        raise InputError(f"{name} must be a number in [{low:g}, {high:g}], got {value!r}")
     return float(value)
 
 
@@ -179,13 +182,13 @@ def check_model_settings(algo: str, model: dict[str, Any], policy: dict[str, Any
         if key in MODEL_CHECKS:
             what, ok = MODEL_CHECKS[key]
             if not ok(algo, value):
-                raise ValueError(f"model.{key} must be {what}, got {value!r}")
+                raise InputError(f"model.{key} must be {what}, got {value!r}")
     if "net_arch" in policy:
         arch = policy["net_arch"]
         lists = list(arch.values()) if isinstance(arch, dict) else [arch]
         if not lists or not all(isinstance(x, list) and all(_is_int(n) and n >= 1 for n in x)
                                 for x in lists):
-            raise ValueError(f"policy.net_arch must be a list of layer sizes (integers >= 1), "
+            raise InputError(f"policy.net_arch must be a list of layer sizes (integers >= 1), "
                              f"e.g. [64, 64], got {arch!r}")
 
 
@@ -230,14 +233,12 @@ class TrainSettings:
         object.__setattr__(self, "eval_seeds", parse_seeds(self.eval_seeds, "train.eval_seeds"))
         check_int("train.checkpoint_freq", self.checkpoint_freq, low=0)
         _check_float("train.tv_margin", self.tv_margin, 0.1, 10.0)
-        from .selection import SELECTIONS
-
         if self.selection not in SELECTIONS:
-            raise ValueError(f"train.selection must be one of {list(SELECTIONS)}, got "
+            raise InputError(f"train.selection must be one of {list(SELECTIONS)}, got "
                              f"{self.selection!r}")
         check_int("train.torch_threads", self.torch_threads, low=1)
         if not isinstance(self.progress_bar, bool):
-            raise ValueError(f"train.progress_bar must be true or false, got "
+            raise InputError(f"train.progress_bar must be true or false, got "
                              f"{self.progress_bar!r}")
 
 
@@ -258,7 +259,7 @@ class InitSettings:
 
     def __post_init__(self) -> None:
         if not isinstance(self.zero_last_layer, bool):
-            raise ValueError(f"init.zero_last_layer must be true or false, got "
+            raise InputError(f"init.zero_last_layer must be true or false, got "
                              f"{self.zero_last_layer!r}")
         if self.log_std is not None:
             _check_float("init.log_std", self.log_std, -20.0, 2.0)
@@ -278,9 +279,9 @@ class AgentConfig:
 
     def __post_init__(self) -> None:
         if self.algo not in ALGOS:
-            raise ValueError(f"algo must be one of {list(ALGOS)}, got {self.algo!r}")
+            raise InputError(f"algo must be one of {list(ALGOS)}, got {self.algo!r}")
         if self.env not in ENV_IDS:
-            raise ValueError(f"env must be one of {list(ENV_IDS)}, got {self.env!r}")
+            raise InputError(f"env must be one of {list(ENV_IDS)}, got {self.env!r}")
         for name in ("env_kwargs", "model", "policy"):
             check_finite_tree(name, getattr(self, name))
         check_model_settings(self.algo, self.model, self.policy)
@@ -308,14 +309,14 @@ class AgentConfig:
         """Inverse of :meth:`to_dict`; unknown keys raise ``ValueError`` naming them."""
         unknown = set(data) - {"algo", "env", *_TABLES}
         if unknown:
-            raise ValueError(f"{source}: unknown key(s) {sorted(unknown)}; allowed: algo, env, "
+            raise InputError(f"{source}: unknown key(s) {sorted(unknown)}; allowed: algo, env, "
                              f"{', '.join(_TABLES)}")
         for key in ("algo", "env"):
             if key not in data:
-                raise ValueError(f"{source}: missing key {key!r}")
+                raise InputError(f"{source}: missing key {key!r}")
         for t in _TABLES:
             if not isinstance(data.get(t, {}), dict):
-                raise ValueError(f"{source}: [{t}] must be a table")
+                raise InputError(f"{source}: [{t}] must be a table")
         train = _dataclass_from("train", TrainSettings, data.get("train", {}), source)
         init = _dataclass_from("init", InitSettings, data.get("init", {}), source)
         return cls(algo=data["algo"], env=data["env"],
@@ -328,7 +329,7 @@ def _dataclass_from(table: str, cls: type, values: dict[str, Any], source: str) 
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = set(values) - names
     if unknown:
-        raise ValueError(f"{source}: unknown {table} setting(s) {sorted(unknown)}; allowed: "
+        raise InputError(f"{source}: unknown {table} setting(s) {sorted(unknown)}; allowed: "
                          f"{sorted(names)}")
     return cls(**values)
 
@@ -336,13 +337,13 @@ def _dataclass_from(table: str, cls: type, values: dict[str, Any], source: str) 
 def config_path(algo: str, env: str) -> Path:
     """The shipped config file of ``algo`` on ``env`` (``agents/configs/<algo>_<env>.toml``)."""
     if algo not in ALGOS:
-        raise ValueError(f"--algo must be one of {list(ALGOS)}, got {algo!r}")
+        raise InputError(f"--algo must be one of {list(ALGOS)}, got {algo!r}")
     if env not in ENV_IDS:
-        raise ValueError(f"--env must be one of {list(ENV_IDS)}, got {env!r}")
+        raise InputError(f"--env must be one of {list(ENV_IDS)}, got {env!r}")
     path = CONFIG_DIR / f"{algo}_{env}.toml"
     if not path.exists():
         have = sorted(p.stem for p in path.parent.glob("*.toml"))
-        raise ValueError(f"no config for --algo {algo} --env {env} ({path.name}); shipped: "
+        raise InputError(f"no config for --algo {algo} --env {env} ({path.name}); shipped: "
                          f"{have}; pass --config FILE")
     return path
 
@@ -351,15 +352,15 @@ def parse_override(text: str) -> tuple[str, str, Any]:
     """``"table.key=value"`` -> (table, key, value), the value read as TOML (a bare word that
     is not valid TOML is taken as a string)."""
     if "=" not in text or "." not in text.split("=", 1)[0]:
-        raise ValueError(f"--set must look like table.key=value (tables: {', '.join(_TABLES)}), "
+        raise InputError(f"--set must look like table.key=value (tables: {', '.join(_TABLES)}), "
                          f"got {text!r}")
     lhs, raw = text.split("=", 1)
     table, key = lhs.strip().split(".", 1)
     if table not in _TABLES:
-        raise ValueError(f"--set {text!r}: unknown table {table!r}; allowed: "
+        raise InputError(f"--set {text!r}: unknown table {table!r}; allowed: "
                          f"{', '.join(_TABLES)}")
     if not key:
-        raise ValueError(f"--set {text!r}: empty key")
+        raise InputError(f"--set {text!r}: empty key")
     try:
         value = tomllib.loads(f"v = {raw.strip()}")["v"]
     except tomllib.TOMLDecodeError:
@@ -373,13 +374,13 @@ def load_config(algo: str | None = None, env: str | None = None, path: str | Pat
     ``--set`` overrides. ``algo``/``env`` given with ``path`` must agree with the file."""
     if path is None:
         if algo is None or env is None:
-            raise ValueError("load_config needs algo and env, or a config path")
+            raise InputError("load_config needs algo and env, or a config path")
         path = config_path(algo, env)
     path = Path(path)
     data = read_settings(path, "--config", formats=("toml",))
     for name, given in (("algo", algo), ("env", env)):
         if given is not None and data.get(name, given) != given:
-            raise ValueError(f"--{name} {given} disagrees with {path} ({name} = "
+            raise InputError(f"--{name} {given} disagrees with {path} ({name} = "
                              f"{data.get(name)!r})")
         if given is not None:
             data.setdefault(name, given)
@@ -390,7 +391,7 @@ def progress_overrides(progress: bool | None) -> list[str]:
     """The override of ``train.progress_bar`` that ``progress`` asks for (None: none, the
     config's own setting stays)."""
     if progress is not None and not isinstance(progress, bool):
-        raise ValueError(f"progress must be True, False or None, got {progress!r}")
+        raise InputError(f"progress must be True, False or None, got {progress!r}")
     return [] if progress is None else [f"train.progress_bar={str(progress).lower()}"]
 
 
@@ -409,7 +410,7 @@ def resolve_config(config: AgentConfig | str | Path | None = None, *,
     ``train.seed``, ``train.n_envs``; None: the config's) and ``progress``
     (``train.progress_bar``; None: the config's)."""
     if isinstance(overrides, str):
-        raise ValueError(f"overrides must be a sequence of 'table.key=value' strings, got "
+        raise InputError(f"overrides must be a sequence of 'table.key=value' strings, got "
                          f"the string {overrides!r}")
     extra = progress_overrides(progress)
     for name, value, low in (("steps", steps, 1), ("seed", seed, 0), ("n_envs", n_envs, 1)):
@@ -422,7 +423,7 @@ def resolve_config(config: AgentConfig | str | Path | None = None, *,
     if isinstance(config, AgentConfig):
         for key, want in (("algo", algo), ("env", env)):
             if want is not None and getattr(config, key) != want:
-                raise ValueError(f"{key} {want!r} disagrees with the config's "
+                raise InputError(f"{key} {want!r} disagrees with the config's "
                                  f"{getattr(config, key)!r}")
         return with_overrides(config, changes)
     if config is None:
@@ -446,11 +447,11 @@ def _from_data(data: dict[str, Any], overrides: list[str] | tuple[str, ...],
         table, key, value = parse_override(text)
         entry = data.setdefault(table, {})
         if not isinstance(entry, dict):
-            raise ValueError(f"{source}: [{table}] must be a table")
+            raise InputError(f"{source}: [{table}] must be a table")
         entry[key] = value
     try:
         for key, value in data.items():
             check_finite_tree(key, value)
     except ValueError as exc:
-        raise ValueError(f"{source}: {exc}") from None
+        raise InputError(f"{source}: {exc}") from None
     return AgentConfig.from_dict(data, source=source)

@@ -37,8 +37,9 @@ def plot_training_curve(rows: Sequence[dict[str, float]], rms_ref: float, tv_ref
                         path: Path, title: str = "") -> Path:
     """Validation mean rms_error and tv_rate against env steps, the baseline dashed, the kept
     checkpoints marked (the last marked one is the saved best model)."""
-    import matplotlib.style
-    from matplotlib.figure import Figure  # no pyplot: no global backend or figure state
+    # matplotlib (~0.35 s) only when a figure is drawn; no pyplot: no global backend or state
+    import matplotlib.style  # noqa: PLC0415  lazy: import cost, only for a figure
+    from matplotlib.figure import Figure  # noqa: PLC0415  lazy: import cost, only for a figure
 
     steps = [r["timesteps"] for r in rows]
     with matplotlib.style.context("default"):

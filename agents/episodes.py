@@ -29,6 +29,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from twolink_gym.envs.policies import baseline_policy
+from twolink_gym.errors import InputError
 from twolink_gym.metrics import METRIC_KEYS
 
 __all__ = ["EpisodeResults", "PolicyEntry", "baseline_entry", "evaluate_policies",
@@ -118,9 +120,9 @@ def _run_episodes(policy: Any, env_id: str, env_kwargs: dict[str, Any], seeds: S
                   record_seed: int | None) -> EpisodeResults:
     seeds = tuple(int(s) for s in seeds)
     if not seeds:
-        raise ValueError("seeds must hold at least one seed")
+        raise InputError("seeds must hold at least one seed")
     if record_seed is not None and record_seed not in seeds:
-        raise ValueError(f"record_seed must be one of the seeds {list(seeds)}, got {record_seed}")
+        raise InputError(f"record_seed must be one of the seeds {list(seeds)}, got {record_seed}")
     envs = [make_env(env_id, env_kwargs) for _ in seeds]
     try:
         n = len(seeds)
@@ -194,8 +196,6 @@ def baseline_entry(name: str, common_kwargs: dict[str, Any], gains: Any = None,
     is that controller. ``common_kwargs`` are the world and reward settings
     (:data:`COMMON_ENV_KEYS`) of the env the agents run on, so the baseline's episodes are
     ``simulate(name, gains, seed=k)`` bit for bit and its return is on the same reward."""
-    from twolink_gym.envs.policies import baseline_policy
-
     kwargs = {k: v for k, v in common_kwargs.items() if k in COMMON_ENV_KEYS}
     kwargs["controller"] = name
     if gains is not None:
@@ -215,6 +215,6 @@ def evaluate_policies(entries: Sequence[PolicyEntry], seeds: Sequence[int], *,
     """Run every entry on the same ``seeds`` (names must be unique); results by name."""
     names = [e.name for e in entries]
     if len(set(names)) != len(names):
-        raise ValueError(f"policy names must be unique, got {names}")
+        raise InputError(f"policy names must be unique, got {names}")
     return {e.name: run_episodes(e.policy, e.env_id, e.env_kwargs, seeds,
                                  record_seed=record_seed) for e in entries}

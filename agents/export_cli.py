@@ -21,6 +21,17 @@ import argparse
 from pathlib import Path
 
 from twolink_gym.commands import Command, UsageError, new_parser
+from twolink_gym.controllers import CONTROLLERS
+from twolink_gym.errors import InputError
+from twolink_gym.export import export_controller
+from twolink_gym.export.c_policy import export_residual
+from twolink_gym.export.policy import load_policy
+from twolink_gym.files import ensure_dir
+from twolink_gym.scenarios import SCENARIO_NAMES, Scenario, get_scenario
+
+from .api import model_path
+from .formats import load_settings
+from .portable import export_agent
 
 __all__ = ["COMMAND", "build_parser"]
 
@@ -34,8 +45,6 @@ examples:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from twolink_gym.controllers import CONTROLLERS
-
     p = new_parser("export", "Write a controller (C99) or a trained agent (safetensors, JSON, "
                    "ONNX and, for a residual agent, C99) for a real-time loop.", _EPILOG)
     what = p.add_mutually_exclusive_group(required=True)
@@ -58,8 +67,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from twolink_gym.files import ensure_dir
-
     if args.model is not None and (args.gains is not None or args.scenario is not None):
         raise UsageError("--gains and --scenario go with --controller; a model exports the "
                          "gains and scenario it was trained with")
@@ -70,10 +77,6 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _export_controller(args: argparse.Namespace, out: Path) -> int:
-    from twolink_gym.controllers import CONTROLLERS
-    from twolink_gym.export import export_controller
-    from twolink_gym.scenarios import SCENARIO_NAMES, Scenario, get_scenario
-
     gains = None
     if args.gains is not None:
         gt = CONTROLLERS[args.controller].gains_type
@@ -85,7 +88,7 @@ def _export_controller(args: argparse.Namespace, out: Path) -> int:
     elif spec in SCENARIO_NAMES:
         scenario = get_scenario(spec)
     else:
-        raise ValueError(f"--scenario must be one of {list(SCENARIO_NAMES)} or a .toml file, "
+        raise InputError(f"--scenario must be one of {list(SCENARIO_NAMES)} or a .toml file, "
                          f"got {spec!r}")
     res = export_controller(args.controller, gains, scenario, out, float32=args.float32,
                             source=args.gains or "default gains")
@@ -96,13 +99,6 @@ def _export_controller(args: argparse.Namespace, out: Path) -> int:
 
 
 def _export_model(args: argparse.Namespace, out: Path) -> int:
-    from twolink_gym.export.c_policy import export_residual
-    from twolink_gym.export.policy import load_policy
-
-    from .api import model_path
-    from .formats import load_settings
-    from .portable import export_agent
-
     path = model_path(args.model)
     settings = load_settings(path)  # the JSON beside the zip, checked before any pickle
     paths = dict(export_agent(path, out))

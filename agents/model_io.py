@@ -34,10 +34,12 @@ only, :func:`agents.formats.load_agent` and :func:`agents.formats.load_settings`
 from __future__ import annotations
 
 import json
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from twolink_gym.errors import InputError
 from twolink_gym.files import atomic_output, atomic_write_text, read_settings
 from twolink_gym.validation import check_int
 
@@ -84,27 +86,27 @@ class AgentSettings:
         :data:`agents.portable.FORMAT` for a portable agent)."""
         got = data.get("format") if isinstance(data, dict) else None
         if got != format_tag:
-            raise ValueError(f"{source}: not a twolink agent settings file (format must be "
+            raise InputError(f"{source}: not a twolink agent settings file (format must be "
                              f"{format_tag!r}, got {got!r})")
         missing = [k for k in ("algo", "env", "env_id", "env_kwargs", "observation_layout",
                                "action_dim") if k not in data]
         if missing:
-            raise ValueError(f"{source}: missing key(s) {missing}")
+            raise InputError(f"{source}: missing key(s) {missing}")
         if data["algo"] not in ALGOS:
-            raise ValueError(f"{source}: algo must be one of {list(ALGOS)}, got "
+            raise InputError(f"{source}: algo must be one of {list(ALGOS)}, got "
                              f"{data['algo']!r}")
         if data["env"] not in ENV_IDS or data["env_id"] != ENV_IDS[data["env"]]:
-            raise ValueError(f"{source}: env must be one of {list(ENV_IDS)} with env_id "
+            raise InputError(f"{source}: env must be one of {list(ENV_IDS)} with env_id "
                              f"{ENV_IDS.get(data['env'], '...')!r}, got env {data['env']!r}, "
                              f"env_id {data['env_id']!r}")
         for k in ("env_kwargs", "observation_layout"):
             if not isinstance(data[k], dict):
-                raise ValueError(f"{source}: {k} must be a table, got "
+                raise InputError(f"{source}: {k} must be a table, got "
                                  f"{type(data[k]).__name__}")
         a = check_int(f"{source}: action_dim", data["action_dim"], low=1)
         for k in ("train", "versions"):
             if not isinstance(data.get(k, {}), dict):
-                raise ValueError(f"{source}: {k} must be a table")
+                raise InputError(f"{source}: {k} must be a table")
         return cls(algo=data["algo"], env=data["env"], env_id=data["env_id"],
                    env_kwargs=dict(data["env_kwargs"]),
                    observation_layout=dict(data["observation_layout"]),
@@ -121,7 +123,7 @@ def agent_paths(path: str | Path) -> tuple[Path, Path]:
         best = p / "best_model.zip"
         zips = [best] if best.exists() else sorted(p.glob("*.zip"))
         if len(zips) != 1:
-            raise ValueError(f"--model {p}: a folder must hold best_model.zip or exactly one "
+            raise InputError(f"--model {p}: a folder must hold best_model.zip or exactly one "
                              f".zip, found {[z.name for z in zips]}")
         p = zips[0]
     if p.suffix in (".zip", ".json"):
@@ -145,7 +147,7 @@ def load_settings(path: str | Path) -> AgentSettings:
     code is run). :func:`agents.formats.load_settings` reads a portable agent's too."""
     zpath, jpath = agent_paths(path)
     if not jpath.is_file():
-        raise ValueError(f"--model {path}: no settings file {jpath.name} beside the model; a "
+        raise InputError(f"--model {path}: no settings file {jpath.name} beside the model; a "
                          "twolink agent is a .zip with its .json")
     data = read_settings(jpath, "--model", formats=("json",))
     return AgentSettings.from_dict(data, source=f"--model {jpath}")
@@ -158,13 +160,13 @@ def load_agent(path: str | Path, device: str = "cpu") -> tuple[Any, AgentSetting
     settings = load_settings(path)
     zpath, _ = agent_paths(path)
     if not zpath.is_file():
-        raise ValueError(f"--model {path}: no such model file {zpath}")
+        raise InputError(f"--model {path}: no such model file {zpath}")
     model = load_model(zpath, settings.algo, name="--model", device=device)
     obs = getattr(model.observation_space, "shape", None)
     names = settings.observation_layout.get("names")
     act = getattr(model.action_space, "shape", None)
     if (isinstance(names, list) and obs != (len(names),)) or act != (settings.action_dim,):
-        raise ValueError(f"--model {zpath}: the model observes shape {obs} and acts with "
+        raise InputError(f"--model {zpath}: the model observes shape {obs} and acts with "
                          f"shape {act}, but its settings say ({len(names or [])},) and "
                          f"({settings.action_dim},): the .zip and .json are not one agent")
     return model, settings
@@ -174,20 +176,18 @@ def load_model(zpath: Path, algo: str, *, name: str = "--model", device: str = "
                **kwargs: Any) -> Any:
     """SB3's ``<ALGO>.load(zpath, **kwargs)``, any failure (not a zip, another algorithm's zip,
     a truncated file) as a ``ValueError`` naming ``name``. Runs pickled code: trusted files."""
-    import zipfile
-
-    from .algorithms import algo_class
+    from .algorithms import algo_class  # noqa: PLC0415  loads SB3 and torch (the rl extra)
 
     cls = algo_class(algo)
     if not zipfile.is_zipfile(zpath):
-        raise ValueError(f"{name} {zpath}: not a stable-baselines3 model (not a zip file)")
+        raise InputError(f"{name} {zpath}: not a stable-baselines3 model (not a zip file)")
     try:
         model = cls.load(zpath, device=device, **kwargs)
     except Exception as exc:  # SB3 raises KeyError, ValueError, pickle and zip errors
-        raise ValueError(f"{name} {zpath}: cannot load it as a stable-baselines3 "
+        raise InputError(f"{name} {zpath}: cannot load it as a stable-baselines3 "
                          f"{algo.upper()} model ({type(exc).__name__}: {exc})") from None
     if not isinstance(model, cls):
-        raise ValueError(f"{name} {zpath}: not a {algo.upper()} model")
+        raise InputError(f"{name} {zpath}: not a {algo.upper()} model")
     return model
 
 
@@ -196,5 +196,5 @@ def shipped_model(name: str = "residual_sac") -> Path:
     zpath, _ = agent_paths(MODELS_DIR / name)
     if not zpath.is_file():
         have = sorted(p.stem for p in MODELS_DIR.glob("*.zip"))
-        raise ValueError(f"no shipped model {name!r}; shipped: {have}")
+        raise InputError(f"no shipped model {name!r}; shipped: {have}")
     return zpath.with_suffix("")

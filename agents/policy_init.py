@@ -14,7 +14,10 @@ from __future__ import annotations
 from typing import Any
 
 import torch as th
+from stable_baselines3 import PPO, SAC, TD3
 from torch import nn
+
+from twolink_gym.errors import InputError
 
 from .config import InitSettings
 
@@ -27,7 +30,7 @@ def last_linear(module: nn.Module) -> nn.Linear:
         return module
     linears = [m for m in module.modules() if isinstance(m, nn.Linear)]
     if not linears:
-        raise ValueError(f"no linear layer in {type(module).__name__}")
+        raise InputError(f"no linear layer in {type(module).__name__}")
     return linears[-1]
 
 
@@ -45,8 +48,6 @@ def apply_init(model: Any, init: InitSettings) -> None:
     bias = log_std; with gSDE it is a parameter, set to log_std). TD3: the last linear layer of
     ``actor.mu``, then ``actor_target`` is synchronised. PPO: ``policy.action_net``.
     """
-    from stable_baselines3 import PPO, SAC, TD3
-
     if isinstance(model, SAC):
         actor = model.actor
         if init.zero_last_layer:
@@ -63,11 +64,11 @@ def apply_init(model: Any, init: InitSettings) -> None:
             _zero(last_linear(model.actor.mu))
             model.actor_target.load_state_dict(model.actor.state_dict())
         if init.log_std is not None:
-            raise ValueError("init.log_std is for SAC; TD3 explores with model.action_noise_std")
+            raise InputError("init.log_std is for SAC; TD3 explores with model.action_noise_std")
     elif isinstance(model, PPO):
         if init.zero_last_layer:
             _zero(last_linear(model.policy.action_net))  # the Linear itself
         if init.log_std is not None:
-            raise ValueError("init.log_std is for SAC; PPO uses policy.log_std_init")
+            raise InputError("init.log_std is for SAC; PPO uses policy.log_std_init")
     else:
-        raise ValueError(f"model must be a SAC, TD3 or PPO model, got {type(model).__name__}")
+        raise InputError(f"model must be a SAC, TD3 or PPO model, got {type(model).__name__}")

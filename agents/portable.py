@@ -40,12 +40,16 @@ from __future__ import annotations
 
 import hashlib
 import json
+import tempfile
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from gymnasium import spaces
 
+from twolink_gym.errors import InputError
 from twolink_gym.export.policy import MLPPolicy, load_policy, save_policy
 from twolink_gym.files import (
     atomic_write_bytes,
@@ -55,6 +59,7 @@ from twolink_gym.files import (
     read_settings,
 )
 
+from .episodes import run_episodes
 from .model_io import MODELS_DIR, AgentSettings, agent_paths, load_agent
 
 if TYPE_CHECKING:  # torch only when exporting
@@ -121,7 +126,7 @@ def shipped_portable(name: str = "residual_sac") -> Path:
     weights = MODELS_DIR / name / "agent.safetensors"
     if not (weights.is_file() and weights.with_suffix(".json").is_file()):
         have = sorted(p.parent.name for p in MODELS_DIR.glob("*/agent.json"))
-        raise ValueError(f"no shipped portable model {name!r}; shipped: {have}")
+        raise InputError(f"no shipped portable model {name!r}; shipped: {have}")
     return weights
 
 
@@ -138,59 +143,59 @@ def portable_label(path: str | Path) -> str:
 
 def _check_alternating(modules: list[Any], where: str) -> None:
     """``modules`` must be ``(Linear, act)*`` (hidden layers) exactly."""
-    from torch import nn
+    from torch import nn  # noqa: PLC0415  optional: the rl extra
 
     for k, m in enumerate(modules):
         want = nn.Linear if k % 2 == 0 else (nn.ReLU, nn.Tanh)
         if not isinstance(m, want):
-            raise ValueError(f"{where}: expected Linear and activation layers in turn, got "
+            raise InputError(f"{where}: expected Linear and activation layers in turn, got "
                              f"{[type(x).__name__ for x in modules]}")
     if len(modules) % 2:
-        raise ValueError(f"{where}: a hidden Linear layer without its activation")
+        raise InputError(f"{where}: a hidden Linear layer without its activation")
 
 
 def _parts(model: Any) -> tuple[Any, list[Any], Any, bool]:
     """(features extractor, hidden modules, output Linear, squash) of an SB3 actor."""
-    from gymnasium import spaces
-    from stable_baselines3 import PPO, SAC, TD3
-    from stable_baselines3.common.distributions import (
+    from stable_baselines3 import PPO, SAC, TD3  # noqa: PLC0415  optional: the rl extra
+    from stable_baselines3.common.distributions import (  # noqa: PLC0415  optional: the rl extra
         DiagGaussianDistribution,
         SquashedDiagGaussianDistribution,
     )
-    from torch import nn
+    from stable_baselines3.common.torch_layers import (  # noqa: PLC0415  optional: the rl extra
+        FlattenExtractor,
+    )
+    from torch import nn  # noqa: PLC0415  optional: the rl extra
 
     obs_space, act_space = model.observation_space, model.action_space
     if not (isinstance(obs_space, spaces.Box) and len(obs_space.shape) == 1):
-        raise ValueError(f"the model observes {obs_space}, not a 1-d Box")
+        raise InputError(f"the model observes {obs_space}, not a 1-d Box")
     if not (isinstance(act_space, spaces.Box) and len(act_space.shape) == 1
             and np.all(act_space.low == -1.0) and np.all(act_space.high == 1.0)):
-        raise ValueError(f"the model acts in {act_space}, not Box(-1, 1, (n,)) as the twolink "
+        raise InputError(f"the model acts in {act_space}, not Box(-1, 1, (n,)) as the twolink "
                          "envs do")
     if isinstance(model, SAC):
         actor = model.actor
         if not isinstance(actor.action_dist, SquashedDiagGaussianDistribution):
-            raise ValueError("SAC with gSDE (use_sde=True) has a clipped mean: not exported")
+            raise InputError("SAC with gSDE (use_sde=True) has a clipped mean: not exported")
         hidden, out, squash, fx = list(actor.latent_pi), actor.mu, True, actor.features_extractor
     elif isinstance(model, TD3):
         mods = list(model.actor.mu)
         if not mods or not isinstance(mods[-1], nn.Tanh):
-            raise ValueError("TD3 actor: its mu does not end in Tanh")
+            raise InputError("TD3 actor: its mu does not end in Tanh")
         hidden, out, squash, fx = mods[:-2], mods[-2], True, model.actor.features_extractor
     elif isinstance(model, PPO):
         pol = model.policy
         if not isinstance(pol.action_dist, DiagGaussianDistribution) or pol.squash_output:
-            raise ValueError("PPO with gSDE or squash_output: not exported")
+            raise InputError("PPO with gSDE or squash_output: not exported")
         hidden, out, squash = list(pol.mlp_extractor.policy_net), pol.action_net, False
         fx = pol.pi_features_extractor
     else:
-        raise ValueError(f"model must be a SAC, TD3 or PPO model, got {type(model).__name__}")
-    from stable_baselines3.common.torch_layers import FlattenExtractor
-
+        raise InputError(f"model must be a SAC, TD3 or PPO model, got {type(model).__name__}")
     if not isinstance(fx, FlattenExtractor):
-        raise ValueError(f"features extractor {type(fx).__name__} is not SB3's "
+        raise InputError(f"features extractor {type(fx).__name__} is not SB3's "
                          "FlattenExtractor: not a plain MLP")
     if not isinstance(out, nn.Linear):
-        raise ValueError(f"the actor's output layer is {type(out).__name__}, not Linear")
+        raise InputError(f"the actor's output layer is {type(out).__name__}, not Linear")
     _check_alternating(hidden, f"{type(model).__name__} actor")
     return fx, hidden, out, squash
 
@@ -200,14 +205,14 @@ def policy_from_model(model: Any) -> MLPPolicy:
 
     ``ValueError`` for a model that is no plain MLP (gSDE, another features extractor, an
     action space other than [-1, 1])."""
-    from torch import nn
+    from torch import nn  # noqa: PLC0415  optional: the rl extra
 
     _, hidden, out, squash = _parts(model)
     linears = [m for m in hidden if isinstance(m, nn.Linear)] + [out]
     acts = {"relu" if isinstance(m, nn.ReLU) else "tanh" for m in hidden
             if isinstance(m, (nn.ReLU, nn.Tanh))}
     if len(acts) > 1:
-        raise ValueError(f"the actor mixes activations {sorted(acts)}")
+        raise InputError(f"the actor mixes activations {sorted(acts)}")
     weights, biases = [], []
     for lin in linears:
         w = lin.weight.detach().cpu().numpy().astype(np.float32)
@@ -224,8 +229,8 @@ def torch_actor(model: Any) -> nn.Module:
     """The actor of an SB3 model as a torch module ``obs (batch, obs_dim) -> action (batch,
     act_dim)`` in [-1, 1]: the deterministic action SB3's ``predict`` computes (before its
     rescaling to the action space, the identity on [-1, 1]). Shares the model's layers."""
-    import torch
-    from torch import nn
+    import torch  # noqa: PLC0415  optional: the rl extra
+    from torch import nn  # noqa: PLC0415  optional: the rl extra
 
     fx, hidden, out, squash = _parts(model)
 
@@ -279,12 +284,12 @@ class PortablePolicy:
         (n, act_dim), and None (the policy has no state; ``episode_start`` is ignored).
         Only deterministic actions: the file holds the mean action, not the noise."""
         if not deterministic:
-            raise ValueError("deterministic: a portable agent holds the deterministic policy "
+            raise InputError("deterministic: a portable agent holds the deterministic policy "
                              "only (the mean action); deterministic must be True")
         obs = np.asarray(observation, dtype=np.float32)
         n = self.policy.n_in
         if obs.shape != (n,) and not (obs.ndim == 2 and obs.shape[1] == n):
-            raise ValueError(f"observation must have shape ({n},) or (n_envs, {n}), got "
+            raise InputError(f"observation must have shape ({n},) or (n_envs, {n}), got "
                              f"{obs.shape}")
         return _as_action(self.policy(obs), self.policy.squash), None
 
@@ -295,37 +300,37 @@ def load_portable_settings(path: str | Path, name: str = "--model"
     from ``agent.json`` (JSON only; ``ValueError`` naming ``name`` and the file)."""
     paths = portable_paths(path)
     if paths is None:
-        raise ValueError(f"{name} {path}: not a portable agent (a folder with agent.json and "
+        raise InputError(f"{name} {path}: not a portable agent (a folder with agent.json and "
                          "agent.safetensors, or NAME.safetensors with NAME.json)")
     jpath, wpath = paths
     if not jpath.is_file():
-        raise ValueError(f"{name} {path}: no settings file {jpath} beside the weights")
+        raise InputError(f"{name} {path}: no settings file {jpath} beside the weights")
     data = read_settings(jpath, name, formats=("json",))
     settings = AgentSettings.from_dict(data, source=f"{name} {jpath}", format_tag=FORMAT)
     table = data.get("policy")
     if not isinstance(table, dict):
-        raise ValueError(f"{name} {jpath}: missing the table 'policy' (sizes, activation, "
+        raise InputError(f"{name} {jpath}: missing the table 'policy' (sizes, activation, "
                          "squash)")
     sizes = table.get("sizes")
     if not (isinstance(sizes, list) and len(sizes) >= 2 and all(
             isinstance(s, int) and not isinstance(s, bool) and s >= 1 for s in sizes)):
-        raise ValueError(f"{name} {jpath}: policy.sizes must be a list of >= 2 integers >= 1, "
+        raise InputError(f"{name} {jpath}: policy.sizes must be a list of >= 2 integers >= 1, "
                          f"got {sizes!r}")
     if table.get("activation") not in ("relu", "tanh") or not isinstance(table.get("squash"),
                                                                          bool):
-        raise ValueError(f"{name} {jpath}: policy.activation must be 'relu' or 'tanh' and "
+        raise InputError(f"{name} {jpath}: policy.activation must be 'relu' or 'tanh' and "
                          f"policy.squash true or false, got {table.get('activation')!r}, "
                          f"{table.get('squash')!r}")
     if table["squash"] != _SQUASHED_ALGOS[settings.algo]:
-        raise ValueError(f"{name} {jpath}: policy.squash {table['squash']} does not fit algo "
+        raise InputError(f"{name} {jpath}: policy.squash {table['squash']} does not fit algo "
                          f"{settings.algo!r} (SAC and TD3 squash, PPO clips)")
     names = settings.observation_layout.get("names")
     scales = settings.observation_layout.get("scales")
     if not (isinstance(names, list) and isinstance(scales, list) and len(names) == len(scales)):
-        raise ValueError(f"{name} {jpath}: observation_layout must hold names and scales of "
+        raise InputError(f"{name} {jpath}: observation_layout must hold names and scales of "
                          "one length")
     if sizes[0] != len(names) or sizes[-1] != settings.action_dim:
-        raise ValueError(f"{name} {jpath}: policy.sizes {sizes} takes {sizes[0]} inputs and "
+        raise InputError(f"{name} {jpath}: policy.sizes {sizes} takes {sizes[0]} inputs and "
                          f"gives {sizes[-1]}, but the observation has {len(names)} entries "
                          f"and action_dim is {settings.action_dim}")
     return settings, table, wpath
@@ -337,15 +342,15 @@ def load_portable(path: str | Path, name: str = "--model") -> PortablePolicy:
     for a missing or truncated file, or settings that do not fit the weights."""
     settings, table, wpath = load_portable_settings(path, name)
     if not wpath.is_file():
-        raise ValueError(f"{name} {path}: no weights file {wpath}")
+        raise InputError(f"{name} {path}: no weights file {wpath}")
     try:
         policy = load_policy(wpath)
     except ValueError as exc:
-        raise ValueError(f"{name} {wpath}: {str(exc).removeprefix('path: ')}") from None
+        raise InputError(f"{name} {wpath}: {str(exc).removeprefix('path: ')}") from None
     want = (list(policy.sizes), policy.activation, policy.squash)
     got = (table["sizes"], table["activation"], table["squash"])
     if want != got:
-        raise ValueError(f"{name} {wpath}: the weights are sizes {want[0]}, activation "
+        raise InputError(f"{name} {wpath}: the weights are sizes {want[0]}, activation "
                          f"{want[1]!r}, squash {want[2]}, but its settings say {got[0]}, "
                          f"{got[1]!r}, {got[2]}: the .safetensors and .json are not one agent")
     return PortablePolicy(policy=policy, settings=settings, source=wpath)
@@ -375,10 +380,7 @@ class _Recorder:
 
 def _onnx_bytes(actor: nn.Module, n_in: int) -> bytes:
     """``actor`` as ONNX (TorchScript exporter: the dynamo one needs onnxscript)."""
-    import tempfile
-    import warnings
-
-    import torch
+    import torch  # noqa: PLC0415  optional: the rl extra
 
     with tempfile.TemporaryDirectory() as tmp, warnings.catch_warnings(), torch.no_grad():
         warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation notice
@@ -392,7 +394,7 @@ def _onnx_bytes(actor: nn.Module, n_in: int) -> bytes:
 
 def onnx_actions(onnx_model: bytes | str | Path, obs: np.ndarray) -> np.ndarray:
     """The first output of the ONNX graph (onnxruntime, CPU) for observations (n, obs_dim)."""
-    import onnxruntime as ort
+    import onnxruntime as ort  # noqa: PLC0415  optional: the export extra
 
     src = str(onnx_model) if isinstance(onnx_model, Path) else onnx_model
     sess = ort.InferenceSession(src, providers=["CPUExecutionProvider"])
@@ -414,20 +416,18 @@ def export_agent(model_path: str | Path, out: str | Path, *, check_seed: int = C
     ``model_path`` or ``out`` for a missing or foreign model file, a model that is no plain
     MLP, or a folder that takes no files.
     """
-    import torch
-
-    from .episodes import run_episodes
+    import torch  # noqa: PLC0415  optional: the rl extra
 
     folder = ensure_dir(out, "out")
     if is_portable(model_path):
-        raise ValueError(f"model_path {model_path}: already a portable agent; export_agent "
+        raise InputError(f"model_path {model_path}: already a portable agent; export_agent "
                          "reads an SB3 agent (NAME.zip with NAME.json)")
     try:
         model, settings = load_agent(model_path)
         zpath, _ = agent_paths(model_path)
         policy = policy_from_model(model)
     except ValueError as exc:
-        raise ValueError(f"model_path {model_path}: {str(exc).removeprefix('--model ')}"
+        raise InputError(f"model_path {model_path}: {str(exc).removeprefix('--model ')}"
                          ) from None
     recorder = _Recorder(model)
     run_episodes(recorder, settings.env_id, settings.env_kwargs, [check_seed])
@@ -436,7 +436,7 @@ def export_agent(model_path: str | Path, out: str | Path, *, check_seed: int = C
     ours = _as_action(policy(obs), policy.squash)
     err_np = float(np.max(np.abs(ours - sb3)))
     if not err_np <= NUMPY_TOLERANCE:
-        raise ValueError(f"model_path {zpath}: the numpy policy differs from SB3's predict by "
+        raise InputError(f"model_path {zpath}: the numpy policy differs from SB3's predict by "
                          f"{err_np:.3g} > {NUMPY_TOLERANCE:g} on world {check_seed}")
     actor = torch_actor(model)
     with torch.no_grad():
@@ -445,7 +445,7 @@ def export_agent(model_path: str | Path, out: str | Path, *, check_seed: int = C
     got = onnx_actions(onnx_model, obs)
     err_onnx = float(np.max(np.abs(got - ref))) if got.shape == ref.shape else np.inf
     if not err_onnx <= ONNX_TOLERANCE:
-        raise ValueError(f"model_path {zpath}: the ONNX graph differs from the torch actor by "
+        raise InputError(f"model_path {zpath}: the ONNX graph differs from the torch actor by "
                          f"{err_onnx:.3g} > {ONNX_TOLERANCE:g} on world {check_seed}")
     data = {**settings.to_dict(FORMAT),
             "policy": {"file": "agent.safetensors", "sizes": list(policy.sizes),

@@ -26,9 +26,17 @@ from typing import Any
 
 import numpy as np
 
+from twolink_gym.errors import InputError
 from twolink_gym.files import atomic_output, atomic_write_text, ensure_dir
 from twolink_gym.metrics import METRIC_KEYS, METRIC_UNITS, metrics_table
 
+from .aggregate import (
+    BOOTSTRAP_REPS,
+    BOOTSTRAP_SEED,
+    interval_csv,
+    interval_table,
+    plot_intervals,
+)
 from .episodes import REWARD_PARTS, EpisodeResults
 
 __all__ = ["summary_json", "summary_table", "write_report", "plot_episode"]
@@ -116,12 +124,13 @@ def plot_episode(results: Mapping[str, EpisodeResults], reference: str, path: Pa
                  title: str = "") -> Path:
     """Tracking error (true angles) and applied torque per joint of every policy on the
     recorded episode, the reference in grey behind."""
-    import matplotlib.style
-    from matplotlib.figure import Figure  # no pyplot: no global backend or figure state
+    # matplotlib (~0.35 s) only when a figure is drawn; no pyplot: no global backend or state
+    import matplotlib.style  # noqa: PLC0415  lazy: import cost, only for a figure
+    from matplotlib.figure import Figure  # noqa: PLC0415  lazy: import cost, only for a figure
 
     recs = {n: r.record for n, r in results.items() if r.record is not None}
     if reference not in recs:
-        raise ValueError("plot_episode: the reference policy has no recorded episode")
+        raise InputError("plot_episode: the reference policy has no recorded episode")
     with matplotlib.style.context("default"):
         fig = Figure(figsize=(11, 6.5))
         axes = fig.subplots(2, 2, sharex=True)
@@ -196,9 +205,6 @@ def write_intervals(intervals: Mapping[str, Mapping[str, Any]], out: str | Path,
     """Write ``intervals.md``, ``intervals.csv`` (and ``intervals.png``) into ``out``: the IQM
     of each policy over runs x worlds with its 95 % stratified bootstrap interval
     (:mod:`agents.aggregate`)."""
-    from .aggregate import BOOTSTRAP_REPS, BOOTSTRAP_SEED, interval_csv, interval_table
-    from .aggregate import plot_intervals as plot
-
     out = ensure_dir(out, "--out")
     md = [f"IQM over runs (training seeds; 1 for a baseline) x worlds, each episode's metric "
           f"averaged over the joints, with its 95 % stratified bootstrap interval (worlds "
@@ -210,7 +216,7 @@ def write_intervals(intervals: Mapping[str, Mapping[str, Any]], out: str | Path,
     if figure:
         path = out / "intervals.png"
         with atomic_output(path, "figure") as tmp:
-            plot(intervals, tmp, title=title, units={"rms_error": "rad", "tv_rate": "N·m/s"},
-                 highlight=highlight)
+            plot_intervals(intervals, tmp, title=title,
+                           units={"rms_error": "rad", "tv_rate": "N·m/s"}, highlight=highlight)
         paths["intervals.png"] = path
     return paths

@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from twolink_gym.commands import CommandFailed
+from twolink_gym.errors import InputError
 from twolink_gym.files import atomic_write_text, ensure_dir, read_settings
 from twolink_gym.validation import check_int
 
@@ -114,7 +115,7 @@ def median_seed(scores: dict[int, float]) -> int:
     """The seed whose score is the median (the lower median of an even count; ties broken by
     the smaller seed)."""
     if not scores:
-        raise ValueError("median_seed needs at least one seed")
+        raise InputError("median_seed needs at least one seed")
     order = sorted(scores, key=lambda s: (scores[s], s))
     return order[(len(order) - 1) // 2]
 
@@ -144,7 +145,7 @@ def train_seeds(seeds: Sequence[int], out: str | Path, *, jobs: int = 1,
     stops the rest (:class:`SeedRunFailed` naming its log)."""
     seeds = [check_int(f"seeds[{i}]", s, low=0) for i, s in enumerate(seeds)]
     if not seeds or len(set(seeds)) != len(seeds):
-        raise ValueError(f"--seeds must hold distinct seeds, got {seeds}")
+        raise InputError(f"--seeds must hold distinct seeds, got {seeds}")
     jobs = check_int("--jobs", jobs, low=1)
     check_int("verbose", verbose, low=0, high=2)
     # the settings are checked here, once, before any run (child processes would each fail)
@@ -250,5 +251,5 @@ def seed_models(folder: str | Path) -> list[Path] | None:
         data = json.loads(path.read_text())
         return [Path(folder) / r["folder"] / "best_model" for r in data["runs"]]
     except (ValueError, KeyError, TypeError) as exc:
-        raise ValueError(f"--model {folder}: {SEEDS_FILE} is not a twolink train --seeds "
+        raise InputError(f"--model {folder}: {SEEDS_FILE} is not a twolink train --seeds "
                          f"record ({exc})") from None

@@ -31,6 +31,8 @@ from __future__ import annotations
 
 import math
 
+from twolink_gym.errors import InputError
+
 __all__ = ["SELECTIONS", "selection_key", "is_admissible"]
 
 SELECTIONS = ("tracking", "cost")
@@ -49,7 +51,7 @@ def selection_key(rms: float, tv: float, rms_ref: float, tv_ref: float, tv_margi
                   diverged: bool = False, rule: str = "tracking") -> tuple[int, float]:
     """Sort key of a checkpoint (smaller is better) under ``rule``; see the module docstring."""
     if rule not in SELECTIONS:
-        raise ValueError(f"train.selection must be one of {list(SELECTIONS)}, got {rule!r}")
+        raise InputError(f"train.selection must be one of {list(SELECTIONS)}, got {rule!r}")
     if diverged or not (math.isfinite(rms) and math.isfinite(tv)):
         return (2, math.inf)
     cost = rms / rms_ref + tv / tv_ref

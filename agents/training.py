@@ -24,6 +24,11 @@ training envs (env i starts from ``seed + i`` and draws each episode's world fro
 A run is a :class:`_Session` read in three parts: set-up (the env, the model built or restored
 from a checkpoint, the validation baseline, the callbacks), the bookkeeping of a new run or of a
 resumed one, and the learn loop; saving an agent and writing a checkpoint are its methods.
+
+Loading this module loads neither torch nor stable-baselines3 (:mod:`agents.api`, which
+``twolink --help`` loads through :mod:`agents.cli`, imports it): the methods of a run import
+them, and the modules that import them at their top (:mod:`agents.vec_env`,
+:mod:`agents.algorithms`, :mod:`agents.callbacks`).
 """
 
 from __future__ import annotations
@@ -34,9 +39,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import tomli_w
+
+from twolink_gym.errors import InputError
 from twolink_gym.files import atomic_write_text, ensure_dir, package_versions, read_settings
 
+from . import checkpoints as ck
 from .config import AgentConfig
+from .curves import plot_training_curve, write_curve
 from .episodes import (
     COMMON_ENV_KEYS,
     EpisodeResults,
@@ -45,7 +55,7 @@ from .episodes import (
     make_env,
     run_episodes,
 )
-from .model_io import DEPENDENCIES, AgentSettings, save_agent
+from .model_io import DEPENDENCIES, AgentSettings, load_model, save_agent
 
 __all__ = ["TrainRun", "baseline_for", "env_settings", "resume_config", "train"]
 
@@ -101,7 +111,7 @@ def env_settings(env_id: str, env_kwargs: dict[str, Any]) -> tuple[dict[str, Any
     try:
         probe = make_env(env_id, env_kwargs)
     except ValueError as exc:
-        raise ValueError(f"env_kwargs: {exc}") from None
+        raise InputError(f"env_kwargs: {exc}") from None
     settings = probe.config.to_dict()
     settings.pop("episode_metrics", None)
     return settings, probe
@@ -122,9 +132,9 @@ def resume_config(out: str | Path) -> AgentConfig:
     """The config of the run in folder ``out`` (its ``config.toml``), to resume it."""
     path = Path(out) / "config.toml"
     if not Path(out).is_dir():
-        raise ValueError(f"--resume: no such run folder {str(out)!r}")
+        raise InputError(f"--resume: no such run folder {str(out)!r}")
     if not path.is_file():
-        raise ValueError(f"--resume: {str(out)!r} holds no config.toml: not a twolink train "
+        raise InputError(f"--resume: {str(out)!r} holds no config.toml: not a twolink train "
                          "output folder")
     return AgentConfig.from_dict(read_settings(path, "--resume", formats=("toml",)),
                                  source=f"--resume {path}")
@@ -145,7 +155,7 @@ class _Session:
 
     def __init__(self, cfg: AgentConfig, out: str | Path, *, command: str | None,
                  verbose: int, resume: bool) -> None:
-        import torch
+        import torch  # noqa: PLC0415  optional: the rl extra
 
         self.cfg = cfg
         self.t = t = cfg.train
@@ -168,7 +178,7 @@ class _Session:
             probe.close()
         overlap = sorted(set(t.eval_seeds) & set(TEST_WORLDS))
         if overlap:
-            raise ValueError(f"train.eval_seeds must not include the test worlds 100-109 that "
+            raise InputError(f"train.eval_seeds must not include the test worlds 100-109 that "
                              f"twolink evaluate reports by default, got {overlap}")
         self.venv = self._make_env()
         try:  # the model first: a bad [model] or [policy] entry fails before any episode
@@ -191,19 +201,17 @@ class _Session:
 
     def _newest_checkpoint(self) -> tuple[int, dict[str, Any]]:
         """(step, state) of the checkpoint a resumed run continues from."""
-        from . import checkpoints as ck
-
         start = ck.newest_complete(self.ckdir, self.off_policy)
         if start[0] >= self.t.steps:
-            raise ValueError(f"--resume {self.out}: the newest checkpoint is at step "
+            raise InputError(f"--resume {self.out}: the newest checkpoint is at step "
                              f"{start[0]}, train.steps is {self.t.steps}: nothing left to train")
         return start
 
     def _make_env(self) -> Any:
         """The training env: ``train.n_envs`` arms through the SB3 adapter, in a VecMonitor."""
-        from stable_baselines3.common.vec_env import VecMonitor
+        from stable_baselines3.common.vec_env import VecMonitor  # noqa: PLC0415  the rl extra
 
-        from .vec_env import make_sb3_vec_env
+        from .vec_env import make_sb3_vec_env  # noqa: PLC0415  loads SB3 (the rl extra)
 
         self.adapter = make_sb3_vec_env(self.cfg.env_id, self.t.n_envs, seed=self.t.seed,
                                         **{**self.settings, "episode_metrics": False})
@@ -211,23 +219,20 @@ class _Session:
 
     def _build_model(self, verbose: int) -> Any:
         """A new model (seeded with ``train.seed``, the policy started at zero output)."""
-        from .algorithms import build_model
+        from .algorithms import build_model  # noqa: PLC0415  loads SB3 (the rl extra)
 
         return build_model(self.cfg, self.venv, tensorboard_log=str(self.out / "tb"),
                            verbose=verbose)
 
     def _restore_model(self, verbose: int) -> Any:
         """The model of the checkpoint, its replay buffer and the arms' world generators."""
-        from . import checkpoints as ck
-        from .model_io import load_model
-
         assert self.start is not None
         n0, state = self.start
         p = ck.checkpoint_paths(self.ckdir, n0)
         model = load_model(p["zip"], self.cfg.algo, name="--resume", env=self.venv,
                            tensorboard_log=str(self.out / "tb"), verbose=verbose)
         if int(model.num_timesteps) != n0:
-            raise ValueError(f"--resume: {p['zip']} holds step {model.num_timesteps}, not {n0}")
+            raise InputError(f"--resume: {p['zip']} holds step {model.num_timesteps}, not {n0}")
         if self.off_policy:
             model.load_replay_buffer(p["replay"])
         self.adapter.drop_pending_seeds()  # SB3's load seeded the next reset: continue instead
@@ -236,8 +241,11 @@ class _Session:
 
     def _callbacks(self) -> tuple[Any, Any]:
         """The training-world log and the validation (selection, checkpoints) callbacks."""
-        from .callbacks import CURVE_COLUMNS, ValidationCallback, WorldLogCallback
-        from .curves import write_curve
+        from .callbacks import (  # noqa: PLC0415  loads SB3 (the rl extra)
+            CURVE_COLUMNS,
+            ValidationCallback,
+            WorldLogCallback,
+        )
 
         def on_row(rows: list[dict[str, Any]]) -> None:
             write_curve(rows, self.curve_path, CURVE_COLUMNS)
@@ -253,17 +261,13 @@ class _Session:
 
     def _begin_new(self) -> None:
         """A new run: an earlier run's checkpoints in OUT cannot be resumed; write the config."""
-        from . import checkpoints as ck
-
         ck.prune(self.ckdir, None)
         atomic_write_text(self.out / "config.toml", _toml(self.cfg_dict), "--out")
 
     def _restore_state(self) -> None:
         """A resumed run: the bookkeeping, the kept model and the random generators as of the
         checkpoint (:mod:`agents.checkpoints`)."""
-        from . import checkpoints as ck
-        from .callbacks import CURVE_COLUMNS
-        from .curves import write_curve
+        from .callbacks import CURVE_COLUMNS  # noqa: PLC0415  loads SB3 (the rl extra)
 
         assert self.start is not None
         n0, state = self.start
@@ -294,8 +298,6 @@ class _Session:
 
     def checkpoint(self, model: Any, n: int) -> None:
         """Write checkpoint ``n``: the agent, then the resume files (:mod:`agents.checkpoints`)."""
-        from . import checkpoints as ck
-
         self.save(model, self.ckdir / f"step_{n}", {"timesteps": n})
         state = {"command": self.command, "resumes": self.resumes, "rng": ck.get_rng_state(),
                  "action_space": model.action_space.np_random.bit_generator.state,
@@ -310,8 +312,6 @@ class _Session:
     def run(self) -> TrainRun:
         """Learn to ``train.steps`` env steps, save the final agent, write the curve figure
         and ``summary.json``."""
-        from .curves import plot_training_curve
-
         t, cfg = self.t, self.cfg
         if self.start is None:
             self._begin_new()
@@ -349,6 +349,4 @@ class _Session:
 
 
 def _toml(data: dict[str, Any]) -> str:
-    import tomli_w
-
     return tomli_w.dumps(data)

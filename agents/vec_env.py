@@ -53,12 +53,15 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
+from stable_baselines3.common.env_util import is_wrapped
 from stable_baselines3.common.vec_env.base_vec_env import (
     VecEnv,
     VecEnvIndices,
     VecEnvObs,
     VecEnvStepReturn,
 )
+
+from twolink_gym.errors import InputError
 
 __all__ = ["SB3VecEnv", "make_sb3_vec_env", "unbatch_info"]
 
@@ -105,14 +108,14 @@ class SB3VecEnv(VecEnv):
 
     def __init__(self, vector_env: VectorEnv) -> None:
         if not isinstance(vector_env, VectorEnv):
-            raise ValueError(f"vector_env must be a gymnasium.vector.VectorEnv, got "
+            raise InputError(f"vector_env must be a gymnasium.vector.VectorEnv, got "
                              f"{type(vector_env).__name__}")
         mode = _autoreset_mode(vector_env)
         if mode not in (AutoresetMode.SAME_STEP, AutoresetMode.NEXT_STEP):
-            raise ValueError(f"vector_env: autoreset mode must be SAME_STEP or NEXT_STEP, got "
+            raise InputError(f"vector_env: autoreset mode must be SAME_STEP or NEXT_STEP, got "
                              f"{mode}")
         if not isinstance(vector_env.single_observation_space, gym.spaces.Box):
-            raise ValueError(f"vector_env: observation space must be a Box (array "
+            raise InputError(f"vector_env: observation space must be a Box (array "
                              f"observations), got {vector_env.single_observation_space}")
         self.venv = vector_env
         self.autoreset_mode = mode
@@ -141,7 +144,7 @@ class SB3VecEnv(VecEnv):
         if not any(opts):
             return None
         if any(o != opts[0] for o in opts[1:]):
-            raise ValueError("set_options: a Gymnasium vector env takes one options dict for all "
+            raise InputError("set_options: a Gymnasium vector env takes one options dict for all "
                              "its envs; got different options per env")
         return deepcopy(opts[0])
 
@@ -212,7 +215,7 @@ class SB3VecEnv(VecEnv):
         idx = [int(i) for i in indices]
         for i in idx:
             if not 0 <= i < self.num_envs:
-                raise ValueError(f"indices must be in [0, {self.num_envs - 1}], got {i}")
+                raise InputError(f"indices must be in [0, {self.num_envs - 1}], got {i}")
         return idx
 
     def _sub_envs(self) -> list[gym.Env] | None:
@@ -249,7 +252,7 @@ class SB3VecEnv(VecEnv):
                 setattr(envs[i], attr_name, value)
             return
         if len(idx) != self.num_envs:
-            raise ValueError("set_attr: this vector env sets an attribute on all its envs at "
+            raise InputError("set_attr: this vector env sets an attribute on all its envs at "
                              "once; indices must select all of them")
         if self._has_call():
             self._calls().set_attr(attr_name, value)
@@ -266,7 +269,7 @@ class SB3VecEnv(VecEnv):
                     for i in idx]
         if self._has_call():
             if len(idx) != self.num_envs:
-                raise ValueError("env_method: this vector env calls a method on all its envs at "
+                raise InputError("env_method: this vector env calls a method on all its envs at "
                                  "once; indices must select all of them")
             return list(self._calls().call(method_name, *method_args, **method_kwargs))
         result = getattr(self.venv, method_name)(*method_args, **method_kwargs)
@@ -279,8 +282,6 @@ class SB3VecEnv(VecEnv):
         envs = self._sub_envs()
         if envs is None:
             return [False for _ in idx]
-        from stable_baselines3.common.env_util import is_wrapped
-
         return [is_wrapped(envs[i], wrapper_class) for i in idx]
 
     def get_images(self) -> Sequence[np.ndarray | None]:
@@ -329,7 +330,7 @@ def make_sb3_vec_env(env_id: str, n_envs: int = 1, seed: int | None = None,
     For ids without a native vector env pass ``vectorization_mode="sync"`` in ``env_kwargs``
     (then Gymnasium's ``SyncVectorEnv`` is used with SAME_STEP autoreset)."""
     if isinstance(n_envs, bool) or not isinstance(n_envs, (int, np.integer)) or n_envs < 1:
-        raise ValueError(f"n_envs must be an integer >= 1, got {n_envs!r}")
+        raise InputError(f"n_envs must be an integer >= 1, got {n_envs!r}")
     mode = env_kwargs.pop("vectorization_mode", "vector_entry_point")
     if mode == "vector_entry_point":
         venv = gym.make_vec(env_id, num_envs=int(n_envs), vectorization_mode=mode,

@@ -17,6 +17,7 @@ import pytest
 
 import twolink_gym as tg
 from agents import cli
+from agents.algorithms import build_model
 from agents.config import (
     ALGOS,
     CONFIG_DIR,
@@ -25,7 +26,9 @@ from agents.config import (
     parse_override,
     parse_seeds,
 )
+from agents.model_io import AgentSettings, load_agent, load_settings, save_agent, shipped_model
 from agents.selection import selection_key
+from agents.vec_env import make_sb3_vec_env
 
 TINY = ["--set", "env_kwargs.duration=1.0", "--set", "train.eval_seeds=[1000,1001]",
         "--set", "train.eval_freq=200", "--set", "train.checkpoint_freq=200",
@@ -183,10 +186,6 @@ def test_same_seed_same_model(tmp_path: Path, sac_run: Path) -> None:
 
 
 def test_save_load_round_trip_gives_identical_actions(tmp_path: Path) -> None:
-    from agents.algorithms import build_model
-    from agents.model_io import AgentSettings, load_agent, load_settings, save_agent
-    from agents.vec_env import make_sb3_vec_env
-
     cfg = load_config("td3", "residual", overrides=["policy.net_arch=[16,16]",
                                                     "init.zero_last_layer=false"])
     venv = make_sb3_vec_env("twolink_gym/Residual-v0", 2, seed=0, scenario="uncertain")
@@ -214,8 +213,6 @@ def test_agent_settings_with_the_old_version_keys_still_load(tmp_path: Path) -> 
     """Agents saved before the versions came from package metadata key them by module name
     (``twolink_gym``, ``stable_baselines3``); the shipped one does. Such a file loads, its
     versions as written, and the settings are those of the shipped file."""
-    from agents.model_io import load_settings, shipped_model
-
     data = json.loads(shipped_model().with_suffix(".json").read_text())
     old = {"twolink_gym": "0.1.0", "stable_baselines3": "2.9.2", "torch": "2.13.0+cpu",
            "gymnasium": "1.4.0"}

@@ -15,10 +15,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import stable_baselines3
+import torch
 
 import agents
 import twolink_gym as tg
 from agents import cli
+from agents.config import load_config
+from agents.episodes import baseline_entry, run_episodes
+from agents.model_io import load_agent
+from agents.vec_env import make_sb3_vec_env
 
 TINY = ["env_kwargs.duration=1.0", "train.eval_seeds=[1000,1001]", "train.eval_freq=200",
         "train.checkpoint_freq=200", "policy.net_arch=[16,16]", "model.learning_starts=100",
@@ -43,9 +49,6 @@ def _params(model) -> dict[str, np.ndarray]:
 
 
 def test_train_returns_a_run_whose_files_exist_and_whose_model_predicts(run) -> None:
-    import stable_baselines3
-    import torch
-
     assert isinstance(run, agents.TrainRun)
     for agent in (run.best, run.final):
         assert agent.with_suffix(".zip").is_file() and agent.with_suffix(".json").is_file()
@@ -87,8 +90,6 @@ def test_train_refuses_bad_arguments_before_any_episode(tmp_path: Path) -> None:
         agents.train(out=tmp_path, resume=True, steps=5)
     with pytest.raises(ValueError, match="resume needs out"):
         agents.train(resume=True)
-    from agents.config import load_config
-
     cfg = load_config("sac", "residual")
     with pytest.raises(ValueError, match="algo 'ppo' disagrees"):
         agents.train(cfg, algo="ppo", out=tmp_path / "a")
@@ -134,9 +135,6 @@ def test_evaluate_returns_the_table_the_command_prints(tmp_path: Path, capsys) -
 
 
 def test_evaluate_results_equal_a_direct_run_episodes(run, tmp_path: Path) -> None:
-    from agents.episodes import baseline_entry, run_episodes
-    from agents.model_io import load_agent
-
     out = tmp_path / "eval"
     report = agents.evaluate(models=[run.best], baselines=[("pd", None)], seeds=[100, 101],
                              out=out, summary_json=tmp_path / "s.json")
@@ -186,8 +184,6 @@ def test_import_agents_imports_neither_torch_nor_sb3() -> None:
 
 
 def test_sb3_adapter_is_in_agents_and_drops_pending_seeds() -> None:
-    from agents.vec_env import make_sb3_vec_env
-
     assert importlib.util.find_spec("twolink_gym.envs.sb3") is None
     env = make_sb3_vec_env("twolink_gym/Residual-v0", n_envs=2, seed=5, duration=0.2)
     try:

@@ -25,9 +25,12 @@ import pytest
 from gymnasium.utils import seeding
 
 from agents import cli
-from agents.checkpoints import newest_complete
+from agents.algorithms import build_model
+from agents.checkpoints import FORMAT, checkpoint_paths, newest_complete, prune
 from agents.config import load_config
-from agents.model_io import load_agent
+from agents.model_io import AgentSettings, load_agent, save_agent
+from agents.training import resume_config
+from agents.vec_env import make_sb3_vec_env
 from twolink_gym.envs import SCENARIO_SEED_HIGH
 
 TINY = ["--set", "env_kwargs.duration=1.0", "--set", "train.eval_seeds=[1000,1001]",
@@ -158,10 +161,6 @@ def _train_params(out: Path, algo: str, seed: int) -> dict[str, np.ndarray]:
 
 def _initial_params(out: Path) -> dict[str, np.ndarray]:
     """The policy the run in ``out`` started from (same config and seed, not trained)."""
-    from agents.algorithms import build_model
-    from agents.training import resume_config
-    from agents.vec_env import make_sb3_vec_env
-
     cfg = resume_config(out)
     venv = make_sb3_vec_env(cfg.env_id, cfg.train.n_envs, seed=cfg.train.seed,
                             **cfg.env_kwargs)
@@ -191,8 +190,6 @@ def test_same_seed_gives_bit_identical_first_updates(algo: str, tmp_path: Path) 
 
 
 def test_checkpoint_completeness_and_pruning(tmp_path: Path) -> None:
-    from agents.checkpoints import FORMAT, checkpoint_paths, prune
-
     def make(n: int, skip: str = "") -> None:
         for k, p in checkpoint_paths(tmp_path, n).items():
             if k != skip:
@@ -216,10 +213,6 @@ def test_checkpoint_completeness_and_pruning(tmp_path: Path) -> None:
 def test_a_failing_model_save_leaves_the_previous_agent(tmp_path: Path) -> None:
     """A writer that dies half-way (here: raises after writing part of the zip) leaves the
     previous model and settings untouched and no temporary file (atomic_output)."""
-    from agents.algorithms import build_model
-    from agents.model_io import AgentSettings, save_agent
-    from agents.vec_env import make_sb3_vec_env
-
     cfg = load_config("sac", "residual", overrides=["policy.net_arch=[8,8]"])
     venv = make_sb3_vec_env(cfg.env_id, 1, seed=0)
     try:

@@ -14,10 +14,18 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
+from rliable import library as rly
+from rliable import metrics
 
+import agents
+import agents.api as api
 import twolink_gym as tg
 from agents import aggregate, cli
+from agents.episodes import run_episodes
+from agents.model_io import load_agent, load_settings, shipped_model
 from agents.seeds import SeedRun, median_seed
+from twolink_gym.cli import main
 from twolink_gym.shifts import SHIFT_NAMES, SHIFTS, shifted
 
 TINY = ["--env", "residual", "--algo", "sac", "--steps", "300",
@@ -54,9 +62,6 @@ def test_intervals_match_rliable_and_a_fixed_bootstrap_seed() -> None:
         assert (iv[name].runs, iv[name].worlds) == m.shape
     # the bootstrap by hand, as rliable's StratifiedBootstrap draws it with task_bootstrap:
     # worlds with replacement, then runs with replacement within each drawn world
-    from rliable import library as rly
-    from rliable import metrics
-
     np.random.seed(7)  # noqa: NPY002 - rliable draws from numpy's global generator
     point, ci = rly.get_interval_estimates(
         {"a": scores["a"]}, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=500,
@@ -161,8 +166,6 @@ def test_same_seeds_same_models_in_parallel_processes(two_seeds: Path, tmp_path:
     (["--seeds", "0-1", "--jobs", "2", "--set", "train.stepz=5"], "stepz"),  # before any run
 ])
 def test_bad_seeds_are_one_line_exit_2(argv, needle, capsys) -> None:
-    from twolink_gym.cli import main
-
     assert main(["train", *argv, "--out", "/tmp/never_written"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert needle in err[-1] and err[-1].startswith("twolink train: error")
@@ -173,8 +176,6 @@ def test_bad_seeds_are_one_line_exit_2(argv, needle, capsys) -> None:
 
 
 def test_evaluate_a_seed_folder_as_one_policy(two_seeds: Path, tmp_path: Path) -> None:
-    import agents
-
     rep = agents.evaluate(models=[str(two_seeds)], baselines=["pd"], seeds=[100, 101, 102],
                           duration=1.0, out=tmp_path / "ev", figure=True)
     group = f"SAC residual ({two_seeds})"
@@ -202,8 +203,6 @@ def test_evaluate_a_seed_folder_as_one_policy(two_seeds: Path, tmp_path: Path) -
     ("/tmp/no_such_dir_*/best_model", "no file or folder matches"),
 ])
 def test_bad_model_globs_are_one_line_exit_2(model, needle, capsys, tmp_path) -> None:
-    from twolink_gym.cli import main
-
     assert main(["evaluate", "--model", model, "--out", str(tmp_path / "x")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert needle in err[-1] and len(err) == 1
@@ -239,8 +238,6 @@ def test_each_shift_changes_only_its_field() -> None:
 
 
 def test_evaluate_shifts_writes_one_table(tmp_path: Path) -> None:
-    import agents.api as api
-
     rep = api.evaluate_shifts(baselines=["pd"], shifts=["coulomb_3", "tustin"],
                               seeds=[100, 101], duration=1.0, out=tmp_path, figure=False)
     assert list(rep.reports) == ["in distribution", "coulomb_3", "tustin"]
@@ -259,11 +256,6 @@ def test_evaluation_does_not_depend_on_the_callers_torch_threads() -> None:
     notebook that trained first runs on 1 thread, a fresh process on all cores). On 10 worlds
     the shipped agent's mean tv_rate differs by 0.7 % between 1 and 2 threads when the
     thread count is left to the caller (checked when this test was written)."""
-    import torch
-
-    from agents.episodes import run_episodes
-    from agents.model_io import load_agent, load_settings, shipped_model
-
     path = shipped_model()
     model, _ = load_agent(path)
     settings = load_settings(path)
@@ -287,8 +279,6 @@ def test_evaluation_does_not_depend_on_the_callers_torch_threads() -> None:
     (["--baseline", "pd", "--shift", "--json", "x.json"], "--json does not go with"),
 ])
 def test_bad_shift_flags_are_one_line_exit_2(argv, needle, capsys, tmp_path) -> None:
-    from twolink_gym.cli import main
-
     assert main(["evaluate", *argv, "--out", str(tmp_path / "x")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert needle in err[-1]

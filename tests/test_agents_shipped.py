@@ -8,11 +8,10 @@ from pathlib import Path
 import numpy as np
 
 from agents import cli
+from agents.model_io import load_settings, shipped_model
 
 
 def test_shipped_model_loads_and_evaluates(tmp_path: Path) -> None:
-    from agents.model_io import load_settings, shipped_model
-
     path = shipped_model()
     assert path.with_suffix(".zip").stat().st_size < 5e6
     settings = load_settings(path)

@@ -17,10 +17,16 @@ import subprocess
 import sys
 from pathlib import Path
 
+import gymnasium as gym
 import pytest
+import tomli_w
+from stable_baselines3.common.vec_env import DummyVecEnv
 
 from agents import cli
+from agents.algorithms import build_model
 from agents.config import load_config
+from agents.model_io import load_agent, shipped_model
+from agents.training import resume_config, train
 
 GOOD = """\
 algo = "sac"
@@ -131,8 +137,6 @@ def test_good_config_is_accepted(tmp_path: Path) -> None:
 @pytest.mark.parametrize("text, names", [c[1:] for c in CONFIG_CASES],
                          ids=[c[0] for c in CONFIG_CASES])
 def test_bad_training_config(text: str | bytes, names: str, tmp_path: Path, capsys) -> None:
-    from agents.training import train
-
     path = _write(tmp_path, text)
     with pytest.raises(ValueError, match=None) as exc:  # the public functions
         train(load_config(path=path), tmp_path / "out")
@@ -192,10 +196,6 @@ def test_bad_train_flags(make_argv, names: str, tmp_path: Path, capsys) -> None:
 
 
 def test_resume_of_a_run_without_checkpoints(tmp_path: Path, capsys) -> None:
-    import tomli_w
-
-    from agents.training import resume_config, train
-
     cfg = load_config(path=_write(tmp_path, GOOD))
     (tmp_path / "run").mkdir()
     (tmp_path / "run" / "config.toml").write_text(tomli_w.dumps(cfg.to_dict()))
@@ -206,11 +206,6 @@ def test_resume_of_a_run_without_checkpoints(tmp_path: Path, capsys) -> None:
 
 
 def test_algorithm_needs_a_box_action_space() -> None:
-    import gymnasium as gym
-    from stable_baselines3.common.vec_env import DummyVecEnv
-
-    from agents.algorithms import build_model
-
     venv = DummyVecEnv([lambda: gym.make("CartPole-v1")])  # Discrete(2) actions
     try:
         for algo in ("sac", "td3"):
@@ -225,8 +220,6 @@ def test_algorithm_needs_a_box_action_space() -> None:
 
 @pytest.fixture(scope="module")
 def shipped() -> Path:
-    from agents.model_io import shipped_model
-
     return shipped_model()
 
 
@@ -362,8 +355,6 @@ def test_bad_evaluate_input(make_argv, names: str, api: bool, shipped: Path, tmp
     assert names in err
     assert not (tmp_path / "eval" / "table.md").exists()  # refused before any episode
     if api:  # the same through the public loader
-        from agents.model_io import load_agent
-
         with pytest.raises(ValueError, match="--model") as exc:
             load_agent(argv[argv.index("--model") + 1])
         assert names in str(exc.value)

@@ -12,10 +12,12 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
+from gymnasium.wrappers import RecordVideo
 
 import twolink_gym as tg
 from twolink_gym.dynamics import forward_kinematics
 from twolink_gym.envs import rendering as R
+from twolink_gym.envs.policies import baseline_policy
 from twolink_gym.envs.rendering import ArmRenderer
 
 LIMIT = np.array([40.0, 40.0])
@@ -27,13 +29,13 @@ LIMIT = np.array([40.0, 40.0])
 def _sb3():
     """The adapter module (the ``rl`` extra: skipped without stable-baselines3)."""
     pytest.importorskip("stable_baselines3")
-    from agents import vec_env as sb3
+    from agents import vec_env as sb3  # noqa: PLC0415  loads SB3 (optional)
 
     return sb3
 
 
 def _dummy(fns):
-    from stable_baselines3.common.vec_env import DummyVecEnv
+    from stable_baselines3.common.vec_env import DummyVecEnv  # noqa: PLC0415  optional: rl extra
 
     return DummyVecEnv(fns)
 
@@ -197,7 +199,7 @@ def test_env_human_render_mode_with_a_dummy_display(monkeypatch):
     env.reset(seed=0)
     for _ in range(3):  # each step shows a frame (paced at render_fps = 100 here)
         env.step(np.zeros(2, dtype=np.float32))
-    import pygame
+    import pygame  # noqa: PLC0415  optional: render extra
 
     assert env.render() is None and pygame.display.get_surface().get_size() == (400, 400)
     env.close()
@@ -339,7 +341,7 @@ def test_sb3_adapter_renders_tiled_frames():
 
 def test_sb3_model_learns_through_the_adapter():
     pytest.importorskip("stable_baselines3")
-    from stable_baselines3 import PPO
+    from stable_baselines3 import PPO  # noqa: PLC0415  optional: rl extra
 
     env = _sb3().make_sb3_vec_env("twolink_gym/Residual-v0", n_envs=2, seed=0, duration=0.2)
     model = PPO("MlpPolicy", env, n_steps=32, batch_size=32, n_epochs=1, seed=0, device="cpu")
@@ -376,8 +378,6 @@ def _assert_metrics_equal(m, ref):
 
 @pytest.mark.parametrize("name", ["ncsmc", "nsmc", "smc", "pd"])
 def test_zero_residual_is_the_baseline_bit_for_bit(name):
-    from twolink_gym.envs.policies import baseline_policy
-
     env = gym.make("twolink_gym/Residual-v0", controller=name, scenario="uncertain",
                    duration=1.0)
     pol = baseline_policy(env, name)
@@ -391,8 +391,6 @@ def test_zero_residual_is_the_baseline_bit_for_bit(name):
 @pytest.mark.parametrize("name,gains", [("ncsmc", None), ("ncsmc", tg.Gains(mu2=60.0, k1=700.0)),
                                         ("smc", None), ("pd", tg.PDGains(Kp=150.0))])
 def test_gains_policy_is_the_fixed_gains_run(name, gains):
-    from twolink_gym.envs.policies import baseline_policy
-
     for dp in (None, 16):  # one action per episode, and the same action every 20 ms
         env = gym.make("twolink_gym/Gains-v0", controller=name, decision_period=dp,
                        duration=1.0)
@@ -415,9 +413,7 @@ def test_gains_policy_is_the_fixed_gains_run(name, gains):
 
 def test_policies_batch_over_vector_envs_and_score_with_sb3_evaluate_policy():
     pytest.importorskip("stable_baselines3")
-    from stable_baselines3.common.evaluation import evaluate_policy
-
-    from twolink_gym.envs.policies import baseline_policy
+    from stable_baselines3.common.evaluation import evaluate_policy  # noqa: PLC0415  the rl extra
 
     venv = _twolink_vec("twolink_gym/Gains-v0", 3, duration=0.2)
     pol = baseline_policy(venv, "ncsmc")
@@ -445,8 +441,6 @@ def test_policies_batch_over_vector_envs_and_score_with_sb3_evaluate_policy():
 
 
 def test_baseline_policy_refuses_what_makes_no_sense():
-    from twolink_gym.envs.policies import baseline_policy
-
     gains_env = gym.make("twolink_gym/Gains-v0", duration=0.2)
     with pytest.raises(ValueError, match=r"controller='nsmc'"):
         baseline_policy(gains_env, "nsmc")
@@ -475,10 +469,6 @@ def test_baseline_policy_refuses_what_makes_no_sense():
 
 def test_record_video_of_a_short_episode(tmp_path):
     pytest.importorskip("moviepy")
-    from gymnasium.wrappers import RecordVideo
-
-    from twolink_gym.envs.policies import baseline_policy
-
     env = gym.make("twolink_gym/Residual-v0", render_mode="rgb_array", duration=0.3)
     env = RecordVideo(env, str(tmp_path / "videos"), episode_trigger=lambda e: True,
                       name_prefix="arm", disable_logger=True)

@@ -17,6 +17,7 @@ import pytest
 
 from twolink_gym import Gains
 from twolink_gym.cli import main
+from twolink_gym.export import find_compiler
 
 needs_cc = pytest.mark.skipif(shutil.which("cc") is None, reason="needs the system C compiler")
 
@@ -103,8 +104,6 @@ def test_bad_input_exits_2_with_one_line(tmp_path, capsys, argv, needle):
 
 
 def test_missing_compiler_is_a_clear_error(monkeypatch):
-    from twolink_gym.export import find_compiler
-
     monkeypatch.setenv("PATH", "")
     with pytest.raises(ValueError, match="compiler"):
         find_compiler()

@@ -30,16 +30,19 @@ import pytest
 pytest.importorskip("torch")
 pytest.importorskip("stable_baselines3")
 
-from twolink_gym.export import build_shared, find_compiler  # noqa: E402
-from twolink_gym.export.c_policy import (  # noqa: E402
+from agents.episodes import make_env, run_episodes
+from agents.model_io import load_agent, shipped_model
+from agents.portable import policy_from_model
+from twolink_gym.export import build_shared, find_compiler
+from twolink_gym.export.c_policy import (
     RESIDUAL_HEADER,
     RESIDUAL_SOURCE,
     ResidualExport,
     export_residual,
 )
-from twolink_gym.export.cbuild import STRICT_FLAGS, load_library  # noqa: E402
-from twolink_gym.export.loop import LoopRun, run_in_loop  # noqa: E402
-from twolink_gym.export.policy import MLPPolicy  # noqa: E402
+from twolink_gym.export.cbuild import STRICT_FLAGS, load_library
+from twolink_gym.export.loop import LoopRun, run_in_loop
+from twolink_gym.export.policy import MLPPolicy
 
 SEEDS = (100, 101, 102)
 KEYS = ("rms_error", "tv_rate")
@@ -157,15 +160,11 @@ def rel_diff(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> float:
 
 @pytest.fixture(scope="module")
 def agent() -> tuple[Any, Any]:
-    from agents.model_io import load_agent, shipped_model
-
     return load_agent(shipped_model("residual_sac"))
 
 
 @pytest.fixture(scope="module")
 def policy(agent: tuple[Any, Any]) -> MLPPolicy:
-    from agents.portable import policy_from_model
-
     return policy_from_model(agent[0])
 
 
@@ -187,8 +186,6 @@ def double_run(tmp_path_factory: pytest.TempPathFactory, agent: tuple[Any, Any],
 
 @pytest.fixture(scope="module")
 def sb3_results(agent: tuple[Any, Any]) -> Any:
-    from agents.episodes import run_episodes
-
     model, settings = agent
     return run_episodes(model, settings.env_id, settings.env_kwargs, SEEDS,
                         record_seed=SEEDS[0])
@@ -237,8 +234,6 @@ def test_env_with_the_c_network_equals_c_in_loop(
         double_run: tuple[ResidualExport, Path, LoopRun, ResidualBank],
         agent: tuple[Any, Any]) -> None:
     """Same network, same numbers: the env and the C in the loop agree bit for bit."""
-    from agents.episodes import make_env
-
     ex, _, run, bank = double_run
     settings = agent[1]
     net = CNetworkPolicy(bank)
@@ -270,8 +265,6 @@ def test_reproduces_the_sb3_agent(double_run: tuple[ResidualExport, Path, LoopRu
                                   agent: tuple[Any, Any], sb3_results: Any) -> None:
     """The C network is the SB3 actor to float32 round-off, and the C controller's metrics are
     ``twolink evaluate``'s to the spread that round-off makes in the loop."""
-    from agents.episodes import run_episodes
-
     model, settings = agent
     _, _, run, bank = double_run
     assert not run.diverged.any()

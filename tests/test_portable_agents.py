@@ -34,11 +34,17 @@ pytest.importorskip("stable_baselines3")
 pytest.importorskip("onnxruntime")
 pytest.importorskip("safetensors")
 
-import torch  # noqa: E402
+import cloudpickle
+import onnxruntime
+import safetensors
+import torch
+from safetensors.numpy import save_file
+from stable_baselines3 import PPO, TD3
 
-from agents import portable  # noqa: E402
-from agents.episodes import run_episodes  # noqa: E402
-from agents.model_io import load_agent, shipped_model  # noqa: E402
+import agents
+from agents import cli, formats, model_io, portable
+from agents.episodes import make_env, run_episodes
+from agents.model_io import load_agent, shipped_model
 
 METRICS_RTOL = 1e-6
 
@@ -87,10 +93,6 @@ def test_numpy_policy_equals_sb3_predict_on_a_whole_episode(shipped, episode):
 
 @pytest.mark.parametrize("algo", ["td3", "ppo"])
 def test_numpy_policy_equals_sb3_predict_for_td3_and_ppo(algo):
-    from stable_baselines3 import PPO, TD3
-
-    from agents.episodes import make_env
-
     kwargs = {"scenario": "paper", "duration": 1.0}
     env = make_env("twolink_gym/Residual-v0", kwargs)
     cls = {"td3": TD3, "ppo": PPO}[algo]
@@ -155,7 +157,7 @@ def test_core_policy_module_imports_no_torch_or_agents():
 
 
 def test_onnx_equals_torch_actor_on_a_whole_episode(shipped, episode, exported):
-    import onnx
+    import onnx  # noqa: PLC0415  optional: the export extra; only the ONNX tests need it
 
     model, _ = shipped
     obs, _ = episode
@@ -195,9 +197,7 @@ def test_export_writes_the_three_files_and_checks_them(exported):
 
 
 def test_export_records_the_exporting_versions(exported):
-    import onnx
-    import onnxruntime
-    import safetensors
+    import onnx  # noqa: PLC0415  optional: the export extra; only the ONNX tests need it
 
     versions = json.loads(exported["json"].read_text())["export"]["versions"]
     assert versions["onnx"] == onnx.__version__ and versions["torch"] == torch.__version__
@@ -207,8 +207,6 @@ def test_export_records_the_exporting_versions(exported):
 
 
 def test_the_format_chooser_reads_either_format_and_the_zip_reader_only_its_own():
-    from agents import formats, model_io
-
     zip_settings = formats.load_settings(shipped_model())
     portable_settings = formats.load_settings(portable.shipped_portable())
     for key in ("algo", "env", "env_id", "env_kwargs", "observation_layout", "action_dim"):
@@ -225,8 +223,6 @@ def test_the_format_chooser_reads_either_format_and_the_zip_reader_only_its_own(
 
 
 def _no_unpickling(monkeypatch):
-    import cloudpickle
-
     def refuse(*args, **kwargs):
         raise AssertionError("something unpickled")
 
@@ -243,9 +239,6 @@ def _no_unpickling(monkeypatch):
 
 
 def test_evaluate_a_portable_agent_with_every_unpickler_refusing(tmp_path, monkeypatch):
-    import agents
-    from agents import cli
-
     folder = tmp_path / "agent"
     shutil.copytree(portable.shipped_portable().parent, folder)
     _no_unpickling(monkeypatch)
@@ -279,8 +272,6 @@ def _close(a, b, rtol):
 @pytest.mark.parametrize(("duration", "rtol"), [(2.0, METRICS_RTOL), (10.0, 0.2)],
                          ids=["2s-1e-6", "10s-5s-of-torque"])
 def test_shipped_portable_files_give_the_shipped_zips_episode(tmp_path, duration, rtol):
-    import agents
-
     report = agents.evaluate(models=["shipped", "shipped-portable"], seeds=[100],
                              duration=duration, out=tmp_path, figure=False)
     zip_, port = (report.results[n] for n in ("SAC residual (residual_sac)",
@@ -311,8 +302,6 @@ def _edit_json(folder: Path, change) -> None:
 
 
 def _evaluate(path, tmp_path):
-    import agents
-
     return agents.evaluate(models=[path], seeds=[100], duration=0.2, out=tmp_path / "ev",
                            figure=False)
 
@@ -332,8 +321,6 @@ def test_a_file_of_another_kind_is_refused(copy, tmp_path):
     with pytest.raises(ValueError, match=r"--model .*agent\.safetensors"):
         _evaluate(copy / "agent.safetensors", tmp_path)
     generic = tmp_path / "other.safetensors"  # a safetensors file, not a twolink policy
-    from safetensors.numpy import save_file
-
     save_file({"x": np.zeros(3, np.float32)}, str(generic))
     with pytest.raises(ValueError, match="not a twolink MLP policy"):
         load_policy(generic)
