@@ -18,11 +18,14 @@ import sys
 import time
 from pathlib import Path
 
+import optuna
 import pytest
 
+import tuning.cli
 from tuning.cli import main as tune_main
 from tuning.compare import main as compare_main
 from tuning.objective import Ensemble, Objective, ObjectiveConfig
+from tuning.report import write_report
 from tuning.space import builtin_space, load_space
 from tuning.storage import StorageSpec, open_storage, resolve_storage
 from tuning.study import StudySettings, make_sampler, open_study, run_worker
@@ -217,8 +220,6 @@ def test_resuming_with_other_settings_exits_2(made_study, tmp_path, capsys, argv
     argv = [a.replace("{space}", str(space)) for a in argv]
     assert tune_main(["--trials", "2", "--out", str(made_study), *TINY, *argv]) == 2
     _assert_one_error_line(capsys.readouterr().err, message)
-    import optuna
-
     assert len(optuna.load_study(study_name="ncsmc-single",
                                  storage=f"sqlite:///{db}").get_trials()) == 1
 
@@ -300,8 +301,6 @@ API_CASES = [
 
 
 def _report_into(out: Path) -> None:
-    from tuning.report import write_report
-
     write_report(None, StudySettings(space=builtin_space("ncsmc")), out)
 
 
@@ -327,8 +326,6 @@ COMPARE_CASES = [
 @pytest.mark.parametrize(("argv", "message"), [c[1:] for c in COMPARE_CASES],
                          ids=[c[0] for c in COMPARE_CASES])
 def test_bad_compare_input_exits_2(files, capsys, monkeypatch, argv, message):
-    import tuning.cli
-
     def fake_tune(cmd):  # the study "ran" but left a truncated summary.json
         out = Path(cmd[cmd.index("--out") + 1])
         out.mkdir(parents=True)

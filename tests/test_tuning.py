@@ -10,13 +10,19 @@ from __future__ import annotations
 import csv
 import json
 import math
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import optuna
 import pytest
+from optuna.storages.journal import JournalFileBackend, JournalStorage
 
 from tuning.cli import main as tune_main
+from tuning.compare import main as compare_main
+from tuning.heartbeat import HEARTBEAT_ATTR
 from tuning.objective import Ensemble, Objective, ObjectiveConfig
 from tuning.study import SCORE_ATTR
 from twolink_gym import Gains, PDGains, evaluate, simulate
@@ -210,10 +216,6 @@ def test_journal_storage_and_a_stale_trial_is_failed_and_retried(tmp_path):
     args = ["--storage", str(journal), "--out", str(tmp_path / "o"), *TINY, "--no-report",
             "--heartbeat", "1"]
     assert tune_main(["--trials", "3", *args]) == 0
-    from optuna.storages.journal import JournalFileBackend, JournalStorage
-
-    from tuning.heartbeat import HEARTBEAT_ATTR
-
     storage = JournalStorage(JournalFileBackend(str(journal)))
     study = optuna.load_study(study_name="ncsmc-single", storage=storage)
     zombie = study.ask({"k1": optuna.distributions.FloatDistribution(10, 5000, log=True)})
@@ -243,8 +245,6 @@ def test_reproduce_compares_tuned_gains(tmp_path):
 
 
 def test_compare_tunes_each_controller_and_writes_the_table(tmp_path):
-    from tuning.compare import main as compare_main
-
     out = tmp_path / "cmp"
     assert compare_main(["--out", str(out), "--trials", "4", "--controllers", "smc", "pd",
                          "--no-multi", "--", *TINY, "--no-figures"]) == 0
@@ -260,10 +260,6 @@ def test_compare_tunes_each_controller_and_writes_the_table(tmp_path):
 
 
 def test_tuning_benchmark_quick_runs():
-    import subprocess
-    import sys
-    from pathlib import Path
-
     script = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_tuning.py"
     done = subprocess.run([sys.executable, str(script), "--quick"], capture_output=True,
                           text=True, timeout=300)
@@ -273,9 +269,6 @@ def test_tuning_benchmark_quick_runs():
 
 
 def test_twolink_help_works_without_optuna_and_tune_says_what_is_missing():
-    import subprocess
-    import sys
-
     code = ("import sys; sys.modules['optuna'] = None\n"  # as if optuna were not installed
             "from twolink_gym.cli import main\n"
             "assert 'optuna' not in [m for m in sys.modules if sys.modules[m] is not None]\n"

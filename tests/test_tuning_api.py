@@ -15,6 +15,7 @@ import optuna
 import pytest
 
 import tuning.cli
+import tuning.objective
 from tuning import (
     Ensemble,
     ObjectiveConfig,
@@ -196,8 +197,6 @@ def test_twolink_tune_is_the_same_study_and_exit_codes(tmp_path, capsys, monkeyp
 
 def test_ctrl_c_exits_130_from_twolink_and_raises_from_tuning_cli_main(tmp_path, capsys,
                                                                         monkeypatch):
-    import tuning.objective
-
     def interrupted(self, gains):
         raise KeyboardInterrupt
 

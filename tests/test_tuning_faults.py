@@ -29,11 +29,13 @@ from pathlib import Path
 import numpy as np
 import optuna
 import pytest
+from matplotlib.figure import Figure
 from optuna.trial import TrialState
 
 import tuning.objective
 import tuning.study
 from tuning.cli import main as tune_main
+from tuning.report import write_report
 from tuning.study import (
     FAIL_REASON_ATTR,
     MAX_ERRORS,
@@ -41,6 +43,7 @@ from tuning.study import (
     StudySettings,
     TimedSampler,
 )
+from twolink_gym import Gains
 
 N = 8
 ARGS = ["--trials", str(N), "--seeds", "2", "--holdout-seeds", "2", "--duration", "2",
@@ -226,8 +229,6 @@ def reported(tmp_path_factory):
 
 
 def _rewrite_report(out: Path) -> None:
-    from tuning.report import write_report
-
     study = _study(out)
     settings = StudySettings.from_dict(study.user_attrs[SETTINGS_ATTR])
     write_report(study, settings, out, log=None)
@@ -238,8 +239,6 @@ def _temporaries(out: Path) -> list[Path]:
 
 
 def test_a_gains_writer_failing_half_way_leaves_the_old_best_gains(reported, monkeypatch):
-    from twolink_gym import Gains
-
     old = (reported / "best_gains.json").read_bytes()
     assert Gains.load(reported / "best_gains.json")  # a whole, valid file to begin with
 
@@ -255,8 +254,6 @@ def test_a_gains_writer_failing_half_way_leaves_the_old_best_gains(reported, mon
 
 
 def test_a_figure_writer_failing_half_way_leaves_the_old_figure(reported, monkeypatch):
-    from matplotlib.figure import Figure
-
     old = {p.name: p.read_bytes() for p in reported.glob("*.png")}
     assert "history.png" in old
     old_csv = (reported / "trials.csv").read_bytes()

@@ -14,15 +14,18 @@ import os
 import shutil
 import socket
 import subprocess
+import sys
 import tempfile
 import time
 from collections import Counter
 from pathlib import Path
 
 import optuna
+import psycopg
 import pytest
 from optuna.trial import TrialState
 
+import tuning.objective
 from tuning.study import SCORE_ATTR
 from twolink_gym.cli import main as twolink_main
 
@@ -82,8 +85,6 @@ def postgres_url():
         shutil.rmtree(top, ignore_errors=True)
         pytest.fail(f"pg_ctl start failed:\n{r.stdout}\n{r.stderr}\n{log}")
     try:
-        import psycopg
-
         with psycopg.connect(f"host=127.0.0.1 port={port} user=postgres dbname=postgres",
                              autocommit=True, connect_timeout=30) as con:
             con.execute("CREATE DATABASE optuna_test")
@@ -104,8 +105,6 @@ def test_workers_share_one_postgresql_study(postgres_url, tmp_path, monkeypatch)
     # the fast kernel and storage would otherwise let it finish most of the 60 trials before
     # the two worker processes have started (imports, the compiled kernel's cache), and the
     # study would hardly be shared.
-    import tuning.objective
-
     score = tuning.objective.Objective.score
 
     def slow_score(self, gains):
@@ -144,8 +143,6 @@ def test_workers_share_one_postgresql_study(postgres_url, tmp_path, monkeypatch)
 def test_two_machines_start_the_same_command_at_once(postgres_url, tmp_path):
     """The multi-machine recipe: the same `twolink tune` on every machine (here two processes
     started together on a new study, each with its own --seed and --out)."""
-    import sys
-
     cmd = [sys.executable, "-m", "tuning.cli", "--storage", postgres_url, "--study-name",
            "race", "--trials", "30", "--seeds", "2", "--holdout-seeds", "2", "--duration",
            "4", "--batch", "2", "--no-progress", "--no-report"]

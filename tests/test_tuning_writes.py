@@ -23,6 +23,7 @@ import time
 import optuna
 import pytest
 from optuna.distributions import FloatDistribution
+from optuna.storages import InMemoryStorage
 from optuna.trial import TrialState
 
 from tuning import Ensemble, StudySettings, builtin_space
@@ -153,8 +154,6 @@ def test_the_in_memory_storage_hands_out_ids_and_numbers_as_the_mirror_relies_on
     """tuning.mirror's module doc: InMemoryStorage gives study ids in creation order, never a
     deleted one's again, and numbers trials in creation order. A study that is the third of
     its database (id 3) gets a copy of id 3, holding its trials under their numbers."""
-    from optuna.storages import InMemoryStorage
-
     memory = InMemoryStorage()
     ids = []
     for _ in range(3):

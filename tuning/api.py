@@ -12,6 +12,9 @@ finished trials it should have in all). Every file of the output folder and ever
 line is what ``twolink tune`` writes and prints (the status lines go to ``log``: stderr by
 default). Optuna's own logging is left as the caller set it (``twolink tune`` sets it to
 WARNING).
+
+This module imports optuna (through :mod:`tuning.study`): :mod:`tuning.cli`, which ``twolink
+--help`` loads, imports it when the command runs.
 """
 
 from __future__ import annotations
@@ -21,8 +24,20 @@ import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
 
+import optuna
+from tqdm.auto import tqdm
+
+from twolink_gym import GainSet
+from twolink_gym.errors import InputError
+from twolink_gym.files import ensure_dir
+from twolink_gym.validation import check_choice, check_int
+
+from .objective import Ensemble, ObjectiveConfig
+from .report import ReportResult, Row, choose, write_report
+from .space import builtin_space
+from .storage import resolve_storage
+from .study import SAMPLERS, StudySettings, Timing, study_counts
 from .workers import (
     WorkerSpec,
     open_worker,
@@ -31,15 +46,6 @@ from .workers import (
     threads_per_worker,
     wait_workers,
 )
-
-if TYPE_CHECKING:
-    import optuna
-
-    from twolink_gym import GainSet
-
-    from .objective import Ensemble, ObjectiveConfig
-    from .report import ReportResult, Row
-    from .study import StudySettings, Timing
 
 __all__ = ["TuneResult", "stderr_log", "tune"]
 
@@ -105,21 +111,17 @@ class TuneResult:
 
 def _settings(settings: StudySettings | None, controller: str | None,
               ensemble: Ensemble | None, objective: ObjectiveConfig | None) -> StudySettings:
-    from .objective import Ensemble, ObjectiveConfig
-    from .space import builtin_space
-    from .study import StudySettings
-
     if settings is None:
         return StudySettings(space=builtin_space(controller or "ncsmc"),
                              ensemble=Ensemble() if ensemble is None else ensemble,
                              objective=ObjectiveConfig() if objective is None else objective)
     if not isinstance(settings, StudySettings):
-        raise ValueError(f"settings must be a tuning.StudySettings, got "
+        raise InputError(f"settings must be a tuning.StudySettings, got "
                          f"{type(settings).__name__}")
     given = [n for n, v in (("controller", controller), ("ensemble", ensemble),
                             ("objective", objective)) if v is not None]
     if given:
-        raise ValueError(f"give either settings or {', '.join(given)}, not both (the settings "
+        raise InputError(f"give either settings or {', '.join(given)}, not both (the settings "
                          "already hold the controller's space, the ensemble and the objective)")
     return settings
 
@@ -170,14 +172,6 @@ def tune(settings: StudySettings | None = None, *, controller: str | None = None
     >>> sorted(f.name for f in r.files)                                # the report
     ['best_gains.json', 'summary.csv', 'summary.json', 'summary.md', 'trials.csv']
     """
-    import optuna
-
-    from twolink_gym.files import ensure_dir
-    from twolink_gym.validation import check_choice, check_int
-
-    from .storage import resolve_storage
-    from .study import SAMPLERS, study_counts
-
     say = log if log is not None else (lambda _line: None)
     settings = _settings(settings, controller, ensemble, objective)
     trials = check_int("trials", trials, low=1)
@@ -238,13 +232,9 @@ def tune(settings: StudySettings | None = None, *, controller: str | None = None
                 f"{out_dir / 'trials.csv'})")
         result = None
         if report:
-            from .report import write_report
-
             result = write_report(study, settings, out_dir, storage=spec.display,
                                   figures=figures, log=None,
                                   extra={"timing_this_process": t, "workers": workers})
-    from .report import choose
-
     best, pareto = choose(study, settings)
     return TuneResult(
         study=study, settings=settings, study_name=name, storage=spec.display,
@@ -256,11 +246,9 @@ def tune(settings: StudySettings | None = None, *, controller: str | None = None
 
 
 class _Bar:
-    """A tqdm progress bar of finished trials (tqdm imported only when one is shown)."""
+    """A tqdm progress bar of finished trials."""
 
     def __init__(self, total: int, initial: int, desc: str) -> None:
-        from tqdm.auto import tqdm
-
         self.total = total
         self.bar = tqdm(total=total, initial=initial, unit="trial", desc=desc,
                         file=sys.stderr)

@@ -7,7 +7,9 @@ that cannot be created, a rerun with other settings) exit with code 2 and one li
 a study whose trials keep failing (:class:`tuning.study.TrialsFailing`) exits with 1, as does
 a run where one of the ``--workers`` processes failed.
 
-This module imports neither optuna nor tqdm at import time: ``twolink --help`` loads it.
+This module imports neither optuna nor tqdm at import time: ``twolink --help`` loads it. So
+:mod:`tuning.study` and :mod:`tuning.api`, which import optuna, are imported inside the
+functions that need them.
 """
 
 from __future__ import annotations
@@ -17,8 +19,12 @@ import sys
 import warnings
 from typing import TYPE_CHECKING, Any
 
+from twolink_gym import SCENARIO_NAMES, TRAJECTORIES
 from twolink_gym.commands import Command, new_parser, run_command
 from twolink_gym.validation import int_arg
+
+from .objective import Ensemble, ObjectiveConfig
+from .space import BUILTIN_SPACES, builtin_space, load_space
 
 if TYPE_CHECKING:
     from .study import StudySettings
@@ -55,10 +61,7 @@ def _finite(text: str) -> float:
 
 def build_parser() -> argparse.ArgumentParser:
     """The parser of ``twolink tune``."""
-    from twolink_gym import SCENARIO_NAMES, TRAJECTORIES
-
-    from .space import BUILTIN_SPACES
-    from .study import SAMPLERS
+    from .study import SAMPLERS  # noqa: PLC0415  loads optuna: twolink --help must not
 
     positive, nonneg = int_arg(1), int_arg(0)
     p = new_parser("tune", DESCRIPTION, _EPILOG)
@@ -131,9 +134,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def settings_from_args(args: argparse.Namespace) -> StudySettings:
     """The :class:`~tuning.study.StudySettings` of parsed options (``ValueError`` if bad)."""
-    from .objective import Ensemble, ObjectiveConfig
-    from .space import builtin_space, load_space
-    from .study import StudySettings
+    from .study import StudySettings  # noqa: PLC0415  loads optuna: twolink --help must not
 
     if args.space is not None:
         space = load_space(args.space, controller=args.controller)
@@ -160,9 +161,9 @@ def tune_options(args: argparse.Namespace) -> dict[str, Any]:
 
 def _run(args: argparse.Namespace) -> int:
     """``twolink tune`` on parsed options: 0, or 1 when a worker process failed."""
-    import optuna
+    import optuna  # noqa: PLC0415  optional: the tuning extra; twolink --help must not load it
 
-    from .api import tune
+    from .api import tune  # noqa: PLC0415  loads optuna: twolink --help must not
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)

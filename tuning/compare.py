@@ -20,20 +20,26 @@ the ``twolink tune`` command of each study. :func:`compare` runs each study with
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
+from twolink_gym import CONTROLLERS as CTRL
+from twolink_gym import Gains, GainSet
+from twolink_gym.errors import InputError
 from twolink_gym.files import atomic_write_text, ensure_dir, read_settings
 from twolink_gym.validation import check_int, int_arg
 
-if TYPE_CHECKING:
-    from .api import TuneResult
-    from .objective import Ensemble, ObjectiveConfig
-    from .report import Row
+from . import cli as tune_cli
+from .api import TuneResult, stderr_log, tune
+from .objective import REFERENCE, Ensemble, ObjectiveConfig
+from .report import Row, controller_label, rescore, rows_csv, score_table
+from .space import builtin_space
+from .study import StudySettings
 
 __all__ = ["CONTROLLERS", "CompareResult", "compare_controllers", "main"]
 
@@ -89,8 +95,6 @@ def _num(x: float) -> str:
 def _flags(ensemble: Ensemble, objective: ObjectiveConfig, options: dict[str, Any]
            ) -> list[str]:
     """The ``twolink tune`` flags of the settings and options that are not the defaults."""
-    from .objective import Ensemble, ObjectiveConfig
-
     flags: list[str] = []
     e0, o0 = Ensemble(), ObjectiveConfig()
     if ensemble.scenarios != e0.scenarios:
@@ -151,13 +155,6 @@ def compare_controllers(out: str | Path = "docs/tuning", *, trials: int = 200,
                     ensemble=Ensemble(n_seeds=4))
         print(r.markdown)
     """
-    import dataclasses
-
-    from .api import stderr_log, tune
-    from .objective import Ensemble, ObjectiveConfig
-    from .space import builtin_space
-    from .study import StudySettings
-
     say = log if log is not None else stderr_log
     trials = check_int("trials", trials, low=1)
     controllers = _check_controllers(controllers)
@@ -189,7 +186,7 @@ def compare_controllers(out: str | Path = "docs/tuning", *, trials: int = 200,
 def _check_controllers(controllers: Sequence[str]) -> list[str]:
     if isinstance(controllers, str) or not controllers or \
             any(c not in CONTROLLERS for c in controllers):
-        raise ValueError(f"controllers must be a non-empty list of {list(CONTROLLERS)}, got "
+        raise InputError(f"controllers must be a non-empty list of {list(CONTROLLERS)}, got "
                          f"{controllers!r}")
     return list(controllers)
 
@@ -201,7 +198,7 @@ def _chosen(out: Path) -> tuple[dict[str, Any], dict[str, Any]]:
         row = next((r for r in data["rows"] if r["trial"] == data["chosen_trial"]), None)
         data["settings"]  # noqa: B018 - checked here, read by the callers
     except (KeyError, TypeError) as exc:
-        raise ValueError(f"summary {str(path)!r} was not written by twolink tune (missing "
+        raise InputError(f"summary {str(path)!r} was not written by twolink tune (missing "
                          f"{exc})") from None
     if row is None:
         raise ValueError(f"{out}: the study chose no gains (every trial diverged?)")
@@ -213,8 +210,6 @@ def main(argv: list[str] | None = None) -> int:
     [-- TUNE FLAGS]``: runs each study's ``twolink tune`` command (:func:`tuning.cli.main`),
     then writes the tables and prints them; the exit code (2 for bad options, a study's own
     code when it did not go through)."""
-    from . import cli as tune_cli  # looked up at each call: a test stands in for it
-
     argv = sys.argv[1:] if argv is None else list(argv)
     extra: list[str] = []
     if "--" in argv:
@@ -234,6 +229,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         out = ensure_dir(args.out, "--out")
         plans = _plans(Path(args.out), args.trials, args.controllers, not args.no_multi, extra)
+        # tune_cli.main looked up at each call: a test stands in for it
         code = _run_all(out, plans, lambda plan: tune_cli.main(list(plan.argv)),
                         lambda line: print(line, file=sys.stderr))
         if code != 0:
@@ -249,13 +245,6 @@ def main(argv: list[str] | None = None) -> int:
 def _tabulate(out: Path, controllers: list[str], commands: list[str]) -> CompareResult:
     """Re-score every study's chosen gains on the same worlds; write the tables and the
     index."""
-    from twolink_gym import CONTROLLERS as CTRL
-    from twolink_gym import Gains, GainSet
-
-    from .objective import REFERENCE
-    from .report import controller_label, rescore, rows_csv, score_table
-    from .study import StudySettings
-
     first, _ = _chosen(out / controllers[0])
     settings = StudySettings.from_dict(first["settings"])
     entries: list[tuple[str, str, GainSet, int | None]] = [
@@ -264,7 +253,7 @@ def _tabulate(out: Path, controllers: list[str], commands: list[str]) -> Compare
         data, row = _chosen(out / c)
         s = StudySettings.from_dict(data["settings"])
         if s.ensemble != settings.ensemble or s.objective != settings.objective:
-            raise ValueError(f"{out / c}: its study used another ensemble or objective than "
+            raise InputError(f"{out / c}: its study used another ensemble or objective than "
                              f"{out / controllers[0]}; they cannot be compared")
         gtype = CTRL[c].gains_type
         assert gtype is not None
@@ -304,8 +293,6 @@ def _index(out: Path, controllers: list[str], commands: list[str], rows: list[An
            scen: list[str]) -> str:
     """docs/tuning/README.md: the default NCSMC study on held-out worlds, the Pareto front,
     the tuned-against-tuned table; numbers from the studies' summary.json files."""
-    from .report import controller_label
-
     lines = ["# Tuning results", "",
              "Everything here is made by `python -m tuning.compare --out docs/tuning` (about "
              "5 minutes on 2 cores), which ran these commands one after the other:", "",
@@ -373,8 +360,6 @@ def _index(out: Path, controllers: list[str], commands: list[str], rows: list[An
 
 def _holdout_worlds(data: dict[str, Any]) -> dict[str, str]:
     """Scenario -> a description of its held-out worlds, from a summary.json."""
-    from .study import StudySettings
-
     ens = StudySettings.from_dict(data["settings"]).ensemble
     out = {}
     for s, seeds in ens.groups(holdout=True):

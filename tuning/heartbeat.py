@@ -46,6 +46,10 @@ from contextlib import contextmanager
 from datetime import datetime
 from typing import Any
 
+import optuna
+from optuna.storages import RDBStorage, RetryHeartbeatStaleTrialCallback
+from optuna.trial import TrialState
+
 __all__ = ["Heartbeat", "HEARTBEAT_ATTR"]
 
 HEARTBEAT_ATTR = "tuning:heartbeat"
@@ -61,8 +65,6 @@ class Heartbeat:
 
     def __init__(self, storage: Any, interval: int, grace: int | None = None,
                  max_retry: int = 3) -> None:
-        from optuna.storages import RDBStorage, RetryHeartbeatStaleTrialCallback
-
         self.storage = storage
         self.interval = float(interval)
         self.grace = float(3 * interval if grace is None else grace)
@@ -83,8 +85,6 @@ class Heartbeat:
     def beat(self, trial_ids: Sequence[int], first: bool = False) -> None:
         """Record one heartbeat for each trial, by storage id (``first``: also mark it as
         beating). A trial finished meanwhile (told while its batch mates run) is skipped."""
-        import optuna
-
         for tid in trial_ids:
             try:
                 if self.native:
@@ -125,9 +125,6 @@ class Heartbeat:
 
     def fail_stale(self, study: Any) -> list[int]:
         """Fail the study's stale running trials and queue their retries; their numbers."""
-        import optuna
-        from optuna.trial import TrialState
-
         running = {t.number for t in study.get_trials(deepcopy=False,
                                                       states=(TrialState.RUNNING,))}
         if not running:

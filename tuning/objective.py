@@ -46,6 +46,7 @@ import numpy as np
 
 import twolink_gym as tg
 from twolink_gym import Gains, GainSet, get_scenario
+from twolink_gym.errors import InputError
 from twolink_gym.rollout import STATUS_REASONS
 from twolink_gym.validation import check_int
 
@@ -66,7 +67,7 @@ def _real(name: str, value: Any, low: float, high: float = math.inf, low_open: b
     hi = ")" if high_open else "]"
     if not (math.isfinite(x) and (x > low if low_open else x >= low)
             and (x < high if high_open else x <= high)):
-        raise ValueError(f"{name} must be a finite number in {lo}{low:g}, {high:g}{hi}, got "
+        raise InputError(f"{name} must be a finite number in {lo}{low:g}, {high:g}{hi}, got "
                          f"{value!r}")
     return x
 
@@ -107,11 +108,11 @@ class Ensemble:
     def __post_init__(self) -> None:
         scen = self.scenarios
         if isinstance(scen, str) or not isinstance(scen, (tuple, list)) or not scen:
-            raise ValueError(f"scenarios must be a non-empty list of scenario names or .toml "
+            raise InputError(f"scenarios must be a non-empty list of scenario names or .toml "
                              f"paths, got {scen!r}")
         object.__setattr__(self, "scenarios", tuple(str(s) for s in scen))
         if len(set(self.scenarios)) != len(self.scenarios):
-            raise ValueError(f"scenarios must not repeat, got {list(self.scenarios)}")
+            raise InputError(f"scenarios must not repeat, got {list(self.scenarios)}")
         for s in self.scenarios:
             get_scenario(s)  # raises ValueError naming a bad scenario
         check_int("n_seeds", self.n_seeds, low=1)
@@ -121,7 +122,7 @@ class Ensemble:
         a, b = self.seed_start, self.seed_start + self.n_seeds
         c, d = self.holdout_start, self.holdout_start + self.holdout_seeds
         if a < d and c < b:
-            raise ValueError(f"holdout seeds [{c}, {d}) must not overlap the study's seeds "
+            raise InputError(f"holdout seeds [{c}, {d}) must not overlap the study's seeds "
                              f"[{a}, {b}): move holdout_start to >= {b}")
         object.__setattr__(self, "duration", _real("duration", self.duration, 0.0,
                                                    low_open=True))
@@ -176,9 +177,9 @@ class ObjectiveConfig:
 
     def __post_init__(self) -> None:
         if self.kind not in ("single", "multi"):
-            raise ValueError(f"objective must be 'single' or 'multi', got {self.kind!r}")
+            raise InputError(f"objective must be 'single' or 'multi', got {self.kind!r}")
         if self.aggregate not in ("mean", "cvar"):
-            raise ValueError(f"aggregate must be 'mean' or 'cvar', got {self.aggregate!r}")
+            raise InputError(f"aggregate must be 'mean' or 'cvar', got {self.aggregate!r}")
         object.__setattr__(self, "weight", _real("weight", self.weight, 0.0))
         object.__setattr__(self, "cvar_alpha", _real("cvar_alpha", self.cvar_alpha, 0.0, 1.0,
                                                      low_open=True))
@@ -264,7 +265,7 @@ class Objective:
                  references: dict[str, Sequence[Sequence[float]]] | None = None) -> None:
         if controller not in tg.CONTROLLERS or tg.CONTROLLERS[controller].gains_type is None:
             tunable = sorted(n for n, c in tg.CONTROLLERS.items() if c.gains_type is not None)
-            raise ValueError(f"controller must be one of {tunable}, got {controller!r}")
+            raise InputError(f"controller must be one of {tunable}, got {controller!r}")
         self.controller = controller
         self.ensemble = ensemble
         self.config = config
@@ -276,7 +277,7 @@ class Objective:
             m, status = self._simulate(REFERENCE[0], [REFERENCE[1]])
             bad = [w.label for w, s in zip(self.worlds, status[0], strict=True) if s != 0]
             if bad:
-                raise ValueError(f"the reference (NCSMC with the paper's gains) diverges on "
+                raise InputError(f"the reference (NCSMC with the paper's gains) diverges on "
                                  f"{bad}; the normalisation needs an ensemble it survives")
             references = {"rms_error": m["rms_error"][0].tolist(),
                           "tv_rate": m["tv_rate"][0].tolist()}
@@ -284,7 +285,7 @@ class Objective:
                            for k in ("rms_error", "tv_rate")}
         for k, v in self.references.items():
             if v.shape != (len(self.worlds), 2) or not np.all(np.isfinite(v)) or np.any(v <= 0):
-                raise ValueError(f"references[{k!r}] must be positive and finite, shape "
+                raise InputError(f"references[{k!r}] must be positive and finite, shape "
                                  f"({len(self.worlds)}, 2), got {v!r}")
 
     def _simulate(self, controller: str, gains: list[GainSet]

@@ -239,11 +239,12 @@ def trials_table(study: Any, path: Path) -> None:
 
 
 def _figures(study: Any, settings: StudySettings, out: Path) -> list[Path]:
-    import matplotlib
+    # matplotlib (~0.35 s to import) only when figures are drawn; the backend set before pyplot
+    import matplotlib  # noqa: PLC0415  figures only
 
     matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-    from optuna.visualization import matplotlib as ovm
+    import matplotlib.pyplot as plt  # noqa: PLC0415  figures only
+    from optuna.visualization import matplotlib as ovm  # noqa: PLC0415  figures only
 
     ok = [t for t in finished_trials(study) if not _diverged(t)]
     if len(ok) < 2:
@@ -304,7 +305,7 @@ def _title(ax: Any, text: str) -> None:
 
 
 def _save(ax: Any, path: Path) -> Path:
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # noqa: PLC0415  figures only
 
     fig = ax.figure
     fig.set_size_inches(8, 5)

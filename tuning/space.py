@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from twolink_gym import CONTROLLERS, GainSet
+from twolink_gym.errors import InputError
 from twolink_gym.files import read_settings
 
 if sys.version_info >= (3, 11):
@@ -48,16 +49,16 @@ BUILTIN_SPACES: tuple[str, ...] = ("ncsmc", "nsmc", "smc", "blsmc", "sta", "pd")
 
 def _number(where: str, value: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ValueError(f"{where} must be a number, got {value!r}")
+        raise InputError(f"{where} must be a number, got {value!r}")
     x = float(value)
     if not math.isfinite(x):
-        raise ValueError(f"{where} must be finite, got {x!r}")
+        raise InputError(f"{where} must be finite, got {x!r}")
     return x
 
 
 def _bool(where: str, value: Any) -> bool:
     if not isinstance(value, bool):
-        raise ValueError(f"{where} must be true or false, got {value!r}")
+        raise InputError(f"{where} must be true or false, got {value!r}")
     return value
 
 
@@ -106,7 +107,8 @@ class SearchSpace:
 
     def distributions(self) -> dict[str, Any]:
         """The Optuna distributions, by parameter name (in a fixed order)."""
-        from optuna.distributions import FloatDistribution
+        # optional: the tuning extra; tuning.cli loads this module (twolink --help)
+        from optuna.distributions import FloatDistribution  # noqa: PLC0415  optional: tuning
 
         out: dict[str, Any] = {}
         for r in self.ranges:
@@ -170,48 +172,48 @@ class SearchSpace:
 
 def _parse(data: Any, source: str, controller: str | None) -> SearchSpace:
     if not isinstance(data, dict):
-        raise ValueError(f"{source}: a search space must be a table, got {type(data).__name__}")
+        raise InputError(f"{source}: a search space must be a table, got {type(data).__name__}")
     unknown = set(data) - _TOP_KEYS
     if unknown:
-        raise ValueError(f"{source}: unknown key(s) {sorted(unknown)}; allowed: "
+        raise InputError(f"{source}: unknown key(s) {sorted(unknown)}; allowed: "
                          f"{sorted(_TOP_KEYS)}")
     name = data.get("controller", controller)
     if name is None:
-        raise ValueError(f"{source}: 'controller' is missing (one of {list(BUILTIN_SPACES)})")
+        raise InputError(f"{source}: 'controller' is missing (one of {list(BUILTIN_SPACES)})")
     if "description" in data and not isinstance(data["description"], str):
-        raise ValueError(f"{source}: description must be a string, got "
+        raise InputError(f"{source}: description must be a string, got "
                          f"{data['description']!r}")
     if not isinstance(name, str) or name not in CONTROLLERS or \
             CONTROLLERS[name].gains_type is None:
         tunable = sorted(n for n, c in CONTROLLERS.items() if c.gains_type is not None)
-        raise ValueError(f"{source}: controller must be one of {tunable} (a controller with "
+        raise InputError(f"{source}: controller must be one of {tunable} (a controller with "
                          f"gains), got {name!r}")
     if controller is not None and name != controller:
-        raise ValueError(f"{source}: the space is for controller {name!r}, but the study tunes "
+        raise InputError(f"{source}: the space is for controller {name!r}, but the study tunes "
                          f"{controller!r}")
     gtype = CONTROLLERS[name].gains_type
     assert gtype is not None
     default_pj = _bool(f"{source}: per_joint", data.get("per_joint", False))
     gains = data.get("gains")
     if not isinstance(gains, dict) or not gains:
-        raise ValueError(f"{source}: [gains] must be a non-empty table of gain ranges, one of "
+        raise InputError(f"{source}: [gains] must be a non-empty table of gain ranges, one of "
                          f"{list(gtype.names())}")
     ranges = []
     for gname, entry in gains.items():
         where = f"{source}: gains.{gname}"
         if gname not in gtype.names():
-            raise ValueError(f"{where}: unknown gain name {gname!r} for controller {name!r}; "
+            raise InputError(f"{where}: unknown gain name {gname!r} for controller {name!r}; "
                              f"allowed: {list(gtype.names())}")
         if not isinstance(entry, dict):
-            raise ValueError(f"{where} must be a table such as {{ low = 1.0, high = 100.0 }}, "
+            raise InputError(f"{where} must be a table such as {{ low = 1.0, high = 100.0 }}, "
                              f"got {entry!r}")
         bad = set(entry) - _ENTRY_KEYS
         if bad:
-            raise ValueError(f"{where}: unknown key(s) {sorted(bad)}; allowed: "
+            raise InputError(f"{where}: unknown key(s) {sorted(bad)}; allowed: "
                              f"{sorted(_ENTRY_KEYS)}")
         if "value" in entry:
             if set(entry) - {"value"}:
-                raise ValueError(f"{where}: a fixed gain takes 'value' alone, got "
+                raise InputError(f"{where}: a fixed gain takes 'value' alone, got "
                                  f"{sorted(entry)}")
             v = _number(f"{where}.value", entry["value"])
             _check_domain(gtype, gname, v, f"{where}.value")
@@ -219,15 +221,15 @@ def _parse(data: Any, source: str, controller: str | None) -> SearchSpace:
             continue
         for key in ("low", "high"):
             if key not in entry:
-                raise ValueError(f"{where}: '{key}' is missing (or give 'value' to fix the gain)")
+                raise InputError(f"{where}: '{key}' is missing (or give 'value' to fix the gain)")
         low = _number(f"{where}.low", entry["low"])
         high = _number(f"{where}.high", entry["high"])
         log = _bool(f"{where}.log", entry.get("log", True))
         pj = _bool(f"{where}.per_joint", entry.get("per_joint", default_pj))
         if not low < high:
-            raise ValueError(f"{where}: low ({low:g}) must be < high ({high:g})")
+            raise InputError(f"{where}: low ({low:g}) must be < high ({high:g})")
         if log and low <= 0.0:
-            raise ValueError(f"{where}: a log-uniform range needs low > 0, got low = {low:g} "
+            raise InputError(f"{where}: a log-uniform range needs low > 0, got low = {low:g} "
                              "(set log = false for a uniform range)")
         _check_domain(gtype, gname, low, f"{where}.low")
         _check_domain(gtype, gname, high, f"{where}.high")
@@ -240,7 +242,7 @@ def _check_domain(gtype: type[GainSet], name: str, value: float, where: str) -> 
     try:
         gtype(**{name: value})
     except ValueError as exc:
-        raise ValueError(f"{where} = {value:g} is outside the gain's domain: {exc}") from None
+        raise InputError(f"{where} = {value:g} is outside the gain's domain: {exc}") from None
 
 
 def load_space(spec: str | Path | dict, controller: str | None = None) -> SearchSpace:
@@ -255,11 +257,11 @@ def load_space(spec: str | Path | dict, controller: str | None = None) -> Search
         return builtin_space(spec) if controller in (None, spec) else _parse(
             {"controller": spec}, f"built-in space {spec!r}", controller)
     if not isinstance(spec, (str, Path)):
-        raise ValueError(f"space must be a TOML file, a dict or one of {list(BUILTIN_SPACES)}, "
+        raise InputError(f"space must be a TOML file, a dict or one of {list(BUILTIN_SPACES)}, "
                          f"got {type(spec).__name__}")
     path = Path(spec)
     if not path.exists() and path.suffix.lower() != ".toml":
-        raise ValueError(f"space must be a TOML file or one of {list(BUILTIN_SPACES)}, got "
+        raise InputError(f"space must be a TOML file or one of {list(BUILTIN_SPACES)}, got "
                          f"{str(spec)!r} (no such file)")
     data = read_settings(path, "space", formats=("toml",))  # ValueError naming the file
     return _parse(data, str(path), controller)
@@ -268,7 +270,7 @@ def load_space(spec: str | Path | dict, controller: str | None = None) -> Search
 def builtin_space(controller: str) -> SearchSpace:
     """The built-in search space of ``controller`` (``tuning/spaces/<controller>.toml``)."""
     if controller not in BUILTIN_SPACES:
-        raise ValueError(f"controller must be one of {list(BUILTIN_SPACES)} for a built-in "
+        raise InputError(f"controller must be one of {list(BUILTIN_SPACES)} for a built-in "
                          f"search space, got {controller!r}")
     text = (resources.files("tuning") / "spaces" / f"{controller}.toml").read_text()
     return _parse(tomllib.loads(text), f"tuning/spaces/{controller}.toml", controller)

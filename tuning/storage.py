@@ -26,6 +26,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import optuna
+from optuna.storages import RDBStorage, RetryHeartbeatStaleTrialCallback
+from optuna.storages.journal import JournalFileBackend, JournalStorage
+
+from twolink_gym.errors import InputError
 from twolink_gym.validation import check_int
 
 __all__ = ["StorageSpec", "resolve_storage", "open_storage", "DEFAULT_DB", "CONNECT_TIMEOUT"]
@@ -38,7 +43,7 @@ CONNECT_TIMEOUT = 10
 def _shown(url: str) -> str:
     """``url`` with its password hidden, for messages."""
     try:
-        from sqlalchemy.engine import make_url
+        from sqlalchemy.engine import make_url  # noqa: PLC0415  database URLs only
 
         return make_url(url).render_as_string(hide_password=True)
     except Exception:  # noqa: BLE001 - an unparsable URL: hide what follows "user:"
@@ -51,7 +56,7 @@ def _seconds(name: str, value: object) -> int:
     try:
         return check_int(name, value, low=1)
     except ValueError:
-        raise ValueError(f"{name} must be an integer number of seconds >= 1, got {value!r}"
+        raise InputError(f"{name} must be an integer number of seconds >= 1, got {value!r}"
                          ) from None
 
 
@@ -85,7 +90,7 @@ def resolve_storage(storage: str | None, out: str | Path) -> StorageSpec:
         path = Path(out).resolve() / DEFAULT_DB
         return StorageSpec(url=f"sqlite:///{path}")
     if not isinstance(storage, str):
-        raise ValueError(f"storage must be a URL or a journal file path, got {storage!r}")
+        raise InputError(f"storage must be a URL or a journal file path, got {storage!r}")
     if "://" in storage:
         scheme = storage.split("://", 1)[0]
         if scheme in ("postgresql", "postgres"):
@@ -94,18 +99,18 @@ def resolve_storage(storage: str | None, out: str | Path) -> StorageSpec:
                 "postgresql+psycopg"
             storage = f"{driver}://{rest}"
         if not scheme or not scheme.replace("+", "").replace("_", "").isalnum():
-            raise ValueError(f"storage: not a database URL: {_shown(storage)!r}")
-        from sqlalchemy.engine import make_url
+            raise InputError(f"storage: not a database URL: {_shown(storage)!r}")
+        from sqlalchemy.engine import make_url  # noqa: PLC0415  database URLs only
 
         try:
             make_url(storage)
         except Exception as exc:  # noqa: BLE001 - sqlalchemy raises ArgumentError or ValueError
-            raise ValueError(f"storage: not a usable database URL {_shown(storage)!r}: "
+            raise InputError(f"storage: not a usable database URL {_shown(storage)!r}: "
                              f"{_one_line(exc)}") from None
         return StorageSpec(url=storage)
     path = Path(storage)
     if path.exists() and not path.is_file():
-        raise ValueError(f"storage: journal file {storage!r} exists and is not a file")
+        raise InputError(f"storage: journal file {storage!r} exists and is not a file")
     return StorageSpec(journal=str(path.resolve()))
 
 
@@ -124,7 +129,7 @@ def _prepare_sqlite(url: str) -> None:
         return
     _make_parent(path, "SQLite file")
     if path.exists() and not path.is_file():
-        raise ValueError(f"storage: SQLite file {str(path)!r} exists and is not a file")
+        raise InputError(f"storage: SQLite file {str(path)!r} exists and is not a file")
     try:
         con = sqlite3.connect(path, timeout=60)
         try:
@@ -132,7 +137,7 @@ def _prepare_sqlite(url: str) -> None:
         finally:
             con.close()
     except sqlite3.Error as exc:  # e.g. "file is not a database"
-        raise ValueError(f"storage: cannot use {str(path)!r} as an SQLite database: {exc}"
+        raise InputError(f"storage: cannot use {str(path)!r} as an SQLite database: {exc}"
                          ) from None
 
 
@@ -140,23 +145,23 @@ def _make_parent(path: Path, what: str) -> None:
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise ValueError(f"storage: cannot create the folder of the {what} {str(path)!r}: "
+        raise InputError(f"storage: cannot create the folder of the {what} {str(path)!r}: "
                          f"{exc.strerror or exc}") from None
 
 
 def _check_server(url: str, connect_args: dict[str, Any]) -> None:
     """Connect once to a database server: a clear error now instead of retries and a
     traceback later (a wrong host, port, user or database name)."""
-    from sqlalchemy import create_engine
-    from sqlalchemy import exc as sa_exc
-    from sqlalchemy.pool import NullPool
+    from sqlalchemy import create_engine  # noqa: PLC0415  database URLs only
+    from sqlalchemy import exc as sa_exc  # noqa: PLC0415  database URLs only
+    from sqlalchemy.pool import NullPool  # noqa: PLC0415  database URLs only
 
     engine = create_engine(url, connect_args=connect_args, poolclass=NullPool)
     try:
         with engine.connect():
             pass
     except sa_exc.DBAPIError as exc:
-        raise ValueError(f"storage {_shown(url)!r}: cannot connect (waited up to "
+        raise InputError(f"storage {_shown(url)!r}: cannot connect (waited up to "
                          f"{connect_args['connect_timeout']} s): {_one_line(exc)}") from None
     finally:
         engine.dispose()
@@ -166,7 +171,7 @@ def _sqlite_normal_sync(engine: Any) -> None:
     """``PRAGMA synchronous=NORMAL`` on every connection: in WAL mode a commit then skips the
     fsync (about half of SQLite's time per trial here). A killed process still leaves a
     consistent database; only a power cut can lose the last commits."""
-    from sqlalchemy import event
+    from sqlalchemy import event  # noqa: PLC0415  database URLs only
 
     def on_connect(dbapi_con: Any, _record: Any) -> None:
         dbapi_con.execute("PRAGMA synchronous=NORMAL")
@@ -186,22 +191,17 @@ def open_storage(spec: StorageSpec, *, heartbeat: int = 10, max_retry: int = 3,
     at once (``ValueError``, after at most ``connect_timeout`` seconds; PostgreSQL's libpq
     counts at least 2).
     """
-    import optuna
-    from optuna.storages import RDBStorage, RetryHeartbeatStaleTrialCallback
-
     heartbeat = _seconds("heartbeat", heartbeat)
     if spec.journal is not None:
-        from optuna.storages.journal import JournalFileBackend, JournalStorage
-
         path = Path(spec.journal)
         _make_parent(path, "journal file")
         try:
             return JournalStorage(JournalFileBackend(spec.journal))
         except OSError as exc:
-            raise ValueError(f"storage: cannot open journal file {spec.journal!r}: "
+            raise InputError(f"storage: cannot open journal file {spec.journal!r}: "
                              f"{exc.strerror or exc}") from None
     assert spec.url is not None
-    from sqlalchemy import exc as sa_exc
+    from sqlalchemy import exc as sa_exc  # noqa: PLC0415  database URLs only
 
     kwargs: dict[str, Any] = {}
     shown = _shown(spec.url)
@@ -214,10 +214,10 @@ def open_storage(spec: StorageSpec, *, heartbeat: int = 10, max_retry: int = 3,
         try:
             _check_server(spec.url, kwargs["connect_args"])
         except ImportError as exc:
-            raise ValueError(f"storage {shown!r} needs a database driver that is not "
+            raise InputError(f"storage {shown!r} needs a database driver that is not "
                              f"installed: {exc}") from None
         except (sa_exc.ArgumentError, sa_exc.NoSuchModuleError) as exc:
-            raise ValueError(f"storage: not a usable database URL {shown!r}: {exc}") from None
+            raise InputError(f"storage: not a usable database URL {shown!r}: {exc}") from None
     last: Exception | None = None
     for i in range(attempts):
         try:
@@ -231,13 +231,13 @@ def open_storage(spec: StorageSpec, *, heartbeat: int = 10, max_retry: int = 3,
                 _sqlite_normal_sync(storage.engine)
             return storage
         except ImportError as exc:
-            raise ValueError(f"storage {shown!r} needs a database driver that is not "
+            raise InputError(f"storage {shown!r} needs a database driver that is not "
                              f"installed: {exc}") from None
         except (sa_exc.ArgumentError, sa_exc.NoSuchModuleError) as exc:
-            raise ValueError(f"storage: not a usable database URL {shown!r}: {exc}") from None
+            raise InputError(f"storage: not a usable database URL {shown!r}: {exc}") from None
         except (sa_exc.OperationalError, sa_exc.IntegrityError, sa_exc.ProgrammingError,
                 optuna.exceptions.StorageInternalError) as exc:
             last = exc  # e.g. two machines creating the tables of a new database at once
             time.sleep(0.2 * 2 ** i)
-    raise ValueError(f"storage {shown!r}: could not connect after {attempts} attempts: "
+    raise InputError(f"storage {shown!r}: could not connect after {attempts} attempts: "
                      f"{_one_line(last) if last else ''}")

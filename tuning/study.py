@@ -59,6 +59,7 @@ from optuna.trial import TrialState
 
 from twolink_gym import CONTROLLERS
 from twolink_gym.commands import CommandFailed
+from twolink_gym.errors import InputError
 from twolink_gym.validation import check_int
 
 from .heartbeat import Heartbeat
@@ -119,7 +120,7 @@ class StudySettings:
             return cls(space=load_space(data["space"]), ensemble=Ensemble(**ens),
                        objective=ObjectiveConfig(**data["objective"]))
         except (KeyError, TypeError) as exc:
-            raise ValueError(f"study settings: not the settings of a tuning study ({exc})"
+            raise InputError(f"study settings: not the settings of a tuning study ({exc})"
                              ) from None
 
 
@@ -156,7 +157,7 @@ def make_sampler(name: str, seed: int, objective: ObjectiveConfig, batch: int
 
 def _sampler(name: str, seed: int, objective: ObjectiveConfig, batch: int) -> Any:
     if name not in SAMPLERS:
-        raise ValueError(f"sampler must be one of {list(SAMPLERS)}, got {name!r}")
+        raise InputError(f"sampler must be one of {list(SAMPLERS)}, got {name!r}")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
         if name == "tpe":
@@ -166,7 +167,7 @@ def _sampler(name: str, seed: int, objective: ObjectiveConfig, batch: int) -> An
             return optuna.samplers.RandomSampler(seed=seed)
         if name == "cmaes":
             if objective.kind != "single":
-                raise ValueError("sampler 'cmaes' is single-objective; use 'tpe' or 'nsga2' "
+                raise InputError("sampler 'cmaes' is single-objective; use 'tpe' or 'nsga2' "
                                  "with --objective multi")
             return optuna.samplers.CmaEsSampler(seed=seed, popsize=max(batch, 4),
                                                 warn_independent_sampling=False)
@@ -199,7 +200,7 @@ def open_study(storage: Any, study_name: str, settings: StudySettings, *, sample
     ``create=False`` only loads (the workers of ``--workers N``).
     """
     if not isinstance(study_name, str) or not study_name:
-        raise ValueError(f"study_name must be a non-empty string, got {study_name!r}")
+        raise InputError(f"study_name must be a non-empty string, got {study_name!r}")
     want = json.loads(json.dumps(settings.to_dict()))
     created = False
     if create:
@@ -213,23 +214,23 @@ def open_study(storage: Any, study_name: str, settings: StudySettings, *, sample
     else:
         study = optuna.load_study(storage=storage, study_name=study_name, sampler=sampler)
     if len(study.directions) != settings.objective.n_objectives:
-        raise ValueError(f"study {study_name!r} has {len(study.directions)} objective(s); "
+        raise InputError(f"study {study_name!r} has {len(study.directions)} objective(s); "
                          f"objective {settings.objective.kind!r} needs "
                          f"{settings.objective.n_objectives} (use another --study-name)")
     deadline = time.monotonic() + (0.0 if created else setup_wait)
     while SETTINGS_ATTR not in study.user_attrs:
         if study.get_trials(deepcopy=False):
-            raise ValueError(f"study {study_name!r} has trials but no tuning settings: it was "
+            raise InputError(f"study {study_name!r} has trials but no tuning settings: it was "
                              "not made by twolink tune (use another --study-name)")
         if time.monotonic() >= deadline:
             if not create:
-                raise ValueError(f"study {study_name!r} has no tuning settings: it was not "
+                raise InputError(f"study {study_name!r} has no tuning settings: it was not "
                                  "made by twolink tune, or its creator is still setting it up")
             return _set_up(study, settings, want, enqueue_default)  # its creator died
         time.sleep(0.2)
     diff = _settings_diff(study.user_attrs[SETTINGS_ATTR], want)
     if diff:
-        raise ValueError(f"study {study_name!r} was made with other settings ("
+        raise InputError(f"study {study_name!r} was made with other settings ("
                          + "; ".join(diff) + "): rerun with the same options, or give "
                          "another --study-name / --out")
     refs = study.user_attrs.get(REFERENCES_ATTR)

@@ -18,18 +18,22 @@ import os
 import subprocess
 import sys
 import time
+import warnings
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-if TYPE_CHECKING:
-    import optuna
+import numba
+import optuna
 
-    from .heartbeat import Heartbeat
-    from .objective import Objective
-    from .storage import StorageSpec
-    from .study import StudySettings, Timing
+from twolink_gym.errors import InputError
+from twolink_gym.files import atomic_write_text, read_settings
+
+from .heartbeat import Heartbeat
+from .objective import Objective
+from .storage import StorageSpec, open_storage
+from .study import StudySettings, Timing, TrialsFailing, make_sampler, open_study, run_worker
 
 __all__ = ["Worker", "WorkerSpec", "main", "open_worker", "run_spec", "sampler_seed",
            "set_numba_threads", "start_workers", "threads_per_worker", "wait_workers"]
@@ -53,22 +57,16 @@ class WorkerSpec:
 
     def save(self, path: str | Path) -> Path:
         """Write the spec as JSON, atomically (a worker never reads half a file)."""
-        from twolink_gym.files import atomic_write_text
-
         return atomic_write_text(path, json.dumps(asdict(self), indent=1) + "\n",
                                  name="worker spec")
 
     @classmethod
     def load(cls, path: str | Path) -> WorkerSpec:
         """Read a spec written by :meth:`save` (``ValueError`` if it is missing or bad)."""
-        from dataclasses import fields
-
-        from twolink_gym.files import read_settings
-
         data = read_settings(path, "worker spec", formats=("json",))
         names = {f.name for f in fields(cls)}
         if set(data) != names:
-            raise ValueError(f"worker spec {str(path)!r}: keys must be {sorted(names)}, got "
+            raise InputError(f"worker spec {str(path)!r}: keys must be {sorted(names)}, got "
                              f"{sorted(data)}")
         return cls(**data)
 
@@ -90,8 +88,6 @@ def available_cores() -> int:
 
 def set_numba_threads(threads: int) -> None:
     """Run this process's numba kernels on ``threads`` threads (at most numba's maximum)."""
-    import numba
-
     top = numba.config.NUMBA_NUM_THREADS  # type: ignore[attr-defined]  # set at run time
     numba.set_num_threads(min(threads, top))
 
@@ -116,8 +112,6 @@ class Worker:
             on_batch: Callable[[int], None] | None = None) -> Timing:
         """:func:`tuning.study.run_worker` until the study has ``trials`` finished trials
         (``on_batch(n_finished)`` after every batch)."""
-        from .study import run_worker
-
         return run_worker(self.study, self.objective, self.settings.space, trials,
                           heartbeat=self.heartbeat, batch=batch, on_batch=on_batch)
 
@@ -129,10 +123,6 @@ def open_worker(spec: StorageSpec, study_name: str, settings: StudySettings, *,
     ``index`` (:func:`sampler_seed`): what every worker does before its first
     batch, the command's own process (``create=True``) and ``--workers N``'s others alike.
     ``heartbeat`` [s] between beats; ``max_retry`` retries of a trial whose worker died."""
-    from .heartbeat import Heartbeat
-    from .storage import open_storage
-    from .study import make_sampler, open_study
-
     storage = open_storage(spec, heartbeat=heartbeat, max_retry=max_retry)
     study, objective = open_study(storage, study_name, settings, create=create)
     n_existing = len(study.get_trials(deepcopy=False))
@@ -172,9 +162,6 @@ def run_spec(spec: WorkerSpec, index: int, on_batch: Callable[[int], None] | Non
              ) -> dict[str, Any]:
     """Join the study of ``spec`` as worker ``index`` and work until it is done; this worker's
     timing (:meth:`tuning.study.Timing.as_dict`, seconds) with its index."""
-    from .storage import StorageSpec
-    from .study import StudySettings
-
     set_numba_threads(spec.threads)
     worker = open_worker(StorageSpec(url=spec.storage_url, journal=spec.storage_journal),
                          spec.study_name, StudySettings.from_dict(spec.settings), index=index,
@@ -186,10 +173,6 @@ def run_spec(spec: WorkerSpec, index: int, on_batch: Callable[[int], None] | Non
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m tuning.workers SPEC.json INDEX``: one worker process."""
-    import warnings
-
-    import optuna
-
     args = sys.argv[1:] if argv is None else argv
     if len(args) != 2:
         print("usage: python -m tuning.workers SPEC.json INDEX", file=sys.stderr)
@@ -197,8 +180,6 @@ def main(argv: list[str] | None = None) -> int:
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
     warnings.filterwarnings("ignore", message="Heartbeat of storage is supposed")
-    from .study import TrialsFailing
-
     try:
         result = run_spec(WorkerSpec.load(args[0]), int(args[1]))
     except (ValueError, TrialsFailing) as exc:
