@@ -323,8 +323,9 @@ def probe_evaluate(tg: Any, numba: Any, plan: Plan, verbose: bool) -> list[dict[
 
 
 def probe_vector(tg: Any, numba: Any, plan: Plan, verbose: bool) -> list[dict[str, Any]]:
-    import gymnasium as gym
-    import numpy as np
+    # the probe process only, after run_probe put the tree under test on sys.path
+    import gymnasium as gym  # noqa: PLC0415  in the probe only (the driver needs none)
+    import numpy as np  # noqa: PLC0415  in the probe only (the driver needs none)
 
     _set_threads(numba, numba.config.NUMBA_NUM_THREADS)
     n_envs = plan.vector_n
@@ -390,10 +391,11 @@ def run_probe(tree: str, plan: Plan, verbose: bool = False) -> dict[str, Any]:
     t0 = time.perf_counter()
     here = str(Path(__file__).resolve().parent)
     sys.path[:] = [tree] + [p for p in sys.path if p not in ("", here, tree)]
-    import numba
-    import numpy as np
+    # timed (import_s), and twolink_gym from the tree under test: imported only now
+    import numba  # noqa: PLC0415  timed in import_s, after sys.path is set
+    import numpy as np  # noqa: PLC0415  timed in import_s, after sys.path is set
 
-    import twolink_gym as tg
+    import twolink_gym as tg  # noqa: PLC0415  the tree under test's, after sys.path is set
 
     pkg = Path(tg.__file__).resolve().parent
     if pkg.parent != Path(tree).resolve():
@@ -407,7 +409,7 @@ def run_probe(tree: str, plan: Plan, verbose: bool = False) -> dict[str, Any]:
                            "numpy": np.__version__, "python": platform.python_version(),
                            "NUMBA_NUM_THREADS": numba.config.NUMBA_NUM_THREADS, "items": {}}
     try:
-        import llvmlite.binding as llvm
+        import llvmlite.binding as llvm  # noqa: PLC0415  in the probe only, informational
 
         out["llvm_cpu"] = llvm.get_host_cpu_name()
     except Exception:  # noqa: BLE001 - informational only

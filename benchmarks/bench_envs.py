@@ -46,11 +46,15 @@ from dataclasses import dataclass
 from datetime import datetime, timezone
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
+import twolink_gym as tg  # registers the env ids
 from twolink_gym.bench import common  # the quiet-machine wait, timing and machine helpers
 from twolink_gym.bench.speed import warmup
-from twolink_gym.files import jsonable
+from twolink_gym.envs.policies import baseline_policy
+from twolink_gym.envs.rendering import ArmRenderer
+from twolink_gym.files import atomic_write_text, jsonable  # atomic: a kill leaves no half file
 
 IDS = ("twolink_gym/Gains-v0", "twolink_gym/Residual-v0", "twolink_gym/Torque-v0")
 TARGET_OVERHEAD_US = 20.0  # (a): single env step() minus the kernel time of its control steps
@@ -98,16 +102,12 @@ def _fixed_action(u: Any) -> np.ndarray:
     """The fixed action of an (unwrapped, reset) env: the NCSMC baseline's where there is one
     (:func:`twolink_gym.envs.policies.baseline_policy`), else (Torque-v0) a torque that holds
     the arm at its start: gravity of the default arm at q_d(0), over the torque scale."""
-    from twolink_gym.envs.policies import baseline_policy
-
     space = u.action_space
     try:
         pol = baseline_policy(u, name=u.controller_name)
         return np.asarray(pol.predict(np.zeros(space.shape[:0] + u.observation_space.shape,
                                                dtype=np.float32))[0])
     except ValueError:  # Torque-v0: no gains, no residual
-        import twolink_gym as tg
-
         q0 = u.simulator.trajectories[0].evaluate(0.0)[0].reshape(2)
         g = tg.dynamics.gravity(q0, tg.ArmParams())  # tau = G(q) holds it: M ddq + c + G = tau
         return np.clip(g / u.torque_scale, space.low, space.high).astype(space.dtype)
@@ -136,8 +136,6 @@ def _warm(env: Any, action: np.ndarray, steps: int = 3) -> None:
 
 
 def run_single(env_id: str, cfg: Config) -> dict[str, Any]:
-    import gymnasium as gym
-
     env = gym.make(env_id)
     env.reset(seed=0)
     u = env.unwrapped
@@ -167,8 +165,6 @@ def run_single(env_id: str, cfg: Config) -> dict[str, Any]:
 
 
 def run_vector(env_id: str, n_envs: int, steps: int, cfg: Config) -> dict[str, Any]:
-    import gymnasium as gym
-
     t0 = time.perf_counter()
     venv = gym.make_vec(env_id, num_envs=n_envs, vectorization_mode="vector_entry_point")
     t_make = time.perf_counter() - t0
@@ -201,8 +197,6 @@ def run_vector(env_id: str, n_envs: int, steps: int, cfg: Config) -> dict[str, A
 
 def run_kernel(controller: str, n_arms: int, k: int, n_chunks: int, cfg: Config,
                record: bool, residual: Any) -> dict[str, Any]:
-    import twolink_gym as tg
-
     sim = tg.BatchSimulator(controller, "paper", n_arms=n_arms)
     res = np.tile(np.asarray(residual, dtype=np.float64), (n_arms, 1))
 
@@ -229,8 +223,6 @@ def run_kernel(controller: str, n_arms: int, k: int, n_chunks: int, cfg: Config,
 
 
 def run_peer(env_id: str, cfg: Config) -> dict[str, Any]:
-    import gymnasium as gym
-
     env = gym.make(env_id)
     env.action_space.seed(0)
     actions = [env.action_space.sample() for _ in range(cfg.peer_steps)]
@@ -251,9 +243,6 @@ def run_peer(env_id: str, cfg: Config) -> dict[str, Any]:
 
 
 def run_render(cfg: Config) -> dict[str, Any]:
-    import twolink_gym as tg
-    from twolink_gym.envs.rendering import ArmRenderer
-
     r = ArmRenderer(tg.ArmParams(), np.array([40.0, 40.0]), "rgb_array", 50)
     rng = np.random.default_rng(0)
     qs = rng.uniform(-3, 3, (cfg.render_frames, 2))
@@ -278,10 +267,6 @@ def run_breakdown(n_arms: int, repeats: int = 15) -> dict[str, dict[str, Any]]:
     Uses the envs' ``engine`` and ``action_map`` and the engine's
     :meth:`~twolink_gym.envs.engine.Engine.post_chunk` (the compiled pass after each chunk).
     """
-    import gymnasium as gym
-
-    import twolink_gym as tg
-
     out: dict[str, dict[str, Any]] = {}
     for env_id in IDS:
         if n_arms == 1:
@@ -456,10 +441,6 @@ def main(argv: list[str] | None = None) -> int:
     print(f"twolink-gym env benchmark ({'quick' if cfg.quick else 'full'}), "
           f"{started.isoformat(timespec='seconds')}")
     t_all = time.perf_counter()
-    import gymnasium  # noqa: F401
-
-    import twolink_gym  # noqa: F401  (registers the ids)
-
     warmup()  # numba caches loaded before anything is timed
     common.QUIET["max_wait_s"] = args.wait_quiet
     if args.breakdown:
@@ -469,7 +450,6 @@ def main(argv: list[str] | None = None) -> int:
               f"{os.getloadavg()[0]:.2f}")
         print_breakdown(res)
         if args.json:
-            from twolink_gym.files import atomic_write_text  # a kill leaves no half file
             atomic_write_text(args.json, json.dumps(jsonable(res), indent=2) + "\n")
         return 0
     snap0 = common.cpu_snapshot()
@@ -535,7 +515,6 @@ def main(argv: list[str] | None = None) -> int:
                "machine": info, "loadavg_start": load_start, "loadavg_end": load_end,
                "other_cores_whole_run": other, "noisy_items": noisy, "wait_quiet": common.QUIET,
                "results": results, "table": rows, "targets": tgt, "measured_s": measured_s}
-        from twolink_gym.files import atomic_write_text  # a kill leaves no half file
         atomic_write_text(args.json, json.dumps(jsonable(doc), indent=2) + "\n")
         print(f"wrote {args.json}")
     return 0

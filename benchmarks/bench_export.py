@@ -31,8 +31,15 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import onnxruntime as ort  # the export and rl extras: every run times the shipped agent
+import torch
 
+from agents.model_io import load_agent, load_settings, shipped_model
+from agents.portable import export_agent, policy_from_model
 from twolink_gym.bench.common import machine_info
+from twolink_gym.export import export_controller
+from twolink_gym.export.c_policy import export_residual
+from twolink_gym.export.cbuild import find_compiler
 from twolink_gym.files import atomic_write_text
 
 _LAW_MAIN = r"""
@@ -91,8 +98,6 @@ def _run_c(folder: Path, sources: list[str], main_src: str, calls: int) -> dict[
 
 def _run_c_raw(folder: Path, sources: list[str], main_src: str, calls: int) -> np.ndarray:
     """Build ``main_src`` with ``sources`` in ``folder`` and return its per-call times [ns]."""
-    from twolink_gym.export.cbuild import find_compiler
-
     (folder / "bench_main.c").write_text(main_src)
     exe = folder / "bench"
     subprocess.run([find_compiler(), "-std=c99", "-O2", "-ffp-contract=off",
@@ -105,8 +110,6 @@ def _run_c_raw(folder: Path, sources: list[str], main_src: str, calls: int) -> n
 
 def bench_law(calls: int, float32: bool) -> dict[str, float]:
     """The exported NCSMC law with the paper's gains on `paper` (double or float32)."""
-    from twolink_gym.export import export_controller
-
     with tempfile.TemporaryDirectory() as d:
         export_controller("ncsmc", None, "paper", d, float32=float32)
         return _run_c(Path(d), ["twolink_controller.c"], _LAW_MAIN, calls)
@@ -114,12 +117,6 @@ def bench_law(calls: int, float32: bool) -> dict[str, float]:
 
 def bench_python_policy(calls: int) -> dict[str, dict[str, float]]:
     """onnxruntime and torch per call (one observation) for the shipped agent's policy."""
-    import onnxruntime as ort
-    import torch
-
-    from agents.model_io import load_agent, shipped_model
-    from agents.portable import export_agent
-
     torch.set_num_threads(1)
     model, _ = load_agent(shipped_model("residual_sac"))
     obs = np.zeros((1, int(model.observation_space.shape[0])), dtype=np.float32)
@@ -231,10 +228,6 @@ int main(int argc, char **argv) {
 def bench_residual(calls: int) -> dict[str, dict[str, float]]:
     """The exported residual controller of the shipped agent (NCSMC + SAC), double: every
     control step, and the decision steps alone (the network runs every 8th step)."""
-    from agents.model_io import load_agent, load_settings, shipped_model
-    from agents.portable import policy_from_model
-    from twolink_gym.export.c_policy import export_residual
-
     path = shipped_model("residual_sac")
     model, _ = load_agent(path)
     settings = load_settings(path)

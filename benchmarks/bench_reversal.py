@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 
 import twolink_gym as tg
+from twolink_gym.errors import InputError
 from twolink_gym.files import atomic_write_text, output_file
 from twolink_gym.verdict import (
     NCSMC_SATURATES_MAX,
@@ -159,7 +160,7 @@ def _case(case: Case | str) -> Case:
         return case
     by_key = {**CASE_BY_KEY, **{c.key: c for c in FRICTION_SWEEP}}
     if case not in by_key:
-        raise ValueError(f"case must be one of {sorted(by_key)}, got {case!r}")
+        raise InputError(f"case must be one of {sorted(by_key)}, got {case!r}")
     return by_key[case]
 
 

@@ -47,16 +47,21 @@ import time
 from datetime import datetime, timezone
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
+import torch  # the rl extra: every run trains SB3 models
+from stable_baselines3.common.vec_env import VecEnvWrapper, VecMonitor
 
+from agents.algorithms import build_model
+from agents.config import load_config
+from agents.vec_env import make_sb3_vec_env
 from twolink_gym.bench import common as BS  # the quiet-machine wait and the load measurement
+from twolink_gym.files import atomic_write_text  # atomic: a kill leaves no half file
 
 ENV_ID = "twolink_gym/Residual-v0"
 
 
 def _env_kwargs() -> dict[str, Any]:
-    from agents.config import load_config
-
     return dict(load_config("sac", "residual").env_kwargs)
 
 
@@ -91,8 +96,6 @@ def _measure(fn: Any) -> tuple[float, float | None]:
 
 
 def _adapter(venv: Any) -> Any:
-    from stable_baselines3.common.vec_env import VecEnvWrapper
-
     while isinstance(venv, VecEnvWrapper):
         venv = venv.venv
     return venv
@@ -100,10 +103,6 @@ def _adapter(venv: Any) -> Any:
 
 def bench_env(n_envs: int, steps: int, adapter: bool = True) -> dict[str, Any]:
     """Random actions through the SB3 adapter (or the bare Gymnasium vector env)."""
-    import gymnasium as gym
-
-    from agents.vec_env import make_sb3_vec_env
-
     kw = {**_env_kwargs(), "episode_metrics": False}
     if adapter:
         env = make_sb3_vec_env(ENV_ID, n_envs, seed=0, **kw)
@@ -130,13 +129,6 @@ def bench_env(n_envs: int, steps: int, adapter: bool = True) -> dict[str, Any]:
 
 def bench_algo(algo: str, overrides: list[str], steps: int, label: str) -> dict[str, Any]:
     """``model.learn`` for ``steps`` env steps (SAC: after its random warm-up), split."""
-    import torch
-    from stable_baselines3.common.vec_env import VecMonitor
-
-    from agents.algorithms import build_model
-    from agents.config import load_config
-    from agents.vec_env import make_sb3_vec_env
-
     cfg = load_config(algo, "residual", overrides=overrides)
     torch.set_num_threads(cfg.train.torch_threads)
     venv = VecMonitor(make_sb3_vec_env(ENV_ID, cfg.train.n_envs, seed=0,
@@ -192,8 +184,6 @@ VARIANTS = [
 
 def _shipped() -> list[str]:
     """The shipped config's SAC settings, as ``BEFORE``'s overrides."""
-    from agents.config import load_config
-
     cfg = load_config("sac", "residual")
     m, t = cfg.model, cfg.train
     return [f"train.n_envs={t.n_envs}", f"model.train_freq={m['train_freq']}",
@@ -269,11 +259,8 @@ def main(argv: list[str] | None = None) -> int:
           + (f" ({BS.QUIET['waited_s']:.0f} s waiting for a quiet machine, gave up "
              f"{BS.QUIET['gave_up']} times)" if args.wait_quiet else ""))
     if args.json:
-        import torch
-
         info = {**BS.machine_info(), "torch": torch.__version__,
                 "torch_threads": torch.get_num_threads()}
-        from twolink_gym.files import atomic_write_text  # a kill leaves no half file
         atomic_write_text(args.json, json.dumps({"rows": rows, "machine": info,
                                                  "other_cores_whole_run": other,
                                                  "wait_quiet": BS.QUIET}, indent=1) + "\n")

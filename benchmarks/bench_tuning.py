@@ -42,7 +42,18 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
+# E402: the imports below are timed (IMPORT_S), part of the warm-up item
 _t0 = time.perf_counter()
+import optuna  # noqa: E402
+
+import twolink_gym as tg  # noqa: E402
+from tuning import Ensemble, ObjectiveConfig, StudySettings, builtin_space  # noqa: E402
+from tuning.heartbeat import Heartbeat  # noqa: E402
+from tuning.objective import Objective  # noqa: E402
+from tuning.report import write_report  # noqa: E402
+from tuning.storage import open_storage, resolve_storage  # noqa: E402
+from tuning.study import make_sampler, open_study, run_worker  # noqa: E402
+from tuning.workers import sampler_seed  # noqa: E402
 from twolink_gym.bench.common import (  # noqa: E402 - the quiet-machine helpers, shared
     QUIET,
     cpu_snapshot,
@@ -50,8 +61,9 @@ from twolink_gym.bench.common import (  # noqa: E402 - the quiet-machine helpers
     other_cores,
     wait_quiet,
 )
+from twolink_gym.files import atomic_write_text  # noqa: E402 - a kill leaves no half file
 
-IMPORT_S = time.perf_counter() - _t0  # import twolink_gym (with the helpers): part of warm-up
+IMPORT_S = time.perf_counter() - _t0  # import optuna, tuning, twolink_gym: part of warm-up
 
 TARGET_S = 10.0
 
@@ -97,8 +109,6 @@ class Item:
 
 
 def _settings(cfg: Config) -> Any:
-    from tuning import Ensemble, ObjectiveConfig, StudySettings, builtin_space
-
     return StudySettings(space=builtin_space("ncsmc"),
                          ensemble=Ensemble(n_seeds=cfg.seeds, duration=cfg.duration),
                          objective=ObjectiveConfig())
@@ -137,11 +147,6 @@ class CallMeter:
 
 def run_study(cfg: Config, folder: Path, journal: bool) -> dict[str, Any]:
     """The batched study as ``twolink tune`` runs it (minus the report)."""
-    from tuning.heartbeat import Heartbeat
-    from tuning.storage import open_storage, resolve_storage
-    from tuning.study import make_sampler, open_study, run_worker
-    from tuning.workers import sampler_seed
-
     settings = _settings(cfg)
     stamps: list[tuple[int, float]] = []
     with Item("study") as it:
@@ -170,11 +175,6 @@ def run_study(cfg: Config, folder: Path, journal: bool) -> dict[str, Any]:
 
 def run_plain_optimize(cfg: Config, folder: Path) -> dict[str, Any]:
     """Peer: Optuna's own loop, one evaluate() call per trial, same sampler and storage."""
-    import optuna
-
-    from tuning.objective import Objective
-    from tuning.study import make_sampler
-
     settings = _settings(cfg)
     folder.mkdir(parents=True, exist_ok=True)
     with Item("plain optimize") as it:
@@ -212,22 +212,15 @@ def main(argv: list[str] | None = None) -> int:
           f"{started.isoformat(timespec='seconds')}")
 
     with Item("warm-up") as wu:
-        import optuna
-
-        import tuning  # noqa: F401
-        import twolink_gym as tg
-
         optuna.logging.set_verbosity(optuna.logging.WARNING)
         warnings.simplefilter("ignore")
         tg.evaluate("ncsmc", [tg.Gains()], "uncertain", seeds=[0], duration=0.5)
-    wu.wall += IMPORT_S  # twolink_gym itself was imported above, with the shared helpers
+    wu.wall += IMPORT_S  # the packages were imported above, timed
 
     tmp = Path(tempfile.mkdtemp(prefix="bench-tuning-"))
     study = run_study(cfg, tmp / "sqlite", journal=False)
     plain = run_plain_optimize(cfg, tmp / "plain")
     journal = run_study(cfg, tmp / "journal", journal=True)
-    from tuning.report import write_report
-
     with Item("report") as rep:
         write_report(study["study"], study["settings"], tmp / "sqlite",
                      storage=study["storage"], log=None)
@@ -300,7 +293,6 @@ def main(argv: list[str] | None = None) -> int:
                "plain_optimize": plain, "report": {"wall_s": rep.wall, "other_cores": rep.other},
                "per_trial_ms": {"batched": 1e3 * per_batched, "plain": 1e3 * per_plain},
                "target_pass": ok, "wait_quiet": QUIET}
-        from twolink_gym.files import atomic_write_text  # a kill leaves no half file
         atomic_write_text(args.json, json.dumps(doc, indent=1, default=str) + "\n")
         print(f"wrote {args.json}")
     return 0

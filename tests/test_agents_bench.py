@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -17,8 +18,6 @@ def test_training_benchmark_quick_runs(tmp_path: Path) -> None:
     for text in ("env alone", "SAC, shipped config", "SAC, probe settings", "PPO, shipped",
                  "network updates"):
         assert text in done.stdout
-    import json
-
     rows = json.loads(out.read_text())["rows"]
     for r in rows:
         assert r["env_steps"] > 0 and r["env_steps_per_s"] > 0

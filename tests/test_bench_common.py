@@ -11,9 +11,11 @@ import json
 import sys
 import time
 
+import numba
 import numpy as np
 import pytest
 
+import twolink_gym as tg
 from twolink_gym.bench import common
 from twolink_gym.bench.common import (
     QUIET,
@@ -25,6 +27,8 @@ from twolink_gym.bench.common import (
     summary,
     wait_quiet,
 )
+from twolink_gym.bench.reference import PlainLoop, reference
+from twolink_gym.bench.speed import FULL, QUICK, warmup
 from twolink_gym.files import jsonable
 
 
@@ -168,12 +172,8 @@ def test_wait_quiet_reads_this_machines_load(monkeypatch):
 
 
 def test_machine_info_names_the_versions_and_is_json():
-    import numba
-
-    import twolink_gym
-
     info = machine_info()
-    assert info["twolink-gym"] == twolink_gym.__version__
+    assert info["twolink-gym"] == tg.__version__
     assert info["numba"] == numba.__version__ and info["numpy"] == np.__version__
     for key in ("platform", "cpu", "cpu_count", "python", "scipy", "gymnasium",
                 "NUMBA_NUM_THREADS", "numba_num_threads_used", "git_commit"):
@@ -182,9 +182,6 @@ def test_machine_info_names_the_versions_and_is_json():
 
 
 def test_the_plain_python_ncsmc_torque_is_the_packages():
-    import twolink_gym as tg
-    from twolink_gym.bench.reference import PlainLoop, reference
-
     loop, ctrl = PlainLoop("ncsmc"), tg.NCSMC()
     qd, dqd, ddqd = reference(50)
     rng = np.random.default_rng(1)
@@ -198,15 +195,11 @@ def test_the_plain_python_ncsmc_torque_is_the_packages():
 
 
 def test_speed_config_sizes():
-    from twolink_gym.bench.speed import FULL, QUICK
-
     assert FULL.n_steps == 8000 and QUICK.n_steps == 8000  # 10 s of 1.25 ms control steps
     assert (FULL.n_arms, QUICK.n_arms) == (1024, 64)
 
 
 def test_warmup_reports_a_timed_import_and_the_cache():
-    from twolink_gym.bench.speed import warmup
-
     wu = warmup(import_s=1.5)
     assert wu["first_call_s"]["import twolink_gym"] == 1.5
     assert wu["total_s"] == pytest.approx(sum(wu["first_call_s"].values()))

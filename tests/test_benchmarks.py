@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import subprocess
 import sys
 from pathlib import Path
@@ -34,8 +35,6 @@ def test_env_benchmark_quick_runs():
 
 
 def _module(name: str):
-    import importlib.util
-
     spec = importlib.util.spec_from_file_location(name, BENCH / f"{name}.py")
     mod = importlib.util.module_from_spec(spec)
     sys.modules.setdefault(name, mod)

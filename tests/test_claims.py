@@ -10,11 +10,20 @@ say: rerun ``python benchmarks/bench_reversal.py --out benchmarks/REVERSAL.md`` 
 from __future__ import annotations
 
 import importlib.util
+import pickle
+import re
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
+import optuna
 import pytest
+
+import agents.config
+import agents.model_io
+import tuning.space
+import twolink_gym as tg
 
 _PATH = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_reversal.py"
 _spec = importlib.util.spec_from_file_location("bench_reversal", _PATH)
@@ -136,11 +145,6 @@ class _Payload:
 
 
 def _settings_loaders():
-    import agents.config
-    import agents.model_io
-    import tuning.space
-    import twolink_gym as tg
-
     return [
         ("gains-json", "gains.json", tg.Gains.load, "gains"),
         ("gains-toml", "gains.toml", tg.Gains.load, "gains"),
@@ -160,8 +164,6 @@ _LOADER_IDS = ["gains-json", "gains-toml", "scenario-toml", "space-toml", "train
 @pytest.mark.parametrize("protocol", [0, 4], ids=["pickle-ascii", "pickle-binary"])
 @pytest.mark.parametrize("i", range(len(_LOADER_IDS)), ids=_LOADER_IDS)
 def test_settings_loaders_never_unpickle_a_pickle_payload(i, protocol, tmp_path):
-    import pickle
-
     case, fname, load, name = _settings_loaders()[i]
     marker = tmp_path / "ran"
     path = tmp_path / fname
@@ -179,8 +181,6 @@ def test_settings_loaders_never_unpickle_a_pickle_payload(i, protocol, tmp_path)
 def test_package_code_calls_no_unsafe_loader():
     """docs/reliability.md: beyond SB3's load and load_replay_buffer, no pickle, np.load or
     torch.load."""
-    import re
-
     bad = re.compile(r"^\s*(import|from)\s+(pickle|cloudpickle|dill|marshal|shelve|joblib)\b"
                      r"|\b(np|numpy|torch)\.load\(|\beval\(|\bexec\(", re.M)
     hits = [f"{p.relative_to(_ROOT)}: {m.group(0).strip()}"
@@ -196,9 +196,6 @@ def test_package_code_calls_no_unsafe_loader():
 def test_optuna_cmaes_stores_a_pickle_in_the_study():
     """docs/reliability.md: a CMA-ES study's storage holds pickled optimizers (so it is not
     safe data)."""
-    import warnings
-
-    import optuna
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
