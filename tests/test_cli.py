@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from matplotlib.figure import Figure
 
 from twolink_gym import Gains, simulate
 from twolink_gym.cli import main
@@ -116,7 +117,7 @@ def test_bench_forwards_its_checked_flags_to_the_benchmark(tmp_path, monkeypatch
         seen.update(kwargs)
         return {}
 
-    monkeypatch.setattr("twolink_gym.bench.speed.run_speed_benchmark", fake_run_speed_benchmark)
+    monkeypatch.setattr("twolink_gym.cli.run_speed_benchmark", fake_run_speed_benchmark)
     assert main(["bench", "--quick", "--json", str(tmp_path / "b.json"), "--wait-quiet",
                  "2.5"]) == 0
     assert seen == {"quick": True, "json_path": tmp_path / "b.json", "cold_compile": False,
@@ -129,8 +130,6 @@ def test_bench_forwards_its_checked_flags_to_the_benchmark(tmp_path, monkeypatch
 
 def test_a_failing_figure_write_leaves_the_old_results_whole(tmp_path, monkeypatch):
     """Fault injection: savefig dies half-way; the old figure stays, no temporary is left."""
-    from matplotlib.figure import Figure
-
     out = tmp_path / "res"
     args = ["reproduce", "--out", str(out), "--duration", "0.3", "--no-baselines",
             "--scenarios", "ideal"]

@@ -13,9 +13,20 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
+
+from . import __version__
+from .bench.speed import run_speed_benchmark
 from .commands import Command, available_commands, load_command, new_parser, run_command
-from .scenarios import Scenario
-from .trajectories import Trajectory
+from .controllers import CONTROLLERS
+from .files import atomic_output, atomic_write_text, output_file
+from .metrics import metrics_table, metrics_to_jsonable
+from .params import Gains
+from .reproduce import reproduce
+from .riglog import log_from_rollout, write_log
+from .rollout import simulate
+from .scenarios import SCENARIO_NAMES, Scenario, get_scenario
+from .trajectories import TRAJECTORIES, Trajectory, load_fourier_table, make_trajectory
 from .validation import real_arg, seed_arg
 
 __all__ = ["BENCH", "REPRODUCE", "SIMULATE", "main"]
@@ -25,15 +36,11 @@ def _output_file(path: str | None, name: str, suffix: str | None = None) -> Path
     """Check a file we will write (``--json``, ``--npz``) before any work: ValueError."""
     if path is None:
         return None
-    from .files import output_file
-
     return output_file(path, name, suffix=suffix, create_folder=False)
 
 
 def _scenario_arg(spec: str, name: str) -> Scenario:
     """A built-in name or a .toml file, with ``name`` (the flag) in file errors."""
-    from .scenarios import SCENARIO_NAMES, Scenario, get_scenario
-
     if spec.endswith(".toml"):
         return Scenario.load(spec, name=name)
     try:
@@ -45,8 +52,6 @@ def _scenario_arg(spec: str, name: str) -> Scenario:
 
 def _trajectory_arg(spec: str | None, name: str) -> Trajectory | None:
     """A trajectory name, or a Fourier-series table (.csv) of twolink identify --design."""
-    from .trajectories import TRAJECTORIES, load_fourier_table, make_trajectory
-
     if spec is None:
         return None
     if spec.lower().endswith(".csv"):
@@ -58,12 +63,8 @@ def _trajectory_arg(spec: str | None, name: str) -> Trajectory | None:
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
-    from .reproduce import reproduce
-
     gains = None
     if args.gains:
-        from .params import Gains
-
         gains = Gains.load(args.gains, name="--gains")
     reproduce(args.out, duration=args.duration, t_start=args.t_start,
               scenarios=tuple(args.scenarios), baselines=not args.no_baselines, gains=gains)
@@ -71,10 +72,6 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    from .files import atomic_output, atomic_write_text
-    from .metrics import metrics_table, metrics_to_jsonable
-    from .rollout import simulate
-
     json_path = _output_file(args.json, "--json")
     npz_path = _output_file(args.npz, "--npz", ".npz")
     log_path = _output_file(args.log, "--log", ".csv")
@@ -82,8 +79,6 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     trajectory = _trajectory_arg(args.trajectory, "--trajectory")
     gains = None
     if args.gains:
-        from .controllers import CONTROLLERS
-
         gtype = CONTROLLERS[args.controller].gains_type
         if gtype is None:
             raise ValueError(f"--gains: controller {args.controller!r} takes no gains")
@@ -97,21 +92,15 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         atomic_write_text(json_path, json.dumps(metrics_to_jsonable(r.metrics), indent=1) + "\n",
                           name="--json")
     if npz_path is not None:
-        import numpy as np
-
         with atomic_output(npz_path, name="--npz") as tmp:
             np.savez(tmp, t=r.t, q=r.q, dq=r.dq, q_des=r.q_des, dq_des=r.dq_des, tau=r.tau,
                      q_meas=r.q_meas, dq_meas=r.dq_meas, sliding=r.sliding)
     if log_path is not None:
-        from .riglog import log_from_rollout, write_log
-
         write_log(log_path, log_from_rollout(r), name="--log")
     return 1 if r.diverged else 0
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from .bench.speed import run_speed_benchmark
-
     json_path = _output_file(args.json, "--json")
     run_speed_benchmark(quick=args.quick, json_path=json_path, cold_compile=args.cold_compile,
                         wait_quiet=args.wait_quiet)
@@ -119,8 +108,6 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def _reproduce_parser() -> argparse.ArgumentParser:
-    from .scenarios import SCENARIO_NAMES
-
     r = new_parser("reproduce", "The paper comparison: SMC, NSMC and NCSMC (and the field's "
                    "baselines) on the paper's scenarios; writes the Fig. 7-9 analogues and the "
                    "metrics tables (Markdown, CSV, JSON) and prints the tables.")
@@ -141,10 +128,6 @@ def _reproduce_parser() -> argparse.ArgumentParser:
 
 
 def _simulate_parser() -> argparse.ArgumentParser:
-    from .controllers import CONTROLLERS
-    from .scenarios import SCENARIO_NAMES
-    from .trajectories import TRAJECTORIES
-
     s = new_parser("simulate", "One closed-loop run of a controller; prints its metrics.")
     s.add_argument("controller", choices=sorted(CONTROLLERS))
     s.add_argument("--scenario", default="paper",
@@ -189,8 +172,6 @@ BENCH = Command("bench", "speed benchmark of the kernel beside Acrobot-v1 and so
 
 
 def _top_help() -> str:
-    from . import __version__
-
     lines = ["usage: twolink [--version] [--help] COMMAND [ARGS]",
              "",
              f"twolink-gym {__version__}: sliding-mode control of a 2-DoF arm with filtered "
@@ -218,8 +199,6 @@ def main(argv: list[str] | None = None) -> int:
         print(_top_help())
         return 0 if argv else 2
     if argv[0] == "--version":
-        from . import __version__
-
         print(f"twolink-gym {__version__}")
         return 0
     try:

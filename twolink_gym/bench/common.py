@@ -21,6 +21,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numba
+
 from ..files import package_versions
 
 __all__ = ["QUIET", "CpuSnapshot", "Times", "cpu_model", "cpu_snapshot", "git_commit",
@@ -156,8 +158,6 @@ def machine_info() -> dict[str, Any]:
     """Platform, CPU, library versions (:func:`twolink_gym.files.package_versions`: by
     distribution name, ``twolink-gym``, ``numpy``, ..., and ``python``), numba threading and
     cache settings, git commit."""
-    import numba
-
     affinity: int | None
     try:
         affinity = len(os.sched_getaffinity(0))

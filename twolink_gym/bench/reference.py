@@ -16,7 +16,11 @@ from collections.abc import Sequence
 from typing import Any, SupportsFloat
 
 import numpy as np
+from scipy.integrate import solve_ivp
 
+from ..controllers import PDGains
+from ..params import ArmParams, Gains
+from ..trajectories import Sinusoid
 from .common import repeat, summary
 
 __all__ = ["CONTROL_PERIOD", "PLANT_STEP", "PlainLoop", "reference", "run_pure_python_rk4",
@@ -42,17 +46,15 @@ class PlainLoop:
     """
 
     def __init__(self, law: str = "ncsmc") -> None:
-        import twolink_gym as tg
-
-        arm = tg.ArmParams()
+        arm = ArmParams()
         self.L1, self.L2, self.m1, self.m2, self.g = arm.L1, arm.L2, arm.m1, arm.m2, arm.g
         self.law = law
         if law == "ncsmc":
-            gn = tg.Gains()
+            gn = Gains()
             self.k1, self.k2, self.kr = _same(gn.k1), _same(gn.k2), _same(gn.Kr)
             self.mu1, self.mu2 = _same(gn.mu1), _same(gn.mu2)
         else:
-            gp = tg.PDGains()
+            gp = PDGains()
             self.kp, self.kd = _same(gp.Kp), _same(gp.Kd)
 
     def _gravity(self, q1: float, q2: float) -> tuple[float, float]:
@@ -104,9 +106,7 @@ class PlainLoop:
 
 def reference(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The default sinusoid's (q_d, dq_d, ddq_d) at the first ``n`` control instants."""
-    import twolink_gym as tg
-
-    return tg.Sinusoid().evaluate(np.arange(n) * CONTROL_PERIOD)
+    return Sinusoid().evaluate(np.arange(n) * CONTROL_PERIOD)
 
 
 def run_solve_ivp(law: str, n: int) -> dict[str, Any]:
@@ -116,8 +116,6 @@ def run_solve_ivp(law: str, n: int) -> dict[str, Any]:
     control steps), the recorded ``q``, ``dq``, ``tau`` (n, 2), the final state ``x_final``
     and ``nfev_per_step``, the right-hand-side evaluations per control step.
     """
-    from scipy.integrate import solve_ivp
-
     loop = PlainLoop(law)
     qd, dqd, ddqd = reference(n)
     qd_l, dqd_l, ddqd_l = qd.tolist(), dqd.tolist(), ddqd.tolist()

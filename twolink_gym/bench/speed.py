@@ -47,9 +47,17 @@ from dataclasses import dataclass
 from datetime import datetime, timezone
 from typing import Any
 
+import gymnasium as gym
+import numba
 import numpy as np
+from numba.core.dispatcher import Dispatcher
 
-from ..files import jsonable
+from .. import layout as L
+from ..controllers import NCSMC
+from ..files import atomic_write_text, jsonable
+from ..metrics import compute_metrics
+from ..params import Gains
+from ..rollout import BatchSimulator, evaluate, simulate
 from .common import (
     QUIET,
     cpu_snapshot,
@@ -99,8 +107,6 @@ QUICK = Config(quick=True, repeats=3, duration=10.0, n_arms=64, batch_repeats=1,
 
 def _cache_stats() -> dict[str, dict[str, int]]:
     """numba on-disk cache hits/misses of every compiled function of the package used so far."""
-    from numba.core.dispatcher import Dispatcher
-
     out: dict[str, dict[str, int]] = {}
     seen: set[int] = set()
     for modname, mod in sorted(sys.modules.items()):
@@ -124,22 +130,22 @@ def warmup(import_s: float | None = None) -> dict[str, Any]:
     importing this module (which imports the package); None times the import here, which is
     about 0 when the package is already imported.
     """
-    t_import, tg = timed(lambda: __import__("twolink_gym"))
+    t_import, _ = timed(lambda: __import__("twolink_gym"))
     if import_s is not None:
         t_import = import_s
     first: dict[str, float] = {"import twolink_gym": t_import}
 
     def ctor() -> Any:
-        return tg.BatchSimulator("ncsmc", "paper", n_arms=1, parallel=False)
+        return BatchSimulator("ncsmc", "paper", n_arms=1, parallel=False)
 
     first["BatchSimulator(1 arm) + reset"], sim = timed(ctor)
     first["step, serial kernel"], _ = timed(lambda: sim.step(2))
-    psim = tg.BatchSimulator("ncsmc", "paper", n_arms=8, parallel=True)
+    psim = BatchSimulator("ncsmc", "paper", n_arms=8, parallel=True)
     first["step, parallel kernel"], _ = timed(lambda: psim.step(2, record=False))
     first["simulate(ideal, 0.1 s) + metrics"], _ = timed(
-        lambda: tg.simulate("ncsmc", scenario="ideal", duration=0.1))
+        lambda: simulate("ncsmc", scenario="ideal", duration=0.1))
     first["NCSMC().torque"], _ = timed(
-        lambda: tg.NCSMC().torque([0.0, 0.0], [0.0, 0.0], [0.1, 0.1], [0.0, 0.0], [0.0, 0.0]))
+        lambda: NCSMC().torque([0.0, 0.0], [0.0, 0.0], [0.1, 0.1], [0.0, 0.0], [0.0, 0.0]))
     stats = _cache_stats()
     hits = sum(v["hits"] for v in stats.values())
     misses = sum(v["misses"] for v in stats.values())
@@ -180,10 +186,8 @@ def time_cold_compile() -> dict[str, Any]:
 
 def _kernel_ideal(controller: str, n: int) -> dict[str, np.ndarray]:
     """The package's ideal-scenario rollout: records q(t_k) and the state after the last step."""
-    import twolink_gym as tg
-
-    run = tg.simulate(controller, scenario="ideal", duration=n * CONTROL_PERIOD)
-    sim = tg.BatchSimulator(controller, "ideal", n_arms=1, parallel=False)
+    run = simulate(controller, scenario="ideal", duration=n * CONTROL_PERIOD)
+    sim = BatchSimulator(controller, "ideal", n_arms=1, parallel=False)
     sim.reset()
     sim.step(n, record=False)
     return {"q": run.q, "dq": run.dq, "tau": run.tau,
@@ -202,11 +206,9 @@ def _agreement(ref: dict[str, np.ndarray], q: np.ndarray, x_final: np.ndarray,
 
 def _torque_spot_check(q: np.ndarray, dq: np.ndarray, tau: np.ndarray) -> float:
     """Max |torque difference| between PlainLoop's NCSMC and NCSMC().torque on the same states."""
-    import twolink_gym as tg
-
     n = q.shape[0]
     qd, dqd, ddqd = reference(n)
-    ctrl, state = tg.NCSMC(), np.zeros((1, 4))
+    ctrl, state = NCSMC(), np.zeros((1, 4))
     worst = 0.0
     for k in range(n):
         t, _ = ctrl.torque(q[k], dq[k], qd[k], dqd[k], ddqd[k], state=state, dt=CONTROL_PERIOD)
@@ -219,8 +221,6 @@ def _torque_spot_check(q: np.ndarray, dq: np.ndarray, tau: np.ndarray) -> float:
 
 def run_acrobot(cfg: Config) -> dict[str, Any]:
     """Gymnasium's ``Acrobot-v1``: ``env.step`` timings, wrapped and ``env.unwrapped``."""
-    import gymnasium as gym
-
     env = gym.make("Acrobot-v1")
     env.reset(seed=0)
     env.action_space.seed(0)
@@ -251,45 +251,36 @@ def run_acrobot(cfg: Config) -> dict[str, Any]:
 
 def run_single(cfg: Config) -> dict[str, Any]:
     """Single rollouts on one core: ``BatchSimulator.step``, ``simulate()``, construction."""
-    import twolink_gym as tg
-
     n = cfg.n_steps
     out: dict[str, Any] = {}
     for scen in ("paper", "ideal"):
-        sim = tg.BatchSimulator("ncsmc", scen, n_arms=1, parallel=False)
+        sim = BatchSimulator("ncsmc", scen, n_arms=1, parallel=False)
         for record in ((True, False) if scen == "paper" else (True,)):
             times = repeat(functools.partial(sim.step, n, record=record), cfg.repeats,
                            setup=sim.reset)
             out[f"{scen}, record={record}"] = summary(times, n)
-    times = repeat(lambda: tg.simulate("ncsmc", scenario="paper", duration=cfg.duration),
+    times = repeat(lambda: simulate("ncsmc", scenario="paper", duration=cfg.duration),
                    cfg.repeats)
     out["simulate(paper)"] = summary(times, n)
-    times = repeat(lambda: tg.BatchSimulator("ncsmc", "paper", n_arms=1, parallel=False),
+    times = repeat(lambda: BatchSimulator("ncsmc", "paper", n_arms=1, parallel=False),
                    cfg.repeats)
     out["BatchSimulator(1 arm) construction"] = summary(times, 0)
     return out
 
 
 def _batch_gains(n_arms: int) -> list[Any]:
-    import twolink_gym as tg
-
     rng = np.random.default_rng(0)
     scale = rng.uniform(0.5, 1.5, size=(n_arms, 2))
-    k1 = float(np.asarray(tg.Gains().k1))  # the default: one value for both joints
-    return [tg.Gains(k1=(k1 * a, k1 * b)) for a, b in scale]
+    k1 = float(np.asarray(Gains().k1))  # the default: one value for both joints
+    return [Gains(k1=(k1 * a, k1 * b)) for a, b in scale]
 
 
 def run_batch(cfg: Config) -> dict[str, Any]:
     """A batch of arms with different gains: the kernel, ``evaluate()`` and its breakdown."""
-    import numba
-
-    import twolink_gym as tg
-    from twolink_gym import layout as L
-
     n, n_arms = cfg.n_steps, cfg.n_arms
     gains = _batch_gains(n_arms)
     out: dict[str, Any] = {}
-    t_ctor, sim = timed(lambda: tg.BatchSimulator([tg.NCSMC(gains=g) for g in gains], "paper",
+    t_ctor, sim = timed(lambda: BatchSimulator([NCSMC(gains=g) for g in gains], "paper",
                                                   parallel=True))
     out["construction_s"] = t_ctor
     threads = numba.get_num_threads()
@@ -316,20 +307,20 @@ def run_batch(cfg: Config) -> dict[str, Any]:
         res["threads"] = n_threads
         out[label] = res
     held: list[Any] = []
-    times = repeat(lambda: held.append(tg.evaluate(
+    times = repeat(lambda: held.append(evaluate(
         "ncsmc", gains=gains, scenario="paper", duration=cfg.duration, block=cfg.eval_block)), 1)
     out["evaluate"] = summary(times, n * n_arms)
     out["evaluate"]["diverged"] = int(held[0].diverged.sum())
     # what evaluate() spends on one block, through the public API
     blk = gains[:cfg.eval_block]
-    t_c, bsim = timed(lambda: tg.BatchSimulator([tg.NCSMC(gains=g) for g in blk], "paper",
+    t_c, bsim = timed(lambda: BatchSimulator([NCSMC(gains=g) for g in blk], "paper",
                                                 parallel=True))
     t_s, (rec, _) = timed(lambda: bsim.step(n, record=True))
     bsim.reset()
     t_r, _ = timed(lambda: bsim.step(n, record=False))
 
     def metrics():  # as evaluate() reduces a block (record columns from the kernel's layout)
-        return tg.compute_metrics(rec[0, :, L.R_T], rec[:, :, L.R_Q:L.R_Q + 2],
+        return compute_metrics(rec[0, :, L.R_T], rec[:, :, L.R_Q:L.R_Q + 2],
                                   rec[:, :, L.R_QD:L.R_QD + 2], rec[:, :, L.R_TAU:L.R_TAU + 2],
                                   tau_limit=bsim.torque_limit)
 
@@ -554,9 +545,7 @@ def run_speed_benchmark(quick: bool = False, json_path: str | os.PathLike[str] |
         "other_cores_whole_run": other, "noisy_items": noisy, "wait_quiet": QUIET,
         "warmup": wu, "cold_compile": cold, "single": single, "batch": batch, "peers": peers,
         "table": rows, "targets": tg_res, "measured_s": measured_s})
-    if json_path is not None:
-        from twolink_gym.files import atomic_write_text  # a kill leaves no half file
-
+    if json_path is not None:  # atomically: a kill leaves no half file
         atomic_write_text(json_path, json.dumps(doc, indent=2) + "\n")
         print(f"wrote {json_path}")
     return doc
