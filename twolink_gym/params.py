@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any, ClassVar, NamedTuple, TypeVar
 
 import numpy as np
+import tomli_w
 
 from .errors import InputError
 from .files import atomic_write_text, check_finite_tree, read_settings
@@ -310,8 +311,6 @@ class GainSet:
         """
         path = Path(path)
         if path.suffix == ".toml":
-            import tomli_w
-
             text = tomli_w.dumps(self.to_dict())
         else:
             text = json.dumps(self.to_dict(), indent=2) + "\n"

@@ -69,10 +69,12 @@ def _run_all(scenarios: dict[str, Scenario], controllers: Sequence[str], duratio
 
 
 def _figures(runs: dict[str, Rollout], out: Path, zoom: tuple[float, float]) -> list[Path]:
-    import matplotlib
+    # lazy: matplotlib costs about a second to import and only the figures need it (twolink
+    # --help and the tables do not); the backend must be chosen before pyplot is imported
+    import matplotlib  # noqa: PLC0415  lazy: import cost, only the figures need it
 
     matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # noqa: PLC0415  after matplotlib.use (see above)
 
     files = []
     ctrls = [c for c in (*PAPER_CONTROLLERS, TUNED) if c in runs]

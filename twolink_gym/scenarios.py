@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import tomli_w
 import tomllib
 
 from . import layout as L
@@ -529,8 +530,6 @@ class Scenario:
 
     def save(self, path: str | Path) -> None:
         """Write the scenario as TOML, atomically (a temporary file renamed over ``path``)."""
-        import tomli_w
-
         try:
             atomic_write_text(path, tomli_w.dumps(self.to_dict()), name="scenario file")
         except OSError as exc:  # e.g. a folder that takes no files (/proc, a read-only mount)

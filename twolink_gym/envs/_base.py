@@ -25,6 +25,7 @@ from ..validation import check_finite_array, check_seed
 from .config import EnvConfig, trajectory_for_seed, trajectory_option
 from .engine import Engine
 from .observation import OBS_CLIP, ObservationLayout
+from .rendering import ArmRenderer  # pure numpy; pygame is imported only for "human"
 
 __all__ = ["ActionMap", "EngineAttributes", "TwoLinkEnv", "SCENARIO_SEED_HIGH", "RESET_OPTIONS",
            "check_reset_options"]
@@ -294,8 +295,6 @@ class TwoLinkEnv(EngineAttributes, gym.Env, abc.ABC):
         eng = self._engine
         sim = eng.sim
         if self._renderer is None:
-            from .rendering import ArmRenderer  # lazy: pygame only for "human"
-
             limit = np.where(np.isfinite(sim.torque_limit[0]), sim.torque_limit[0],
                              eng.torque_scale)
             self._renderer = ArmRenderer(sim.scenarios[0].arm, limit, self.render_mode,

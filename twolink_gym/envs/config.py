@@ -22,7 +22,7 @@ from ..metrics import min_samples
 from ..params import GainSet
 from ..scenarios import Scenario, get_scenario
 from ..trajectories import RandomSinusoid, Trajectory, make_trajectory, trajectory_from_dict
-from ..validation import check_choice, check_finite_array, check_int, check_real
+from ..validation import check_choice, check_finite_array, check_int, check_per_joint, check_real
 from .reward import REWARD_REFS, RewardRefs, RewardWeights
 
 __all__ = ["EnvConfig", "trajectory_option", "trajectory_for_seed"]
@@ -141,8 +141,6 @@ class EnvConfig:
             fhz = check_real("action_filter_hz", fhz, low=0.0, low_open=True)
         tsc = o.get("torque_scale")
         if tsc is not None:
-            from ..validation import check_per_joint
-
             pair = check_per_joint("torque_scale", tsc, low=0.0, low_open=True)
             tsc = pair if np.ndim(tsc) else pair[0]
         gr = o.get("gain_ranges")

@@ -47,6 +47,7 @@ import numpy as np
 
 from ..controllers import CONTROLLERS
 from ..params import GainSet
+from ..rollout import evaluate
 
 __all__ = ["GAIN_RANGE_FACTORS", "TUNED_GAINS", "GainRange", "gain_ranges", "scan"]
 
@@ -130,8 +131,6 @@ def scan(controller: str, scenario: str = "paper", factors: np.ndarray | None = 
 
     Returns ``{"factors": (F,), gain: (F, 2) array of (diverged, rms_error)}``.
     """
-    from ..rollout import evaluate
-
     if factors is None:
         factors = np.geomspace(0.01, 100.0, 41)
     gt: type[GainSet] = CONTROLLERS[controller].gains_type  # type: ignore[assignment]  # has gains

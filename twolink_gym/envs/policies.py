@@ -39,6 +39,10 @@ from gymnasium.vector import VectorEnv
 
 from ..controllers import CONTROLLERS
 from ..params import GainSet
+from .gains import GainsEnv
+from .residual import ResidualEnv
+from .torque import TorqueEnv
+from .vector import GainsVectorEnv, ResidualVectorEnv, TorqueVectorEnv
 
 __all__ = ["BASELINES", "BaselinePolicy", "baseline_policy"]
 
@@ -85,24 +89,14 @@ class BaselinePolicy:
                          f"{obs.shape}")
 
 
-def _env_classes() -> tuple[tuple[type, ...], tuple[type, ...]]:
-    from . import (
-        GainsEnv,
-        GainsVectorEnv,
-        ResidualEnv,
-        ResidualVectorEnv,
-        TorqueEnv,
-        TorqueVectorEnv,
-    )
-
-    return (GainsEnv, ResidualEnv, TorqueEnv), (GainsVectorEnv, ResidualVectorEnv,
-                                               TorqueVectorEnv)
+_SINGLE_ENVS: tuple[type, ...] = (GainsEnv, ResidualEnv, TorqueEnv)
+_VECTOR_ENVS: tuple[type, ...] = (GainsVectorEnv, ResidualVectorEnv, TorqueVectorEnv)
 
 
 def _core(env: Any) -> Any:
     """The object holding the env's configuration: an unwrapped single env or a native
     vector env (through gym wrappers, Gymnasium sync vector envs, SB3 VecEnvs)."""
-    single, vector = _env_classes()
+    single, vector = _SINGLE_ENVS, _VECTOR_ENVS
     if isinstance(env, gym.Env):
         u = env.unwrapped
         if isinstance(u, single):
@@ -158,8 +152,6 @@ def baseline_policy(env: Any, name: str = "ncsmc", gains: Any = None) -> Baselin
     (the table in the module docstring): Torque-v0, a controller other than the env's, gains
     of another type, or gains outside Gains-v0's ranges.
     """
-    from . import GainsEnv, GainsVectorEnv, ResidualEnv, ResidualVectorEnv
-
     if not isinstance(name, str) or name.lower() not in CONTROLLERS:
         raise ValueError(f"name must be one of {sorted(CONTROLLERS)}, got {name!r}")
     name = name.lower()

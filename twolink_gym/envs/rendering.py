@@ -28,6 +28,7 @@ import math
 from typing import Any
 
 import numpy as np
+from gymnasium.error import DependencyNotInstalled
 
 from ..dynamics import forward_kinematics
 from ..params import ArmParams
@@ -199,10 +200,8 @@ class ArmRenderer:
 
 def _import_pygame() -> Any:
     try:
-        import pygame
+        import pygame  # noqa: PLC0415  optional (the render extra), only for render_mode="human"
     except ImportError as exc:
-        from gymnasium.error import DependencyNotInstalled
-
         raise DependencyNotInstalled(_INSTALL_HINT) from exc
     return pygame
 

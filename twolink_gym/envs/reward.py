@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from ..rollout import simulate
 from ..scenarios import Scenario, get_scenario
 from ..validation import check_choice, check_real
 
@@ -136,8 +137,6 @@ def measure_reward_refs(scenario: str | Scenario = "paper", seeds: Sequence[int]
     ``seeds`` default: ``range(8)`` if the scenario draws a world from its seed, else ``[0]``.
     ``duration`` [s] of each run.
     """
-    from ..rollout import simulate
-
     scen = get_scenario(scenario)
     if seeds is None:
         seeds = [0] if scen.uncertainty.is_zero else list(range(8))

@@ -52,6 +52,7 @@ from .config import EnvConfig, trajectory_for_seed
 from .engine import Engine
 from .gains import GainsEnv, GainsMethods
 from .observation import OBS_CLIP
+from .rendering import ArmRenderer
 from .residual import ResidualAction, ResidualEnv
 from .torque import TorqueAction, TorqueEnv
 
@@ -382,8 +383,6 @@ class TwoLinkVectorEnv(EngineAttributes, VectorEnv):
         if self.render_mode is None:
             gym.logger.warn("render() called without render_mode='rgb_array'")
             return None
-        from .rendering import ArmRenderer
-
         eng = self._engine
         sim = eng.sim
         frames = []

@@ -47,6 +47,7 @@ from typing import Any
 
 import numpy as np
 
+from .. import __version__
 from .. import layout as L
 from ..controllers import NSMC, KernelController, make_controller
 from ..files import atomic_write_text, ensure_dir
@@ -838,8 +839,6 @@ def _prepare(controller: str | KernelController,
                          "reads Hall samples (use a scenario with [sensing] mode = \"hall\")")
     # an `uncertain` scenario draws its world per seed; sensing, timing and the torque limit,
     # all the controller depends on, are the same in every world
-    from .. import __version__
-
     spec = _spec(ctrl, scen)
     for name, vals in (*spec.gains.items(), ("model", spec.model)):
         if not np.all(np.isfinite(vals)):

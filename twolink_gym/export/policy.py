@@ -26,11 +26,15 @@ number of layers. This module imports numpy only (safetensors inside the two fun
 
 from __future__ import annotations
 
+import json
 import os
+import struct
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from ..files import atomic_write_bytes, output_file
 
 __all__ = ["ACTIVATIONS", "FORMAT", "MLPPolicy", "load_policy", "save_policy"]
 
@@ -125,9 +129,7 @@ def save_policy(policy: MLPPolicy, path: str | os.PathLike[str]) -> Path:
     """Write ``policy`` to ``path`` (``*.safetensors``), atomically (a temporary file beside
     it, then a rename). ``ValueError`` naming ``path`` for another suffix or a folder that
     takes no files. Returns the path."""
-    from safetensors.numpy import save
-
-    from ..files import atomic_write_bytes, output_file
+    from safetensors.numpy import save  # noqa: PLC0415  optional (the export extra)
 
     if not isinstance(policy, MLPPolicy):
         raise ValueError(f"policy must be an MLPPolicy, got {type(policy).__name__}")
@@ -145,10 +147,7 @@ def save_policy(policy: MLPPolicy, path: str | os.PathLike[str]) -> Path:
 def load_policy(path: str | os.PathLike[str]) -> MLPPolicy:
     """Read a policy written by :func:`save_policy` (no code is run: safetensors holds raw
     arrays). A missing, truncated or foreign file is a ``ValueError`` naming ``path``."""
-    import json
-    import struct
-
-    from safetensors.numpy import load
+    from safetensors.numpy import load  # noqa: PLC0415  optional (the export extra)
 
     p = Path(path)
     if p.suffix.lower() != ".safetensors":
