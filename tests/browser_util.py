@@ -86,7 +86,7 @@ def browser_page(*, width: int = 1400, height: int = 1000,
     exit."""
     executable = chromium_path()
     try:
-        from playwright.sync_api import sync_playwright
+        from playwright.sync_api import sync_playwright  # noqa: PLC0415  optional (docs extra)
     except ImportError:
         missing("Playwright", "the docs extra installs it", "pip install -e '.[docs]'")
     with sync_playwright() as p:

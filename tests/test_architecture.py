@@ -33,7 +33,13 @@ import tomllib
 
 import twolink_gym
 from twolink_gym.cli import main
-from twolink_gym.commands import Command, available_commands, load_command
+from twolink_gym.commands import (
+    Command,
+    available_commands,
+    load_command,
+    new_parser,
+    run_command,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 CODE_DIRS = ("twolink_gym", "tuning", "agents", "benchmarks")
@@ -144,8 +150,6 @@ def test_a_new_package_adds_a_command_without_touching_the_core(tmp_path):
 
 
 def test_interrupted_command_exits_130(capsys):
-    from twolink_gym.commands import new_parser, run_command
-
     def run(args):
         raise KeyboardInterrupt
 
@@ -154,10 +158,8 @@ def test_interrupted_command_exits_130(capsys):
 
 
 def test_missing_extra_is_named(capsys):
-    from twolink_gym.commands import new_parser, run_command
-
     def run(args):
-        import twolink_no_such_module  # noqa: F401
+        import twolink_no_such_module  # noqa: F401, PLC0415  the missing module, at run time
 
         return 0
 

@@ -10,6 +10,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.error import ResetNeeded
+from gymnasium.utils.env_checker import check_env
 
 import twolink_gym as tg
 from twolink_gym.envs import ENV_ENTRY_POINTS as ENV_IDS
@@ -63,8 +64,8 @@ def test_ids_register_on_import_and_by_module_prefix(env_id):
 
 @pytest.mark.parametrize("env_id", IDS)
 def test_gymnasium_and_sb3_env_checkers_pass(env_id):
-    from gymnasium.utils.env_checker import check_env
-    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+    # optional (the rl extra)
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env  # noqa: PLC0415
 
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # any checker warning fails the test

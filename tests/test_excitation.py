@@ -18,6 +18,7 @@ import tomllib
 
 import twolink_gym.trajectories as tr
 from twolink_gym.cli import main
+from twolink_gym.envs.config import trajectory_option
 from twolink_gym.identify.design import (
     Q1_CENTER,
     Q1_HALF_RANGE,
@@ -206,8 +207,6 @@ def test_tables_refused(tmp_path) -> None:
 
 
 def test_env_option_takes_a_table(tmp_path) -> None:
-    from twolink_gym.envs.config import trajectory_option
-
     path = write_design(tmp_path / "exc.csv", SERIES, 2.0)
     assert trajectory_option("trajectory", str(path)) == SERIES
     with pytest.raises(ValueError, match="trajectory: .*no such file"):

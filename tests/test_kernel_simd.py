@@ -22,6 +22,7 @@ import twolink_gym as tg
 from twolink_gym import _kernel as K
 from twolink_gym import _scalar_kernel as S
 from twolink_gym import layout as L
+from twolink_gym.rollout import _world
 from twolink_gym.scenarios import SCENARIO_NAMES
 
 REFERENCE = Path(__file__).parent / "data" / "kernel_reference.npz"
@@ -159,8 +160,6 @@ def test_blocks_group_by_controller_alpha_and_reference():
 
 
 def test_realised_worlds_are_kept_per_scenario_and_seed():
-    from twolink_gym.rollout import _world
-
     scen = tg.get_scenario("uncertain")
     first, row, (fcfg, icfg) = _world(scen, 3)
     assert first == scen.realize(3)

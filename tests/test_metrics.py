@@ -9,6 +9,7 @@ import math
 
 import numpy as np
 import pytest
+from scipy import signal
 
 from twolink_gym.metrics import (
     METRIC_KEYS,
@@ -602,8 +603,6 @@ def test_metrics_to_jsonable():
 
 def test_compiled_reduction_matches_numpy_and_scipy_sosfiltfilt():
     """The one-pass compiled reduction against the definitions written with numpy and scipy."""
-    from scipy import signal
-
     rng = np.random.default_rng(5)
     n, dt = 3000, 1.25e-3
     t = np.arange(n) * dt

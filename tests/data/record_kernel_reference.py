@@ -24,9 +24,10 @@ EVERY = 10  # keep every 10th control step
 
 def record(tree: str, out: str, source: str) -> None:
     sys.path.insert(0, tree)
-    import twolink_gym as tg  # the tree's own package
-    from twolink_gym import layout as L
-    from twolink_gym.scenarios import SCENARIO_NAMES
+    # after the sys.path insert: the package of the tree named on the command line
+    import twolink_gym as tg  # noqa: PLC0415  the tree's own package (see above)
+    from twolink_gym import layout as L  # noqa: PLC0415  the tree's own package
+    from twolink_gym.scenarios import SCENARIO_NAMES  # noqa: PLC0415  the tree's own package
 
     arrays: dict[str, np.ndarray] = {}
     for scen in SCENARIO_NAMES:
