@@ -30,6 +30,7 @@ from twolink_gym.identify.baseparams import (
     identifiability,
     links_of_scenario,
     mass_matrix_pd,
+    scenario_with_links,
 )
 from twolink_gym.identify.regressor import smooth_sign
 from twolink_gym.identify.rigid_run import fit_rigid
@@ -39,13 +40,20 @@ from twolink_gym.trajectories import FourierSeries
 PAPER = tg.get_scenario("paper")
 
 
-def test_base_regressor_is_the_simulators_inverse_dynamics():
+def _random_arm(rng, coriolis: str = "lagrange") -> tg.ArmParams:
+    L1, L2 = rng.uniform(0.2, 0.5, 2)
+    m1, m2 = rng.uniform(0.2, 2, 2)
+    return PAPER.arm.replace(L1=L1, L2=L2, m1=m1, m2=m2, lc1=L1 * rng.uniform(0.2, 1.2),
+                             lc2=L2 * rng.uniform(0.2, 1.4), I1=m1 * rng.uniform(0, 0.01),
+                             I2=m2 * rng.uniform(0, 0.01), coriolis=coriolis)
+
+
+def test_calibration_regressor_is_the_simulators_inverse_dynamics():
     """tau = Y theta equals the project's inverse dynamics (Eq. 1) plus rotor inertia and
-    friction, for arms with payloads and rotors."""
+    friction, for distributed arms with payloads and rotors, either Coriolis vector."""
     rng = np.random.default_rng(1)
-    for _ in range(5):
-        arm = PAPER.arm.replace(L1=rng.uniform(0.2, 0.5), L2=rng.uniform(0.2, 0.5),
-                                m1=rng.uniform(0.2, 2), m2=rng.uniform(0.2, 2))
+    for k in range(6):
+        arm = _random_arm(rng, "appendix" if k == 5 else "lagrange")
         payload = rng.uniform(0, 0.5)
         j, b, fc = rng.uniform(0, 0.3, 2), rng.uniform(0, 0.3, 2), rng.uniform(0, 2, 2)
         scen = PAPER.replace(arm=arm, payload=payload,
@@ -53,10 +61,28 @@ def test_base_regressor_is_the_simulators_inverse_dynamics():
                                            coulomb=tuple(fc)))
         q, dq, ddq = rng.normal(size=(3, 40, 2)) * 2
         vc = scen.actuator.coulomb_velocity
-        truth = (inverse_dynamics(q, dq, ddq, arm.replace(m2=arm.m2 + payload)) + j * ddq
+        truth = (inverse_dynamics(q, dq, ddq, arm.with_payload(payload)) + j * ddq
                  + b * dq + fc * smooth_sign(dq, vc))
-        got = base_torque(base_of_scenario(scen), q, dq, ddq, arm.L1, arm.g, vc)
-        np.testing.assert_allclose(got, truth, rtol=1e-12, atol=1e-12)
+        got = base_torque(base_of_scenario(scen), q, dq, ddq, arm, vc)
+        np.testing.assert_allclose(got, truth, rtol=1e-11, atol=1e-11)
+
+
+def test_link_parameters_give_the_arms_own_base_parameters():
+    """base_of_links (the map the consistent-links search inverts) agrees with
+    ArmParams.base_parameters plus the rotor inertias, payload folded in; and the scenario
+    written from link parameters has exactly them."""
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        arm = _random_arm(rng)
+        scen = PAPER.replace(arm=arm, payload=rng.uniform(0, 0.3),
+                             actuator=dict(rotor_inertia=tuple(rng.uniform(0, 0.2, 2))))
+        links = links_of_scenario(scen)
+        np.testing.assert_allclose(base_of_links(links, arm.L1),
+                                   base_of_scenario(scen)[INERTIAL], rtol=1e-12)
+        lengths = PAPER.replace(arm=PAPER.arm.replace(L1=arm.L1, L2=arm.L2))
+        again = scenario_with_links(lengths, links, (0.1, 0.2), (0.3, 0.4))
+        np.testing.assert_allclose(base_of_scenario(again)[INERTIAL],
+                                   base_of_scenario(scen)[INERTIAL], rtol=1e-12)
 
 
 def _random_links(rng) -> LinkParams:

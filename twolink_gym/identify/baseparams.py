@@ -31,7 +31,10 @@ joint :math:`\tau_{f,j} = b_j \dot q_j + F_{c,j}\, s(\dot q_j)` (viscous [N·m·
 [N·m] friction, :math:`s` the smooth sign of docs/design.md §2). With :math:`g` and :math:`L_1`
 known, the inverse dynamics is linear in the nine numbers
 :math:`\theta = (Z_1, Z_2, Z_3, P_1, P_2, b_1, b_2, F_{c1}, F_{c2})` (:data:`BASE_NAMES`), and
-no motion tells any other combination of the link parameters apart: :func:`base_regressor`.
+no motion tells any other combination of the link parameters apart: :func:`calibration_regressor`
+(the inverse dynamics' regressor :func:`twolink_gym.dynamics.base_regressor` in these nine
+numbers: :math:`Z_1 = a_1 + J_1`, :math:`Z_2 = a_3`, :math:`Z_3 = a_3 + J_2`, :math:`P_j = b_j`,
+:math:`a_2 = L_1 P_2`, :class:`~twolink_gym.params.BaseParameters`).
 
 :math:`Z_2` and :math:`Z_3` are separate parameters, so a rig whose motor couples into the
 off-diagonal (a rotor on link 1 driving joint 2 through a gear of ratio :math:`n`:
@@ -55,12 +58,14 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy import optimize
 
+from ..dynamics import base_regressor
 from ..errors import InputError
+from ..params import LC_MAX, ArmParams
 from ..scenarios import Scenario
 from .regressor import smooth_sign
 
 __all__ = ["BASE_NAMES", "BASE_UNITS", "N_BASE", "INERTIAL", "LINK_NAMES", "LINK_UNITS",
-           "LinkParams", "base_regressor", "base_of_scenario", "base_of_links",
+           "LinkParams", "calibration_regressor", "base_of_scenario", "base_of_links",
            "links_of_scenario", "consistent_links", "identifiability", "mass_matrix_pd",
            "base_torque", "scenario_with_links"]
 
@@ -68,7 +73,7 @@ BASE_NAMES: tuple[str, ...] = (
     "inertia_11", "inertia_12", "inertia_22", "moment_1", "moment_2",
     "viscous_1", "viscous_2", "coulomb_1", "coulomb_2",
 )
-"""The base parameters, in the order of :func:`base_regressor`'s columns: Z1, Z2, Z3 (the
+"""The base parameters, in the order of :func:`calibration_regressor`'s columns: Z1, Z2, Z3 (the
 constants of M11, M12, M22), P1, P2 (first moments), b1, b2, Fc1, Fc2."""
 
 BASE_UNITS: tuple[str, ...] = ("kg m^2", "kg m^2", "kg m^2", "kg m", "kg m",
@@ -115,27 +120,16 @@ def _pair(v: object) -> np.ndarray:
     return np.broadcast_to(np.asarray(v, dtype=np.float64), (2,)).copy()
 
 
-def _arm_field(arm: object, name: str, default: float) -> float:
-    """A general-arm field of ``ArmParams`` (``lc1``, ``lc2``, ``I1``, ``I2``), or its
-    point-mass default where the arm has no such field."""
-    return float(getattr(arm, name, default))
-
-
 def links_of_scenario(scenario: Scenario) -> LinkParams:
-    """The link parameters of ``scenario`` with its payload folded into link 2 (a point mass
-    ``m_p`` at ``L2``: ``m2' = m2 + m_p``, ``lc2' = (m2 lc2 + m_p L2) / m2'``, ``I2'`` by the
-    parallel-axis theorem) and the actuator's rotor inertias (0 with the actuator off)."""
-    a = scenario.arm
-    lc1, lc2 = _arm_field(a, "lc1", a.L1), _arm_field(a, "lc2", a.L2)
-    i1, i2 = _arm_field(a, "I1", 0.0), _arm_field(a, "I2", 0.0)
-    mp = float(scenario.payload)
-    m2 = a.m2 + mp
-    c2 = (a.m2 * lc2 + mp * a.L2) / m2
-    i2f = i2 + a.m2 * (lc2 - c2) ** 2 + mp * (a.L2 - c2) ** 2
+    """The link parameters of ``scenario`` with its payload folded into link 2
+    (:meth:`~twolink_gym.params.ArmParams.with_payload`) and the actuator's rotor inertias (0
+    with the actuator off)."""
+    a = scenario.arm.with_payload(scenario.payload)
+    lc1, lc2 = a.centres_of_mass
     act = scenario.actuator
     j = _pair(act.rotor_inertia) if act.enabled else np.zeros(2)
-    return LinkParams(m1=a.m1, lc1=lc1, I1=i1, rotor_inertia_1=float(j[0]), m2=m2, lc2=c2,
-                      I2=i2f, rotor_inertia_2=float(j[1]))
+    return LinkParams(m1=a.m1, lc1=lc1, I1=a.I1, rotor_inertia_1=float(j[0]), m2=a.m2, lc2=lc2,
+                      I2=a.I2, rotor_inertia_2=float(j[1]))
 
 
 def base_of_links(links: LinkParams | ArrayLike, L1: float) -> np.ndarray:
@@ -149,51 +143,54 @@ def base_of_links(links: LinkParams | ArrayLike, L1: float) -> np.ndarray:
 
 
 def base_of_scenario(scenario: Scenario) -> np.ndarray:
-    """The nine base parameters :data:`BASE_NAMES` of ``scenario`` (friction 0 with the
-    actuator off)."""
-    th = np.zeros(N_BASE)
-    th[INERTIAL] = base_of_links(links_of_scenario(scenario), scenario.arm.L1)
+    """The nine base parameters :data:`BASE_NAMES` of ``scenario``: the arm's
+    (:meth:`~twolink_gym.params.ArmParams.base_parameters`, payload folded in) with the rotor
+    inertias added (``Z1 = a1 + J1``, ``Z2 = a3``, ``Z3 = a3 + J2``, ``P = b``) and the
+    actuator's friction (0 with the actuator off)."""
+    a1, _, a3, b1, b2 = scenario.arm.with_payload(scenario.payload).base_parameters()
     act = scenario.actuator
+    th = np.zeros(N_BASE)
+    j = _pair(act.rotor_inertia) if act.enabled else np.zeros(2)
+    th[INERTIAL] = (a1 + j[0], a3, a3 + j[1], b1, b2)
     if act.enabled:
         th[5:7] = _pair(act.viscous)
         th[7:9] = _pair(act.coulomb)
     return th
 
 
-def base_regressor(q: ArrayLike, dq: ArrayLike, ddq: ArrayLike, L1: float, g: float,
-                   coulomb_velocity: float) -> np.ndarray:
-    """``Y`` with tau = Y theta [N·m], theta = :data:`BASE_NAMES` (module docstring).
+def calibration_regressor(q: ArrayLike, dq: ArrayLike, ddq: ArrayLike, arm: ArmParams,
+                          coulomb_velocity: float) -> np.ndarray:
+    """``Y`` with tau = Y theta [N·m], theta = :data:`BASE_NAMES` (module docstring): the
+    columns of :func:`twolink_gym.dynamics.base_regressor` (the one copy of Eq. 1's formulas;
+    ``arm``'s ``g`` and ``coriolis``) combined for the rotor inertias and ``a2 = L1 P2``, and the
+    friction columns ``dq_j`` and ``s(dq_j)`` (the smooth sign with ``coulomb_velocity`` v_c
+    [rad/s]).
 
-    ``q`` [rad], ``dq`` [rad/s], ``ddq`` [rad/s^2] of shape (..., 2); ``L1`` [m], ``g``
-    [m/s^2], ``coulomb_velocity`` v_c [rad/s] of the smooth sign. Returns (..., 2, 9).
+    ``q`` [rad], ``dq`` [rad/s], ``ddq`` [rad/s^2] of shape (..., 2). Returns (..., 2, 9).
     """
     q, dq, ddq = (np.asarray(a, dtype=np.float64) for a in (q, dq, ddq))
-    q1, q2 = q[..., 0], q[..., 1]
-    d1, d2 = dq[..., 0], dq[..., 1]
-    a1, a2 = ddq[..., 0], ddq[..., 1]
-    c2, s2 = np.cos(q2), np.sin(q2)
-    s1, s12 = np.sin(q1), np.sin(q1 + q2)
+    Ya = base_regressor(q, dq, ddq, arm)  # (..., 2, 5): a1, a2, a3, b1, b2
+    Y = np.zeros((*Ya.shape[:-1], N_BASE))
+    Y[..., 0] = Ya[..., 0]  # Z1 = a1 + J1: the a1 column is (ddq1, 0)
+    Y[..., 0, 1] = Ya[..., 0, 2]  # Z2 = a3, less the J2 = Z3 - Z2 share of M22
+    Y[..., 1, 1] = Ya[..., 1, 2] - ddq[..., 1]
+    Y[..., 1, 2] = ddq[..., 1]  # Z3 = a3 + J2 on M22
+    Y[..., 3] = Ya[..., 3]
+    Y[..., 4] = arm.L1 * Ya[..., 1] + Ya[..., 4]  # a2 = L1 P2
     s = smooth_sign(dq, coulomb_velocity)
-    Y = np.zeros((*q1.shape, 2, N_BASE))
-    Y[..., 0, 0] = a1
-    Y[..., 0, 1] = a2
-    Y[..., 1, 1] = a1
-    Y[..., 1, 2] = a2
-    Y[..., 0, 3] = -g * s1
-    Y[..., 0, 4] = L1 * (c2 * (2.0 * a1 + a2) - s2 * (2.0 * d1 * d2 + d2 * d2)) - g * s12
-    Y[..., 1, 4] = L1 * (c2 * a1 + s2 * d1 * d1) - g * s12
-    Y[..., 0, 5] = d1
-    Y[..., 1, 6] = d2
+    Y[..., 0, 5] = dq[..., 0]
+    Y[..., 1, 6] = dq[..., 1]
     Y[..., 0, 7] = s[..., 0]
     Y[..., 1, 8] = s[..., 1]
     return Y
 
 
-def base_torque(theta: ArrayLike, q: ArrayLike, dq: ArrayLike, ddq: ArrayLike, L1: float,
-                g: float, coulomb_velocity: float) -> np.ndarray:
+def base_torque(theta: ArrayLike, q: ArrayLike, dq: ArrayLike, ddq: ArrayLike, arm: ArmParams,
+                coulomb_velocity: float) -> np.ndarray:
     """The joint torque [N·m] (..., 2) of the base-parameter model ``theta`` (9,) producing the
     motion (q, dq, ddq) (Eq. 1 with friction)."""
-    return base_regressor(q, dq, ddq, L1, g, coulomb_velocity) @ np.asarray(theta, np.float64)
+    return (calibration_regressor(q, dq, ddq, arm, coulomb_velocity)
+            @ np.asarray(theta, np.float64))
 
 
 def mass_matrix_pd(theta: ArrayLike, L1: float) -> bool:
@@ -210,10 +207,6 @@ def mass_matrix_pd(theta: ArrayLike, L1: float) -> bool:
 
 # --- back to link parameters ---------------------------------------------------------------------
 
-_LC_MAX = 3.0
-"""Largest centre-of-mass distance allowed, in link lengths."""
-
-
 def _scales(ref: LinkParams, L1: float, L2: float) -> np.ndarray:
     """The yardstick of each link parameter for "closest to the base" [its unit]."""
     mass = max(ref.m1 + ref.m2, 1e-3)
@@ -226,9 +219,9 @@ def _scales(ref: LinkParams, L1: float, L2: float) -> np.ndarray:
 def consistent_links(theta: ArrayLike, base: Scenario) -> tuple[LinkParams, np.ndarray, str]:
     r"""Physically consistent link parameters for the inertial base parameters of ``theta``.
 
-    Solves :math:`\min_x \sum_k ((x_k - x^0_k)/s_k)^2` subject to
-    ``base_of_links(x) = theta[:5]`` and :math:`m_i \ge 10^{-3} m^0`, :math:`I_i, J_i \ge 0`,
-    :math:`0 \le l_{ci} \le 3 L_i`, with :math:`x^0` the base scenario's link parameters
+    Solves :math:`\min_x \sum_k ((x_k - x^0_k)/s_k)^2` subject to ``base_of_links(x) =
+    theta[:5]`` and :math:`m_i \ge 10^{-3} m^0`, :math:`I_i, J_i \ge 0`, :math:`0 \le l_{ci} \le
+    1.5 L_i` (``params.LC_MAX``), with :math:`x^0` the base scenario's link parameters
     (:func:`links_of_scenario`) and :math:`s` their yardsticks (the value, floored at a few per
     cent of the arm's mass or inertia): where the base parameters cannot tell link parameters
     apart, the answer is the base's. If no consistent set gives ``theta`` exactly (e.g. a fit
@@ -247,7 +240,7 @@ def consistent_links(theta: ArrayLike, base: Scenario) -> tuple[LinkParams, np.n
     s = _scales(ref, L1, L2)
     lo = np.array([1e-3 * max(ref.m1, 1e-3), 0.0, 0.0, 0.0, 1e-3 * max(ref.m2, 1e-3), 0.0, 0.0,
                    0.0])
-    hi = np.array([np.inf, _LC_MAX * L1, np.inf, np.inf, np.inf, _LC_MAX * L2, np.inf, np.inf])
+    hi = np.array([np.inf, LC_MAX * L1, np.inf, np.inf, np.inf, LC_MAX * L2, np.inf, np.inf])
     tscale = np.maximum(np.abs(th), 1e-9)
     start = np.clip(x0, lo, np.where(np.isfinite(hi), hi, x0 + 1.0))
 
@@ -323,30 +316,13 @@ def identifiability(links: LinkParams, base: Scenario, rel_tol: float = 1e-6
 
 def scenario_with_links(base: Scenario, links: LinkParams, viscous: ArrayLike,
                         coulomb: ArrayLike) -> Scenario:
-    """``base`` with the arm's link parameters, the rotor inertias and the friction set, the
-    payload folded into link 2 (``payload = 0``) and the actuator on.
-
-    Where ``ArmParams`` has no ``lc1``, ``lc2``, ``I1``, ``I2`` (the point-mass arm), the arm is
-    written as the equivalent point-mass arm with the same base parameters (link 2's length
-    ``Z2 / P2``), which exists when ``m1' = P1 / L1 - m2' > 0`` and ``J1' = Z1 - P1 L1 - Z2 >=
-    0``; otherwise ``InputError``.
-    """
+    """``base`` with the arm's link parameters (``m``, ``lc``, ``I`` of
+    :class:`~twolink_gym.params.ArmParams`), the rotor inertias and the friction set, the
+    payload folded into link 2 (``payload = 0``) and the actuator on."""
     act = {"enabled": True,
            "rotor_inertia": (links.rotor_inertia_1, links.rotor_inertia_2),
            "viscous": tuple(float(v) for v in _pair(viscous)),
            "coulomb": tuple(float(v) for v in _pair(coulomb))}
-    if hasattr(base.arm, "lc1"):
-        arm = base.arm.replace(m1=links.m1, m2=links.m2, lc1=links.lc1, lc2=links.lc2,
-                               I1=links.I1, I2=links.I2)
-        return base.replace(arm=arm, payload=0.0, actuator=act)
-    L1 = base.arm.L1
-    z1, z2, z3, p1, p2 = base_of_links(links, L1)
-    m2 = p2 * p2 / z2
-    m1 = p1 / L1 - m2
-    j1 = z1 - p1 * L1 - z2
-    if not (m1 > 0 and j1 >= 0):
-        raise InputError("this arm's link parameters need an ArmParams with lc1, lc2, I1, I2 "
-                         "(no point-mass arm has its base parameters)")
-    act["rotor_inertia"] = (j1, z3 - z2)
-    arm = base.arm.replace(m1=m1, m2=m2, L2=z2 / p2)
+    arm = base.arm.replace(m1=links.m1, m2=links.m2, lc1=links.lc1, lc2=links.lc2,
+                           I1=links.I1, I2=links.I2)
     return base.replace(arm=arm, payload=0.0, actuator=act)

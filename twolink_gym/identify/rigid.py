@@ -31,11 +31,10 @@ Step by step (docs/identify.md):
 3. :func:`consistent_links` -- the link parameters (:class:`LinkParams`) that give the
    refined base parameters and are closest to the base scenario's.
 
-The kernel simulates the base parameters through an *equivalent point-mass arm* (:func:`
-equivalent_row`): the same M(q), c and G written in the point-mass fields of the plant row
-(:math:`L_2' = Z_2/P_2`, :math:`m_2' = P_2^2/Z_2`, :math:`m_1' = P_1/L_1 - m_2'`,
-:math:`J_1' = Z_1 - P_1 L_1 - Z_2`, :math:`J_2' = Z_3 - Z_2`), which is exact for any base
-parameters with :math:`Z_2, P_2 > 0`.
+The kernel simulates the base parameters directly: its plant row holds the arm's dynamics
+constants (:meth:`~twolink_gym.params.ArmParams.dynamics_constants`), which :func:`base_row`
+writes from :math:`\theta` (:math:`a_1 = Z_1`, :math:`a_2 = L_1 P_2`, :math:`a_3 = Z_2`,
+:math:`g b_j = g P_j`, the rotor inertias :math:`J_1 = 0`, :math:`J_2 = Z_3 - Z_2`).
 """
 
 from __future__ import annotations
@@ -56,13 +55,13 @@ from .baseparams import (
     N_BASE,
     LinkParams,
     base_of_scenario,
-    base_regressor,
+    calibration_regressor,
     consistent_links,
 )
 from .fit import CUTOFF_RANGE, N_BLOCKS, Prepared, prepare
 from .refine import ParamSpace, Shot, TorqueTerm, shoot
 
-__all__ = ["BaseFit", "fit_base", "refine_base", "equivalent_row", "TORQUE_WEIGHT",
+__all__ = ["BaseFit", "fit_base", "refine_base", "base_row", "TORQUE_WEIGHT",
            "base_rows", "base_space", "links_of_base", "torque_rms", "min_rows"]
 
 TORQUE_WEIGHT = 1.0
@@ -127,7 +126,7 @@ def _filtered_rows(pre: Prepared, base: Scenario, exclude_speed: float | None,
     exclusions (counted into ``excluded``)."""
     arm, act = base.arm, base.actuator
     n = pre.t.size
-    Y = base_regressor(pre.q, pre.dq, pre.ddq, arm.L1, arm.g, act.coulomb_velocity)
+    Y = calibration_regressor(pre.q, pre.dq, pre.ddq, arm, act.coulomb_velocity)
     y_f = pre.lowpass(pre.tau)
     Y_f = pre.lowpass(Y.reshape(n, -1)).reshape(n, 2, N_BASE)
     mask = np.ones((n, 2), dtype=bool)
@@ -326,24 +325,16 @@ def fit_base(logs: Sequence[Any], base: Scenario, *, cutoff_hz: float | None = N
 # --- the refinement ------------------------------------------------------------------------------
 
 
-def equivalent_row(scenario: Scenario, theta: np.ndarray) -> np.ndarray:
+def base_row(scenario: Scenario, theta: np.ndarray) -> np.ndarray:
     """The kernel's plant row of ``scenario`` (its payload 0) with the base parameters
-    ``theta`` (9,): the inertia constants, first moments, rotor inertias and friction written
-    into the row (module docstring)."""
+    ``theta`` (9,) written in (module docstring): the dynamics constants, the rotor inertias and
+    the friction."""
     z1, z2, z3, p1, p2, b1, b2, f1, f2 = (float(x) for x in theta)
     arm = scenario.arm
     row = scenario.replace(payload=0.0).plant_row()
-    if hasattr(L, "P_A1"):  # the plant row in base form: a1, a2, a3, g b1, g b2
-        cols = [getattr(L, n) for n in ("P_A1", "P_A2", "P_A3", "P_GB1", "P_GB2")]
-        row[cols] = (z1, arm.L1 * p2, z2, arm.g * p1, arm.g * p2)
-        row[L.P_J1], row[L.P_J2] = 0.0, z3 - z2
-    else:  # the equivalent point-mass arm
-        m2 = p2 * p2 / z2
-        row[L.P_L2] = z2 / p2
-        row[L.P_M2] = m2
-        row[L.P_M1] = p1 / arm.L1 - m2
-        row[L.P_J1] = z1 - p1 * arm.L1 - z2
-        row[L.P_J2] = z3 - z2
+    row[[L.P_A1, L.P_A2, L.P_A3, L.P_GB1, L.P_GB2]] = (z1, arm.L1 * p2, z2, arm.g * p1,
+                                                         arm.g * p2)
+    row[L.P_J1], row[L.P_J2] = 0.0, z3 - z2
     row[L.P_B1], row[L.P_B2], row[L.P_FC1], row[L.P_FC2] = b1, b2, f1, f2
     return row
 
@@ -363,7 +354,7 @@ def base_space(theta: np.ndarray, base: Scenario, fixed: Sequence[str] = (),
     def row_of(scen: Scenario, values: np.ndarray) -> np.ndarray:
         th = th0.copy()
         th[free] = values
-        return equivalent_row(scen, th)
+        return base_row(scen, th)
 
     return ParamSpace(names=names, values=th0[free],
                       scale=np.maximum(np.abs(th0), typical)[free], lower=lower[free],
@@ -407,7 +398,7 @@ def torque_rms(log: Any, base: Scenario, theta: np.ndarray, cutoff_hz: float | N
     rows away from the filter's edges."""
     pre = prepare(log, base, cutoff_hz=cutoff_hz, min_rows=10 * N_BASE)
     arm = base.arm
-    Y = base_regressor(pre.q, pre.dq, pre.ddq, arm.L1, arm.g, base.actuator.coulomb_velocity)
+    Y = calibration_regressor(pre.q, pre.dq, pre.ddq, arm, base.actuator.coulomb_velocity)
     e = (Y @ np.asarray(theta, dtype=float) - pre.tau)[pre.n_edge:pre.t.size - pre.n_edge]
     ok = pre.finite[pre.n_edge:pre.t.size - pre.n_edge]
     return np.sqrt(np.mean(e[ok] ** 2, axis=0))
