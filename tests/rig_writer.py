@@ -46,6 +46,7 @@ LIMIT = 40.0
 KP = (160.0, 90.0)
 KD = (16.0, 9.0)
 ARM = ArmParams()
+ARM_CONSTANTS = ARM.dynamics_constants()  # a1, a2, a3, g b1, g b2: what the terms take
 
 
 @dataclass(frozen=True)
@@ -93,8 +94,7 @@ def _accel(q1: float, q2: float, d1: float, d2: float, u1: float, u2: float,
     f1 = b[0] * d1 + fc[0] * d1 / math.sqrt(d1 * d1 + VC * VC)
     f2 = b[1] * d2 + fc[1] * d2 / math.sqrt(d2 * d2 + VC * VC)
     return accel_terms_trig(math.sin(q1), math.sin(q1 + q2), math.sin(q2), math.cos(q2), d1, d2,
-                            u1 - f1, u2 - f2, ARM.L1, ARM.L2, ARM.m1, ARM.m2, ARM.g,
-                            ARM.coriolis_mode, J[0], J[1])
+                            u1 - f1, u2 - f2, *ARM_CONSTANTS, ARM.coriolis_mode, J[0], J[1])
 
 
 def _rk4(x: tuple[float, float, float, float], u: tuple[float, float], h: float,
@@ -237,8 +237,7 @@ def run_rig(spec: RigSpec = RigSpec()) -> RigRun:
         q1, q2 = x[0], x[1]
         if res > 0:
             q1, q2 = res * math.floor(q1 / res), res * math.floor(q2 / res)
-        g1, g2 = gravity_terms_trig(math.sin(q1), math.sin(q1 + q2), ARM.L1, ARM.L2, ARM.m1,
-                                    ARM.m2, ARM.g)
+        g1, g2 = gravity_terms_trig(math.sin(q1), math.sin(q1 + q2), *ARM_CONSTANTS[3:])
         u = (min(max(KP[0] * (qd[i][0] - q1) + KD[0] * (dqd[i][0] - x[2]) + g1, -LIMIT),
                  LIMIT),
              min(max(KP[1] * (qd[i][1] - q2) + KD[1] * (dqd[i][1] - x[3]) + g2, -LIMIT),

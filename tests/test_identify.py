@@ -70,7 +70,7 @@ def known(tmp_path_factory):
                       "--trajectory", d / "excitation.csv", "--duration", "30",
                       "--log", d / "log.csv")
     assert rc == 0, err
-    rc, out, err = _cli("identify", d / "log.csv", "--out", d / "fit")
+    rc, out, err = _cli("identify", d / "log.csv", "--out", d / "fit", "--model", "point-mass")
     assert rc == 0, err
     return SimpleNamespace(dir=d, out_dir=d / "fit", stdout=out,
                            fit=json.loads((d / "fit" / "fit.json").read_text()))
@@ -231,7 +231,7 @@ def test_more_worlds_are_recovered(name, excitation, tmp_path):
 
     world = next(w for w in B.WORLDS if w.name == name)
     log = B.make_log(world, tmp_path / "log.csv", trajectory=excitation)
-    res = identify(log, tmp_path / "fit", verdict=False, figures=False)
+    res = identify(log, tmp_path / "fit", model="point-mass", verdict=False, figures=False)
     _assert_close(world, res.scenario)
     assert res.improved and res.scenario == Scenario.load(res.files["scenario"])
     assert res.seconds["total"] < 60.0  # 2 cores shared with other work; alone about half
@@ -272,7 +272,8 @@ def test_a_rig_modelled_independently_with_stribeck_friction(stribeck_rig, tmp_p
     from twolink_gym.identify import identify
 
     truth, path = stribeck_rig
-    res = identify(path, tmp_path / "fit", refine=False, verdict=False, figures=False)
+    res = identify(path, tmp_path / "fit", model="point-mass", refine=False, verdict=False,
+                   figures=False)
     _check_rig(truth, res.parameters, 0.10, 0.01)
     assert res.improved
 
@@ -288,9 +289,10 @@ def test_the_refinement_on_the_stribeck_rig_predicts_best_and_says_it_moved(stri
     from twolink_gym.identify import identify
 
     truth, path = stribeck_rig
-    res = identify(path, tmp_path / "fit", verdict=False, figures=False)
+    res = identify(path, tmp_path / "fit", model="point-mass", verdict=False, figures=False)
     assert res.improved
-    lin = identify(path, tmp_path / "lin", refine=False, verdict=False, figures=False)
+    lin = identify(path, tmp_path / "lin", model="point-mass", refine=False, verdict=False,
+                   figures=False)
     assert np.mean(res.rms_fitted) < np.mean(lin.rms_fitted)
     moved = [w for w in res.warnings if w.startswith("the refinement moved")]
     assert moved and "rotor_inertia_1" in moved[0], res.warnings
@@ -443,11 +445,11 @@ def test_a_rig_log_with_late_rows_drift_a_gap_and_the_hanging_zero(tmp_path):
                      extra_columns=True, seed=21)
     run = W.run_rig(spec)
     path = run.write_csv(tmp_path / "rig.csv")
-    res = identify(path, tmp_path / "fit", refine=False, verdict=False, figures=False,
-                   zero="down")
+    res = identify(path, tmp_path / "fit", model="point-mass", refine=False, verdict=False,
+                   figures=False, zero="down")
     clean = W.run_rig(replace(spec, late=0)).write_csv(tmp_path / "clean.csv")
-    ref = identify(clean, tmp_path / "ref", refine=False, verdict=False, figures=False,
-                   zero="down")
+    ref = identify(clean, tmp_path / "ref", model="point-mass", refine=False, verdict=False,
+                   figures=False, zero="down")
     assert res.scenario.timing.control_period_us == 2000
     assert res.scenario == Scenario.load(res.files["scenario"])
     for name, true in (("rotor_inertia", spec.rotor_inertia), ("viscous", spec.viscous),
