@@ -337,3 +337,50 @@ def test_every_type_ignore_names_its_error_and_says_why():
             if "type: ignore" in line and not re.search(r"type: ignore\[[a-z,-]+\]  # \S", line):
                 bad.append(f"{path.relative_to(ROOT)}:{i}: {line.strip()}")
     assert not bad, "\n".join(bad)
+
+
+def _bug_command(exc: BaseException) -> Command:
+    from twolink_gym.commands import new_parser
+
+    def run(args):
+        raise exc
+
+    return Command("x", "x", lambda: new_parser("x", "x"), run)
+
+
+@pytest.mark.parametrize("exc", [ValueError("operands could not be broadcast together"),
+                                 IndexError("index 3 is out of bounds"), KeyError("gains")])
+def test_a_library_bug_is_not_reported_as_bad_input(exc, capsys):
+    """A plain ValueError (numpy's broadcasting error, say) or any other exception is a defect
+    of the library: exit 70 and a line that says so and where to report it, never exit 2 with
+    the message passed off as the user's mistake; ``debug=True`` (``twolink --debug``) raises
+    it with its traceback."""
+    from twolink_gym.commands import EXIT_BUG, run_command
+
+    assert run_command(_bug_command(exc), []) == EXIT_BUG == 70
+    err = capsys.readouterr().err
+    assert f"twolink x: internal error: {type(exc).__name__}" in err
+    assert "this is a bug in twolink-gym, not a problem with your input" in err
+    assert "twolink --debug x" in err and "Traceback" not in err
+    with pytest.raises(type(exc)):
+        run_command(_bug_command(exc), [], debug=True)
+
+
+def test_input_error_is_bad_input_and_debug_flag_reaches_the_command(capsys):
+    from twolink_gym.commands import EXIT_BAD_INPUT, InputError, run_command
+
+    assert run_command(_bug_command(InputError("--steps must be >= 1, got 0")), []) == \
+        EXIT_BAD_INPUT
+    assert capsys.readouterr().err.strip() == "twolink x: error: --steps must be >= 1, got 0"
+    # the real command line: --debug before the command shows the traceback of a defect
+    code = ("import sys, twolink_gym.cli as c, twolink_gym.reproduce as r\n"
+            "def boom(*a, **k):\n    raise IndexError('a defect')\n"
+            "c.reproduce = r.reproduce = boom\n"
+            "sys.exit(c.main(sys.argv[1:]))\n")
+    plain = subprocess.run([sys.executable, "-c", code, "reproduce", "--duration", "0.1"],
+                           capture_output=True, text=True, check=False)
+    debug = subprocess.run([sys.executable, "-c", code, "--debug", "reproduce", "--duration",
+                            "0.1"], capture_output=True, text=True, check=False)
+    assert plain.returncode == 70 and "internal error: IndexError: a defect" in plain.stderr
+    assert "Traceback" not in plain.stderr
+    assert debug.returncode == 1 and "Traceback" in debug.stderr and "a defect" in debug.stderr

@@ -17,8 +17,16 @@ import numpy as np
 
 from . import __version__
 from .bench.speed import run_speed_benchmark
-from .commands import Command, available_commands, load_command, new_parser, run_command
+from .commands import (
+    EXIT_BAD_INPUT,
+    Command,
+    available_commands,
+    load_command,
+    new_parser,
+    run_command,
+)
 from .controllers import CONTROLLERS
+from .errors import InputError
 from .files import atomic_output, atomic_write_text, output_file
 from .metrics import metrics_table, metrics_to_jsonable
 from .params import Gains
@@ -172,10 +180,12 @@ BENCH = Command("bench", "speed benchmark of the kernel beside Acrobot-v1 and so
 
 
 def _top_help() -> str:
-    lines = ["usage: twolink [--version] [--help] COMMAND [ARGS]",
+    lines = ["usage: twolink [--version] [--help] [--debug] COMMAND [ARGS]",
              "",
              f"twolink-gym {__version__}: sliding-mode control of a 2-DoF arm with filtered "
              "Hall sensing, simulated.",
+             "",
+             "--debug: on an internal error (a bug, exit code 70), print its traceback",
              "",
              "commands (twolink COMMAND --help for each):"]
     for name in available_commands():
@@ -195,6 +205,9 @@ def main(argv: list[str] | None = None) -> int:
     command (:func:`twolink_gym.commands.run_command` gives every command the same error path).
     """
     argv = sys.argv[1:] if argv is None else list(argv)
+    debug = bool(argv) and argv[0] == "--debug"
+    if debug:
+        argv = argv[1:]
     if not argv or argv[0] in ("-h", "--help"):
         print(_top_help())
         return 0 if argv else 2
@@ -203,11 +216,11 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     try:
         cmd = load_command(argv[0])
-    except ValueError as exc:
-        print(f"usage: twolink [--version] [--help] COMMAND [ARGS]\ntwolink: error: {exc}",
-              file=sys.stderr)
-        return 2
-    return run_command(cmd, argv[1:])
+    except InputError as exc:
+        print(f"usage: twolink [--version] [--help] [--debug] COMMAND [ARGS]\n"
+              f"twolink: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    return run_command(cmd, argv[1:], debug=debug)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -12,12 +12,17 @@ that module keeps its heavy imports (optuna, torch) inside its functions.
 
 :func:`run_command` is the one error path of every subcommand:
 
-- bad input, from argparse or a :class:`ValueError` of the library: one line on stderr (after
-  argparse's usage line for argparse's own errors and for :class:`UsageError`), exit code 2;
+- bad input, from argparse or an :class:`~twolink_gym.errors.InputError` of the library (the
+  user's mistake: a value out of range, a file that is not what it should be): one line on
+  stderr (after argparse's usage line for argparse's own errors and for :class:`UsageError`),
+  exit code 2;
 - a missing optional dependency of the command (:attr:`Command.requires`): one line naming the
   extra to install, exit code 2;
 - a run that ended badly without bad input (:class:`CommandFailed`): one line, its exit code;
-- Ctrl-C: one line, exit code 130 (the shell's code for SIGINT).
+- Ctrl-C: one line, exit code 130 (the shell's code for SIGINT);
+- anything else (a plain ``ValueError`` from numpy, an ``IndexError``, ...) is a defect of the
+  library, not of the input: one line that says so and how to report it, exit code 70
+  (``EX_SOFTWARE``); ``twolink --debug NAME ...`` prints the traceback instead.
 
 Each :attr:`Command.run` returns the exit code of a run that went through (0, or 1 when, for
 example, a simulated arm diverged). It receives the parsed flags with one attribute added,
@@ -34,17 +39,26 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from importlib.metadata import EntryPoint, entry_points
 
-__all__ = ["ENTRY_POINT_GROUP", "Command", "CommandFailed", "UsageError", "available_commands",
-           "load_command", "new_parser", "one_line", "run_command"]
+from .errors import InputError
+
+__all__ = ["ENTRY_POINT_GROUP", "Command", "CommandFailed", "InputError", "UsageError",
+           "available_commands", "load_command", "new_parser", "one_line", "run_command",
+           "EXIT_BAD_INPUT", "EXIT_BUG", "EXIT_INTERRUPTED", "REPORT_TO"]
 
 ENTRY_POINT_GROUP = "twolink.commands"
 """The entry-point group that names the subcommands of ``twolink``."""
 
 EXIT_BAD_INPUT = 2
+"""Exit code of bad input (the user's to correct)."""
+EXIT_BUG = 70
+"""Exit code of a defect in the library (``EX_SOFTWARE`` of BSD's sysexits.h)."""
 EXIT_INTERRUPTED = 130
+"""Exit code of a run stopped by Ctrl-C (the shell's code for SIGINT)."""
+REPORT_TO = "the project's issue tracker (CONTRIBUTING.md, \"Reporting a bug\")"
+"""Where a defect is reported."""
 
 
-class UsageError(ValueError):
+class UsageError(InputError):
     """Flags that do not go together (a check argparse cannot make): printed after the usage
     line, exit code 2."""
 
@@ -100,10 +114,10 @@ def available_commands() -> dict[str, EntryPoint]:
 
 
 def load_command(name: str) -> Command:
-    """The :class:`Command` registered as ``name`` (``ValueError`` if none is)."""
+    """The :class:`Command` registered as ``name`` (:class:`InputError` if none is)."""
     eps = available_commands()
     if name not in eps:
-        raise ValueError(f"unknown command {name!r}; the commands are {sorted(eps)}")
+        raise InputError(f"unknown command {name!r}; the commands are {sorted(eps)}")
     cmd = eps[name].load()
     if not isinstance(cmd, Command) or cmd.name != name:
         raise ValueError(f"the entry point {eps[name].value!r} of command {name!r} is not a "
@@ -115,12 +129,20 @@ def _missing_extra(cmd: Command, exc: ModuleNotFoundError) -> bool:
     return bool(cmd.extra) and (exc.name or "").split(".")[0] in cmd.requires
 
 
+def _report_bug(prog: str, exc: BaseException) -> None:
+    print(f"{prog}: internal error: {type(exc).__name__}: {one_line(exc)}\n"
+          f"{prog}: this is a bug in twolink-gym, not a problem with your input; please "
+          f"report it to {REPORT_TO} with the command and the traceback that "
+          f"`twolink --debug {prog.split()[-1]} ...` prints", file=sys.stderr)
+
+
 def run_command(cmd: Command, argv: Sequence[str] | None = None, *,
-                catch_interrupt: bool = True) -> int:
+                catch_interrupt: bool = True, debug: bool = False) -> int:
     """Parse ``argv`` with the command's parser and run it; return the exit code (module
-    docstring: 2 for bad input, 130 when interrupted). Never raises for those cases, except a
-    Ctrl-C with ``catch_interrupt=False`` (in-process callers such as a notebook cell, which
-    should stop), which is raised as ``KeyboardInterrupt``."""
+    docstring: 2 for bad input, 130 when interrupted, 70 for a defect of the library). Never
+    raises for those cases, except a Ctrl-C with ``catch_interrupt=False`` (in-process callers
+    such as a notebook cell, which should stop), which is raised as ``KeyboardInterrupt``, and a
+    defect with ``debug=True``, which is raised with its traceback."""
     prog = f"twolink {cmd.name}"
     argv = list(sys.argv[1:] if argv is None else argv)
     parser: argparse.ArgumentParser | None = None
@@ -136,7 +158,7 @@ def run_command(cmd: Command, argv: Sequence[str] | None = None, *,
         usage = parser.format_usage() if parser is not None else ""
         print(f"{usage}{prog}: error: {one_line(exc)}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except ValueError as exc:
+    except InputError as exc:
         print(f"{prog}: error: {one_line(exc)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except CommandFailed as exc:
@@ -144,7 +166,10 @@ def run_command(cmd: Command, argv: Sequence[str] | None = None, *,
         return exc.exit_code
     except ModuleNotFoundError as exc:
         if not _missing_extra(cmd, exc):
-            raise
+            if debug:
+                raise
+            _report_bug(prog, exc)
+            return EXIT_BUG
         print(f"{prog}: error: it needs the {cmd.extra} extra ({one_line(exc)}): pip install "
               f"\"twolink-gym[{cmd.extra}]\"", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -153,3 +178,8 @@ def run_command(cmd: Command, argv: Sequence[str] | None = None, *,
             raise
         print(f"{prog}: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except Exception as exc:
+        if debug:
+            raise
+        _report_bug(prog, exc)
+        return EXIT_BUG
