@@ -118,14 +118,14 @@ def test_a_new_package_adds_a_command_without_touching_the_core(tmp_path):
     pkg = tmp_path / "hello_plugin"
     pkg.mkdir()
     (pkg / "__init__.py").write_text(
-        "from twolink_gym.commands import Command, new_parser\n"
+        "from twolink_gym.commands import Command, InputError, new_parser\n"
         "def _parser():\n"
         "    p = new_parser('hello', 'Say hello.')\n"
         "    p.add_argument('--times', type=int, default=1)\n"
         "    return p\n"
         "def _run(args):\n"
         "    if args.times < 1:\n"
-        "        raise ValueError(f'--times must be >= 1, got {args.times}')\n"
+        "        raise InputError(f'--times must be >= 1, got {args.times}')\n"
         "    print('hello ' * args.times)\n"
         "    return 0\n"
         "COMMAND = Command('hello', 'says hello', _parser, _run)\n")
