@@ -13,7 +13,6 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import pytest
 from matplotlib.figure import Figure
 
 from twolink_gym import Gains, simulate
@@ -128,7 +127,7 @@ def test_bench_forwards_its_checked_flags_to_the_benchmark(tmp_path, monkeypatch
     assert seen == {"quick": False, "json_path": None, "cold_compile": True, "wait_quiet": 0.0}
 
 
-def test_a_failing_figure_write_leaves_the_old_results_whole(tmp_path, monkeypatch):
+def test_a_failing_figure_write_leaves_the_old_results_whole(tmp_path, monkeypatch, capsys):
     """Fault injection: savefig dies half-way; the old figure stays, no temporary is left."""
     out = tmp_path / "res"
     args = ["reproduce", "--out", str(out), "--duration", "0.3", "--no-baselines",
@@ -141,6 +140,6 @@ def test_a_failing_figure_write_leaves_the_old_results_whole(tmp_path, monkeypat
         raise OSError("disk full (injected)")
 
     monkeypatch.setattr(Figure, "savefig", dies_half_way)
-    with pytest.raises(OSError, match="injected"):
-        main(args)
+    assert main(args) == 1  # the machine's error: one line, exit 1 (not bad input, not a bug)
+    assert "twolink reproduce: error: disk full (injected)" in capsys.readouterr().err
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before

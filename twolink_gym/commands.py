@@ -19,6 +19,8 @@ that module keeps its heavy imports (optuna, torch) inside its functions.
 - a missing optional dependency of the command (:attr:`Command.requires`): one line naming the
   extra to install, exit code 2;
 - a run that ended badly without bad input (:class:`CommandFailed`): one line, its exit code;
+- an operating-system error on the way (a full disk, a folder that went away: ``OSError``):
+  one line, exit code 1;
 - Ctrl-C: one line, exit code 130 (the shell's code for SIGINT);
 - anything else (a plain ``ValueError`` from numpy, an ``IndexError``, ...) is a defect of the
   library, not of the input: one line that says so and how to report it, exit code 70
@@ -43,13 +45,15 @@ from .errors import InputError
 
 __all__ = ["ENTRY_POINT_GROUP", "Command", "CommandFailed", "InputError", "UsageError",
            "available_commands", "load_command", "new_parser", "one_line", "run_command",
-           "EXIT_BAD_INPUT", "EXIT_BUG", "EXIT_INTERRUPTED", "REPORT_TO"]
+           "EXIT_BAD_INPUT", "EXIT_BUG", "EXIT_FAILED", "EXIT_INTERRUPTED", "REPORT_TO"]
 
 ENTRY_POINT_GROUP = "twolink.commands"
 """The entry-point group that names the subcommands of ``twolink``."""
 
 EXIT_BAD_INPUT = 2
 """Exit code of bad input (the user's to correct)."""
+EXIT_FAILED = 1
+"""Exit code of a run that ended badly through no bad input (:class:`CommandFailed`, OSError)."""
 EXIT_BUG = 70
 """Exit code of a defect in the library (``EX_SOFTWARE`` of BSD's sysexits.h)."""
 EXIT_INTERRUPTED = 130
@@ -67,7 +71,7 @@ class CommandFailed(Exception):
     """A run that ended badly through no bad input (e.g. every tuning trial failing): one line
     on stderr and exit code :attr:`exit_code` (default 1)."""
 
-    exit_code: int = 1
+    exit_code: int = EXIT_FAILED
 
 
 @dataclass(frozen=True)
@@ -178,6 +182,11 @@ def run_command(cmd: Command, argv: Sequence[str] | None = None, *,
             raise
         print(f"{prog}: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except OSError as exc:  # the machine's, not the input's nor the library's: disk full, ...
+        if debug:
+            raise
+        print(f"{prog}: error: {one_line(exc)}", file=sys.stderr)
+        return EXIT_FAILED
     except Exception as exc:
         if debug:
             raise
