@@ -54,7 +54,7 @@ def _scenario_arg(spec: str, name: str) -> Scenario:
     try:
         return get_scenario(spec)
     except ValueError:
-        raise ValueError(f"{name} must be one of {list(SCENARIO_NAMES)} or a .toml file, got "
+        raise InputError(f"{name} must be one of {list(SCENARIO_NAMES)} or a .toml file, got "
                          f"{spec!r}") from None
 
 
@@ -65,7 +65,7 @@ def _trajectory_arg(spec: str | None, name: str) -> Trajectory | None:
     if spec.lower().endswith(".csv"):
         return load_fourier_table(spec, name=name)
     if spec not in TRAJECTORIES:
-        raise ValueError(f"{name} must be one of {sorted(TRAJECTORIES)} or a .csv table of "
+        raise InputError(f"{name} must be one of {sorted(TRAJECTORIES)} or a .csv table of "
                          f"twolink identify --design, got {spec!r}")
     return make_trajectory(spec)
 
@@ -89,7 +89,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     if args.gains:
         gtype = CONTROLLERS[args.controller].gains_type
         if gtype is None:
-            raise ValueError(f"--gains: controller {args.controller!r} takes no gains")
+            raise InputError(f"--gains: controller {args.controller!r} takes no gains")
         gains = gtype.load(args.gains, name="--gains")
     r = simulate(args.controller, gains=gains, scenario=scenario, duration=args.duration,
                  seed=args.seed, trajectory=trajectory, t_start=args.t_start)

@@ -124,7 +124,7 @@ def load_command(name: str) -> Command:
         raise InputError(f"unknown command {name!r}; the commands are {sorted(eps)}")
     cmd = eps[name].load()
     if not isinstance(cmd, Command) or cmd.name != name:
-        raise ValueError(f"the entry point {eps[name].value!r} of command {name!r} is not a "
+        raise InputError(f"the entry point {eps[name].value!r} of command {name!r} is not a "
                          f"twolink_gym.commands.Command named {name!r}")
     return cmd
 

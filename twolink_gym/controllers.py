@@ -45,6 +45,7 @@ from numpy.typing import ArrayLike
 
 from . import layout as L
 from .dynamics import gravity_terms_trig, inverse_terms_trig
+from .errors import InputError
 from .jit import jitable, njit
 from .params import ArmParams, Gains, GainSet, PerJoint
 from .trig import sincos
@@ -276,7 +277,7 @@ class KernelController(Controller):
 
     def __post_init__(self) -> None:
         if not isinstance(self.model, ArmParams):
-            raise ValueError(f"model must be an ArmParams, got {type(self.model).__name__}")
+            raise InputError(f"model must be an ArmParams, got {type(self.model).__name__}")
         gt = self.gains_type
         if gt is not None:
             g = getattr(self, "gains")  # noqa: B009 (declared by subclasses)
@@ -285,7 +286,7 @@ class KernelController(Controller):
             elif isinstance(g, dict):
                 object.__setattr__(self, "gains", gt.from_dict(g))
             elif not isinstance(g, gt):
-                raise ValueError(
+                raise InputError(
                     f"gains for controller {self.name!r} must be a {gt.__name__} (fields "
                     f"{list(gt.names())}), got {type(g).__name__}"
                 )
@@ -330,10 +331,10 @@ class KernelController(Controller):
             state = np.zeros((n, L.N_CSTATE))
         elif not (isinstance(state, np.ndarray) and state.dtype == np.float64
                   and state.shape == (n, L.N_CSTATE)):
-            raise ValueError(f"state must be a float64 array of shape ({n}, {L.N_CSTATE}) "
+            raise InputError(f"state must be a float64 array of shape ({n}, {L.N_CSTATE}) "
                              f"(updated in place), got {getattr(state, 'shape', type(state))}")
         elif not np.all(np.isfinite(state)):
-            raise ValueError("state must contain only finite values (no NaN or inf)")
+            raise InputError("state must contain only finite values (no NaN or inf)")
         cp, mp = self.kernel_params(), self.model_params()
         tau = np.empty((n, 2))
         slide = np.empty((n, 2))
@@ -460,26 +461,26 @@ def make_controller(spec: str | Controller, gains: Any = None, **options: Any) -
     """
     if isinstance(spec, PythonController):
         if gains is not None or options:
-            raise ValueError("gains and options cannot be given with a PythonController")
+            raise InputError("gains and options cannot be given with a PythonController")
         return spec
     if isinstance(spec, KernelController):
         if options:
-            raise ValueError("options cannot be given with a controller instance")
+            raise InputError("options cannot be given with a controller instance")
         return spec if gains is None else spec.with_gains(gains)
     if isinstance(spec, str):
         cls = CONTROLLERS.get(spec.lower())
         if cls is None:
-            raise ValueError(f"controller must be one of {sorted(CONTROLLERS)} or a Controller, "
+            raise InputError(f"controller must be one of {sorted(CONTROLLERS)} or a Controller, "
                              f"got {spec!r}")
         if cls.gains_type is None and gains is not None:
-            raise ValueError(f"controller {spec!r} takes no gains")
+            raise InputError(f"controller {spec!r} takes no gains")
         allowed = {f.name for f in dataclasses.fields(cls)} - {"gains"}
         bad = set(options) - allowed
         if bad:
-            raise ValueError(f"unknown option(s) {sorted(bad)} for controller {spec!r}; "
+            raise InputError(f"unknown option(s) {sorted(bad)} for controller {spec!r}; "
                              f"allowed: {sorted(allowed)}")
         if cls.gains_type is None:
             return cls(**options)
         return cls(gains=gains, **options)  # type: ignore[call-arg]  # cls has gains_type: a gains field
-    raise ValueError(f"controller must be a name in {sorted(CONTROLLERS)} or a Controller, got "
+    raise InputError(f"controller must be a name in {sorted(CONTROLLERS)} or a Controller, got "
                      f"{type(spec).__name__}")

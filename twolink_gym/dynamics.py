@@ -71,6 +71,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
+from .errors import InputError
 from .jit import jitable
 from .params import ArmParams
 from .validation import check_finite_array
@@ -200,7 +201,7 @@ def _arm(params: ArmParams | None) -> ArmParams:
     if params is None:
         return ArmParams()
     if not isinstance(params, ArmParams):
-        raise ValueError(f"params must be an ArmParams, got {type(params).__name__}")
+        raise InputError(f"params must be an ArmParams, got {type(params).__name__}")
     return params
 
 
@@ -211,7 +212,7 @@ def _pair(name: str, x) -> np.ndarray:
 def _inertia(rotor_inertia) -> np.ndarray:
     J = _pair("rotor_inertia", rotor_inertia)
     if J.shape != (2,) or np.any(J < 0):
-        raise ValueError(f"rotor_inertia must be a pair (J1, J2) of values >= 0 [kg m^2], got "
+        raise InputError(f"rotor_inertia must be a pair (J1, J2) of values >= 0 [kg m^2], got "
                          f"{rotor_inertia!r}")
     return J
 

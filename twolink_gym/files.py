@@ -87,7 +87,7 @@ def jsonable(value: Any) -> Any:
 
 
 def _reject_constant(token: str) -> float:
-    raise ValueError(f"non-finite number {token} (JSON allows only finite numbers)")
+    raise InputError(f"non-finite number {token} (JSON allows only finite numbers)")
 
 
 def input_file(path: str | os.PathLike[str], name: str = "file") -> Path:
@@ -116,31 +116,31 @@ def read_settings(path: str | os.PathLike[str], name: str = "file",
     error (with its line), a JSON ``NaN``/``Infinity`` literal, or a top level that is not a table.
     """
     if not isinstance(path, (str, os.PathLike)):
-        raise ValueError(f"{name} must be a file path, got {type(path).__name__}")
+        raise InputError(f"{name} must be a file path, got {type(path).__name__}")
     p = Path(path)
     kind = _FORMATS.get(p.suffix.lower(), "json")
     if kind not in formats:
-        raise ValueError(f"{name}: {str(p)!r} must be a {' or '.join(formats)} file")
+        raise InputError(f"{name}: {str(p)!r} must be a {' or '.join(formats)} file")
     input_file(p, name)
     try:
         text = p.read_text(encoding="utf-8")
     except UnicodeDecodeError:
-        raise ValueError(f"{name}: {str(p)!r} is not UTF-8 text") from None
+        raise InputError(f"{name}: {str(p)!r} is not UTF-8 text") from None
     except OSError as exc:
-        raise ValueError(f"{name}: cannot read {str(p)!r}: {exc.strerror or exc}") from None
+        raise InputError(f"{name}: cannot read {str(p)!r}: {exc.strerror or exc}") from None
     try:
         if kind == "toml":
             data: Any = tomllib.loads(text)
         else:
             data = json.loads(text, parse_constant=_reject_constant)
     except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"{name}: {str(p)!r} is not valid TOML: {exc}") from None
+        raise InputError(f"{name}: {str(p)!r} is not valid TOML: {exc}") from None
     except json.JSONDecodeError as exc:
-        raise ValueError(f"{name}: {str(p)!r} is not valid JSON: {exc}") from None
+        raise InputError(f"{name}: {str(p)!r} is not valid JSON: {exc}") from None
     except ValueError as exc:  # the JSON NaN/Infinity hook
-        raise ValueError(f"{name}: {str(p)!r}: {exc}") from None
+        raise InputError(f"{name}: {str(p)!r}: {exc}") from None
     if not isinstance(data, dict):
-        raise ValueError(f"{name}: {str(p)!r} must hold a table (key = value pairs), got "
+        raise InputError(f"{name}: {str(p)!r} must hold a table (key = value pairs), got "
                          f"{type(data).__name__}")
     return data
 
@@ -151,7 +151,7 @@ def check_finite_tree(name: str, data: Any) -> None:
     TOML allows ``nan`` and ``inf``; settings never mean them. The message names the key path.
     """
     if isinstance(data, float) and not math.isfinite(data):
-        raise ValueError(f"{name} must be a finite number, got {data!r}")
+        raise InputError(f"{name} must be a finite number, got {data!r}")
     if isinstance(data, dict):
         for k, v in data.items():
             check_finite_tree(f"{name}.{k}", v)
@@ -167,22 +167,22 @@ def ensure_dir(path: str | os.PathLike[str], name: str = "--out") -> Path:
     be written to (checked by creating and removing an empty hidden file in it).
     """
     if not isinstance(path, (str, os.PathLike)) or str(path) == "":
-        raise ValueError(f"{name} must be a folder path, got {path!r}")
+        raise InputError(f"{name} must be a folder path, got {path!r}")
     p = Path(path)
     if p.exists() and not p.is_dir():
-        raise ValueError(f"{name}: {str(p)!r} exists and is not a folder")
+        raise InputError(f"{name}: {str(p)!r} exists and is not a folder")
     try:
         p.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise ValueError(f"{name}: cannot create folder {str(p)!r}: {exc.strerror or exc}") \
+        raise InputError(f"{name}: cannot create folder {str(p)!r}: {exc.strerror or exc}") \
             from None
     if not os.access(p, os.W_OK | os.X_OK):
-        raise ValueError(f"{name}: folder {str(p)!r} is not writable")
+        raise InputError(f"{name}: folder {str(p)!r} is not writable")
     probe = p / f".twolink-probe-{os.getpid()}-{secrets.token_hex(4)}"
     try:  # os.access says yes to root everywhere; /proc, /sys or a read-only mount still refuse
         probe.touch(exist_ok=False)
     except OSError as exc:
-        raise ValueError(f"{name}: cannot write in folder {str(p)!r}: {exc.strerror or exc}") \
+        raise InputError(f"{name}: cannot write in folder {str(p)!r}: {exc.strerror or exc}") \
             from None
     probe.unlink(missing_ok=True)
     return p
@@ -195,11 +195,11 @@ def output_file(path: str | os.PathLike[str], name: str = "--out", *, suffix: st
     (:func:`ensure_dir`). Raises ``ValueError`` naming ``name``."""
     p = Path(path)
     if suffix is not None and p.suffix.lower() != suffix:
-        raise ValueError(f"{name}: {str(path)!r} must end in {suffix}")
+        raise InputError(f"{name}: {str(path)!r} must end in {suffix}")
     if p.is_dir():
-        raise ValueError(f"{name}: {str(path)!r} is a folder, not a file name")
+        raise InputError(f"{name}: {str(path)!r} is a folder, not a file name")
     if not create_folder and not p.parent.is_dir():
-        raise ValueError(f"{name}: folder {str(p.parent)!r} does not exist (create it first)")
+        raise InputError(f"{name}: folder {str(p.parent)!r} does not exist (create it first)")
     ensure_dir(p.parent, name)
     return p
 
@@ -228,7 +228,7 @@ def atomic_output(path: str | os.PathLike[str], name: str = "output") -> Iterato
     """
     target = Path(path)
     if not target.parent.is_dir():
-        raise ValueError(f"{name}: folder {str(target.parent)!r} does not exist")
+        raise InputError(f"{name}: folder {str(target.parent)!r} does not exist")
     tmp = _temp_name(target)
     try:
         yield tmp
@@ -238,7 +238,7 @@ def atomic_output(path: str | os.PathLike[str], name: str = "output") -> Iterato
         os.replace(tmp, target)
     except PermissionError as exc:
         tmp.unlink(missing_ok=True)
-        raise ValueError(f"{name}: cannot write {str(target)!r}: {exc.strerror or exc}") \
+        raise InputError(f"{name}: cannot write {str(target)!r}: {exc.strerror or exc}") \
             from None
     except BaseException:
         tmp.unlink(missing_ok=True)

@@ -57,6 +57,7 @@ from typing import Any
 import numpy as np
 from scipy import signal
 
+from .errors import InputError
 from .jit import njit_lanes
 from .validation import check_choice, check_finite_array, check_per_joint, check_real
 
@@ -111,23 +112,23 @@ def _check_times(t: object) -> tuple[np.ndarray, float]:
     try:
         arr = np.asarray(t, dtype=np.float64)
     except (TypeError, ValueError):
-        raise ValueError(f"t must be a numeric 1-D array, got {type(t).__name__}") from None
+        raise InputError(f"t must be a numeric 1-D array, got {type(t).__name__}") from None
     if arr.ndim != 1:
-        raise ValueError(f"t must be a 1-D array of sample times, got shape {arr.shape}")
+        raise InputError(f"t must be a 1-D array of sample times, got shape {arr.shape}")
     n = arr.size
     if n < 2:
-        raise ValueError(f"t must hold at least 2 samples, got {n}")
+        raise InputError(f"t must hold at least 2 samples, got {n}")
     if not np.all(np.isfinite(arr)):
-        raise ValueError("t must contain only finite values (no NaN or inf)")
+        raise InputError("t must contain only finite values (no NaN or inf)")
     dt = (arr[-1] - arr[0]) / (n - 1)
     steps = np.diff(arr)
     if not dt > 0.0 or np.any(steps <= 0.0):
-        raise ValueError("t must be strictly increasing")
+        raise InputError("t must be strictly increasing")
     # Relative tolerance on the period, plus a few ulps of the largest time for large offsets.
     tol = _UNIFORM_RTOL * dt + 4.0 * float(np.spacing(np.max(np.abs(arr))))
     worst = float(np.max(np.abs(steps - dt)))
     if worst > tol:
-        raise ValueError(
+        raise InputError(
             f"t must be uniformly spaced (to {_UNIFORM_RTOL:g} relative): its steps differ from "
             f"the mean period {dt:.6g} s by up to {worst:.3g} s"
         )
@@ -139,9 +140,9 @@ def _check_signal(name: str, value: object, n: int) -> np.ndarray:
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a numeric array, got {type(value).__name__}") from None
+        raise InputError(f"{name} must be a numeric array, got {type(value).__name__}") from None
     if arr.ndim < 2 or arr.shape[-1] != 2 or arr.shape[-2] != n:
-        raise ValueError(
+        raise InputError(
             f"{name} must have shape (..., n, 2) with n = len(t) = {n} samples and 2 joints, "
             f"got {arr.shape}"
         )
@@ -158,11 +159,11 @@ def _check_tau_limit(tau_limit: object, batch_shape: tuple[int, ...]) -> np.ndar
     else:
         lim = check_finite_array("tau_limit", tau_limit)
         if not np.all(lim > 0.0):
-            raise ValueError(f"tau_limit must be > 0 N·m everywhere, got a minimum {lim.min()!r}")
+            raise InputError(f"tau_limit must be > 0 N·m everywhere, got a minimum {lim.min()!r}")
     try:
         return np.broadcast_to(lim, batch_shape + (2,))
     except ValueError:
-        raise ValueError(
+        raise InputError(
             f"tau_limit of shape {lim.shape} does not broadcast to the per-arm shape "
             f"{batch_shape + (2,)} (batch shape + 2 joints)"
         ) from None
@@ -360,7 +361,7 @@ def compute_metrics(
     fs = 1.0 / dt
     cutoff = check_real("cutoff_hz", cutoff_hz, low=0.0, low_open=True)
     if cutoff >= 0.5 * fs:
-        raise ValueError(
+        raise InputError(
             f"cutoff_hz must be below the Nyquist frequency 1/(2 dt) = {0.5 * fs:g} Hz, "
             f"got {cutoff:g}"
         )
@@ -372,7 +373,7 @@ def compute_metrics(
     try:
         batch = np.broadcast_shapes(q_arr.shape[:-2], qd_arr.shape[:-2], tau_arr.shape[:-2])
     except ValueError:
-        raise ValueError(
+        raise InputError(
             f"the batch axes of q {q_arr.shape}, q_des {qd_arr.shape} and tau {tau_arr.shape} "
             f"do not broadcast together"
         ) from None
@@ -389,11 +390,11 @@ def compute_metrics(
             f"than {padlen}"
         )
         if k0 > 0:
-            raise ValueError(
+            raise InputError(
                 f"t_start = {t0:g} s leaves {n_w} samples in the window (t runs to "
                 f"{t_arr[-1]:g} s); {need}"
             )
-        raise ValueError(f"t holds only {n} samples; {need}")
+        raise InputError(f"t holds only {n} samples; {need}")
     duration = n_w * dt
 
     # Flatten the (broadcast) batch axes; reshape copies only if the layout requires it.
@@ -410,7 +411,7 @@ def compute_metrics(
                            _lowpass_zi(float(cutoff), float(fs)), padlen, dt, res)
     if code:
         name = ("q", "q_des", "tau")[code - 1]
-        raise ValueError(
+        raise InputError(
             f"{name} contains NaN or inf inside the window t >= {t_arr[k0]:g} s; "
             f"the metrics would be undefined (truncate a diverged run first)"
         )
@@ -437,17 +438,17 @@ def _check_no_overflow(out: dict[str, np.ndarray], windows: dict[str, np.ndarray
     if any(k not in _ERROR_KEYS for k in bad):
         names.append("tau")
     big = max(float(np.abs(windows[n]).max()) for n in names)
-    raise ValueError(f"{' and '.join(names)}: values up to {big:g} in magnitude overflow float64 "
+    raise InputError(f"{' and '.join(names)}: values up to {big:g} in magnitude overflow float64 "
                      f"in the metrics {bad}; rescale the signals (a simulated run never gets "
                      "there: it is flagged as diverged first)")
 
 
 def _row_value(controller: str, metrics: Mapping[str, Any], key: str) -> np.ndarray:
     if key not in metrics:
-        raise ValueError(f"rows[{controller!r}] has no metric {key!r}")
+        raise InputError(f"rows[{controller!r}] has no metric {key!r}")
     value = np.asarray(metrics[key], dtype=np.float64)
     if value.shape != (2,):
-        raise ValueError(
+        raise InputError(
             f"rows[{controller!r}][{key!r}] must have shape (2,) (one arm, two joints), got "
             f"{value.shape}: select one arm or reduce over the batch axes first"
         )
@@ -479,15 +480,15 @@ def metrics_table(
     check_choice("fmt", fmt, ("markdown", "csv"))
     keys = tuple(keys)
     if not keys:
-        raise ValueError("keys must name at least one metric")
+        raise InputError("keys must name at least one metric")
     for key in keys:
         if key not in METRIC_UNITS:
-            raise ValueError(f"keys must be drawn from {list(METRIC_KEYS)}, got {key!r}")
+            raise InputError(f"keys must be drawn from {list(METRIC_KEYS)}, got {key!r}")
     if not rows:
-        raise ValueError("rows must hold at least one controller")
+        raise InputError("rows must hold at least one controller")
     digits = int(precision)
     if digits < 1:
-        raise ValueError(f"precision must be >= 1 significant digit, got {precision!r}")
+        raise InputError(f"precision must be >= 1 significant digit, got {precision!r}")
     values = {
         str(name): np.stack([_row_value(str(name), m, key) for key in keys])
         for name, m in rows.items()

@@ -293,11 +293,11 @@ class GainSet:
     def from_dict(cls: type[_G], data: dict[str, Any]) -> _G:
         """Inverse of :meth:`to_dict`; unknown keys raise ``ValueError``."""
         if not isinstance(data, dict):
-            raise ValueError(f"gains of {cls.__name__} must be a table {{name: value}}, got "
+            raise InputError(f"gains of {cls.__name__} must be a table {{name: value}}, got "
                              f"{type(data).__name__}")
         unknown = set(data) - set(cls.names())
         if unknown:
-            raise ValueError(
+            raise InputError(
                 f"unknown gain name(s) {sorted(map(str, unknown))} for {cls.__name__}; "
                 f"allowed: {list(cls.names())}"
             )
@@ -317,7 +317,7 @@ class GainSet:
         try:
             atomic_write_text(path, text, name="gains file")
         except OSError as exc:  # e.g. a folder that takes no files (/proc, a read-only mount)
-            raise ValueError(f"gains file: cannot write {str(path)!r}: {exc.strerror or exc}") \
+            raise InputError(f"gains file: cannot write {str(path)!r}: {exc.strerror or exc}") \
                 from None
 
     @classmethod
@@ -333,7 +333,7 @@ class GainSet:
             check_finite_tree("gains", data)
             return cls.from_dict(data)
         except ValueError as exc:
-            raise ValueError(f"{name} {str(path)!r}: {exc}") from None
+            raise InputError(f"{name} {str(path)!r}: {exc}") from None
 
     def replace(self: _G, **changes: Any) -> _G:
         """A copy with some gains changed (validated again; unknown names raise ValueError)."""

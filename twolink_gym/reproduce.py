@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .controllers import CONTROLLER_LABELS
+from .errors import InputError
 from .files import atomic_output, atomic_write_text, ensure_dir
 from .metrics import metrics_table, metrics_to_jsonable
 from .params import Gains
@@ -158,7 +159,7 @@ def _check_scenarios(scenarios: object) -> dict[str, Scenario]:
     if isinstance(scenarios, (str, Path)):
         scenarios = (scenarios,)
     if not isinstance(scenarios, Sequence) or not scenarios:
-        raise ValueError(f"scenarios must be a non-empty list of names in "
+        raise InputError(f"scenarios must be a non-empty list of names in "
                          f"{list(SCENARIO_NAMES)} or .toml files, got {scenarios!r}")
     out: dict[str, Scenario] = {}
     for spec in scenarios:
@@ -167,10 +168,10 @@ def _check_scenarios(scenarios: object) -> dict[str, Scenario]:
         elif isinstance(spec, str) and spec in SCENARIO_NAMES:
             label = spec
         else:
-            raise ValueError(f"scenarios: each must be one of {list(SCENARIO_NAMES)} or a .toml "
+            raise InputError(f"scenarios: each must be one of {list(SCENARIO_NAMES)} or a .toml "
                              f"file, got {spec!r}")
         if label in out:
-            raise ValueError(f"scenarios: {spec!r} given twice (or two files named "
+            raise InputError(f"scenarios: {spec!r} given twice (or two files named "
                              f"{label}.toml): the tables would overwrite each other")
         out[label] = get_scenario(spec)
     return out
@@ -201,21 +202,21 @@ def reproduce(
     and table (and recorded as ``tuned_gains`` in the JSON files).
     """
     if gains is not None and not isinstance(gains, Gains):
-        raise ValueError(f"gains must be NCSMC Gains (k1, k2, Kr, mu1, mu2), got "
+        raise InputError(f"gains must be NCSMC Gains (k1, k2, Kr, mu1, mu2), got "
                          f"{type(gains).__name__}")
     scen = _check_scenarios(scenarios)
     scenarios = list(scen)
     for sc in scen.values():  # every input is checked before the output folder is touched
         check_t_start(t_start, n_control_steps(duration, sc.control_period), sc.control_period)
     if not isinstance(baselines, bool):
-        raise ValueError(f"baselines must be True or False, got {baselines!r}")
+        raise InputError(f"baselines must be True or False, got {baselines!r}")
     if isinstance(zoom, (str, bytes)) or not isinstance(zoom, Sequence) or len(zoom) != 2:
-        raise ValueError(f"zoom must be a window (t0, t1) in seconds, got {zoom!r}")
+        raise InputError(f"zoom must be a window (t0, t1) in seconds, got {zoom!r}")
     zoom = (check_real("zoom[0]", zoom[0], low=0.0), check_real("zoom[1]", zoom[1], low=0.0))
     if zoom[1] <= zoom[0]:
-        raise ValueError(f"zoom must be a window (t0, t1) with t0 < t1, got {zoom!r}")
+        raise InputError(f"zoom must be a window (t0, t1) with t0 < t1, got {zoom!r}")
     if log is not None and not callable(log):
-        raise ValueError(f"log must be a function of one string or None, got {log!r}")
+        raise InputError(f"log must be a function of one string or None, got {log!r}")
     say = log if log is not None else (lambda _msg: None)
     out = ensure_dir(out, "--out")
     controllers = list(PAPER_CONTROLLERS) + ([TUNED] if gains is not None else []) + (

@@ -21,6 +21,7 @@ import numpy as np
 from . import _kernel as K
 from . import layout as L
 from .controllers import Controller, KernelController, PythonController, make_controller
+from .errors import InputError
 from .metrics import METRIC_KEYS, compute_metrics, min_samples
 from .params import GainSet
 from .scenarios import Scenario, get_scenario
@@ -44,7 +45,7 @@ def per_arm(name: str, value: Any, n: int) -> list[Any]:
     repeated (``ValueError`` naming ``name`` for a list of another length)."""
     if isinstance(value, (list, tuple)):
         if len(value) != n:
-            raise ValueError(f"{name} must be one item or a list of n_arms={n}, got "
+            raise InputError(f"{name} must be one item or a list of n_arms={n}, got "
                              f"{len(value)}")
         return list(value)
     return [value] * n
@@ -160,7 +161,7 @@ class BatchSimulator:
         made = _each_once(per_arm("controllers", controllers, n), make_controller)
         ctrl = [c for c in made if isinstance(c, KernelController)]
         if len(ctrl) != len(made):
-            raise ValueError("BatchSimulator runs compiled controllers only; use simulate() "
+            raise InputError("BatchSimulator runs compiled controllers only; use simulate() "
                              "for a PythonController")
         seed_list = _seed_list(seeds, n)
         self.base_scenarios: list[Scenario] = _each_once(per_arm("scenarios", scenarios, n),
@@ -176,7 +177,7 @@ class BatchSimulator:
         for _, _, cfg in worlds[1:]:
             if cfg is not first and not (np.array_equal(cfg[0], self.fcfg)
                                          and np.array_equal(cfg[1], self.icfg)):
-                raise ValueError("scenarios: all arms of one batch must share timing and "
+                raise InputError("scenarios: all arms of one batch must share timing and "
                                  "sensing settings")
         self.plant = np.stack([row for _, row, _ in worlds])
         self.model = np.stack(_each_once(ctrl, lambda c: c.model_params()))
@@ -219,7 +220,7 @@ class BatchSimulator:
     def _initial(name: str, value: Any, n: int) -> np.ndarray:
         arr = check_finite_array(name, value, (2,))
         if arr.shape not in ((2,), (n, 2)):
-            raise ValueError(f"{name} must have shape (2,) or ({n}, 2), got {arr.shape}")
+            raise InputError(f"{name} must have shape (2,) or ({n}, 2), got {arr.shape}")
         return np.broadcast_to(arr, (n, 2))
 
     @property
@@ -258,7 +259,7 @@ class BatchSimulator:
             new = [_world(s, sd) for s, sd in zip(specs, seed_list, strict=True)]
             for _, _, (f, i) in new:
                 if not (np.array_equal(f, self.fcfg) and np.array_equal(i, self.icfg)):
-                    raise ValueError("scenarios: the new world must share the batch's timing, "
+                    raise InputError("scenarios: the new world must share the batch's timing, "
                                      "sensing and limits")
             for r, i in enumerate(idx):
                 world, row, _ = new[r]
@@ -278,7 +279,7 @@ class BatchSimulator:
         idx = np.arange(self.n_arms) if arms is None else np.atleast_1d(
             np.asarray(arms, dtype=np.int64))
         if idx.ndim != 1 or (idx.size and (idx.min() < 0 or idx.max() >= self.n_arms)):
-            raise ValueError(f"arms must be indices in [0, {self.n_arms - 1}]")
+            raise InputError(f"arms must be indices in [0, {self.n_arms - 1}]")
         return idx
 
     @property
@@ -311,16 +312,16 @@ class BatchSimulator:
             return
         g = np.asarray(gains, dtype=np.float64)
         if g.ndim != 3 or g.shape[0] != idx.size or g.shape[2] != 2:
-            raise ValueError(f"gains must be a GainSet or an array of shape ({idx.size}, "
+            raise InputError(f"gains must be a GainSet or an array of shape ({idx.size}, "
                              f"n_gains, 2), got {g.shape}")
         for r, i in enumerate(idx):
             gt = self.controllers[i].gains_type
             if gt is None:
-                raise ValueError(f"gains: controller {self.controllers[i].name!r} of arm {i} "
+                raise InputError(f"gains: controller {self.controllers[i].name!r} of arm {i} "
                                  "takes no gains")
             names = gt.names()
             if g.shape[1] != len(names):
-                raise ValueError(f"gains: controller {self.controllers[i].name!r} takes "
+                raise InputError(f"gains: controller {self.controllers[i].name!r} takes "
                                  f"{len(names)} gains {list(names)}, got {g.shape[1]}")
             new = gt(**{nm: (float(g[r, k, 0]), float(g[r, k, 1]))
                         for k, nm in enumerate(names)})
@@ -354,7 +355,7 @@ class BatchSimulator:
                  False: L.REC_NONE}
         mode = modes.get(record) if isinstance(record, (bool, str)) else None
         if mode is None:
-            raise ValueError(f"record must be True, False, 'full' or 'compact', got {record!r}")
+            raise InputError(f"record must be True, False, 'full' or 'compact', got {record!r}")
         width = L.N_REC_COMPACT if mode == L.REC_COMPACT else L.N_REC
         shape = (self.n_arms, n_steps, width)
         if mode == L.REC_NONE:
@@ -365,7 +366,7 @@ class BatchSimulator:
               and out.flags.c_contiguous and out.flags.writeable):
             rec = out
         else:
-            raise ValueError(f"out must be a writeable C-contiguous float64 array of shape "
+            raise InputError(f"out must be a writeable C-contiguous float64 array of shape "
                              f"{shape}")
         run = K.run_parallel if self.parallel else K.run_serial
         run(n_steps, self.plant, self.model, self.cid, self.cparams, self.tkind, self.tparams,
@@ -461,11 +462,11 @@ def _record_buffer(shape: tuple[int, ...], name: str, value: Any) -> np.ndarray:
     what = (f"{name} = {value!r}: the record of {shape[0]} arm(s) x {shape[1]} control steps x "
             f"{shape[2]} values needs {need / 2**30:.3g} GiB")
     if phys is not None and need > phys:
-        raise ValueError(f"{what}, more than this machine's {phys / 2**30:.3g} GiB; use {hint}")
+        raise InputError(f"{what}, more than this machine's {phys / 2**30:.3g} GiB; use {hint}")
     try:
         return np.empty(shape)
     except MemoryError:
-        raise ValueError(f"{what}, which cannot be allocated; use {hint}") from None
+        raise InputError(f"{what}, which cannot be allocated; use {hint}") from None
 
 
 def n_control_steps(duration: float, period: float) -> int:
@@ -476,7 +477,7 @@ def n_control_steps(duration: float, period: float) -> int:
     n = int(round(duration / period))
     n_min = min_samples(period)
     if n < n_min:
-        raise ValueError(f"duration must cover at least {n_min} control periods "
+        raise InputError(f"duration must cover at least {n_min} control periods "
                          f"({n_min * period:g} s) for the metrics, got {duration!r}")
     return n
 
@@ -567,7 +568,7 @@ def _run_python_controller(sim: BatchSimulator, ctrl: PythonController, n: int) 
         tau = np.asarray(ctrl(t, sim.q_meas, sim.dq_meas, qd[None], dqd[None], ddqd[None]),
                          dtype=np.float64)
         if tau.shape != (1, 2) or not np.all(np.isfinite(tau)):
-            raise ValueError(f"the controller returned {tau!r}; it must return finite torques "
+            raise InputError(f"the controller returned {tau!r}; it must return finite torques "
                              "of shape (n_arms, 2) = (1, 2)")
         sim.set_residual(tau)
         rec, done = sim.step(1)
@@ -639,18 +640,18 @@ def evaluate(
     """
     base = make_controller(controller)
     if not isinstance(base, KernelController):
-        raise ValueError("evaluate runs compiled controllers only")
+        raise InputError("evaluate runs compiled controllers only")
     gain_list = [getattr(base, "gains", None)] if gains is None else list(gains)
     if not gain_list:
-        raise ValueError("gains must hold at least one gain set")
+        raise InputError("gains must hold at least one gain set")
     ctrls = [base.with_gains(g) if g is not None else base for g in gain_list]
     if isinstance(seeds, (str, bytes)) or not isinstance(seeds, (Sequence, np.ndarray, range)):
-        raise ValueError(f"seeds must be a sequence of integers in [0, 2**63), got "
+        raise InputError(f"seeds must be a sequence of integers in [0, 2**63), got "
                          f"{type(seeds).__name__}")
     checked = [check_seed(f"seeds[{i}]", s, allow_none=False) for i, s in enumerate(seeds)]
     seeds = [s for s in checked if s is not None]  # allow_none=False: never None
     if not seeds:
-        raise ValueError("seeds must hold at least one seed")
+        raise InputError("seeds must hold at least one seed")
     block = check_int("block", block, low=1)
     scen = get_scenario(scenario)
     n = n_control_steps(duration, scen.control_period)

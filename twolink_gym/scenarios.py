@@ -130,7 +130,7 @@ class ActuatorParams:
                                                    low_open=True))
         for n in ("enabled", "current_loop"):
             if not isinstance(getattr(self, n), bool):
-                raise ValueError(f"{n} must be true or false, got {getattr(self, n)!r}")
+                raise InputError(f"{n} must be true or false, got {getattr(self, n)!r}")
 
     @property
     def current_limit(self) -> float:
@@ -174,7 +174,7 @@ class SensingParams:
                                                    low_open=True))
         for n in ("filter_velocity", "filter_angle"):
             if not isinstance(getattr(self, n), bool):
-                raise ValueError(f"{n} must be true or false, got {getattr(self, n)!r}")
+                raise InputError(f"{n} must be true or false, got {getattr(self, n)!r}")
 
 
 @dataclass(frozen=True)
@@ -240,7 +240,7 @@ class Uncertainty:
         lo, hi = check_per_joint("disturbance_frequency", tuple(self.disturbance_frequency),
                                  low=0.0, low_open=True)
         if hi < lo:
-            raise ValueError(f"disturbance_frequency must be (low, high) with low <= high, got "
+            raise InputError(f"disturbance_frequency must be (low, high) with low <= high, got "
                              f"{(lo, hi)}")
         object.__setattr__(self, "disturbance_frequency", (lo, hi))
 
@@ -278,7 +278,7 @@ class Limits:
         for n in ("max_error", "max_speed"):
             v = getattr(self, n)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or math.isnan(v) or v <= 0:
-                raise ValueError(f"{n} must be a number > 0 (inf switches the bound off), "
+                raise InputError(f"{n} must be a number > 0 (inf switches the bound off), "
                                  f"got {v!r}")
             object.__setattr__(self, n, float(v))
 
@@ -322,10 +322,10 @@ class Scenario:
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
-            raise ValueError(f"name must be a non-empty string, got {self.name!r}")
+            raise InputError(f"name must be a non-empty string, got {self.name!r}")
         for sec, cls in _SECTIONS.items():
             if not isinstance(getattr(self, sec), cls):
-                raise ValueError(f"{sec} must be a {cls.__name__}, got "
+                raise InputError(f"{sec} must be a {cls.__name__}, got "
                                  f"{type(getattr(self, sec)).__name__}")
         object.__setattr__(self, "payload", check_real("payload", self.payload, low=0.0))
         step = self.plant_step_us
@@ -334,10 +334,10 @@ class Scenario:
             periods.append(("sensing.period_us", self.sensing.period_us))
         for label, period in periods:
             if period % step:
-                raise ValueError(f"{label} ({period}) must be a multiple of the plant step "
+                raise InputError(f"{label} ({period}) must be a multiple of the plant step "
                                  f"({step} us)")
         if self.current_loop and step > 50:
-            raise ValueError(f"timing.plant_step_us must be <= 50 with the current loop on "
+            raise InputError(f"timing.plant_step_us must be <= 50 with the current loop on "
                              f"(its PI runs at 20 kHz), got {step}")
 
     # --- derived quantities ------------------------------------------------------------------
@@ -460,11 +460,11 @@ class Scenario:
         ``ValueError``; a field's message starts with its section, e.g. ``[arm] m1 must be``.
         """
         if not isinstance(data, dict):
-            raise ValueError(f"scenario data must be a table, got {type(data).__name__}")
+            raise InputError(f"scenario data must be a table, got {type(data).__name__}")
         base = base if base is not None else cls()
         unknown = set(data) - set(_SECTIONS) - {"name", "payload"}
         if unknown:
-            raise ValueError(f"unknown scenario section(s) {sorted(unknown)}; allowed: "
+            raise InputError(f"unknown scenario section(s) {sorted(unknown)}; allowed: "
                              f"{sorted([*_SECTIONS, 'name', 'payload'])}")
         changes: dict[str, Any] = {k: data[k] for k in ("name", "payload") if k in data}
         for sec, sec_cls in _SECTIONS.items():
@@ -472,11 +472,11 @@ class Scenario:
                 continue
             sub = data[sec]
             if not isinstance(sub, dict):
-                raise ValueError(f"scenario section [{sec}] must be a table")
+                raise InputError(f"scenario section [{sec}] must be a table")
             allowed = {f.name for f in dataclasses.fields(sec_cls)}
             bad = set(sub) - allowed
             if bad:
-                raise ValueError(f"unknown field(s) {sorted(bad)} in [{sec}]; allowed: "
+                raise InputError(f"unknown field(s) {sorted(bad)} in [{sec}]; allowed: "
                                  f"{sorted(allowed)}")
             vals = {k: tuple(v) if isinstance(v, list) else v for k, v in sub.items()}
             changes[sec] = _in_section(sec, lambda s=sec, v=vals: dataclasses.replace(
@@ -521,7 +521,7 @@ class Scenario:
             check_finite_tree("scenario", {k: v for k, v in data.items() if k != "limits"})
             base_name = data.pop("extends", None)
             if base_name is not None and base_name not in SCENARIO_NAMES:
-                raise ValueError(f"extends must be one of {list(SCENARIO_NAMES)}, got "
+                raise InputError(f"extends must be one of {list(SCENARIO_NAMES)}, got "
                                  f"{base_name!r}")
             base = _builtin(base_name) if base_name else None
             return cls.from_dict(data, base=base)
@@ -533,7 +533,7 @@ class Scenario:
         try:
             atomic_write_text(path, tomli_w.dumps(self.to_dict()), name="scenario file")
         except OSError as exc:  # e.g. a folder that takes no files (/proc, a read-only mount)
-            raise ValueError(f"scenario file: cannot write {str(path)!r}: "
+            raise InputError(f"scenario file: cannot write {str(path)!r}: "
                              f"{exc.strerror or exc}") from None
 
     # --- packing for the kernel ----------------------------------------------------------------

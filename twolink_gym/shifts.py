@@ -28,6 +28,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from .errors import InputError
 from .scenarios import Scenario, get_scenario
 
 __all__ = ["SHIFTS", "SHIFT_NAMES", "Shift", "shifted"]
@@ -72,5 +73,5 @@ SHIFT_NAMES: tuple[str, ...] = tuple(SHIFTS)
 def shifted(name: str, base: str | Scenario = "uncertain") -> Scenario:
     """The scenario ``base`` under the shift ``name`` (one of :data:`SHIFT_NAMES`)."""
     if name not in SHIFTS:
-        raise ValueError(f"shift must be one of {list(SHIFT_NAMES)}, got {name!r}")
+        raise InputError(f"shift must be one of {list(SHIFT_NAMES)}, got {name!r}")
     return SHIFTS[name].apply(base)

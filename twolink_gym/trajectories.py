@@ -54,6 +54,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from .errors import InputError
 from .files import input_file
 from .jit import njit
 from .params import ArmParams, PerJoint
@@ -394,14 +395,14 @@ class CartesianCircle(Trajectory):
     def __post_init__(self) -> None:
         c = self.center
         if isinstance(c, str) or np.ndim(c) != 1 or np.size(c) != 2:
-            raise ValueError(f"center must be a point (x, y) in metres, got {c!r}")
+            raise InputError(f"center must be a point (x, y) in metres, got {c!r}")
         object.__setattr__(self, "center", check_per_joint("center", c))
         _set_real(self, "radius", low=0.0, low_open=True)
         _set_real(self, "period", low=0.0, low_open=True)
         _set_real(self, "phase")
         e = self.elbow
         if isinstance(e, bool) or not isinstance(e, (int, np.integer)) or e not in (1, -1):
-            raise ValueError(f"elbow must be +1 or -1 (the sign of q2), got {e!r}")
+            raise InputError(f"elbow must be +1 or -1 (the sign of q2), got {e!r}")
         object.__setattr__(self, "elbow", int(e))
         _set_real(self, "L1", low=0.0, low_open=True)
         _set_real(self, "L2", low=0.0, low_open=True)
@@ -409,7 +410,7 @@ class CartesianCircle(Trajectory):
         d_c = math.hypot(*self.center)
         d_min, d_max = abs(d_c - self.radius), d_c + self.radius
         if not (lo < d_min and d_max < hi):
-            raise ValueError(
+            raise InputError(
                 f"center/radius: the circle (center={self.center} m, radius={self.radius:g} m) "
                 f"spans distances [{d_min:.4g}, {d_max:.4g}] m from the shoulder; for "
                 f"L1={self.L1:g} m, L2={self.L2:g} m they must lie in ({lo:.4g}, {hi:.4g}) m "
@@ -427,9 +428,9 @@ class CartesianCircle(Trajectory):
     def for_arm(cls, arm: ArmParams, **kwargs: Any) -> CartesianCircle:
         """A circle for ``arm``'s link lengths; ``kwargs`` set the other fields."""
         if not isinstance(arm, ArmParams):
-            raise ValueError(f"arm must be an ArmParams, got {type(arm).__name__}")
+            raise InputError(f"arm must be an ArmParams, got {type(arm).__name__}")
         if "L1" in kwargs or "L2" in kwargs:
-            raise ValueError("L1/L2 are taken from arm; do not pass them to for_arm")
+            raise InputError("L1/L2 are taken from arm; do not pass them to for_arm")
         return _build(cls, {**kwargs, "L1": arm.L1, "L2": arm.L2})  # type: ignore[return-value]  # a cls
 
     @property
@@ -527,7 +528,7 @@ def _set_harmonics(obj: Any, name: str) -> None:
     """Validate field ``name``: :data:`N_HARMONICS` finite reals, stored as a tuple."""
     v = getattr(obj, name)
     if isinstance(v, (str, bytes)) or np.ndim(v) != 1 or np.size(v) != N_HARMONICS:
-        raise ValueError(f"{name} must be a list of {N_HARMONICS} numbers (harmonics k = 1..."
+        raise InputError(f"{name} must be a list of {N_HARMONICS} numbers (harmonics k = 1..."
                          f"{N_HARMONICS}) [rad], got {v!r}")
     object.__setattr__(obj, name, tuple(check_real(f"{name}[{k}]", x)
                                         for k, x in enumerate(np.asarray(v, dtype=object))))
@@ -603,7 +604,7 @@ def _build(cls: type[Trajectory], kwargs: Mapping[str, Any]) -> Trajectory:
     allowed = [f.name for f in dataclasses.fields(cls)]
     unknown = sorted(set(kwargs) - set(allowed))
     if unknown:
-        raise ValueError(f"unknown argument(s) {unknown} for {cls.__name__}; allowed: {allowed}")
+        raise InputError(f"unknown argument(s) {unknown} for {cls.__name__}; allowed: {allowed}")
     return cls(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in kwargs.items()})
 
 
@@ -621,18 +622,18 @@ def make_trajectory(spec: str | os.PathLike[str] | Trajectory | None = None,
         return _build(Sinusoid, kwargs)
     if isinstance(spec, Trajectory):
         if kwargs:
-            raise ValueError(
+            raise InputError(
                 f"keyword arguments {sorted(kwargs)} are not allowed with a Trajectory "
                 "instance; use its .replace(...) instead"
             )
         return spec
     if isinstance(spec, (str, os.PathLike)) and os.fspath(spec).lower().endswith(".csv"):
         if kwargs:
-            raise ValueError(f"keyword arguments {sorted(kwargs)} are not allowed with a "
+            raise InputError(f"keyword arguments {sorted(kwargs)} are not allowed with a "
                              "trajectory table (.csv)")
         return load_fourier_table(spec)
     if isinstance(spec, os.PathLike):
-        raise ValueError(f"trajectory: a file must be a .csv table of twolink identify "
+        raise InputError(f"trajectory: a file must be a .csv table of twolink identify "
                          f"--design, got {os.fspath(spec)!r}")
     check_choice("trajectory", spec, tuple(TRAJECTORIES))
     return _build(TRAJECTORIES[spec], kwargs)
@@ -642,9 +643,9 @@ def trajectory_from_dict(data: Mapping[str, Any]) -> Trajectory:
     """Inverse of :meth:`Trajectory.to_dict`: ``data["kind"]`` names the class, the rest are
     its fields (lists become pairs)."""
     if not isinstance(data, Mapping):
-        raise ValueError(f"trajectory data must be a table/dict, got {type(data).__name__}")
+        raise InputError(f"trajectory data must be a table/dict, got {type(data).__name__}")
     if "kind" not in data:
-        raise ValueError(f"trajectory data needs a 'kind' key, one of {sorted(TRAJECTORIES)}")
+        raise InputError(f"trajectory data needs a 'kind' key, one of {sorted(TRAJECTORIES)}")
     rest = dict(data)
     name = check_choice("kind", rest.pop("kind"), tuple(TRAJECTORIES))
     return _build(TRAJECTORIES[name], rest)
@@ -687,11 +688,11 @@ def load_fourier_table(path: str | os.PathLike[str], name: str = "trajectory") -
             header = f.readline().strip()
             body = f.read()
     except UnicodeDecodeError:
-        raise ValueError(f"{where} is not UTF-8 text") from None
+        raise InputError(f"{where} is not UTF-8 text") from None
     except OSError as exc:
-        raise ValueError(f"{where}: cannot read: {exc.strerror or exc}") from None
+        raise InputError(f"{where}: cannot read: {exc.strerror or exc}") from None
     if not first.startswith(FOURIER_TABLE_TAG):
-        raise ValueError(
+        raise InputError(
             f"{where} has no first line '{FOURIER_TABLE_TAG} {{...}}': only tables written by "
             "twolink identify --design (Fourier series) are accepted as references, since the "
             "kernel needs the reference's analytic derivatives (a table of samples is not "
@@ -699,34 +700,34 @@ def load_fourier_table(path: str | os.PathLike[str], name: str = "trajectory") -
     try:
         spec = json.loads(first[len(FOURIER_TABLE_TAG):])
     except json.JSONDecodeError as exc:
-        raise ValueError(f"{where}: the first line's series is not valid JSON: {exc}") from None
+        raise InputError(f"{where}: the first line's series is not valid JSON: {exc}") from None
     if not isinstance(spec, Mapping) or spec.get("kind") != FourierSeries.name:
-        raise ValueError(f"{where}: the first line must hold a table with kind "
+        raise InputError(f"{where}: the first line must hold a table with kind "
                          f"{FourierSeries.name!r}, got {spec!r}"[:300])
     try:
         traj = trajectory_from_dict(spec)
     except ValueError as exc:
-        raise ValueError(f"{where}: the first line's series: {exc}") from None
+        raise InputError(f"{where}: the first line's series: {exc}") from None
     if not isinstance(traj, FourierSeries):  # the kind was checked above
-        raise ValueError(f"{where}: the first line must hold a Fourier series")
+        raise InputError(f"{where}: the first line must hold a Fourier series")
     cols = tuple(c.strip() for c in header.split(","))
     if cols != FOURIER_TABLE_COLUMNS:
-        raise ValueError(f"{where}: the second line must be the header "
+        raise InputError(f"{where}: the second line must be the header "
                          f"{','.join(FOURIER_TABLE_COLUMNS)!r}, got {header[:200]!r}")
     try:
         table = np.loadtxt(io.StringIO(body), delimiter=",", ndmin=2, dtype=np.float64)
     except ValueError as exc:
-        raise ValueError(f"{where}: a row is not {len(cols)} numbers: {exc}") from None
+        raise InputError(f"{where}: a row is not {len(cols)} numbers: {exc}") from None
     if table.shape[0] == 0 or table.shape[1] != len(cols):
-        raise ValueError(f"{where}: needs rows of {len(cols)} numbers, got shape {table.shape}")
+        raise InputError(f"{where}: needs rows of {len(cols)} numbers, got shape {table.shape}")
     bad = ~np.all(np.isfinite(table), axis=1)
     if bad.any():
-        raise ValueError(f"{where}: data row {int(np.argmax(bad)) + 1} is not finite")
+        raise InputError(f"{where}: data row {int(np.argmax(bad)) + 1} is not finite")
     q, dq, ddq = traj.evaluate(table[:, 0])
     dev = np.abs(np.concatenate([q, dq, ddq], axis=1) - table[:, 1:])
     if dev.max() > FOURIER_TABLE_TOLERANCE:
         row, col = np.unravel_index(int(np.argmax(dev)), dev.shape)
-        raise ValueError(
+        raise InputError(
             f"{where}: data row {row + 1}, column {cols[col + 1]!r} is {dev[row, col]:.3g} "
             f"from the series of the first line (allowed {FOURIER_TABLE_TOLERANCE:g}); the "
             "table must not be edited -- design a new one instead")
@@ -774,16 +775,16 @@ class RandomSinusoid:
         for nm, low, low_open in (("amplitude", 0.0, False), ("frequency", 0.0, True)):
             v = getattr(self, nm)
             if isinstance(v, str) or np.ndim(v) != 1 or np.size(v) != 2:
-                raise ValueError(f"{nm} must be a range (low, high), got {v!r}")
+                raise InputError(f"{nm} must be a range (low, high), got {v!r}")
             lo, hi = check_per_joint(nm, v, low=low, low_open=low_open)
             if hi < lo:
-                raise ValueError(f"{nm} must be a range (low, high) with low <= high, got {v!r}")
+                raise InputError(f"{nm} must be a range (low, high) with low <= high, got {v!r}")
             object.__setattr__(self, nm, (lo, hi))
 
     def sample(self, rng: np.random.Generator) -> Sinusoid:
         """Draw one :class:`Sinusoid` from ``rng`` (a ``numpy.random.Generator``)."""
         if not isinstance(rng, np.random.Generator):
-            raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+            raise InputError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
         c = np.asarray(self.offset_center)
         w = np.asarray(self.offset_halfwidth)
         off = rng.uniform(c - w, c + w, 2)

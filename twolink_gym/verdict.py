@@ -42,6 +42,7 @@ from typing import Any
 import numpy as np
 
 from .controllers import CONTROLLER_LABELS
+from .errors import InputError
 from .reproduce import EXTRA_CONTROLLERS, PAPER_CONTROLLERS
 from .rollout import Rollout, simulate
 from .scenarios import Scenario, get_scenario
@@ -236,7 +237,7 @@ def rank_controllers(scenario: ScenarioSpec = "paper", duration: float = 10.0,
     """
     scen = get_scenario(scenario)
     if isinstance(controllers, str) or not controllers:
-        raise ValueError(f"controllers must be a non-empty list of names, got {controllers!r}")
+        raise InputError(f"controllers must be a non-empty list of names, got {controllers!r}")
     runs = [run_controller(c, scen, duration, t_start=t_start, seed=seed) for c in controllers]
     return sorted(runs, key=rank_key)
 

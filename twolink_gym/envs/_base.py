@@ -17,6 +17,7 @@ import numpy as np
 from gymnasium.error import ResetNeeded
 
 from .. import layout as L
+from ..errors import InputError
 from ..jit import njit
 from ..params import GainSet
 from ..rollout import STATUS_REASONS
@@ -63,14 +64,14 @@ class ActionMap(abc.ABC):
         try:
             a = np.asarray(action, dtype=np.float64)
         except (TypeError, ValueError):
-            raise ValueError(f"action must be a numeric array of shape {self._shape(n)}, got "
+            raise InputError(f"action must be a numeric array of shape {self._shape(n)}, got "
                              f"{type(action).__name__}") from None
         if a.shape != self._shape(n):
-            raise ValueError(f"action must have shape {self._shape(n)}, got {a.shape}")
+            raise InputError(f"action must have shape {self._shape(n)}, got {a.shape}")
         if not _in_unit_box(a.reshape(-1)):
             if not np.isfinite(a).all():
-                raise ValueError("action must be finite (no NaN or inf), inside [-1, 1]")
-            raise ValueError(f"action must lie inside the action space [-1, 1]^{self.dim}, got "
+                raise InputError("action must be finite (no NaN or inf), inside [-1, 1]")
+            raise InputError(f"action must lie inside the action space [-1, 1]^{self.dim}, got "
                              f"values up to {np.abs(a).max():g} in magnitude")
         return a.reshape(-1, self.dim)
 
@@ -91,10 +92,10 @@ def check_reset_options(options: Mapping[str, Any] | None, extra: tuple[str, ...
     if options is None:
         return {}
     if not isinstance(options, Mapping):
-        raise ValueError(f"options must be a dict, got {type(options).__name__}")
+        raise InputError(f"options must be a dict, got {type(options).__name__}")
     bad = sorted(set(options) - set(RESET_OPTIONS) - set(extra))
     if bad:
-        raise ValueError(f"options: unknown key(s) {bad}; allowed: "
+        raise InputError(f"options: unknown key(s) {bad}; allowed: "
                          f"{sorted(RESET_OPTIONS + extra)}")
     return dict(options)
 
@@ -107,7 +108,7 @@ def scenario_seed_option(value: Any) -> int:
 def trajectory_reset_option(value: Any) -> Trajectory:
     t = trajectory_option("options['trajectory']", value)
     if isinstance(t, RandomSinusoid):
-        raise ValueError("options['trajectory'] must be one trajectory, not a random family "
+        raise InputError("options['trajectory'] must be one trajectory, not a random family "
                          "(give the family as the env's trajectory= instead)")
     return t
 
@@ -115,7 +116,7 @@ def trajectory_reset_option(value: Any) -> Trajectory:
 def state_option(name: str, value: Any) -> np.ndarray:
     arr = check_finite_array(f"options[{name!r}]", value, (2,))
     if arr.shape != (2,):
-        raise ValueError(f"options[{name!r}] must have shape (2,), got {arr.shape}")
+        raise InputError(f"options[{name!r}] must have shape (2,), got {arr.shape}")
     return arr
 
 
@@ -176,7 +177,7 @@ class TwoLinkEnv(EngineAttributes, gym.Env, abc.ABC):
 
     def __init__(self, render_mode: str | None = None, **options: Any) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be None or one of "
+            raise InputError(f"render_mode must be None or one of "
                              f"{self.metadata['render_modes']}, got {render_mode!r}")
         self.config: EnvConfig = EnvConfig.build(self.kind, options)
         self._engine = Engine(self.config, 1, parallel=False)

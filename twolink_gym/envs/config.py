@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from ..controllers import CONTROLLERS
+from ..errors import InputError
 from ..metrics import min_samples
 from ..params import GainSet
 from ..scenarios import Scenario, get_scenario
@@ -74,7 +75,7 @@ class EnvConfig:
         allowed = _COMMON + _KIND_OPTIONS[kind]
         unknown = sorted(set(options) - set(allowed))
         if unknown:
-            raise ValueError(f"unknown keyword argument(s) {unknown} for the {kind} env; "
+            raise InputError(f"unknown keyword argument(s) {unknown} for the {kind} env; "
                              f"allowed: {sorted(allowed)}")
         o = dict(options)
         spec = o.get("scenario", "paper")
@@ -82,7 +83,7 @@ class EnvConfig:
             scen = Scenario.from_dict(dict(spec))
         else:
             if not isinstance(spec, (str, Path, Scenario)):
-                raise ValueError(f"scenario must be a name, a .toml path, a Scenario or a "
+                raise InputError(f"scenario must be a name, a .toml path, a Scenario or a "
                                  f"table, got {type(spec).__name__}")
             scen = get_scenario(spec)
         traj = trajectory_option("trajectory", o.get("trajectory"))
@@ -90,7 +91,7 @@ class EnvConfig:
         period = scen.control_period
         n_min = min_samples(period)
         if int(round(duration / period)) < n_min:
-            raise ValueError(f"duration must cover at least {n_min} control periods "
+            raise InputError(f"duration must cover at least {n_min} control periods "
                              f"({n_min * period:g} s) for the metrics, got {duration!r}")
         dp = o.get("decision_period", _DEFAULT_PERIOD[kind])
         dp = None if dp is None else check_int("decision_period", dp, low=1)
@@ -98,12 +99,12 @@ class EnvConfig:
         dq0 = None if o.get("dq0") is None else check_finite_array("dq0", o["dq0"], (2,))
         for nm, v in (("q0", q0), ("dq0", dq0)):
             if v is not None and v.shape != (2,):
-                raise ValueError(f"{nm} must have shape (2,), got {v.shape}")
+                raise InputError(f"{nm} must have shape (2,), got {v.shape}")
         rw = o.get("reward_weights", RewardWeights())
         if isinstance(rw, Mapping):
             rw = _from_mapping(RewardWeights, "reward_weights", rw)
         if not isinstance(rw, RewardWeights):
-            raise ValueError(f"reward_weights must be a RewardWeights or a dict, got "
+            raise InputError(f"reward_weights must be a RewardWeights or a dict, got "
                              f"{type(rw).__name__}")
         refs = o.get("reward_refs")
         if refs is None:
@@ -111,16 +112,16 @@ class EnvConfig:
         elif isinstance(refs, Mapping):
             refs = _from_mapping(RewardRefs, "reward_refs", refs)
         if not isinstance(refs, RewardRefs):
-            raise ValueError(f"reward_refs must be a RewardRefs or a dict, got "
+            raise InputError(f"reward_refs must be a RewardRefs or a dict, got "
                              f"{type(refs).__name__}")
         preview = o.get("preview", (0.05, 0.1))
         if isinstance(preview, (str, bytes)) or not isinstance(preview, (Sequence, np.ndarray)):
-            raise ValueError(f"preview must be a sequence of times in (0, 1] s, got {preview!r}")
+            raise InputError(f"preview must be a sequence of times in (0, 1] s, got {preview!r}")
         preview = tuple(check_real(f"preview[{i}]", p, low=0.0, high=1.0, low_open=True)
                         for i, p in enumerate(preview))
         em = o.get("episode_metrics", True)
         if not isinstance(em, (bool, np.bool_)):
-            raise ValueError(f"episode_metrics must be True or False, got {em!r}")
+            raise InputError(f"episode_metrics must be True or False, got {em!r}")
         ctrl = o.get("controller", "passive" if kind == "torque" else "ncsmc")
         if kind != "torque":
             ctrl = check_choice("controller", ctrl, tuple(CONTROLLERS))
@@ -128,12 +129,12 @@ class EnvConfig:
         if kind == "residual":
             gains = _gains_option(ctrl, o.get("gains"))
         elif kind == "gains" and CONTROLLERS[ctrl].gains_type is None:
-            raise ValueError(f"controller must be one with gains for the gains env, one of "
+            raise InputError(f"controller must be one with gains for the gains env, one of "
                              f"{sorted(c for c, k in CONTROLLERS.items() if k.gains_type)}, "
                              f"got {ctrl!r}")
         shared = o.get("shared_gains", False)
         if not isinstance(shared, (bool, np.bool_)):
-            raise ValueError(f"shared_gains must be True or False, got {shared!r}")
+            raise InputError(f"shared_gains must be True or False, got {shared!r}")
         scale = check_real("residual_scale", o.get("residual_scale", 5.0), low=0.0,
                            low_open=True)
         fhz = o.get("action_filter_hz")
@@ -145,7 +146,7 @@ class EnvConfig:
             tsc = pair if np.ndim(tsc) else pair[0]
         gr = o.get("gain_ranges")
         if gr is not None and not isinstance(gr, Mapping):
-            raise ValueError(f"gain_ranges must be a dict {{gain name: (low, high)}}, got "
+            raise InputError(f"gain_ranges must be a dict {{gain name: (low, high)}}, got "
                              f"{type(gr).__name__}")
         return cls(kind=kind, scenario=scen, scenario_spec=spec, trajectory=traj,
                    duration=duration, decision_period=dp, q0=q0, dq0=dq0,
@@ -190,7 +191,7 @@ def _from_mapping(cls: type, name: str, data: Mapping[str, Any]) -> Any:
     allowed = [f.name for f in dataclasses.fields(cls)]
     bad = sorted(set(data) - set(allowed))
     if bad:
-        raise ValueError(f"{name}: unknown key(s) {bad}; allowed: {allowed}")
+        raise InputError(f"{name}: unknown key(s) {bad}; allowed: {allowed}")
     return cls(**data)
 
 
@@ -214,14 +215,14 @@ def trajectory_option(name: str, spec: Any) -> Trajectory | RandomSinusoid:
             return trajectory_from_dict(d)
         except ValueError as exc:
             msg = str(exc)
-            raise ValueError(msg if msg.startswith(name) else f"{name}: {msg}") from None
+            raise InputError(msg if msg.startswith(name) else f"{name}: {msg}") from None
     if spec is None or isinstance(spec, (str, Trajectory)):
         try:
             return make_trajectory(spec)
         except ValueError as exc:
-            raise ValueError(f"{name}: {exc} (or {RandomSinusoid.name!r} for the random "
+            raise InputError(f"{name}: {exc} (or {RandomSinusoid.name!r} for the random "
                              "family)") from None
-    raise ValueError(f"{name} must be a name, a Trajectory, a RandomSinusoid or a table, got "
+    raise InputError(f"{name} must be a name, a Trajectory, a RandomSinusoid or a table, got "
                      f"{type(spec).__name__}")
 
 
@@ -230,13 +231,13 @@ def _gains_option(controller: str, gains: Any) -> GainSet | None:
     if gains is None:
         return None if gt is None else gt()
     if gt is None:
-        raise ValueError(f"gains: controller {controller!r} takes no gains")
+        raise InputError(f"gains: controller {controller!r} takes no gains")
     if isinstance(gains, (str, Path)):
         return gt.load(gains)
     if isinstance(gains, Mapping):
         return gt.from_dict(dict(gains))
     if not isinstance(gains, gt):
-        raise ValueError(f"gains for controller {controller!r} must be a {gt.__name__}, a dict "
+        raise InputError(f"gains for controller {controller!r} must be a {gt.__name__}, a dict "
                          f"or a gains file path, got {type(gains).__name__}")
     return gains
 

@@ -18,6 +18,7 @@ import numpy as np
 
 from .. import layout as L
 from ..controllers import KernelController, make_controller
+from ..errors import InputError
 from ..jit import njit, njit_parallel, prange
 from ..rollout import BatchSimulator, metrics_or_inf
 from ..trajectories import RandomSinusoid, Trajectory
@@ -177,7 +178,7 @@ class Engine:
         keep = cfg.episode_metrics
         need = n * self.n_total * L.N_REC_COMPACT * 8
         if keep and need > MAX_RECORD_BYTES:
-            raise ValueError(f"episode_metrics: the episode records of {n} arm(s) x "
+            raise InputError(f"episode_metrics: the episode records of {n} arm(s) x "
                              f"{self.n_total} control steps would take {need / 2**30:.1f} GiB "
                              f"(more than {MAX_RECORD_BYTES / 2**30:g}); pass "
                              "episode_metrics=False, fewer arms or a shorter duration")
@@ -243,7 +244,7 @@ class Engine:
     def metrics(self, i: int) -> dict[str, Any]:
         """Arm ``i``'s episode metrics, as ``Rollout.metrics`` of the same run."""
         if not self.cfg.episode_metrics:
-            raise ValueError("episode_metrics is False: the episode record is not kept")
+            raise InputError("episode_metrics is False: the episode record is not kept")
         n = int(self.pos[i])
         r = self.ep[i, :n]
         sim = self.sim
@@ -254,7 +255,7 @@ class Engine:
     def record(self, i: int) -> dict[str, np.ndarray]:
         """Arm ``i``'s episode so far: ``t``, true ``q``, ``q_des``, applied ``tau`` ((n, 2))."""
         if not self.cfg.episode_metrics:
-            raise ValueError("episode_metrics is False: the episode record is not kept")
+            raise InputError("episode_metrics is False: the episode record is not kept")
         n = int(self.pos[i])
         r = self.ep[i, :n]
         return {"t": self._t_grid[:n].copy(), "q": r[:, L.RC_Q:L.RC_Q + 2].copy(),

@@ -46,6 +46,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from ..controllers import CONTROLLERS
+from ..errors import InputError
 from ..params import GainSet
 from ..rollout import evaluate
 
@@ -96,7 +97,7 @@ def gain_ranges(controller: str, overrides: Mapping[str, tuple[float, float]] | 
     \mathrm{low}}` (low == high fixes the gain).
     """
     if controller not in GAIN_RANGE_FACTORS:
-        raise ValueError(f"controller must be one of {sorted(GAIN_RANGE_FACTORS)} for the gains "
+        raise InputError(f"controller must be one of {sorted(GAIN_RANGE_FACTORS)} for the gains "
                          f"env, got {controller!r}")
     gt: type[GainSet] = CONTROLLERS[controller].gains_type  # type: ignore[assignment]  # has gains
     default = gt()
@@ -104,7 +105,7 @@ def gain_ranges(controller: str, overrides: Mapping[str, tuple[float, float]] | 
     overrides = dict(overrides or {})
     bad = sorted(set(overrides) - set(names))
     if bad:
-        raise ValueError(f"gain_ranges: unknown gain(s) {bad} for {controller!r}; tuned gains: "
+        raise InputError(f"gain_ranges: unknown gain(s) {bad} for {controller!r}; tuned gains: "
                          f"{list(names)}")
     out = []
     for n in names:
@@ -113,10 +114,10 @@ def gain_ranges(controller: str, overrides: Mapping[str, tuple[float, float]] | 
             try:
                 lo, hi = (float(v) for v in rng)
             except (TypeError, ValueError):
-                raise ValueError(f"gain_ranges[{n!r}] must be a pair (low, high), got "
+                raise InputError(f"gain_ranges[{n!r}] must be a pair (low, high), got "
                                  f"{rng!r}") from None
             if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 < lo <= hi):
-                raise ValueError(f"gain_ranges[{n!r}] must satisfy 0 < low <= high (finite), "
+                raise InputError(f"gain_ranges[{n!r}] must satisfy 0 < low <= high (finite), "
                                  f"got {rng!r}")
             out.append(GainRange(n, math.sqrt(lo * hi), math.sqrt(hi / lo)))
         else:

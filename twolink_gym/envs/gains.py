@@ -7,6 +7,7 @@ from typing import Any, cast
 import numpy as np
 
 from ..controllers import CONTROLLERS
+from ..errors import InputError
 from ..jit import njit
 from ..params import GainSet
 from ._base import ActionMap, TwoLinkEnv
@@ -56,7 +57,7 @@ class GainsAction(ActionMap):
         self.ranges: tuple[GainRange, ...] = gain_ranges(controller, overrides)
         gt = CONTROLLERS[controller].gains_type
         if gt is None:  # EnvConfig.build refuses those for the gains env
-            raise ValueError(f"controller {controller!r} has no gains to tune")
+            raise InputError(f"controller {controller!r} has no gains to tune")
         self.gains_type: type[GainSet] = gt
         names = self.gains_type.names()
         slots = np.array([names.index(r.name) for r in self.ranges], dtype=np.int64)
@@ -92,20 +93,20 @@ class GainsAction(ActionMap):
     def from_gains(self, gains: GainSet) -> np.ndarray:
         """The action (d,) float64 of ``gains``; ValueError outside the ranges."""
         if not isinstance(gains, self.gains_type):
-            raise ValueError(f"gains must be a {self.gains_type.__name__} for controller "
+            raise InputError(f"gains must be a {self.gains_type.__name__} for controller "
                              f"{self.controller!r}, got {type(gains).__name__}")
         vals: list[float] = []
         for r in self.ranges:
             v = gains.per_joint(r.name)
             if self.shared:
                 if v[0] != v[1]:
-                    raise ValueError(f"gains.{r.name}: shared_gains=True needs the same value on "
+                    raise InputError(f"gains.{r.name}: shared_gains=True needs the same value on "
                                      f"both joints, got {tuple(v)}")
                 v = v[:1]
             lo, hi = r.low, r.high
             for x in v:
                 if not (lo * (1 - 1e-12) <= x <= hi * (1 + 1e-12)):
-                    raise ValueError(f"gains.{r.name} must lie in this env's range "
+                    raise InputError(f"gains.{r.name} must lie in this env's range "
                                      f"[{lo:g}, {hi:g}], got {x:g}")
             vals.extend(v)
         arr = np.array(vals)

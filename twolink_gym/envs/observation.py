@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from .. import layout as L
+from ..errors import InputError
 from ..jit import njit
 from ..trajectories import traj_terms_jit
 
@@ -101,7 +102,7 @@ class ObservationLayout:
         try:
             return self.names.index(name)
         except ValueError:
-            raise ValueError(f"name must be one of {list(self.names)}, got {name!r}") from None
+            raise InputError(f"name must be one of {list(self.names)}, got {name!r}") from None
 
     def to_dict(self) -> dict[str, Any]:
         """Plain data (to save next to a trained agent)."""

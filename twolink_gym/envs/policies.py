@@ -38,6 +38,7 @@ import numpy as np
 from gymnasium.vector import VectorEnv
 
 from ..controllers import CONTROLLERS
+from ..errors import InputError
 from ..params import GainSet
 from .gains import GainsEnv
 from .residual import ResidualEnv
@@ -64,7 +65,7 @@ class BaselinePolicy:
                  gains: GainSet | None, env_id: str | None) -> None:
         action = np.asarray(action)
         if action.ndim != 1 or not np.all(np.isfinite(action)):
-            raise ValueError(f"action must be a finite 1-d array, got {action!r}")
+            raise InputError(f"action must be a finite 1-d array, got {action!r}")
         self.action = action.copy()
         self.action.setflags(write=False)
         self.observation_shape = tuple(int(s) for s in observation_shape)
@@ -85,7 +86,7 @@ class BaselinePolicy:
             return self.action.copy(), None
         if obs.ndim == len(shape) + 1 and obs.shape[1:] == shape:
             return np.tile(self.action, (obs.shape[0], 1)), None
-        raise ValueError(f"observation must have shape {shape} or (n_envs, *{shape}), got "
+        raise InputError(f"observation must have shape {shape} or (n_envs, *{shape}), got "
                          f"{obs.shape}")
 
 
@@ -115,7 +116,7 @@ def _core(env: Any) -> Any:
         subs = getattr(env, "envs", None)  # SB3 DummyVecEnv
         if subs:
             return _core(subs[0])
-    raise ValueError(f"env must be a twolink_gym env (Gains-v0, Residual-v0, Torque-v0, their "
+    raise InputError(f"env must be a twolink_gym env (Gains-v0, Residual-v0, Torque-v0, their "
                      f"vector envs, or a Gymnasium/SB3 vector env of them), got "
                      f"{type(env).__name__}")
 
@@ -133,13 +134,13 @@ def _gains_for(name: str, gains: Any) -> GainSet | None:
         return None
     gt = CONTROLLERS[name].gains_type
     if gt is None:  # baseline_policy refuses those names first
-        raise ValueError(f"name: controller {name!r} has no gains")
+        raise InputError(f"name: controller {name!r} has no gains")
     if isinstance(gains, (str, Path)):
         return gt.load(gains)
     if isinstance(gains, dict):
         return gt.from_dict(gains)
     if not isinstance(gains, gt):
-        raise ValueError(f"gains for baseline {name!r} must be a {gt.__name__} (or a dict or a "
+        raise InputError(f"gains for baseline {name!r} must be a {gt.__name__} (or a dict or a "
                          f"gains file), got {type(gains).__name__}")
     return gains
 
@@ -153,10 +154,10 @@ def baseline_policy(env: Any, name: str = "ncsmc", gains: Any = None) -> Baselin
     of another type, or gains outside Gains-v0's ranges.
     """
     if not isinstance(name, str) or name.lower() not in CONTROLLERS:
-        raise ValueError(f"name must be one of {sorted(CONTROLLERS)}, got {name!r}")
+        raise InputError(f"name must be one of {sorted(CONTROLLERS)}, got {name!r}")
     name = name.lower()
     if CONTROLLERS[name].gains_type is None:
-        raise ValueError(f"name: controller {name!r} has no gains and is no baseline; choose "
+        raise InputError(f"name: controller {name!r} has no gains and is no baseline; choose "
                          f"one of {sorted(n for n, c in CONTROLLERS.items() if c.gains_type)}")
     u = _core(env)
     obs_space, act_space = _spaces(u)
@@ -165,11 +166,11 @@ def baseline_policy(env: Any, name: str = "ncsmc", gains: Any = None) -> Baselin
     g = _gains_for(name, gains)
     if isinstance(u, (ResidualEnv, ResidualVectorEnv)):
         if name != own:
-            raise ValueError(f"name: this Residual-v0 adds to {own!r}; its zero residual is the "
+            raise InputError(f"name: this Residual-v0 adds to {own!r}; its zero residual is the "
                              f"{own!r} baseline, not {name!r}. Use gym.make(\"twolink_gym/"
                              f"Residual-v0\", controller={name!r}) for that baseline")
         if g is not None and g != u.base_gains:
-            raise ValueError(f"gains: this Residual-v0 runs {own!r} with {u.base_gains}; for "
+            raise InputError(f"gains: this Residual-v0 runs {own!r} with {u.base_gains}; for "
                              f"other gains make it with gains=...")
         action = np.zeros(act_space.shape, dtype=act_space.dtype)
         return BaselinePolicy(action, obs_space.shape, name=name, gains=u.base_gains,
@@ -178,16 +179,16 @@ def baseline_policy(env: Any, name: str = "ncsmc", gains: Any = None) -> Baselin
         if name != own:
             hint = (" (NSMC is NCSMC with mu1 = mu2 = 0, outside the log-uniform mu ranges)"
                     if (name, own) == ("nsmc", "ncsmc") else "")
-            raise ValueError(f"name: this Gains-v0 tunes {own!r}; there is no {name!r} gains "
+            raise InputError(f"name: this Gains-v0 tunes {own!r}; there is no {name!r} gains "
                              f"action{hint}. Use gym.make(\"twolink_gym/Gains-v0\", "
                              f"controller={name!r}) or Residual-v0 with controller={name!r}")
         g = u.base_gains if g is None else g
         try:  # float64: the envs apply it at full precision (float32 would round the gains)
             action = np.asarray(u.action_from_gains(g), dtype=np.float64)
         except ValueError as exc:
-            raise ValueError(f"gains: {g} is not reachable by this Gains-v0's actions: {exc}"
+            raise InputError(f"gains: {g} is not reachable by this Gains-v0's actions: {exc}"
                              ) from exc
         return BaselinePolicy(action, obs_space.shape, name=name, gains=g, env_id=env_id)
-    raise ValueError(f"env: {env_id} takes torques as actions; a controller is no constant "
+    raise InputError(f"env: {env_id} takes torques as actions; a controller is no constant "
                      f"action there. Use Residual-v0 (zero residual) or Gains-v0 for baselines")
 

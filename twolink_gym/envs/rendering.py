@@ -31,6 +31,7 @@ import numpy as np
 from gymnasium.error import DependencyNotInstalled
 
 from ..dynamics import forward_kinematics
+from ..errors import InputError
 from ..params import ArmParams
 from ..validation import check_choice, check_finite_array, check_int
 
@@ -80,13 +81,13 @@ class ArmRenderer:
     def __init__(self, arm: ArmParams, torque_limit: Any, render_mode: str, render_fps: int,
                  *, size: int = 400) -> None:
         if not isinstance(arm, ArmParams):
-            raise ValueError(f"arm must be an ArmParams, got {type(arm).__name__}")
+            raise InputError(f"arm must be an ArmParams, got {type(arm).__name__}")
         self.render_mode = check_choice("render_mode", render_mode, RENDER_MODES)
         self.render_fps = check_int("render_fps", render_fps, low=1)
         self.size = check_int("size", size, low=64)
         lim = np.asarray(torque_limit, dtype=np.float64)
         if lim.shape != (2,) or np.isnan(lim).any() or (lim <= 0).any():
-            raise ValueError(f"torque_limit must be 2 positive values (inf allowed) [N m], got "
+            raise InputError(f"torque_limit must be 2 positive values (inf allowed) [N m], got "
                              f"{torque_limit!r}")
         self.arm = arm
         self.torque_limit = lim
@@ -133,7 +134,7 @@ class ArmRenderer:
         q_des = check_finite_array("q_des", q_des, (2,))
         tau = check_finite_array("tau", tau, (2,))
         if q.shape != (2,) or q_des.shape != (2,) or tau.shape != (2,):
-            raise ValueError(f"q, q_des and tau must have shape (2,), got {q.shape}, "
+            raise InputError(f"q, q_des and tau must have shape (2,), got {q.shape}, "
                              f"{q_des.shape}, {tau.shape}")
         img = self._static.copy()
         ref = self.joint_pixels(q_des)

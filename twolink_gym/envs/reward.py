@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import InputError
 from ..rollout import simulate
 from ..scenarios import Scenario, get_scenario
 from ..validation import check_choice, check_real
@@ -144,7 +145,7 @@ def measure_reward_refs(scenario: str | Scenario = "paper", seeds: Sequence[int]
     for s in seeds:
         run = simulate("ncsmc", scenario=scen, seed=s, trajectory=trajectory, duration=duration)
         if run.diverged:
-            raise ValueError(f"scenario: the NCSMC baseline diverges with seed {s}; give "
+            raise InputError(f"scenario: the NCSMC baseline diverges with seed {s}; give "
                              "reward_refs explicitly")
         m = run.metrics
         e2.append(m["rms_error"] ** 2)

@@ -35,6 +35,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from .. import layout as L
+from ..errors import InputError
 from ..metrics import min_samples
 from ..rollout import STATUS_REASONS
 from ..trajectories import RandomSinusoid, Trajectory
@@ -94,18 +95,18 @@ class TwoLinkVectorEnv(EngineAttributes, VectorEnv):
             mode = (autoreset_mode if isinstance(autoreset_mode, AutoresetMode)
                     else AutoresetMode(autoreset_mode))
         except ValueError:
-            raise ValueError(f"autoreset_mode must be one of "
+            raise InputError(f"autoreset_mode must be one of "
                              f"{[m.value for m in AutoresetMode]} (or an AutoresetMode), got "
                              f"{autoreset_mode!r}") from None
         if render_mode is not None and render_mode != "rgb_array":
-            raise ValueError(f"render_mode must be None or 'rgb_array' for a vector env, got "
+            raise InputError(f"render_mode must be None or 'rgb_array' for a vector env, got "
                              f"{render_mode!r}")
         self.config: EnvConfig = EnvConfig.build(self.single_env_class.kind, options)
         self._engine = eng = Engine(self.config, n, parallel=parallel)
         if max_episode_steps is not None:
             max_episode_steps = check_int("max_episode_steps", max_episode_steps, low=1)
             if min(max_episode_steps, eng.n_decisions) * eng.K < min_samples(eng.control_period):
-                raise ValueError(f"max_episode_steps must give episodes of at least "
+                raise InputError(f"max_episode_steps must give episodes of at least "
                                  f"{min_samples(eng.control_period)} control steps (for the "
                                  f"metrics), got {max_episode_steps}")
         self.max_episode_steps = max_episode_steps
@@ -155,7 +156,7 @@ class TwoLinkVectorEnv(EngineAttributes, VectorEnv):
         """Restore the generators of :meth:`arm_rng_states` (None leaves an arm's as it is);
         each arm's next unseeded reset draws the world the saved env would have drawn next."""
         if not isinstance(states, (list, tuple)) or len(states) != self.num_envs:
-            raise ValueError(f"states must be a list of {self.num_envs} generator states (one "
+            raise InputError(f"states must be a list of {self.num_envs} generator states (one "
                              f"per arm), got {type(states).__name__} of length "
                              f"{len(states) if isinstance(states, (list, tuple)) else '?'}")
         for i, st in enumerate(states):
@@ -163,12 +164,12 @@ class TwoLinkVectorEnv(EngineAttributes, VectorEnv):
                 continue
             name = st.get("bit_generator") if isinstance(st, dict) else None
             if not isinstance(name, str) or not hasattr(np.random, name):
-                raise ValueError(f"states[{i}] is not a numpy bit generator state")
+                raise InputError(f"states[{i}] is not a numpy bit generator state")
             g = np.random.Generator(getattr(np.random, name)())
             try:
                 g.bit_generator.state = st
             except (TypeError, ValueError, KeyError) as exc:
-                raise ValueError(f"states[{i}] is not a valid {name} state ({exc})") from None
+                raise InputError(f"states[{i}] is not a valid {name} state ({exc})") from None
             self._rngs[i] = g
 
     def episode_record(self, i: int) -> dict[str, np.ndarray]:
@@ -229,7 +230,7 @@ class TwoLinkVectorEnv(EngineAttributes, VectorEnv):
         elif isinstance(seed, Sequence) and len(seed) == n:
             seeds = list(seed)
         else:
-            raise ValueError(f"seed must be None, an int or a list of num_envs={n} seeds, got "
+            raise InputError(f"seed must be None, an int or a list of num_envs={n} seeds, got "
                              f"{seed!r}")
         opts = check_reset_options(options, extra=("reset_mask",))
         mask = opts.pop("reset_mask", None)
@@ -238,7 +239,7 @@ class TwoLinkVectorEnv(EngineAttributes, VectorEnv):
         else:
             if not (isinstance(mask, np.ndarray) and mask.dtype == np.bool_
                     and mask.shape == (n,) and mask.any()):
-                raise ValueError(f"options['reset_mask'] must be a bool numpy array of shape "
+                raise InputError(f"options['reset_mask'] must be a bool numpy array of shape "
                                  f"({n},) with at least one True, got {mask!r}")
             idx = np.flatnonzero(mask)
         for i in idx:
@@ -252,7 +253,7 @@ class TwoLinkVectorEnv(EngineAttributes, VectorEnv):
             t = opts["trajectory"]
             tl = list(t) if isinstance(t, (list, tuple)) else [t] * n
             if len(tl) != n:
-                raise ValueError(f"options['trajectory'] must be one trajectory or {n}")
+                raise InputError(f"options['trajectory'] must be one trajectory or {n}")
             inner["_traj"] = [trajectory_reset_option(tl[i]) for i in idx]
         for nm in ("q0", "dq0"):
             if nm in opts:
@@ -260,7 +261,7 @@ class TwoLinkVectorEnv(EngineAttributes, VectorEnv):
                 if arr.shape == (n, 2):
                     arr = arr[idx]
                 elif arr.shape != (2,):
-                    raise ValueError(f"options[{nm!r}] must have shape (2,) or ({n}, 2), got "
+                    raise InputError(f"options[{nm!r}] must have shape (2,) or ({n}, 2), got "
                                      f"{arr.shape}")
                 inner[f"_{nm}"] = arr
         info = self._reset_arms(idx, inner)
@@ -271,7 +272,7 @@ class TwoLinkVectorEnv(EngineAttributes, VectorEnv):
         if isinstance(value, (Sequence, np.ndarray)) and not isinstance(value, str):
             vals = list(value)
             if len(vals) != n:
-                raise ValueError(f"options['scenario_seed'] must be one int or {n}, got "
+                raise InputError(f"options['scenario_seed'] must be one int or {n}, got "
                                  f"{len(vals)}")
             return [scenario_seed_option(vals[i]) for i in idx]
         k = scenario_seed_option(value)

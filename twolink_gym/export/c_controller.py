@@ -50,6 +50,7 @@ import numpy as np
 from .. import __version__
 from .. import layout as L
 from ..controllers import NSMC, KernelController, make_controller
+from ..errors import InputError
 from ..files import atomic_write_text, ensure_dir
 from ..params import ArmParams, GainSet
 from ..scenarios import Scenario, get_scenario
@@ -785,13 +786,13 @@ def _check_controller(controller: Any, gains: Any) -> tuple[KernelController, st
     argument for bad input."""
     if isinstance(controller, str):
         if controller.lower() not in EXPORTABLE_CONTROLLERS:
-            raise ValueError(f"controller must be one of {list(EXPORTABLE_CONTROLLERS)} (the "
+            raise InputError(f"controller must be one of {list(EXPORTABLE_CONTROLLERS)} (the "
                              f"controllers with gains), got {controller!r}")
     elif not isinstance(controller, KernelController):
-        raise ValueError(f"controller must be one of {list(EXPORTABLE_CONTROLLERS)} or a "
+        raise InputError(f"controller must be one of {list(EXPORTABLE_CONTROLLERS)} or a "
                          f"KernelController, got {type(controller).__name__}")
     elif controller.name not in EXPORTABLE_CONTROLLERS:
-        raise ValueError(f"controller {controller.name!r} has no gains: there is nothing to "
+        raise InputError(f"controller {controller.name!r} has no gains: there is nothing to "
                          f"export (one of {list(EXPORTABLE_CONTROLLERS)})")
     base = make_controller(controller)
     assert isinstance(base, KernelController)  # from a name or a KernelController
@@ -807,7 +808,7 @@ def _check_controller(controller: Any, gains: Any) -> tuple[KernelController, st
     try:
         ctrl = base if gains is None else base.with_gains(gains)
     except (ValueError, TypeError) as exc:
-        raise ValueError(f"gains: {exc}") from None
+        raise InputError(f"gains: {exc}") from None
     return ctrl, gains_source
 
 
@@ -827,22 +828,22 @@ def _prepare(controller: str | KernelController,
              ) -> tuple[KernelController, str, Scenario, dict[str, str]]:
     ctrl, gains_source = _check_controller(controller, gains)
     if not isinstance(float32, bool):
-        raise ValueError(f"float32 must be true or false, got {float32!r}")
+        raise InputError(f"float32 must be true or false, got {float32!r}")
     if source is not None and not isinstance(source, str):
-        raise ValueError(f"source must be a text naming where the gains came from, got "
+        raise InputError(f"source must be a text naming where the gains came from, got "
                          f"{type(source).__name__}")
     if source is not None:
         gains_source = source.replace("*/", "* /").replace("\n", " ")
     scen = get_scenario(scenario)
     if scen.sensing.mode != "hall":
-        raise ValueError(f"scenario {scen.name!r} uses exact sensing: the exported controller "
+        raise InputError(f"scenario {scen.name!r} uses exact sensing: the exported controller "
                          "reads Hall samples (use a scenario with [sensing] mode = \"hall\")")
     # an `uncertain` scenario draws its world per seed; sensing, timing and the torque limit,
     # all the controller depends on, are the same in every world
     spec = _spec(ctrl, scen)
     for name, vals in (*spec.gains.items(), ("model", spec.model)):
         if not np.all(np.isfinite(vals)):
-            raise ValueError(f"gains: {name} must be finite, got {vals!r}")
+            raise InputError(f"gains: {name} must be finite, got {vals!r}")
     r = _Real(float32)
     prov = _provenance(spec, scen.name, gains_source, __version__)
     texts = {HEADER_NAME: _header(spec, r, prov), SOURCE_NAME: _source(spec, r, prov),
@@ -877,7 +878,7 @@ def export_controller(controller: Any = "ncsmc", gains: Any = None,
         try:
             paths[name] = atomic_write_text(folder / name, text, name="out")
         except OSError as exc:
-            raise ValueError(f"out: cannot write {str(folder / name)!r}: "
+            raise InputError(f"out: cannot write {str(folder / name)!r}: "
                              f"{exc.strerror or exc}") from None
     g = getattr(ctrl, "gains", None)
     assert isinstance(g, GainSet)

@@ -88,6 +88,7 @@ from ..envs.observation import (
     OBS_Q_MEAS,
     obs_torque_offset,
 )
+from ..errors import InputError
 from ..files import atomic_write_text, ensure_dir
 from .c_controller import ExportedController, export_controller
 from .clit import c_literal
@@ -144,7 +145,7 @@ def residual_settings(env_settings: Mapping[str, Any]) -> ResidualSettings:
     """The C-relevant settings of the ``Residual-v0`` env built from ``env_settings`` (its
     keyword arguments, e.g. an agent's ``env_kwargs``); ``ValueError`` for bad ones."""
     if not isinstance(env_settings, Mapping):
-        raise ValueError(f"env_settings must be a dict of Residual-v0 keyword arguments, got "
+        raise InputError(f"env_settings must be a dict of Residual-v0 keyword arguments, got "
                          f"{type(env_settings).__name__}")
     cfg = EnvConfig.build("residual", dict(env_settings))
     eng = Engine(cfg, 1, parallel=False)
@@ -172,14 +173,14 @@ def export_residual(policy: MLPPolicy, env_settings: Mapping[str, Any],
     module docstring for the C API. ``ValueError`` for a policy that does not fit the env.
     """
     if not isinstance(policy, MLPPolicy):
-        raise ValueError(f"policy must be an MLPPolicy, got {type(policy).__name__}")
+        raise InputError(f"policy must be an MLPPolicy, got {type(policy).__name__}")
     st = residual_settings(env_settings)
     n_obs = len(st.scales)
     if policy.n_in != n_obs or policy.n_out != 2:
-        raise ValueError(f"policy takes {policy.n_in} inputs and gives {policy.n_out} "
+        raise InputError(f"policy takes {policy.n_in} inputs and gives {policy.n_out} "
                          f"actions; the env observes {n_obs} entries and acts on 2 joints")
     if not isinstance(float32, (bool, np.bool_)):
-        raise ValueError(f"float32 must be True or False, got {float32!r}")
+        raise InputError(f"float32 must be True or False, got {float32!r}")
     folder = ensure_dir(out, "out")
     cfg = st.config
     base = export_controller(st.controller, None, cfg.scenario, folder, float32=bool(float32),

@@ -23,6 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import InputError
+
 __all__ = ["BUILD_FLAGS", "STRICT_FLAGS", "CController", "build_executable", "build_shared",
            "find_compiler", "load_library"]
 
@@ -40,10 +42,10 @@ def find_compiler(compiler: str = "cc") -> str:
     ``ValueError`` naming ``compiler`` when there is none.
     """
     if not isinstance(compiler, str) or not compiler:
-        raise ValueError(f"compiler must be a command name or path, got {compiler!r}")
+        raise InputError(f"compiler must be a command name or path, got {compiler!r}")
     found = shutil.which(compiler)
     if found is None:
-        raise ValueError(f"compiler: no C compiler {compiler!r} found on PATH; install one "
+        raise InputError(f"compiler: no C compiler {compiler!r} found on PATH; install one "
                          "(e.g. gcc or clang, which provide cc) or pass compiler=<path>")
     return found
 
@@ -54,22 +56,22 @@ def _compile(kind: str, sources: Sequence[str | os.PathLike[str]], output: Path,
     cc = find_compiler(compiler)
     srcs = [Path(s) for s in sources]
     if not srcs:
-        raise ValueError("sources must name at least one C file")
+        raise InputError("sources must name at least one C file")
     for s in srcs:
         if not s.is_file():
-            raise ValueError(f"sources: {str(s)!r} is not a file")
+            raise InputError(f"sources: {str(s)!r} is not a file")
     if not output.parent.is_dir():
-        raise ValueError(f"output: folder {str(output.parent)!r} does not exist")
+        raise InputError(f"output: folder {str(output.parent)!r} does not exist")
     cmd = [cc, *BUILD_FLAGS, *(STRICT_FLAGS if strict else ()), *extra]
     cmd += [f"-I{d}" for d in include_dirs]
     cmd += ["-o", str(output), *map(str, srcs), "-lm"]
     try:
         res = subprocess.run(cmd, capture_output=True, text=True, check=False, timeout=300)
     except OSError as exc:
-        raise ValueError(f"compiler: cannot run {cc!r}: {exc.strerror or exc}") from None
+        raise InputError(f"compiler: cannot run {cc!r}: {exc.strerror or exc}") from None
     if res.returncode != 0:
         msg = " | ".join((res.stderr or res.stdout).strip().splitlines()[:8])
-        raise ValueError(f"sources: {kind} build failed ({' '.join(cmd)}): {msg}")
+        raise InputError(f"sources: {kind} build failed ({' '.join(cmd)}): {msg}")
     return output
 
 
@@ -93,7 +95,7 @@ def build_shared(sources: Sequence[str | os.PathLike[str]],
     srcs = list(sources)
     for s in srcs:
         if not Path(s).is_file():
-            raise ValueError(f"sources: {str(s)!r} is not a file")
+            raise InputError(f"sources: {str(s)!r} is not a file")
     out = _default_output(srcs, "libtwolink_controller", ".so") if output is None \
         else Path(output)
     return _compile("shared-library", srcs, out, include_dirs, compiler, strict,
@@ -111,11 +113,11 @@ def load_library(path: str | os.PathLike[str]) -> ctypes.CDLL:
     """Load the shared library at ``path`` (``ValueError`` if it cannot be loaded)."""
     p = Path(path)
     if not p.is_file():
-        raise ValueError(f"path: {str(p)!r} is not a file")
+        raise InputError(f"path: {str(p)!r} is not a file")
     try:
         return ctypes.CDLL(str(p.resolve()))
     except OSError as exc:
-        raise ValueError(f"path: cannot load {str(p)!r}: {exc}") from None
+        raise InputError(f"path: cannot load {str(p)!r}: {exc}") from None
 
 
 _VP = ctypes.c_void_p
@@ -148,11 +150,11 @@ class CController:
                          "twolink_control_residual", "twolink_measured", "twolink_sliding"):
                 getattr(lib, name).restype = None
         except AttributeError as exc:
-            raise ValueError(f"library: not an exported twolink controller ({exc})") from None
+            raise InputError(f"library: not an exported twolink controller ({exc})") from None
         self.lib = lib
         real = int(lib.twolink_real_size())
         if real not in (4, 8):
-            raise ValueError(f"library: twolink_real_size() = {real}, expected 4 or 8")
+            raise InputError(f"library: twolink_real_size() = {real}, expected 4 or 8")
         self.dtype = np.dtype(np.float32 if real == 4 else np.float64)
         self.state_size = int(lib.twolink_state_size())
         # 8-byte aligned storage for the C struct, owned here

@@ -13,6 +13,8 @@ import math
 
 import numpy as np
 
+from ..errors import InputError
+
 __all__ = ["c_literal"]
 
 
@@ -29,7 +31,7 @@ def c_literal(x: float, float32: bool = False) -> str:
     """
     x = float(x)
     if math.isnan(x):
-        raise ValueError("a constant of the generated C is NaN (C has no NaN literal)")
+        raise InputError("a constant of the generated C is NaN (C has no NaN literal)")
     if float32:
         with np.errstate(over="ignore"):  # beyond the float range: HUGE_VALF, as C rounds it
             x = float(np.float32(x))

@@ -54,6 +54,7 @@ from typing import Any
 import numpy as np
 
 from .. import layout as L
+from ..errors import InputError
 from ..rollout import BatchSimulator, check_t_start, metrics_or_inf, n_control_steps, per_arm
 from ..scenarios import Scenario, get_scenario
 from ..sensing import quantize
@@ -109,7 +110,7 @@ def _fine(scen: Scenario) -> tuple[Scenario, int]:
     """The scenario on the fine control grid (gcd of sensing and control periods, lost-tracking
     check off) and the control period in plant ticks."""
     if scen.sensing.mode != "hall":
-        raise ValueError(f"scenarios: {scen.name!r} uses exact sensing; the loop feeds Hall "
+        raise InputError(f"scenarios: {scen.name!r} uses exact sensing; the loop feeds Hall "
                          "samples (use a scenario with [sensing] mode = \"hall\")")
     step = scen.plant_step_us
     tc = scen.timing.control_period_us
@@ -142,10 +143,10 @@ def run_in_loop(control: ControlFn, scenarios: Any = "paper", seeds: Any = 0,
     reference is :func:`run_reference` on the same arguments.
     """
     if not callable(control):
-        raise ValueError(f"control must be a callable control(k, t, samples, qd, dqd, ddqd), "
+        raise InputError(f"control must be a callable control(k, t, samples, qd, dqd, ddqd), "
                          f"got {type(control).__name__}")
     if init is not None and not callable(init):
-        raise ValueError(f"init must be a callable init(q0, dq0) or None, got "
+        raise InputError(f"init must be a callable init(q0, dq0) or None, got "
                          f"{type(init).__name__}")
     n = _n_arms(n_arms, scenarios, seeds, trajectories)
     base = [get_scenario(s) for s in per_arm("scenarios", scenarios, n)]
@@ -180,7 +181,7 @@ def run_in_loop(control: ControlFn, scenarios: Any = "paper", seeds: Any = 0,
         ok = sim.status == L.STATUS_OK
         expect = quantize(sim.x[ok, 0:2], res)
         if not np.array_equal(sample[ok], expect):
-            raise ValueError("the Hall sample in the simulator's state is not the quantised "
+            raise InputError("the Hall sample in the simulator's state is not the quantised "
                              "true angle at its instant: the harness's tick schedule is off")
         checked += int(ok.sum())
         return sample
@@ -197,7 +198,7 @@ def run_in_loop(control: ControlFn, scenarios: Any = "paper", seeds: Any = 0,
         tau = np.asarray(control(k, float(t[k]), samples, qd_all[:, k], dqd_all[:, k],
                                  ddqd_all[:, k]), dtype=np.float64)
         if tau.shape != (n, 2):
-            raise ValueError(f"control returned shape {tau.shape}; it must return the torques "
+            raise InputError(f"control returned shape {tau.shape}; it must return the torques "
                              f"(n_arms, 2) = ({n}, 2)")
         sat = np.minimum(tmax, np.maximum(-tmax, tau))
         bad = np.isnan(tau).any(axis=1) | ~np.isfinite(sat).all(axis=1)
@@ -228,7 +229,7 @@ def run_in_loop(control: ControlFn, scenarios: Any = "paper", seeds: Any = 0,
         if not np.any(sim.status == L.STATUS_OK):
             break
     if not np.array_equal(qd_rec[~np.isnan(qd_rec)], qd_all[~np.isnan(qd_rec)]):
-        raise ValueError("the reference given to control differs from the kernel's")
+        raise InputError("the reference given to control differs from the kernel's")
     return LoopRun(t=t, tau=tau_rec, q=q_rec, q_des=qd_rec, steps_done=done,
                    status=sim.status.copy(),
                    metrics=_metrics(t, q_rec, qd_rec, tau_rec, done, sim.status, tmax, t_start),
@@ -287,7 +288,7 @@ class CControllerBank:
             ctrls.append(CController(loaded[key].lib))
         dtypes = {c.dtype for c in ctrls}
         if len(dtypes) != 1:
-            raise ValueError("libraries: all must be of one real type (double or float32)")
+            raise InputError("libraries: all must be of one real type (double or float32)")
         self.controllers: list[CController] = ctrls
         self.n_arms = n
         self.dtype = ctrls[0].dtype

@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import InputError
 from ..files import atomic_write_bytes, output_file
 
 __all__ = ["ACTIVATIONS", "FORMAT", "MLPPolicy", "load_policy", "save_policy"]
@@ -63,15 +64,15 @@ class MLPPolicy:
     def __post_init__(self) -> None:
         if not isinstance(self.weights, (tuple, list)) or not isinstance(self.biases,
                                                                          (tuple, list)):
-            raise ValueError("weights and biases must be sequences of arrays, one per layer")
+            raise InputError("weights and biases must be sequences of arrays, one per layer")
         if len(self.weights) == 0 or len(self.weights) != len(self.biases):
-            raise ValueError(f"weights and biases must hold the same number (>= 1) of layers, "
+            raise InputError(f"weights and biases must hold the same number (>= 1) of layers, "
                              f"got {len(self.weights)} and {len(self.biases)}")
         if self.activation not in ACTIVATIONS:
-            raise ValueError(f"activation must be one of {list(ACTIVATIONS)}, got "
+            raise InputError(f"activation must be one of {list(ACTIVATIONS)}, got "
                              f"{self.activation!r}")
         if not isinstance(self.squash, (bool, np.bool_)):
-            raise ValueError(f"squash must be True or False, got {self.squash!r}")
+            raise InputError(f"squash must be True or False, got {self.squash!r}")
         ws: list[np.ndarray] = []
         bs: list[np.ndarray] = []
         n_in: int | None = None
@@ -79,13 +80,13 @@ class MLPPolicy:
             w = np.array(w, dtype=np.float32, copy=True)
             b = np.array(b, dtype=np.float32, copy=True)
             if w.ndim != 2 or b.shape != (w.shape[0],) or 0 in w.shape:
-                raise ValueError(f"layer {i}: weight must be (n_out, n_in) and bias (n_out,), "
+                raise InputError(f"layer {i}: weight must be (n_out, n_in) and bias (n_out,), "
                                  f"got {w.shape} and {b.shape}")
             if n_in is not None and w.shape[1] != n_in:
-                raise ValueError(f"layer {i} takes {w.shape[1]} inputs, but layer {i - 1} "
+                raise InputError(f"layer {i} takes {w.shape[1]} inputs, but layer {i - 1} "
                                  f"gives {n_in}")
             if not (np.all(np.isfinite(w)) and np.all(np.isfinite(b))):
-                raise ValueError(f"layer {i}: weights and biases must be finite")
+                raise InputError(f"layer {i}: weights and biases must be finite")
             w.setflags(write=False)
             b.setflags(write=False)
             ws.append(w)
@@ -114,7 +115,7 @@ class MLPPolicy:
         """The action in [-1, 1] (..., n_out), float32, of observations (..., n_in)."""
         x32 = np.asarray(obs, dtype=np.float32)
         if x32.ndim == 0 or x32.shape[-1] != self.n_in:
-            raise ValueError(f"obs must have shape (..., {self.n_in}), got {x32.shape}")
+            raise InputError(f"obs must have shape (..., {self.n_in}), got {x32.shape}")
         x = x32.astype(np.float64)
         last = len(self.weights) - 1
         for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
@@ -132,7 +133,7 @@ def save_policy(policy: MLPPolicy, path: str | os.PathLike[str]) -> Path:
     from safetensors.numpy import save  # noqa: PLC0415  optional (the export extra)
 
     if not isinstance(policy, MLPPolicy):
-        raise ValueError(f"policy must be an MLPPolicy, got {type(policy).__name__}")
+        raise InputError(f"policy must be an MLPPolicy, got {type(policy).__name__}")
     p = output_file(path, "path", suffix=".safetensors")
     tensors: dict[str, np.ndarray] = {}
     for i, (w, b) in enumerate(zip(policy.weights, policy.biases, strict=True)):
@@ -151,23 +152,23 @@ def load_policy(path: str | os.PathLike[str]) -> MLPPolicy:
 
     p = Path(path)
     if p.suffix.lower() != ".safetensors":
-        raise ValueError(f"path: {str(p)!r} must be a .safetensors file")
+        raise InputError(f"path: {str(p)!r} must be a .safetensors file")
     if not p.is_file():
-        raise ValueError(f"path: no such file {str(p)!r}")
+        raise InputError(f"path: no such file {str(p)!r}")
     try:
         data = p.read_bytes()
     except OSError as exc:
-        raise ValueError(f"path: cannot read {str(p)!r}: {exc.strerror or exc}") from None
+        raise InputError(f"path: cannot read {str(p)!r}: {exc.strerror or exc}") from None
     try:  # the header: 8 bytes of length, then JSON (its __metadata__ holds ours)
         (n,) = struct.unpack("<Q", data[:8])
         header = json.loads(data[8:8 + n].decode("utf-8")) if 8 + n <= len(data) else None
         tensors = load(data)
     except Exception as exc:  # struct.error, JSON, UTF-8 and safetensors' own errors
-        raise ValueError(f"path: {str(p)!r} is not a safetensors file (truncated or of another "
+        raise InputError(f"path: {str(p)!r} is not a safetensors file (truncated or of another "
                          f"kind: {type(exc).__name__}: {exc})") from None
     meta = header.get("__metadata__") if isinstance(header, dict) else None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-        raise ValueError(f"path: {str(p)!r} is a safetensors file but not a twolink MLP policy "
+        raise InputError(f"path: {str(p)!r} is a safetensors file but not a twolink MLP policy "
                          f"(metadata format must be {FORMAT!r})")
     try:
         count = int(meta["n_layers"])
@@ -175,9 +176,9 @@ def load_policy(path: str | os.PathLike[str]) -> MLPPolicy:
         activation = str(meta["activation"])
         names = {f"layers.{i}.{k}" for i in range(count) for k in ("weight", "bias")}
         if set(tensors) != names:
-            raise ValueError(f"tensors {sorted(tensors)} are not those of {count} layers")
+            raise InputError(f"tensors {sorted(tensors)} are not those of {count} layers")
         return MLPPolicy(weights=tuple(tensors[f"layers.{i}.weight"] for i in range(count)),
                          biases=tuple(tensors[f"layers.{i}.bias"] for i in range(count)),
                          activation=activation, squash=squash)
     except (KeyError, ValueError) as exc:
-        raise ValueError(f"path: {str(p)!r}: not a valid MLP policy ({exc})") from None
+        raise InputError(f"path: {str(p)!r}: not a valid MLP policy ({exc})") from None
