@@ -34,7 +34,10 @@ import tomllib
 import twolink_gym
 from twolink_gym.cli import main
 from twolink_gym.commands import (
+    EXIT_BAD_INPUT,
+    EXIT_BUG,
     Command,
+    InputError,
     available_commands,
     load_command,
     new_parser,
@@ -340,8 +343,6 @@ def test_every_type_ignore_names_its_error_and_says_why():
 
 
 def _bug_command(exc: BaseException) -> Command:
-    from twolink_gym.commands import new_parser
-
     def run(args):
         raise exc
 
@@ -355,7 +356,6 @@ def test_a_library_bug_is_not_reported_as_bad_input(exc, capsys):
     of the library: exit 70 and a line that says so and where to report it, never exit 2 with
     the message passed off as the user's mistake; ``debug=True`` (``twolink --debug``) raises
     it with its traceback."""
-    from twolink_gym.commands import EXIT_BUG, run_command
 
     assert run_command(_bug_command(exc), []) == EXIT_BUG == 70
     err = capsys.readouterr().err
@@ -367,8 +367,6 @@ def test_a_library_bug_is_not_reported_as_bad_input(exc, capsys):
 
 
 def test_input_error_is_bad_input_and_debug_flag_reaches_the_command(capsys):
-    from twolink_gym.commands import EXIT_BAD_INPUT, InputError, run_command
-
     assert run_command(_bug_command(InputError("--steps must be >= 1, got 0")), []) == \
         EXIT_BAD_INPUT
     assert capsys.readouterr().err.strip() == "twolink x: error: --steps must be >= 1, got 0"

@@ -23,14 +23,25 @@ import io
 import json
 import math
 import sys
+from dataclasses import replace
 from pathlib import Path
 from types import SimpleNamespace
 
+import independent_rig as rig
 import numpy as np
 import pytest
+import rig_writer as W
 
+from twolink_gym import riglog
 from twolink_gym.cli import main
+from twolink_gym.errors import InputError
+from twolink_gym.identify import api, identify
+from twolink_gym.identify.api import scenario_value
+from twolink_gym.identify.timebase import scenario_at_log_period
+from twolink_gym.riglog import RigLog
 from twolink_gym.scenarios import Scenario, get_scenario
+from twolink_gym.trajectories import FourierSeries, make_trajectory
+from twolink_gym.verdict import paper_verdict
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -77,8 +88,6 @@ def known(tmp_path_factory):
 
 
 def _assert_close(world, scen: Scenario, rel: float = 0.05) -> None:
-    from twolink_gym.identify.api import scenario_value
-
     fitted = {n: scenario_value(scen, n) for n in world.truth()}
     ok = B.within(world, fitted, rel)
     bad = {n: (fitted[n], world.truth()[n]) for n, good in ok.items() if not good}
@@ -108,7 +117,6 @@ def test_scenario_toml_extends_the_base_and_loads_exactly_the_fit(known):
     assert scen.replace(name="paper", payload=0.0, actuator=dict(
         rotor_inertia=base.actuator.rotor_inertia, viscous=base.actuator.viscous,
         coulomb=base.actuator.coulomb)) == base
-    from twolink_gym.identify.api import scenario_value
 
     for p in known.fit["parameters"]:  # JSON floats are repr-exact
         assert scenario_value(scen, p["name"]) == p["value"]
@@ -171,8 +179,6 @@ def test_the_fit_predicts_held_out_data_better_than_the_base(known):
 
 
 def test_the_verdict_on_the_fitted_rig_is_the_true_worlds(known):
-    from twolink_gym.verdict import paper_verdict
-
     fitted = paper_verdict(known.out_dir / "scenario.toml")
     true = paper_verdict(WORLD.scenario())
     assert fitted.parts == true.parts
@@ -227,7 +233,6 @@ def excitation():
 def test_more_worlds_are_recovered(name, excitation, tmp_path):
     """Three of the ten worlds (all ten: benchmarks/IDENTIFY.md): every parameter within 5 %
     (payload 0.01 kg; near zero, within the benchmark's absolute floors)."""
-    from twolink_gym.identify import identify
 
     world = next(w for w in B.WORLDS if w.name == name)
     log = B.make_log(world, tmp_path / "log.csv", trajectory=excitation)
@@ -242,11 +247,6 @@ def test_more_worlds_are_recovered(name, excitation, tmp_path):
 @pytest.fixture(scope="module")
 def stribeck_rig(excitation, tmp_path_factory):
     """tests/independent_rig.py run for 30 s on the excitation: (truth, log path)."""
-    sys.path.insert(0, str(ROOT / "tests"))
-    try:
-        import independent_rig as rig
-    finally:
-        sys.path.remove(str(ROOT / "tests"))
     truth = rig.RigTruth(rotor_inertia=(0.3, 0.25), viscous=(0.2, 0.25), coulomb=(1.0, 1.0),
                          static=(1.3, 1.3), payload=0.15)
     path = tmp_path_factory.mktemp("rig") / "rig.csv"
@@ -269,7 +269,6 @@ def test_a_rig_modelled_independently_with_stribeck_friction(stribeck_rig, tmp_p
     simulator does not have. The linear fit (which leaves slow motion out) gets every
     parameter within 10 % and the payload within 0.01 kg, and predicts held-out data better
     than the nominal scenario."""
-    from twolink_gym.identify import identify
 
     truth, path = stribeck_rig
     res = identify(path, tmp_path / "fit", model="point-mass", refine=False, verdict=False,
@@ -286,7 +285,6 @@ def test_the_refinement_on_the_stribeck_rig_predicts_best_and_says_it_moved(stri
     model predicts the held-out angles better than the linear fit and than `paper`. identify
     says so in a warning naming the moved parameters, and keeps the linear values in
     fit.json."""
-    from twolink_gym.identify import identify
 
     truth, path = stribeck_rig
     res = identify(path, tmp_path / "fit", model="point-mass", verdict=False, figures=False)
@@ -357,8 +355,6 @@ def test_a_bad_log_is_one_line_and_exit_2(case, tmp_path):
 
 
 def test_a_huge_log_is_refused_before_reading(tmp_path, monkeypatch):
-    from twolink_gym import riglog
-
     monkeypatch.setattr(riglog, "MAX_BYTES", 1000)
     rc, _, err = _cli("identify", _write_log(tmp_path / "big.csv"), "--out", tmp_path / "o")
     assert rc == 2 and len(err.strip().splitlines()) == 1, err
@@ -399,7 +395,6 @@ def test_design_writes_a_reference_the_simulator_reads(tmp_path):
     rc, out, err = _cli("identify", "--design", tmp_path / "x.csv", "--duration", "12",
                         "--seed", "1")
     assert rc == 0, err
-    from twolink_gym.trajectories import FourierSeries, make_trajectory
 
     traj = make_trajectory(str(tmp_path / "x.csv"))
     assert isinstance(traj, FourierSeries) and 0 < traj.period <= 12.0
@@ -410,8 +405,6 @@ def test_design_writes_a_reference_the_simulator_reads(tmp_path):
 
 def test_zero_goes_from_the_command_line_to_the_reader(tmp_path, monkeypatch):
     """--zero down reaches identify (and so read_log); without it, the upward zero."""
-    from twolink_gym.errors import InputError
-    from twolink_gym.identify import api
 
     seen = []
 
@@ -432,15 +425,8 @@ def test_a_rig_log_with_late_rows_drift_a_gap_and_the_hanging_zero(tmp_path):
     log's period (the fitted scenario runs at 2000 us, not paper's 1250), and report.md and
     fit.json say what reading did. The late rows cost the linear fit nothing: it gives the
     values it gives on the same rig logged without them to 0.3 %, within 5 % of the truth."""
-    from dataclasses import replace
 
-    from twolink_gym.identify import identify
 
-    sys.path.insert(0, str(ROOT / "tests"))
-    try:
-        import rig_writer as W
-    finally:
-        sys.path.remove(str(ROOT / "tests"))
     spec = W.RigSpec(duration=16.0, late=30, gaps=((12.0, 0.2),), zero="down",
                      extra_columns=True, seed=21)
     run = W.run_rig(spec)
@@ -474,9 +460,6 @@ def test_a_rig_log_with_late_rows_drift_a_gap_and_the_hanging_zero(tmp_path):
 def test_the_base_scenario_takes_the_logs_period():
     """scenario_at_log_period: the log's period rounded to whole microseconds; the plant step
     shrinks to a common divisor when it must; a period sharing no step of 10 us is refused."""
-    from twolink_gym.errors import InputError
-    from twolink_gym.identify.timebase import scenario_at_log_period
-    from twolink_gym.riglog import RigLog
 
     def log(period: float) -> RigLog:
         t = np.arange(400) * period

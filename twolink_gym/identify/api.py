@@ -117,7 +117,7 @@ def scenario_value(scenario: Scenario, name: str) -> float:
     ``regressor.PARAM_NAMES``; units in :class:`IdentifyResult`)."""
     values = scenario_params(scenario)
     if name not in values:
-        raise ValueError(f"unknown parameter {name!r}; known: {list(values)}")
+        raise InputError(f"unknown parameter {name!r}; known: {list(values)}")
     return float(values[name])
 
 

@@ -16,9 +16,17 @@ from __future__ import annotations
 import argparse
 import math
 
+import numpy as np
+
 from ..commands import Command, UsageError, new_parser
+from ..files import output_file
 from ..riglog import ZEROS
+from ..scenarios import get_scenario
 from ..validation import real_arg, seed_arg
+from .api import identify, verdict_lines
+from .baseparams import BASE_NAMES, BASE_UNITS, LINK_NAMES, LINK_UNITS
+from .design import design_excitation, write_design
+from .report import param_unit
 
 __all__ = ["COMMAND"]
 
@@ -100,10 +108,6 @@ def _check(args: argparse.Namespace) -> None:
 
 
 def _design(args: argparse.Namespace) -> int:
-    from ..files import output_file
-    from ..scenarios import get_scenario
-    from .design import design_excitation, write_design
-
     path = output_file(args.design, "--design", suffix=".csv", create_folder=False)
     scenario = get_scenario(args.scenario or "paper", name="--scenario")
     duration = 30.0 if args.duration is None else args.duration
@@ -124,7 +128,6 @@ def _run(args: argparse.Namespace) -> int:
     _check(args)
     if args.design is not None:
         return _design(args)
-    from .api import identify
 
     res = identify(args.log, args.out, scenario=args.scenario or "paper",
                    validate=args.validate, model=args.model or "rigid",
@@ -139,16 +142,12 @@ def _run(args: argparse.Namespace) -> int:
         print(f"  {n:<16} {_fmt(res.values[i]):>10}  {_fmt(res.stderr[i]):>10}  "
               f"{_fmt(res.base_values[i]):>8}  {units[n]}{mark}")
     if res.links is not None:
-        from .baseparams import LINK_NAMES, LINK_UNITS
-
         print("  a consistent arm with these base parameters (scenario.toml):")
         for n, u in zip(LINK_NAMES, LINK_UNITS, strict=True):
             print(f"  {n:<16} {_fmt(getattr(res.links, n)):>10}  {u}")
     print(f"held-out data, {res.held_out_source}: RMS angle error joint 1 / 2 "
           f"fitted {_mrad(res.rms_fitted)} mrad, base {_mrad(res.rms_base)} mrad")
     if res.verdict is not None:
-        from .api import verdict_lines
-
         print("the paper's verdict on your rig:")
         for line in verdict_lines(res.verdict):
             print(f"  {line}")
@@ -161,16 +160,11 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _units(names: tuple[str, ...]) -> list[str]:
-    from .baseparams import BASE_NAMES, BASE_UNITS
-    from .report import param_unit
-
     base_units = dict(zip(BASE_NAMES, BASE_UNITS, strict=True))
     return [base_units.get(n) or param_unit(n) for n in names]
 
 
 def _mrad(v: object) -> str:
-    import numpy as np
-
     return " / ".join(f"{x * 1e3:.3g}" for x in np.asarray(v, dtype=float))
 
 

@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import InputError
 from ..files import atomic_output
 from ..scenarios import Scenario, get_scenario
 from ..trajectories import (
@@ -78,7 +79,7 @@ def regressor_condition(traj: FourierSeries, scenario: str | Scenario = "paper",
     vanishes).
     """
     if not isinstance(traj, FourierSeries):
-        raise ValueError(f"traj must be a FourierSeries, got {type(traj).__name__}")
+        raise InputError(f"traj must be a FourierSeries, got {type(traj).__name__}")
     scen = get_scenario(scenario)
     n = check_int("n_samples", n_samples, low=8)
     t = np.arange(n) * (traj.period / n)
@@ -219,12 +220,12 @@ def write_design(path: str | os.PathLike[str], traj: FourierSeries, duration: fl
     folder that does not exist.
     """
     if not isinstance(traj, FourierSeries):
-        raise ValueError(f"traj must be a FourierSeries, got {type(traj).__name__}")
+        raise InputError(f"traj must be a FourierSeries, got {type(traj).__name__}")
     duration = check_real("duration", duration, low=0.0, low_open=True)
     dt = check_real("control_period", control_period, low=0.0, low_open=True)
     n = int(round(duration / dt))
     if not 2 <= n <= MAX_DESIGN_ROWS:
-        raise ValueError(f"duration / control_period must give 2 to {MAX_DESIGN_ROWS:g} rows, "
+        raise InputError(f"duration / control_period must give 2 to {MAX_DESIGN_ROWS:g} rows, "
                          f"got {n} (duration={duration:g} s, control_period={dt:g} s)")
     t = np.arange(n) * dt
     q, dq, ddq = traj.evaluate(t)

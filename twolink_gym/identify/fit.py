@@ -68,6 +68,7 @@ from typing import Any, Protocol
 import numpy as np
 from scipy import optimize, signal
 
+from ..errors import InputError
 from ..scenarios import Scenario
 from .regressor import I_B, I_FC, I_J, I_PAYLOAD, N_PARAMS, PARAM_NAMES, regressor
 from .timebase import grid_ticks
@@ -215,10 +216,10 @@ def log_arrays(log: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         q = np.asarray(log.q, dtype=np.float64)
         tau = np.asarray(log.tau, dtype=np.float64)
     except AttributeError:
-        raise ValueError("log must have t (n,), q (n, 2) and tau (n, 2) (a RigLog)") from None
+        raise InputError("log must have t (n,), q (n, 2) and tau (n, 2) (a RigLog)") from None
     n = t.shape[0] if t.ndim == 1 else -1
     if n < MIN_LOG_ROWS or q.shape != (n, 2) or tau.shape != (n, 2):
-        raise ValueError(f"log: t must be (n,) with n >= {MIN_LOG_ROWS} and q, tau (n, 2); got "
+        raise InputError(f"log: t must be (n,) with n >= {MIN_LOG_ROWS} and q, tau (n, 2); got "
                          f"{t.shape}, {q.shape}, {tau.shape}")
     return t, q, tau
 
@@ -256,9 +257,9 @@ def _log_dt(log: Any) -> float:
     try:
         dt = float(log.dt)
     except AttributeError:
-        raise ValueError("log must have dt, its control period [s] (a RigLog)") from None
+        raise InputError("log must have dt, its control period [s] (a RigLog)") from None
     if not (math.isfinite(dt) and dt > 0):
-        raise ValueError(f"log.dt must be a finite number > 0, got {dt!r}")
+        raise InputError(f"log.dt must be a finite number > 0, got {dt!r}")
     return dt
 
 
@@ -302,10 +303,10 @@ def prepare(log: _Log, base: Scenario, *, cutoff_hz: float | None = None,
     else:
         cutoff = float(cutoff_hz)
         if not (math.isfinite(cutoff) and 0 < cutoff < 0.5 * fs):
-            raise ValueError(f"cutoff_hz must be in (0, {0.5 * fs:g}) Hz, got {cutoff_hz!r}")
+            raise InputError(f"cutoff_hz must be in (0, {0.5 * fs:g}) Hz, got {cutoff_hz!r}")
     n_edge = int(math.ceil(2.0 * fs / cutoff))
     if n <= 2 * n_edge + min_rows:
-        raise ValueError(f"log too short: {n} rows, the filter at {cutoff:g} Hz needs more "
+        raise InputError(f"log too short: {n} rows, the filter at {cutoff:g} Hz needs more "
                          f"than {2 * n_edge + min_rows}")
     lat = _latency(t, base) if latency is None else float(latency)
     sos = signal.butter(FILTER_ORDER, cutoff, fs=fs, output="sos")
@@ -329,7 +330,7 @@ def fit_linear(log: _Log, base: Scenario, *, cutoff_hz: float | None = None,
     the limit within which a torque counts as saturated; ``fix`` pins parameters by name.
     """
     if not isinstance(base, Scenario):
-        raise ValueError(f"base must be a Scenario, got {type(base).__name__}")
+        raise InputError(f"base must be a Scenario, got {type(base).__name__}")
     pre = prepare(log, base, cutoff_hz=cutoff_hz, latency=latency, min_rows=10 * N_PARAMS)
     n, fs = pre.t.size, 1.0 / pre.dt
     cutoff, n_edge, lat, finite = pre.cutoff_hz, pre.n_edge, pre.latency, pre.finite
@@ -375,7 +376,7 @@ def fit_linear(log: _Log, base: Scenario, *, cutoff_hz: float | None = None,
     theta = theta0.copy()
     for k, v in (fix or {}).items():
         if k not in names:
-            raise ValueError(f"fix: unknown parameter {k!r}; allowed: {names}")
+            raise InputError(f"fix: unknown parameter {k!r}; allowed: {names}")
         theta[names.index(k)] = float(v)
         fixed[names.index(k)] = True
     rows = [np.nonzero(mask[:, j])[0] for j in range(2)]
@@ -384,7 +385,7 @@ def fit_linear(log: _Log, base: Scenario, *, cutoff_hz: float | None = None,
     joint_of_row = np.concatenate([np.full(rows[j].size, j) for j in range(2)])
     time_of_row = np.concatenate(rows)
     if A.shape[0] < 10 * N_PARAMS:
-        raise ValueError(f"only {A.shape[0]} usable samples after the exclusions {excluded}")
+        raise InputError(f"only {A.shape[0]} usable samples after the exclusions {excluded}")
     tau_rms = float(np.sqrt(np.mean(b * b))) or 1.0
     for j in range(2):
         if rows[j].size < 10 * N_PARAMS:

@@ -49,6 +49,7 @@ from typing import Any
 import numpy as np
 from scipy import optimize
 
+from ..errors import InputError
 from ..riglog import RigLog
 from ..rollout import BatchSimulator
 from ..scenarios import Scenario, Uncertainty
@@ -91,7 +92,7 @@ def with_params(base: Scenario, values: Mapping[str, float]) -> Scenario:
     """``base`` with the parameters named in ``values`` (keys of :data:`PARAM_NAMES`) set."""
     bad = set(values) - set(PARAM_NAMES)
     if bad:
-        raise ValueError(f"unknown parameter(s) {sorted(bad)}; known: {list(PARAM_NAMES)}")
+        raise InputError(f"unknown parameter(s) {sorted(bad)}; known: {list(PARAM_NAMES)}")
     p = scenario_params(base)
     p.update({k: float(v) for k, v in values.items()})
     act = {"rotor_inertia": (p["rotor_inertia_1"], p["rotor_inertia_2"]),
@@ -109,20 +110,20 @@ def _start_values(base: Scenario, start: Any) -> dict[str, float]:
     elif isinstance(start, Mapping):
         bad = set(start) - set(PARAM_NAMES)
         if bad:
-            raise ValueError(f"start: unknown parameter(s) {sorted(bad)}; known: "
+            raise InputError(f"start: unknown parameter(s) {sorted(bad)}; known: "
                              f"{list(PARAM_NAMES)}")
         out.update({k: float(v) for k, v in start.items()})
     elif hasattr(start, "names") and hasattr(start, "theta"):
         names, theta = list(start.names), np.asarray(start.theta, dtype=np.float64)
         if len(names) != theta.size:
-            raise ValueError("start: names and theta differ in length")
+            raise InputError("start: names and theta differ in length")
         return _start_values(base, dict(zip(names, theta.tolist(), strict=True)))
     elif start is not None:
-        raise ValueError(f"start must be a Scenario, a dict of parameters or a fit with names "
+        raise InputError(f"start must be a Scenario, a dict of parameters or a fit with names "
                          f"and theta, got {type(start).__name__}")
     for k, v in out.items():
         if not (math.isfinite(v) and v >= 0.0):
-            raise ValueError(f"start: {k} must be finite and >= 0, got {v!r}")
+            raise InputError(f"start: {k} must be finite and >= 0, got {v!r}")
     return out
 
 
@@ -139,7 +140,7 @@ def _check_period(t: np.ndarray, base: Scenario) -> float:
     half microsecond (the simulator's tick; a rig clock's drift of tens of ppm is below it)."""
     dt = float(np.median(np.diff(t)))
     if not abs(dt - base.control_period) <= 0.5e-6 + 1e-9 * base.control_period:
-        raise ValueError(f"log: its period {dt:g} s is not the base scenario's control period "
+        raise InputError(f"log: its period {dt:g} s is not the base scenario's control period "
                          f"{base.control_period:g} s")
     return dt
 
@@ -189,7 +190,7 @@ def _cut(t: np.ndarray, q: np.ndarray, tau: np.ndarray, ts: np.ndarray, base: Sc
     n = t.size
     m = n if window_s is None else int(round(window_s / dt))
     if m < 4 or m > n:
-        raise ValueError(f"window_s must cover 4 rows to the whole log ({4 * dt:g} to "
+        raise InputError(f"window_s must cover 4 rows to the whole log ({4 * dt:g} to "
                          f"{n * dt:g} s), got {window_s!r}")
     half = max(3, int(round(smooth_s / dt)))
     lim = base.torque_limit
@@ -212,7 +213,7 @@ def _cut(t: np.ndarray, q: np.ndarray, tau: np.ndarray, ts: np.ndarray, base: Sc
         q0.append(a)
         dq0.append(v)
     if not starts:
-        raise ValueError("log: no window is usable: " + "; ".join(r for *_, r in excluded))
+        raise InputError("log: no window is usable: " + "; ".join(r for *_, r in excluded))
     return _Windows(np.array(starts), m, np.array(q0), np.array(dq0), tuple(excluded))
 
 
@@ -378,7 +379,7 @@ class _Data:
 def _as_logs(log: Any) -> list[Any]:
     if isinstance(log, (list, tuple)):
         if not log:
-            raise ValueError("log: give at least one log")
+            raise InputError("log: give at least one log")
         return list(log)
     return [log]
 
@@ -459,7 +460,7 @@ def _drop_lost(data: list[_Data], space: ParamSpace,
                              _Windows(dw.starts[keep], dw.m, dw.q0[keep], dw.dq0[keep], ()),
                              d.log_of_window[keep], d.dt))
     if not out:
-        raise ValueError("log: the simulated arm is lost in every window at the start values")
+        raise InputError("log: the simulated arm is lost in every window at the start values")
     return out
 
 
@@ -736,11 +737,11 @@ def refine(
     :func:`shoot`'s.
     """
     if not isinstance(base, Scenario):
-        raise ValueError(f"base must be a Scenario, got {type(base).__name__}")
+        raise InputError(f"base must be a Scenario, got {type(base).__name__}")
     params = tuple(params)
     bad = [p for p in params if p not in PARAM_NAMES] or ([] if params else ["(none)"])
     if bad or len(set(params)) != len(params):
-        raise ValueError(f"params must be distinct names of {list(PARAM_NAMES)}, got "
+        raise InputError(f"params must be distinct names of {list(PARAM_NAMES)}, got "
                          f"{list(params)}")
     values0 = _start_values(base, start)
     fixed = {k: v for k, v in values0.items() if k not in params}
@@ -799,7 +800,7 @@ def _lags(t: np.ndarray, base: Scenario, sample_lag: float | np.ndarray | None) 
         return sample_lags(t, base)
     lag = np.broadcast_to(np.asarray(sample_lag, dtype=np.float64), t.shape).copy()
     if not np.all(np.isfinite(lag)) or np.any(lag < 0):
-        raise ValueError("sample_lag must be finite and >= 0 [s]")
+        raise InputError("sample_lag must be finite and >= 0 [s]")
     return lag
 
 
@@ -818,7 +819,7 @@ def predict(log: Any, scenario: Scenario, *, window_s: float | None = None,
     control period instead of requiring ``scenario``'s.
     """
     if not isinstance(scenario, Scenario):
-        raise ValueError(f"scenario must be a Scenario, got {type(scenario).__name__}")
+        raise InputError(f"scenario must be a Scenario, got {type(scenario).__name__}")
     t, q, tau = log_arrays(log)
     if match_period:
         dt = _check_period(t, scenario)

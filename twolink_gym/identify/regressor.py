@@ -33,6 +33,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ..dynamics import base_regressor, inverse_dynamics
+from ..errors import InputError
 from ..params import ArmParams
 
 __all__ = ["PARAM_NAMES", "PARAM_UNITS", "N_PARAMS", "regressor", "smooth_sign"]
@@ -74,14 +75,14 @@ def regressor(q: ArrayLike, dq: ArrayLike, ddq: ArrayLike, arm: ArmParams,
     ``known`` of shape (n, 2) [N·m], the nominal inverse dynamics M(q) ddq + c + G.
     """
     if not isinstance(arm, ArmParams):
-        raise ValueError(f"arm must be an ArmParams, got {type(arm).__name__}")
+        raise InputError(f"arm must be an ArmParams, got {type(arm).__name__}")
     vc = float(coulomb_velocity)
     if not np.isfinite(vc) or vc < 0:
-        raise ValueError(f"coulomb_velocity must be a finite number >= 0, got "
+        raise InputError(f"coulomb_velocity must be a finite number >= 0, got "
                          f"{coulomb_velocity!r}")
     q, dq, ddq = (np.atleast_2d(np.asarray(a, dtype=np.float64)) for a in (q, dq, ddq))
     if not (q.shape == dq.shape == ddq.shape) or q.ndim != 2 or q.shape[1] != 2:
-        raise ValueError(f"q, dq, ddq must all have shape (n, 2), got {q.shape}, {dq.shape}, "
+        raise InputError(f"q, dq, ddq must all have shape (n, 2), got {q.shape}, {dq.shape}, "
                          f"{ddq.shape}")
     known = inverse_dynamics(q, dq, ddq, arm)
     # a unit tip mass adds (L1^2 + L2^2, L1 L2, L2^2, L1, L2) to the base parameters

@@ -187,10 +187,10 @@ def torque_figure(path: Path, t: np.ndarray, tau: np.ndarray, tau_fit: np.ndarra
                   used: np.ndarray | None = None) -> Path:
     """Measured vs predicted joint torque [N m] of the linear fit, over time [s]; the
     prediction is drawn only where the fit used the sample (``used``, (n,) or (n, 2))."""
-    import matplotlib
+    import matplotlib  # noqa: PLC0415  import cost (about 0.4 s): only the figures need it
 
     matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # noqa: PLC0415  after matplotlib.use('Agg')
 
     with plt.style.context("default"):
         fig, axes = plt.subplots(2, 1, figsize=(10, 5.5), sharex=True)
@@ -214,10 +214,10 @@ def validation_figure(path: Path, t: np.ndarray, q: np.ndarray, q_fit: np.ndarra
                       q_base: np.ndarray, base_name: str) -> Path:
     """Measured angles [rad] on the held-out part beside the predictions of the fitted and the
     base scenario."""
-    import matplotlib
+    import matplotlib  # noqa: PLC0415  import cost (about 0.4 s): only the figures need it
 
     matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # noqa: PLC0415  after matplotlib.use('Agg')
 
     with plt.style.context("default"):
         fig, axes = plt.subplots(2, 2, figsize=(11, 5.5), sharex=True,

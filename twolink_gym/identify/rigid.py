@@ -48,6 +48,7 @@ import numpy as np
 from scipy import optimize
 
 from .. import layout as L
+from ..errors import InputError
 from ..scenarios import Scenario
 from .baseparams import (
     BASE_NAMES,
@@ -250,9 +251,9 @@ def fit_base(logs: Sequence[Any], base: Scenario, *, cutoff_hz: float | None = N
     filter cutoff, ``exclude_speed`` [rad/s] the slow-row threshold.
     """
     if not isinstance(base, Scenario):
-        raise ValueError(f"base must be a Scenario, got {type(base).__name__}")
+        raise InputError(f"base must be a Scenario, got {type(base).__name__}")
     if not logs:
-        raise ValueError("logs: give at least one log")
+        raise InputError("logs: give at least one log")
     As, bs, idx, excluded, cutoffs, lengths = base_rows(
         logs, base, cutoff_hz=cutoff_hz, exclude_speed=exclude_speed,
         torque_margin=torque_margin)
@@ -262,7 +263,7 @@ def fit_base(logs: Sequence[Any], base: Scenario, *, cutoff_hz: float | None = N
     fixed = np.zeros(N_BASE, dtype=bool)
     n_joint = [sum(b_l[j].size for b_l in bs) for j in range(2)]
     if min(n_joint) < 10 * N_BASE:
-        raise ValueError(f"logs: only {n_joint[0]} / {n_joint[1]} usable samples on joint 1 / "
+        raise InputError(f"logs: only {n_joint[0]} / {n_joint[1]} usable samples on joint 1 / "
                          f"2 after the exclusions {excluded}")
     # first pass, unweighted: the joints' residual RMS sets their weights
     rows = _stack(As, bs, idx, lengths, np.ones(2))
@@ -369,7 +370,7 @@ def refine_base(logs: Sequence[Any], base: Scenario, fit: BaseFit, *,
     least-squares fit ``fit``; ``torque_weight`` is lambda (0: the angles alone), ``fixed``
     names base parameters held at ``fit``'s values. Every log keeps its own control period."""
     if not (math.isfinite(torque_weight) and torque_weight >= 0):
-        raise ValueError(f"torque_weight must be a finite number >= 0, got {torque_weight!r}")
+        raise InputError(f"torque_weight must be a finite number >= 0, got {torque_weight!r}")
     th0 = np.asarray(fit.theta, dtype=float)
     space = base_space(th0, base, fixed)
     free = np.array([n in space.names for n in BASE_NAMES])
