@@ -35,7 +35,8 @@ import rig_writer as W
 from twolink_gym import riglog
 from twolink_gym.cli import main
 from twolink_gym.errors import InputError
-from twolink_gym.identify import api, identify
+from twolink_gym.identify import cli as identify_cli
+from twolink_gym.identify import identify
 from twolink_gym.identify.api import scenario_value
 from twolink_gym.identify.timebase import scenario_at_log_period
 from twolink_gym.riglog import RigLog
@@ -412,7 +413,7 @@ def test_zero_goes_from_the_command_line_to_the_reader(tmp_path, monkeypatch):
         seen.append(kw.get("zero"))
         raise InputError("stop here")
 
-    monkeypatch.setattr(api, "identify", fake)
+    monkeypatch.setattr(identify_cli, "identify", fake)  # the name the command calls
     log = _write_log(tmp_path / "log.csv")
     assert _cli("identify", log, "--out", tmp_path / "o", "--zero", "down")[0] == 2
     assert _cli("identify", log, "--out", tmp_path / "o")[0] == 2
