@@ -33,7 +33,16 @@ import tomllib
 
 import twolink_gym
 from twolink_gym.cli import main
-from twolink_gym.commands import Command, available_commands, load_command
+from twolink_gym.commands import (
+    EXIT_BAD_INPUT,
+    EXIT_BUG,
+    Command,
+    InputError,
+    available_commands,
+    load_command,
+    new_parser,
+    run_command,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 CODE_DIRS = ("twolink_gym", "tuning", "agents", "benchmarks")
@@ -112,14 +121,14 @@ def test_a_new_package_adds_a_command_without_touching_the_core(tmp_path):
     pkg = tmp_path / "hello_plugin"
     pkg.mkdir()
     (pkg / "__init__.py").write_text(
-        "from twolink_gym.commands import Command, new_parser\n"
+        "from twolink_gym.commands import Command, InputError, new_parser\n"
         "def _parser():\n"
         "    p = new_parser('hello', 'Say hello.')\n"
         "    p.add_argument('--times', type=int, default=1)\n"
         "    return p\n"
         "def _run(args):\n"
         "    if args.times < 1:\n"
-        "        raise ValueError(f'--times must be >= 1, got {args.times}')\n"
+        "        raise InputError(f'--times must be >= 1, got {args.times}')\n"
         "    print('hello ' * args.times)\n"
         "    return 0\n"
         "COMMAND = Command('hello', 'says hello', _parser, _run)\n")
@@ -144,8 +153,6 @@ def test_a_new_package_adds_a_command_without_touching_the_core(tmp_path):
 
 
 def test_interrupted_command_exits_130(capsys):
-    from twolink_gym.commands import new_parser, run_command
-
     def run(args):
         raise KeyboardInterrupt
 
@@ -154,10 +161,8 @@ def test_interrupted_command_exits_130(capsys):
 
 
 def test_missing_extra_is_named(capsys):
-    from twolink_gym.commands import new_parser, run_command
-
     def run(args):
-        import twolink_no_such_module  # noqa: F401
+        import twolink_no_such_module  # noqa: F401, PLC0415  the missing module, at run time
 
         return 0
 
@@ -335,3 +340,45 @@ def test_every_type_ignore_names_its_error_and_says_why():
             if "type: ignore" in line and not re.search(r"type: ignore\[[a-z,-]+\]  # \S", line):
                 bad.append(f"{path.relative_to(ROOT)}:{i}: {line.strip()}")
     assert not bad, "\n".join(bad)
+
+
+def _bug_command(exc: BaseException) -> Command:
+    def run(args):
+        raise exc
+
+    return Command("x", "x", lambda: new_parser("x", "x"), run)
+
+
+@pytest.mark.parametrize("exc", [ValueError("operands could not be broadcast together"),
+                                 IndexError("index 3 is out of bounds"), KeyError("gains")])
+def test_a_library_bug_is_not_reported_as_bad_input(exc, capsys):
+    """A plain ValueError (numpy's broadcasting error, say) or any other exception is a defect
+    of the library: exit 70 and a line that says so and where to report it, never exit 2 with
+    the message passed off as the user's mistake; ``debug=True`` (``twolink --debug``) raises
+    it with its traceback."""
+
+    assert run_command(_bug_command(exc), []) == EXIT_BUG == 70
+    err = capsys.readouterr().err
+    assert f"twolink x: internal error: {type(exc).__name__}" in err
+    assert "this is a bug in twolink-gym, not a problem with your input" in err
+    assert "twolink --debug x" in err and "Traceback" not in err
+    with pytest.raises(type(exc)):
+        run_command(_bug_command(exc), [], debug=True)
+
+
+def test_input_error_is_bad_input_and_debug_flag_reaches_the_command(capsys):
+    assert run_command(_bug_command(InputError("--steps must be >= 1, got 0")), []) == \
+        EXIT_BAD_INPUT
+    assert capsys.readouterr().err.strip() == "twolink x: error: --steps must be >= 1, got 0"
+    # the real command line: --debug before the command shows the traceback of a defect
+    code = ("import sys, twolink_gym.cli as c, twolink_gym.reproduce as r\n"
+            "def boom(*a, **k):\n    raise IndexError('a defect')\n"
+            "c.reproduce = r.reproduce = boom\n"
+            "sys.exit(c.main(sys.argv[1:]))\n")
+    plain = subprocess.run([sys.executable, "-c", code, "reproduce", "--duration", "0.1"],
+                           capture_output=True, text=True, check=False)
+    debug = subprocess.run([sys.executable, "-c", code, "--debug", "reproduce", "--duration",
+                            "0.1"], capture_output=True, text=True, check=False)
+    assert plain.returncode == 70 and "internal error: IndexError: a defect" in plain.stderr
+    assert "Traceback" not in plain.stderr
+    assert debug.returncode == 1 and "Traceback" in debug.stderr and "a defect" in debug.stderr

@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import pytest
+from matplotlib.figure import Figure
 
 from twolink_gym import Gains, simulate
 from twolink_gym.cli import main
@@ -116,7 +116,7 @@ def test_bench_forwards_its_checked_flags_to_the_benchmark(tmp_path, monkeypatch
         seen.update(kwargs)
         return {}
 
-    monkeypatch.setattr("twolink_gym.bench.speed.run_speed_benchmark", fake_run_speed_benchmark)
+    monkeypatch.setattr("twolink_gym.cli.run_speed_benchmark", fake_run_speed_benchmark)
     assert main(["bench", "--quick", "--json", str(tmp_path / "b.json"), "--wait-quiet",
                  "2.5"]) == 0
     assert seen == {"quick": True, "json_path": tmp_path / "b.json", "cold_compile": False,
@@ -127,10 +127,8 @@ def test_bench_forwards_its_checked_flags_to_the_benchmark(tmp_path, monkeypatch
     assert seen == {"quick": False, "json_path": None, "cold_compile": True, "wait_quiet": 0.0}
 
 
-def test_a_failing_figure_write_leaves_the_old_results_whole(tmp_path, monkeypatch):
+def test_a_failing_figure_write_leaves_the_old_results_whole(tmp_path, monkeypatch, capsys):
     """Fault injection: savefig dies half-way; the old figure stays, no temporary is left."""
-    from matplotlib.figure import Figure
-
     out = tmp_path / "res"
     args = ["reproduce", "--out", str(out), "--duration", "0.3", "--no-baselines",
             "--scenarios", "ideal"]
@@ -142,6 +140,6 @@ def test_a_failing_figure_write_leaves_the_old_results_whole(tmp_path, monkeypat
         raise OSError("disk full (injected)")
 
     monkeypatch.setattr(Figure, "savefig", dies_half_way)
-    with pytest.raises(OSError, match="injected"):
-        main(args)
+    assert main(args) == 1  # the machine's error: one line, exit 1 (not bad input, not a bug)
+    assert "twolink reproduce: error: disk full (injected)" in capsys.readouterr().err
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before

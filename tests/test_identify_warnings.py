@@ -17,9 +17,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import sys
-from pathlib import Path
 
+import independent_rig as rig
 import numpy as np
 import pytest
 
@@ -32,7 +31,6 @@ from twolink_gym.identify.rigid import fit_base
 from twolink_gym.identify.rigid_run import LACKS
 from twolink_gym.riglog import RigLog, log_from_rollout
 
-ROOT = Path(__file__).resolve().parents[1]
 DT = 2e-3
 BASE = tg.get_scenario("paper").replace(sensing={"mode": "exact"},
                                         timing={"control_period_us": 2000})
@@ -203,11 +201,6 @@ def rig_logs(tmp_path_factory):
     """15 s of the point-mass excitation (``twolink identify --design``) on the known world of
     tests/test_identify.py logged by the simulator, and on tests/independent_rig.py with a
     Stribeck breakaway peak: (simulator log, Stribeck rig csv)."""
-    sys.path.insert(0, str(ROOT / "tests"))
-    try:
-        import independent_rig as rig
-    finally:
-        sys.path.remove(str(ROOT / "tests"))
     exc = design_excitation(15.0)
     world = tg.get_scenario("paper").replace(
         payload=0.2, actuator=dict(rotor_inertia=0.3, viscous=0.2, coulomb=2.0))

@@ -45,6 +45,7 @@ from numpy.typing import ArrayLike
 
 from . import layout as L
 from .dynamics import gravity_terms_trig, inverse_terms_trig
+from .errors import InputError
 from .jit import jitable, njit
 from .params import ArmParams, Gains, GainSet, PerJoint
 from .trig import sincos
@@ -187,9 +188,10 @@ _control_law_nb = njit(control_law)
 
 @dataclass(frozen=True)
 class SMCGains(GainSet):
-    """Conventional SMC: ``lam`` [1/s] (surface s = de + lam e) and switching gain ``K``
-    [rad/s^2]. Defaults: ``lam = 20`` (close to the slow pole, 18.3 rad/s, of the paper's NSMC
-    surface s^2 + 50 s + 580) and ``K = 30`` (the paper's ``Kr``). The paper gives neither."""
+    r"""Conventional SMC: ``lam`` [1/s] (surface :math:`s = \dot e + \lambda e`) and switching
+    gain ``K`` [rad/s^2]. Defaults: ``lam = 20`` (close to the slow pole, 18.3 rad/s, of the
+    paper's NSMC surface :math:`s^2 + 50 s + 580`) and ``K = 30`` (the paper's ``Kr``). The
+    paper gives neither."""
 
     _strict: ClassVar[tuple[str, ...]] = ("lam", "K")
     lam: PerJoint = 20.0
@@ -210,9 +212,11 @@ class BoundaryLayerGains(GainSet):
 
 @dataclass(frozen=True)
 class SuperTwistingGains(GainSet):
-    """Super-twisting: ``lam`` [1/s], ``alpha`` [(rad/s)^(1/2)/s], ``beta`` [rad/s^3].
-    Defaults follow Levant's rule alpha = 1.5 sqrt(C), beta = 1.1 C for an assumed bound
-    C = 20 rad/s^3 on the derivative of the unmodelled acceleration: alpha = 6.7, beta = 22."""
+    r"""Super-twisting: ``lam`` [1/s], ``alpha`` [:math:`\sqrt{\mathrm{rad/s}}/\mathrm{s}`],
+    ``beta`` [rad/s^3].
+    Defaults follow Levant's rule :math:`\alpha = 1.5 \sqrt{C}`, :math:`\beta = 1.1\, C` for an
+    assumed bound :math:`C` = 20 rad/s^3 on the derivative of the unmodelled acceleration:
+    alpha = 6.7, beta = 22."""
 
     _strict: ClassVar[tuple[str, ...]] = ("lam", "alpha", "beta")
     lam: PerJoint = 20.0
@@ -273,7 +277,7 @@ class KernelController(Controller):
 
     def __post_init__(self) -> None:
         if not isinstance(self.model, ArmParams):
-            raise ValueError(f"model must be an ArmParams, got {type(self.model).__name__}")
+            raise InputError(f"model must be an ArmParams, got {type(self.model).__name__}")
         gt = self.gains_type
         if gt is not None:
             g = getattr(self, "gains")  # noqa: B009 (declared by subclasses)
@@ -282,7 +286,7 @@ class KernelController(Controller):
             elif isinstance(g, dict):
                 object.__setattr__(self, "gains", gt.from_dict(g))
             elif not isinstance(g, gt):
-                raise ValueError(
+                raise InputError(
                     f"gains for controller {self.name!r} must be a {gt.__name__} (fields "
                     f"{list(gt.names())}), got {type(g).__name__}"
                 )
@@ -327,10 +331,10 @@ class KernelController(Controller):
             state = np.zeros((n, L.N_CSTATE))
         elif not (isinstance(state, np.ndarray) and state.dtype == np.float64
                   and state.shape == (n, L.N_CSTATE)):
-            raise ValueError(f"state must be a float64 array of shape ({n}, {L.N_CSTATE}) "
+            raise InputError(f"state must be a float64 array of shape ({n}, {L.N_CSTATE}) "
                              f"(updated in place), got {getattr(state, 'shape', type(state))}")
         elif not np.all(np.isfinite(state)):
-            raise ValueError("state must contain only finite values (no NaN or inf)")
+            raise InputError("state must contain only finite values (no NaN or inf)")
         cp, mp = self.kernel_params(), self.model_params()
         tau = np.empty((n, 2))
         slide = np.empty((n, 2))
@@ -457,26 +461,26 @@ def make_controller(spec: str | Controller, gains: Any = None, **options: Any) -
     """
     if isinstance(spec, PythonController):
         if gains is not None or options:
-            raise ValueError("gains and options cannot be given with a PythonController")
+            raise InputError("gains and options cannot be given with a PythonController")
         return spec
     if isinstance(spec, KernelController):
         if options:
-            raise ValueError("options cannot be given with a controller instance")
+            raise InputError("options cannot be given with a controller instance")
         return spec if gains is None else spec.with_gains(gains)
     if isinstance(spec, str):
         cls = CONTROLLERS.get(spec.lower())
         if cls is None:
-            raise ValueError(f"controller must be one of {sorted(CONTROLLERS)} or a Controller, "
+            raise InputError(f"controller must be one of {sorted(CONTROLLERS)} or a Controller, "
                              f"got {spec!r}")
         if cls.gains_type is None and gains is not None:
-            raise ValueError(f"controller {spec!r} takes no gains")
+            raise InputError(f"controller {spec!r} takes no gains")
         allowed = {f.name for f in dataclasses.fields(cls)} - {"gains"}
         bad = set(options) - allowed
         if bad:
-            raise ValueError(f"unknown option(s) {sorted(bad)} for controller {spec!r}; "
+            raise InputError(f"unknown option(s) {sorted(bad)} for controller {spec!r}; "
                              f"allowed: {sorted(allowed)}")
         if cls.gains_type is None:
             return cls(**options)
         return cls(gains=gains, **options)  # type: ignore[call-arg]  # cls has gains_type: a gains field
-    raise ValueError(f"controller must be a name in {sorted(CONTROLLERS)} or a Controller, got "
+    raise InputError(f"controller must be a name in {sorted(CONTROLLERS)} or a Controller, got "
                      f"{type(spec).__name__}")

@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import tomli_w
 import tomllib
 
 from . import layout as L
@@ -70,34 +71,37 @@ def _arr(v: PerJoint) -> np.ndarray:
 
 @dataclass(frozen=True)
 class ActuatorParams:
-    """Maxon EC 45 flat motor + harmonic drive per joint, seen from the joint (docs/design.md §2).
+    r"""Maxon EC 45 flat motor + harmonic drive per joint, seen from the joint (docs/design.md §2).
 
     The paper names only "Maxon EC45 + harmonic drive"; the defaults are the EC 45 flat 50 W,
     24 V winding (maxon catalogue page "EC 45 flat, 50 W") behind a Harmonic Drive CSF-17-100
     (HD product page / CSF-CSG catalogue, rating table 1). ``docs/hardware.md`` lists every
     number with its source and how certain it is. Field by field:
 
-    - ``rotor_inertia`` [kg m^2]: (J_rotor + J_wave_generator) N^2 = (135 g cm^2, maxon; + 79
-      g cm^2, CSF-17 rating table) x 100^2 = 0.214. Added to the *plant's* inertia diagonal only
-      (the controller's model does not know it).
-    - ``viscous`` [N m s/rad] 0.3 and ``coulomb`` [N m] 1.0: joint friction tau_f = b dq +
-      F_c s(dq), s(v) = v / sqrt(v^2 + v_c^2), ``coulomb_velocity`` v_c = 0.01 rad/s (a
-      modelling choice). The paper gives no friction. The datasheets bound Coulomb friction at
-      the joint to 0.86 N m (motor no-load current x k_t x N) up to 3.4 N m (the gear's
-      starting torque x N); the motor's no-load loss alone is 0.13 N m s/rad viscous. The
+    - ``rotor_inertia`` [kg m^2]: :math:`(J_\mathrm{rotor} + J_\mathrm{wave\ generator})\,N^2
+      = (135 + 79)\,\mathrm{g\,cm^2} \times 100^2 = 0.214\,\mathrm{kg\,m^2}` (rotor: maxon;
+      wave generator: CSF-17 rating table). Added to the *plant's* inertia diagonal only (the
+      controller's model does not know it).
+    - ``viscous`` [N m s/rad] 0.3 and ``coulomb`` [N m] 1.0: joint friction
+      :math:`\tau_f = b\,\dot q + F_c\,s(\dot q)`, :math:`s(v) = v / \sqrt{v^2 + v_c^2}`,
+      ``coulomb_velocity`` :math:`v_c` = 0.01 rad/s (a modelling choice). The paper gives no
+      friction. The datasheets bound Coulomb friction at the joint to 0.86 N m (the motor's
+      no-load current :math:`\times\, k_t N`) up to 3.4 N m (the gear's starting torque
+      :math:`\times\, N`); the motor's no-load loss alone is 0.13 N m s/rad viscous. The
       defaults are estimates inside those bounds; ``benchmarks/CALIBRATION.md`` shows how the
       comparison changes across them.
-    - ``torque_limit`` [N m] 40: the drive's 15 A peak (ESCON 50/5 class, an assumption) x
-      k_t x N x 0.7 efficiency = 38 N m, below the gear's 54 N m repeated peak, rounded to 40
-      (which also matches the swing of the paper's Fig. 9).
+    - ``torque_limit`` [N m] 40: the drive's 15 A peak (ESCON 50/5 class, an assumption)
+      :math:`\times\, k_t N \times` 0.7 efficiency = 38 N m, below the gear's 54 N m repeated
+      peak, rounded to 40 (which also matches the swing of the paper's Fig. 9).
     - ``gear_ratio`` 100 (CSF-17-100; the paper gives none); ``torque_constant`` 0.036 N m/A
       (= back-EMF constant in SI), ``resistance`` 0.94 ohm, ``inductance`` 0.36 mH (maxon, 24 V
       winding, phase to phase); ``supply_voltage`` 24 V (the winding's nominal voltage).
-    - ``current_loop=True``: L di/dt = V - R i - k_t N dq per motor, a PI current controller at
-      the plant rate (20 kHz at the 50 us step) on the current filtered by a 2nd-order filter
-      (zeta = 0.9, omega0 = 3000 rad/s, paper section 5.2), PI gains from pole-zero
-      cancellation at ``current_bandwidth`` = 1000 rad/s (Kp = L w, Ki = R w; a choice: below
-      the 3000 rad/s feedback filter). The current limit is ``torque_limit / (k_t N)``.
+    - ``current_loop=True``: :math:`L\,di/dt = V - R\,i - k_t N \dot q` per motor, a PI
+      current controller at the plant rate (20 kHz at the 50 us step) on the current filtered
+      by a 2nd-order filter (:math:`\zeta` = 0.9, :math:`\omega_0` = 3000 rad/s, paper section
+      5.2), PI gains from pole-zero cancellation at ``current_bandwidth`` :math:`\omega` = 1000
+      rad/s (:math:`K_p = L\omega`, :math:`K_i = R\omega`; a choice: below the 3000 rad/s
+      feedback filter). The current limit is ``torque_limit / (k_t N)``.
     """
 
     enabled: bool = True
@@ -126,7 +130,7 @@ class ActuatorParams:
                                                    low_open=True))
         for n in ("enabled", "current_loop"):
             if not isinstance(getattr(self, n), bool):
-                raise ValueError(f"{n} must be true or false, got {getattr(self, n)!r}")
+                raise InputError(f"{n} must be true or false, got {getattr(self, n)!r}")
 
     @property
     def current_limit(self) -> float:
@@ -170,7 +174,7 @@ class SensingParams:
                                                    low_open=True))
         for n in ("filter_velocity", "filter_angle"):
             if not isinstance(getattr(self, n), bool):
-                raise ValueError(f"{n} must be true or false, got {getattr(self, n)!r}")
+                raise InputError(f"{n} must be true or false, got {getattr(self, n)!r}")
 
 
 @dataclass(frozen=True)
@@ -236,7 +240,7 @@ class Uncertainty:
         lo, hi = check_per_joint("disturbance_frequency", tuple(self.disturbance_frequency),
                                  low=0.0, low_open=True)
         if hi < lo:
-            raise ValueError(f"disturbance_frequency must be (low, high) with low <= high, got "
+            raise InputError(f"disturbance_frequency must be (low, high) with low <= high, got "
                              f"{(lo, hi)}")
         object.__setattr__(self, "disturbance_frequency", (lo, hi))
 
@@ -274,7 +278,7 @@ class Limits:
         for n in ("max_error", "max_speed"):
             v = getattr(self, n)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or math.isnan(v) or v <= 0:
-                raise ValueError(f"{n} must be a number > 0 (inf switches the bound off), "
+                raise InputError(f"{n} must be a number > 0 (inf switches the bound off), "
                                  f"got {v!r}")
             object.__setattr__(self, n, float(v))
 
@@ -318,10 +322,10 @@ class Scenario:
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
-            raise ValueError(f"name must be a non-empty string, got {self.name!r}")
+            raise InputError(f"name must be a non-empty string, got {self.name!r}")
         for sec, cls in _SECTIONS.items():
             if not isinstance(getattr(self, sec), cls):
-                raise ValueError(f"{sec} must be a {cls.__name__}, got "
+                raise InputError(f"{sec} must be a {cls.__name__}, got "
                                  f"{type(getattr(self, sec)).__name__}")
         object.__setattr__(self, "payload", check_real("payload", self.payload, low=0.0))
         step = self.plant_step_us
@@ -330,10 +334,10 @@ class Scenario:
             periods.append(("sensing.period_us", self.sensing.period_us))
         for label, period in periods:
             if period % step:
-                raise ValueError(f"{label} ({period}) must be a multiple of the plant step "
+                raise InputError(f"{label} ({period}) must be a multiple of the plant step "
                                  f"({step} us)")
         if self.current_loop and step > 50:
-            raise ValueError(f"timing.plant_step_us must be <= 50 with the current loop on "
+            raise InputError(f"timing.plant_step_us must be <= 50 with the current loop on "
                              f"(its PI runs at 20 kHz), got {step}")
 
     # --- derived quantities ------------------------------------------------------------------
@@ -456,11 +460,11 @@ class Scenario:
         ``ValueError``; a field's message starts with its section, e.g. ``[arm] m1 must be``.
         """
         if not isinstance(data, dict):
-            raise ValueError(f"scenario data must be a table, got {type(data).__name__}")
+            raise InputError(f"scenario data must be a table, got {type(data).__name__}")
         base = base if base is not None else cls()
         unknown = set(data) - set(_SECTIONS) - {"name", "payload"}
         if unknown:
-            raise ValueError(f"unknown scenario section(s) {sorted(unknown)}; allowed: "
+            raise InputError(f"unknown scenario section(s) {sorted(unknown)}; allowed: "
                              f"{sorted([*_SECTIONS, 'name', 'payload'])}")
         changes: dict[str, Any] = {k: data[k] for k in ("name", "payload") if k in data}
         for sec, sec_cls in _SECTIONS.items():
@@ -468,11 +472,11 @@ class Scenario:
                 continue
             sub = data[sec]
             if not isinstance(sub, dict):
-                raise ValueError(f"scenario section [{sec}] must be a table")
+                raise InputError(f"scenario section [{sec}] must be a table")
             allowed = {f.name for f in dataclasses.fields(sec_cls)}
             bad = set(sub) - allowed
             if bad:
-                raise ValueError(f"unknown field(s) {sorted(bad)} in [{sec}]; allowed: "
+                raise InputError(f"unknown field(s) {sorted(bad)} in [{sec}]; allowed: "
                                  f"{sorted(allowed)}")
             vals = {k: tuple(v) if isinstance(v, list) else v for k, v in sub.items()}
             changes[sec] = _in_section(sec, lambda s=sec, v=vals: dataclasses.replace(
@@ -517,7 +521,7 @@ class Scenario:
             check_finite_tree("scenario", {k: v for k, v in data.items() if k != "limits"})
             base_name = data.pop("extends", None)
             if base_name is not None and base_name not in SCENARIO_NAMES:
-                raise ValueError(f"extends must be one of {list(SCENARIO_NAMES)}, got "
+                raise InputError(f"extends must be one of {list(SCENARIO_NAMES)}, got "
                                  f"{base_name!r}")
             base = _builtin(base_name) if base_name else None
             return cls.from_dict(data, base=base)
@@ -526,12 +530,10 @@ class Scenario:
 
     def save(self, path: str | Path) -> None:
         """Write the scenario as TOML, atomically (a temporary file renamed over ``path``)."""
-        import tomli_w
-
         try:
             atomic_write_text(path, tomli_w.dumps(self.to_dict()), name="scenario file")
         except OSError as exc:  # e.g. a folder that takes no files (/proc, a read-only mount)
-            raise ValueError(f"scenario file: cannot write {str(path)!r}: "
+            raise InputError(f"scenario file: cannot write {str(path)!r}: "
                              f"{exc.strerror or exc}") from None
 
     # --- packing for the kernel ----------------------------------------------------------------

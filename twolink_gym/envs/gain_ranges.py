@@ -46,7 +46,9 @@ from collections.abc import Mapping
 import numpy as np
 
 from ..controllers import CONTROLLERS
+from ..errors import InputError
 from ..params import GainSet
+from ..rollout import evaluate
 
 __all__ = ["GAIN_RANGE_FACTORS", "TUNED_GAINS", "GainRange", "gain_ranges", "scan"]
 
@@ -88,13 +90,14 @@ class GainRange:
 
 def gain_ranges(controller: str, overrides: Mapping[str, tuple[float, float]] | None = None
                 ) -> tuple[GainRange, ...]:
-    """The ranges of ``controller``'s tuned gains, in action order.
+    r"""The ranges of ``controller``'s tuned gains, in action order.
 
     ``overrides`` maps a gain name to its own ``(low, high)``, 0 < low <= high: centre
-    sqrt(low high), factor sqrt(high / low) (low == high fixes the gain).
+    :math:`\sqrt{\mathrm{low} \cdot \mathrm{high}}`, factor :math:`\sqrt{\mathrm{high} /
+    \mathrm{low}}` (low == high fixes the gain).
     """
     if controller not in GAIN_RANGE_FACTORS:
-        raise ValueError(f"controller must be one of {sorted(GAIN_RANGE_FACTORS)} for the gains "
+        raise InputError(f"controller must be one of {sorted(GAIN_RANGE_FACTORS)} for the gains "
                          f"env, got {controller!r}")
     gt: type[GainSet] = CONTROLLERS[controller].gains_type  # type: ignore[assignment]  # has gains
     default = gt()
@@ -102,7 +105,7 @@ def gain_ranges(controller: str, overrides: Mapping[str, tuple[float, float]] | 
     overrides = dict(overrides or {})
     bad = sorted(set(overrides) - set(names))
     if bad:
-        raise ValueError(f"gain_ranges: unknown gain(s) {bad} for {controller!r}; tuned gains: "
+        raise InputError(f"gain_ranges: unknown gain(s) {bad} for {controller!r}; tuned gains: "
                          f"{list(names)}")
     out = []
     for n in names:
@@ -111,10 +114,10 @@ def gain_ranges(controller: str, overrides: Mapping[str, tuple[float, float]] | 
             try:
                 lo, hi = (float(v) for v in rng)
             except (TypeError, ValueError):
-                raise ValueError(f"gain_ranges[{n!r}] must be a pair (low, high), got "
+                raise InputError(f"gain_ranges[{n!r}] must be a pair (low, high), got "
                                  f"{rng!r}") from None
             if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 < lo <= hi):
-                raise ValueError(f"gain_ranges[{n!r}] must satisfy 0 < low <= high (finite), "
+                raise InputError(f"gain_ranges[{n!r}] must satisfy 0 < low <= high (finite), "
                                  f"got {rng!r}")
             out.append(GainRange(n, math.sqrt(lo * hi), math.sqrt(hi / lo)))
         else:
@@ -129,8 +132,6 @@ def scan(controller: str, scenario: str = "paper", factors: np.ndarray | None = 
 
     Returns ``{"factors": (F,), gain: (F, 2) array of (diverged, rms_error)}``.
     """
-    from ..rollout import evaluate
-
     if factors is None:
         factors = np.geomspace(0.01, 100.0, 41)
     gt: type[GainSet] = CONTROLLERS[controller].gains_type  # type: ignore[assignment]  # has gains

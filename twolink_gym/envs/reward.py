@@ -36,6 +36,8 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import InputError
+from ..rollout import simulate
 from ..scenarios import Scenario, get_scenario
 from ..validation import check_choice, check_real
 
@@ -92,13 +94,16 @@ class RewardWeights:
 
 @dataclass(frozen=True)
 class RewardRefs:
-    """Normalising references of the reward, measured at the baseline (:func:`measure_reward_refs`).
+    r"""Normalising references of the reward, measured at the baseline
+    (:func:`measure_reward_refs`).
 
-    ``error`` e_ref [rad] = sqrt(mean_j rms_error_j^2); ``tv_rate`` TV_ref [N m/s] =
-    mean_j tv_rate_j; ``dtau_sq`` [N^2 m^2] = mean over joints and control steps of the squared
-    torque change; ``torque`` tau_ref [N m] = sqrt(mean_j rms_torque_j^2). Means are also over
-    the seeds the references were measured on. Each in [1e-9, 1e9] (the lower bound keeps a
-    normalised term finite: 1e-200 would overflow).
+    ``error`` :math:`e_\mathrm{ref} = \sqrt{\operatorname{mean}_j \mathrm{rms\_error}_j^2}` [rad];
+    ``tv_rate`` :math:`\mathrm{TV}_\mathrm{ref} = \operatorname{mean}_j \mathrm{tv\_rate}_j`
+    [N m/s]; ``dtau_sq`` [N^2 m^2] = mean over joints and control steps of the squared torque
+    change; ``torque``
+    :math:`\tau_\mathrm{ref} = \sqrt{\operatorname{mean}_j \mathrm{rms\_torque}_j^2}` [N m].
+    Means are also over the seeds the references were measured on. Each in [1e-9, 1e9] (the
+    lower bound keeps a normalised term finite: 1e-200 would overflow).
     """
 
     error: float
@@ -133,8 +138,6 @@ def measure_reward_refs(scenario: str | Scenario = "paper", seeds: Sequence[int]
     ``seeds`` default: ``range(8)`` if the scenario draws a world from its seed, else ``[0]``.
     ``duration`` [s] of each run.
     """
-    from ..rollout import simulate
-
     scen = get_scenario(scenario)
     if seeds is None:
         seeds = [0] if scen.uncertainty.is_zero else list(range(8))
@@ -142,7 +145,7 @@ def measure_reward_refs(scenario: str | Scenario = "paper", seeds: Sequence[int]
     for s in seeds:
         run = simulate("ncsmc", scenario=scen, seed=s, trajectory=trajectory, duration=duration)
         if run.diverged:
-            raise ValueError(f"scenario: the NCSMC baseline diverges with seed {s}; give "
+            raise InputError(f"scenario: the NCSMC baseline diverges with seed {s}; give "
                              "reward_refs explicitly")
         m = run.metrics
         e2.append(m["rms_error"] ** 2)

@@ -61,6 +61,7 @@ import numpy as np
 from scipy import optimize
 
 from .. import layout as L
+from ..errors import InputError
 from ..scenarios import Scenario
 from .baseparams import (
     BASE_NAMES,
@@ -299,9 +300,9 @@ def fit_base(logs: Sequence[Any], base: Scenario, *, cutoff_hz: float | None = N
     ``exclude_speed`` [rad/s] the slow-row threshold.
     """
     if not isinstance(base, Scenario):
-        raise ValueError(f"base must be a Scenario, got {type(base).__name__}")
+        raise InputError(f"base must be a Scenario, got {type(base).__name__}")
     if not logs:
-        raise ValueError("logs: give at least one log")
+        raise InputError("logs: give at least one log")
     if cutoff_hz is not None:
         return _fit_at(logs, base, cutoff_hz, exclude_speed, torque_margin)
     fs = min(1.0 / float(np.median(np.diff(np.asarray(lg.t, dtype=float)))) for lg in logs)
@@ -315,7 +316,7 @@ def fit_base(logs: Sequence[Any], base: Scenario, *, cutoff_hz: float | None = N
             continue
         fits.append((replay_rms(logs, base, fit.theta), fit))
     if not fits:
-        raise ValueError("logs: no filter cutoff fits: " + "; ".join(failed))
+        raise InputError("logs: no filter cutoff fits: " + "; ".join(failed))
     scores = {float(f.cutoff_hz[0]): r for r, f in fits}
     best = min(fits, key=lambda rf: rf[0])[1]
     return dataclasses.replace(best, cutoff_scores=scores)
@@ -333,7 +334,7 @@ def _fit_at(logs: Sequence[Any], base: Scenario, cutoff_hz: float,
     fixed = np.zeros(N_BASE, dtype=bool)
     n_joint = [sum(b_l[j].size for b_l in bs) for j in range(2)]
     if min(n_joint) < 10 * N_BASE:
-        raise ValueError(f"logs: only {n_joint[0]} / {n_joint[1]} usable samples on joint 1 / "
+        raise InputError(f"logs: only {n_joint[0]} / {n_joint[1]} usable samples on joint 1 / "
                          f"2 after the exclusions {excluded}")
     # first pass, unweighted: the joints' residual RMS sets their weights
     rows = _stack(As, bs, idx, lengths, np.ones(2))
@@ -442,7 +443,7 @@ def refine_base(logs: Sequence[Any], base: Scenario, fit: BaseFit, *,
     least-squares fit ``fit``; ``torque_weight`` is lambda (0: the angles alone), ``fixed``
     names base parameters held at ``fit``'s values. Every log keeps its own control period."""
     if not (math.isfinite(torque_weight) and torque_weight >= 0):
-        raise ValueError(f"torque_weight must be a finite number >= 0, got {torque_weight!r}")
+        raise InputError(f"torque_weight must be a finite number >= 0, got {torque_weight!r}")
     th0 = np.asarray(fit.theta, dtype=float)
     space = base_space(th0, base, fixed)
     free = np.array([n in space.names for n in BASE_NAMES])
