@@ -53,7 +53,7 @@ NEEDS = re.compile(r"[Nn]eeds (no extra|the (`[\w-]+`(?:(?:, | and )`[\w-]+`)*) 
 DOCTEST_MODULES = [
     "twolink_gym.rollout", "twolink_gym.params", "twolink_gym.scenarios",
     "twolink_gym.validation", "twolink_gym.verdict", "twolink_gym.files", "twolink_gym.errors",
-    "twolink_gym.export.clit", "twolink_gym.envs.gains",
+    "twolink_gym.export.clit", "twolink_gym.envs.gains", "twolink_gym.riglog",
     "twolink_gym.envs.residual", "twolink_gym.envs.torque", "tuning.api", "agents.api",
 ]
 

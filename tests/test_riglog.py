@@ -208,3 +208,33 @@ def test_cli_log_checked_up_front_and_written(tmp_path, capsys) -> None:
     np.testing.assert_array_equal(got.q, r.q_meas)
     np.testing.assert_array_equal(got.tau, r.tau)
     np.testing.assert_array_equal(got.t, r.t)
+
+
+def test_a_rig_s_own_column_names_are_mapped_by_columns(tmp_path, capsys) -> None:
+    """A rig that names its columns its own way (time, pos_meas1, ..., tau_meas1, with a tau1
+    of its own that is not the one to fit) is read with ``columns``: the named columns become
+    the format's, the rest are ignored, and the arrays are those of the same log written with
+    the format's names; bad mappings are one-line refusals."""
+    ours = _csv(tmp_path / "ours.csv", HEADER, _rows())
+    theirs_rows = [f"{i * 0.01!r},1.5,0.1,9.0,9.0,0.5,-0.5" for i in range(400)]
+    theirs = _csv(tmp_path / "theirs.csv", "time,pos_meas1,pos_meas2,tau1,tau2,tau_meas1,"
+                  "tau_meas2", theirs_rows)
+    spec = "t=time,q1=pos_meas1,q2=pos_meas2,tau1=tau_meas1,tau2=tau_meas2"
+    cols = riglog.parse_columns(spec)
+    assert cols == {"time": "t", "pos_meas1": "q1", "pos_meas2": "q2", "tau_meas1": "tau1",
+                    "tau_meas2": "tau2"}
+    a, b = read_log(ours), read_log(theirs, columns=cols)
+    for name in ("t", "q", "tau"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    assert "tau1 (as in the file)" in " ".join(b.notes)  # the rig's own tau1 is ignored
+    with pytest.raises(InputError, match="missing required column"):
+        read_log(theirs)  # without the mapping its names are not the format's
+    for bad, needle in (("t=time,q1", "is not OURS=THEIRS"), ("x=time", "not a column of"),
+                        ("t=time,t=pos1", "names a column twice")):
+        with pytest.raises(InputError, match=needle):
+            riglog.parse_columns(bad)
+    with pytest.raises(InputError, match="are not in its header"):
+        read_log(theirs, columns={"clock": "t"})
+    # the command: --columns reaches the reader (the log is too short to fit: refused later)
+    code = main(["identify", str(theirs), "--out", str(tmp_path / "o"), "--columns", "x=time"])
+    assert code == 2 and "'x' is not a column of the format" in capsys.readouterr().err

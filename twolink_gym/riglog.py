@@ -71,7 +71,8 @@ from .errors import InputError
 from .files import atomic_output, input_file
 from .logtime import MAX_JITTER, LogConditioning, TimePlan, plan_time, resample, robust_std
 
-__all__ = ["RigLog", "read_log", "write_log", "log_from_rollout", "check_log", "condition_log",
+__all__ = ["RigLog", "read_log", "parse_columns", "write_log", "log_from_rollout", "check_log",
+           "condition_log",
            "LogConditioning", "REQUIRED_COLUMNS", "OPTIONAL_COLUMNS", "MAX_JITTER",
            "MIN_DURATION", "MIN_ROWS", "MAX_ROWS", "MAX_BYTES", "ZEROS", "RESAMPLING"]
 
@@ -429,7 +430,31 @@ def _find_bad_cell(p: Path, skip: int, cols: list[str], where: str) -> InputErro
     return InputError(f"{where}: cannot be read as numbers")
 
 
-def read_log(path: str | os.PathLike[str], name: str = "LOG", *, zero: str = "up") -> RigLog:
+def parse_columns(text: str, name: str = "--columns") -> dict[str, str]:
+    """``"t=time,q1=pos_meas1"`` as ``{"time": "t", "pos_meas1": "q1"}``: the file's column
+    for each of the format's (:data:`REQUIRED_COLUMNS`, :data:`OPTIONAL_COLUMNS`), for logs
+    whose rig names its columns its own way.
+
+    >>> parse_columns("t=time, tau1=tau_meas1")
+    {'time': 't', 'tau_meas1': 'tau1'}
+    """
+    known = REQUIRED_COLUMNS + OPTIONAL_COLUMNS
+    out: dict[str, str] = {}
+    for item in (x.strip() for x in str(text).split(",")):
+        ours, eq, theirs = (part.strip() for part in item.partition("="))
+        if not eq or not ours or not theirs:
+            raise InputError(f"{name}: {item!r} is not OURS=THEIRS (e.g. t=time,q1=pos1)")
+        if ours not in known:
+            raise InputError(f"{name}: {ours!r} is not a column of the format; the columns are "
+                             f"{', '.join(known)}")
+        if ours in out.values() or theirs in out:
+            raise InputError(f"{name}: {item!r} names a column twice")
+        out[theirs] = ours
+    return out
+
+
+def read_log(path: str | os.PathLike[str], name: str = "LOG", *, zero: str = "up",
+             columns: dict[str, str] | None = None) -> RigLog:
     """Read a log in the format of the module docstring, check it and condition its clock.
 
     ``name`` is how the caller refers to the file (``"LOG"``, ``"--log"``) in messages;
@@ -439,7 +464,10 @@ def read_log(path: str | os.PathLike[str], name: str = "LOG", *, zero: str = "up
     returned log's ``conditioning`` and ``notes``. Every refusal is an
     :class:`~twolink_gym.errors.InputError` naming ``name``, the file and the column or the
     data row (1-based; comment lines not counted) -- the full list is in the module docstring.
-    Columns outside the format are ignored and listed in :attr:`RigLog.notes`.
+    Columns outside the format are ignored and listed in :attr:`RigLog.notes`. ``columns``
+    renames the file's columns to the format's first (file's name -> format's name, as
+    :func:`parse_columns` gives it): ``{"time": "t", "pos_meas1": "q1", ...}``; a column of the
+    file that is renamed away is then ignored under its own name.
     """
     if zero not in ZEROS:
         raise InputError(f"zero must be one of {list(ZEROS)}, got {zero!r}")
@@ -448,6 +476,13 @@ def read_log(path: str | os.PathLike[str], name: str = "LOG", *, zero: str = "up
     try:
         _check_size(p, where)
         cols, skip = _header(p, where)
+        if columns:
+            absent = [c for c in columns if c not in cols]
+            if absent:
+                raise InputError(f"{where}: the columns to rename {absent} are not in its "
+                                 f"header {cols[:12]}")
+            taken = [c for c in cols if c in columns.values() and c not in columns]
+            cols = [f"{c} (as in the file)" if c in taken else columns.get(c, c) for c in cols]
         _check_header(cols, where)
         try:
             with warnings.catch_warnings():  # no data rows: said below, not as a warning

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -129,8 +129,11 @@ def _as_list(x: LogLike | Sequence[LogLike] | None) -> list[LogLike] | None:
     return list(x)
 
 
-def _read(logs: Sequence[LogLike], name: str, zero: str) -> list[RigLog]:
-    return [lg if isinstance(lg, RigLog) else read_log(lg, name, zero=zero) for lg in logs]
+def _read(logs: Sequence[LogLike], name: str, zero: str,
+          columns: Mapping[str, str] | None = None) -> list[RigLog]:
+    cols = dict(columns) if columns else None
+    return [lg if isinstance(lg, RigLog) else read_log(lg, name, zero=zero, columns=cols)
+            for lg in logs]
 
 
 def _check_flags(refine: bool, verdict: bool, figures: bool, model: str, say: object,
@@ -159,6 +162,7 @@ def identify(
     torque_weight: float | None = None,
     say: Callable[[str], None] | None = None,
     zero: str = "up",
+    columns: Mapping[str, str] | None = None,
 ) -> IdentifyResult:
     """Fit the rig behind ``log`` and write the fitted scenario and the report into ``out``.
 
@@ -175,6 +179,9 @@ def identify(
     refinement's criterion (default :data:`~twolink_gym.identify.rigid.TORQUE_WEIGHT`).
     ``say``: a function of one string for progress lines (None: quiet). ``zero``: where the
     CSV logs' angle zero is, ``"up"`` or ``"down"`` (:func:`~twolink_gym.riglog.read_log`).
+    ``columns``: the CSV logs' own column names for the format's, file's -> format's
+    (``{"time": "t", "pos_meas1": "q1", ...}``; :func:`~twolink_gym.riglog.parse_columns` reads
+    it from ``t=time,q1=pos_meas1``).
 
     Every input is checked, and ``out`` created, before the fit. Returns an
     :class:`IdentifyResult`.
@@ -194,8 +201,8 @@ def identify(
     if isinstance(tw, bool) or not isinstance(tw, (int, float)) or not (
             math.isfinite(tw) and tw >= 0):
         raise InputError(f"--torque-weight must be a finite number >= 0, got {torque_weight!r}")
-    rigs = _read(logs, "LOG", zero)
-    others = None if held is None else _read(held, "--validate", zero)
+    rigs = _read(logs, "LOG", zero, columns)
+    others = None if held is None else _read(held, "--validate", zero, columns)
     base = scenario_at_log_period(base, rigs[0])  # the fitted scenario runs at the log's period
     if model == "rigid":
         run = identify_rigid(rigs, out, base, validate=others, refine=refine,

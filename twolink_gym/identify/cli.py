@@ -2,7 +2,7 @@
 
     twolink identify LOG.csv [LOG.csv ...] --out DIR [--scenario BASE] [--model rigid]
                      [--validate LOG.csv [LOG.csv ...]] [--torque-weight W] [--no-refine]
-                     [--no-figures] [--zero {up,down}]
+                     [--no-figures] [--zero {up,down}] [--columns t=time,q1=pos1,...]
     twolink identify --design OUT.csv [--duration 30] [--scenario S] [--seed N]
 
 The first fits (:func:`twolink_gym.identify.identify`) and writes ``DIR/scenario.toml``,
@@ -20,7 +20,7 @@ import numpy as np
 
 from ..commands import Command, UsageError, new_parser
 from ..files import output_file
-from ..riglog import ZEROS
+from ..riglog import ZEROS, parse_columns
 from ..scenarios import get_scenario
 from ..validation import real_arg, seed_arg
 from .api import identify, verdict_lines
@@ -74,6 +74,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="where the logs' angle zero is: up (default; from the upward vertical, "
                         "the simulator's) or down (q1 from the hanging position, same sense; "
                         "q2 relative to link 1 either way)")
+    p.add_argument("--columns", metavar="OURS=THEIRS,...", default=None,
+                   help="the logs' own column names, e.g. t=time,q1=pos_meas1,q2=pos_meas2,"
+                        "tau1=tau_meas1,tau2=tau_meas2 (the others ignored)")
     d = p.add_argument_group("design (instead of LOG)")
     d.add_argument("--design", metavar="OUT.csv",
                    help="write an excitation reference here (the folder must exist)")
@@ -94,7 +97,9 @@ def _check(args: argparse.Namespace) -> None:
                                       ("--no-figures", args.no_figures),
                                       ("--model", args.model),
                                       ("--torque-weight", args.torque_weight),
-                                      ("--zero", args.zero)) if v is not None and v is not False]
+                                      ("--zero", args.zero),
+                                      ("--columns", args.columns))
+                 if v is not None and v is not False]
         if given:
             raise UsageError(f"{', '.join(given)} go with LOG.csv, not with --design")
     else:
@@ -132,7 +137,8 @@ def _run(args: argparse.Namespace) -> int:
     res = identify(args.log, args.out, scenario=args.scenario or "paper",
                    validate=args.validate, model=args.model or "rigid",
                    refine=not args.no_refine, figures=not args.no_figures,
-                   torque_weight=args.torque_weight, say=None, zero=args.zero or "up")
+                   torque_weight=args.torque_weight, say=None, zero=args.zero or "up",
+                   columns=parse_columns(args.columns) if args.columns else None)
     units = {n: u for n, u in zip(res.names, _units(res.names), strict=True)}
     print(f"fitted {res.source} on the base '{res.base.name}' in "
           f"{res.seconds['total']:.1f} s:")
