@@ -513,7 +513,7 @@ def test_make_controller_by_name(name):
     ctrl = tg.make_controller(name)
     cls = tg.CONTROLLERS[name]
     assert type(ctrl) is cls and ctrl.name == name
-    assert ctrl.model == tg.ArmParams()
+    assert ctrl.model is None and ctrl.arm_model() == tg.ArmParams()  # the scenario's model
     if name in GAIN_TYPES:
         assert ctrl.gains == GAIN_TYPES[name]()
         first = GAIN_TYPES[name].names()[0]

@@ -95,6 +95,9 @@ def test_identify_writes_the_fitted_general_arm(fitted):
     fit, base, truth = (base_of_scenario(s)[INERTIAL] for s in
                         (fitted.scenario, fitted.base, TRUTH))
     assert np.all(np.abs(fit - truth) < np.abs(base - truth)), (fit, base, truth)
+    # the controllers assume the fitted arm ([model]); without the file they assume the paper's
+    assert fitted.scenario.model == arm and fitted.scenario.controller_model == arm
+    assert fitted.base.model is None
     # and the fitted arm is not the paper's: its NCSMC run differs from the paper arm's
     paper = fitted.scenario.replace(arm=tg.ArmParams())
     assert not np.array_equal(_simulate(fitted).metrics["rms_error"],
@@ -186,9 +189,9 @@ def test_export_on_the_fitted_arm(fitted, tmp_path):
     """``twolink export --controller ncsmc --scenario DIR/scenario.toml``: the C compiles
     strictly (-Wall -Wextra -Werror -pedantic), its example runs, and in the loop on the fitted
     arm its torque equals the kernel's NCSMC at every control step. The command's controller
-    has its default model, the paper's arm (docs/design.md §3); the same holds for the
-    controller whose model is the fitted arm (``make_controller(..., model=fitted.arm)``,
-    exported from Python)."""
+    assumes the fitted arm (the file's ``[model]``): its C carries the fitted arm's constants
+    and gives the same torques as a controller given that model explicitly; a controller given
+    the paper's arm as its model (exported from Python) keeps it, in the C and in the loop."""
     out = tmp_path / "deploy"
     assert main(["export", "--controller", "ncsmc", "--scenario", str(fitted.path),
                  "--out", str(out)]) == 0
@@ -196,18 +199,23 @@ def test_export_on_the_fitted_arm(fitted, tmp_path):
                             tmp_path / "example", include_dirs=[out], strict=True)
     run = subprocess.run([str(prog)], capture_output=True, text=True, check=False, timeout=60)
     assert run.returncode == 0 and run.stdout.strip().splitlines()[-1] == "ok", run.stderr
-    own = tg.make_controller("ncsmc", model=fitted.scenario.arm)
-    ex = export_controller(own, scenario=fitted.scenario, out=tmp_path / "deploy_own")
-    assert repr(fitted.scenario.arm.dynamics_constants()[0]) in ex.source.read_text()
+    fitted_a1 = repr(fitted.scenario.arm.dynamics_constants()[0])
+    paper_a1 = repr(tg.ArmParams().dynamics_constants()[0])
+    assert fitted_a1 in (out / "twolink_controller.c").read_text()
+    paper = tg.make_controller("ncsmc", model=tg.ArmParams())
+    ex = export_controller(paper, scenario=fitted.scenario, out=tmp_path / "deploy_paper")
+    assert paper_a1 in ex.source.read_text() and fitted_a1 not in ex.source.read_text()
     libs = [build_shared([d / "twolink_controller.c"], tmp_path / f"lib{i}.so",
                          include_dirs=[d], strict=True)
             for i, d in enumerate((out, ex.folder))]
     scen = [fitted.scenario, fitted.scenario]
     bank = CControllerBank(libs)
     loop = run_in_loop(bank, scen, [0, 0], duration=2.0, init=bank.init)
-    ref = run_reference(["ncsmc", own], scen, [0, 0], duration=2.0)
+    own = tg.make_controller("ncsmc", model=fitted.scenario.arm)
+    ref = run_reference([own, paper], scen, [0, 0], duration=2.0)
     assert np.all(ref.status == 0) and np.all(loop.status == 0)
     assert np.all(loop.steps_done == 1000)  # 2 s at the log's 2 ms
     diff = np.abs(loop.tau - ref.tau).max()
     assert diff <= 1e-9, f"largest torque difference {diff:.3g} N m"
     np.testing.assert_array_equal(loop.q, ref.q)
+    assert not np.array_equal(ref.tau[0], ref.tau[1])  # the two models give other torques

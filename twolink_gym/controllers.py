@@ -268,16 +268,20 @@ class PythonController(Controller, abc.ABC):
 class KernelController(Controller):
     """A controller whose law runs inside the compiled kernel.
 
-    ``model`` is the controller's model of the arm (it never sees the plant's true parameters).
+    ``model`` is the controller's model of the arm (it never sees the plant's true parameters);
+    None (the default): the model of the scenario it runs in,
+    :attr:`~twolink_gym.scenarios.Scenario.controller_model` (the paper's nominal arm unless
+    the scenario has a ``[model]`` section).
     """
 
     kernel_id: ClassVar[int] = CTRL_PASSIVE
     gains_type: ClassVar[type[GainSet] | None] = None
-    model: ArmParams = field(default_factory=ArmParams, kw_only=True)
+    model: ArmParams | None = field(default=None, kw_only=True)
 
     def __post_init__(self) -> None:
-        if not isinstance(self.model, ArmParams):
-            raise InputError(f"model must be an ArmParams, got {type(self.model).__name__}")
+        if self.model is not None and not isinstance(self.model, ArmParams):
+            raise InputError(f"model must be an ArmParams or None, got "
+                             f"{type(self.model).__name__}")
         gt = self.gains_type
         if gt is not None:
             g = getattr(self, "gains")  # noqa: B009 (declared by subclasses)
@@ -300,12 +304,21 @@ class KernelController(Controller):
             cp[: arr.size] = arr.ravel()
         return cp
 
-    def model_params(self) -> np.ndarray:
-        """The controller's arm model packed for the kernel, shape (6,): ``(a1, a2, a3, g b1,
-        g b2, coriolis mode)``, its :meth:`ArmParams.dynamics_constants` (computed once here,
-        not at every control step; for point masses the same numbers the point-mass terms
-        formed) and :attr:`ArmParams.coriolis_mode`."""
-        m = self.model
+    def arm_model(self, default: ArmParams | None = None) -> ArmParams:
+        """The arm this controller's model-based terms assume: its own ``model``, else
+        ``default`` (the scenario's :attr:`~twolink_gym.scenarios.Scenario.controller_model`),
+        else the paper's nominal arm."""
+        if self.model is not None:
+            return self.model
+        return default if default is not None else ArmParams()
+
+    def model_params(self, default: ArmParams | None = None) -> np.ndarray:
+        """The controller's arm model (:meth:`arm_model` of ``default``) packed for the
+        kernel, shape (6,): ``(a1, a2, a3, g b1, g b2, coriolis mode)``, its
+        :meth:`ArmParams.dynamics_constants` (computed once here, not at every control step;
+        for point masses the same numbers the point-mass terms formed) and
+        :attr:`ArmParams.coriolis_mode`."""
+        m = self.arm_model(default)
         return np.array([*m.dynamics_constants(), m.coriolis_mode], dtype=np.float64)
 
     def with_gains(self, gains: Any) -> KernelController:

@@ -180,7 +180,13 @@ class BatchSimulator:
                 raise InputError("scenarios: all arms of one batch must share timing and "
                                  "sensing settings")
         self.plant = np.stack([row for _, row, _ in worlds])
-        self.model = np.stack(_each_once(ctrl, lambda c: c.model_params()))
+        # each arm's controller model: its controller's own, else its world's [model] (or the
+        # paper's nominal arm), packed once per distinct (controller, world) pair
+        packed: dict[tuple[int, int], np.ndarray] = {}
+        for c, w in zip(ctrl, scen, strict=True):
+            if (id(c), id(w)) not in packed:
+                packed[id(c), id(w)] = c.model_params(w.controller_model)
+        self.model = np.stack([packed[id(c), id(w)] for c, w in zip(ctrl, scen, strict=True)])
         self.cid = np.array([c.kernel_id for c in ctrl], dtype=np.int64)
         self.cparams = np.stack(_each_once(ctrl, lambda c: c.kernel_params()))
         self.tkind = np.array([t.kind for t in traj], dtype=np.int64)
@@ -266,6 +272,7 @@ class BatchSimulator:
                 self.base_scenarios[i] = specs[r]
                 self.scenarios[i] = world
                 self.plant[i] = row
+                self.model[i] = self.controllers[i].model_params(world.controller_model)
                 self.torque_limit[i] = world.torque_limit
         if trajectories is not None:
             for r, t in enumerate(per_arm("trajectories", trajectories, k)):

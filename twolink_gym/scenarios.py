@@ -13,6 +13,10 @@ ones live as TOML files in ``twolink_gym/scenario_files/`` (see :func:`get_scena
 - ``"uncertain"``: ``"paper"`` plus mass/length mismatch, a payload and an external torque
   d(t), drawn from a seed by :meth:`Scenario.realize`.
 
+An optional ``[model]`` section (:attr:`Scenario.model`, with the fields of ``[arm]``) is the
+arm the controllers' model-based terms assume; without it they assume the paper's nominal arm
+(:attr:`Scenario.controller_model`), whatever the true ``[arm]``.
+
 Actuator defaults come from public datasheets; ``docs/hardware.md`` gives each source. Where
 the paper is silent the choice is stated on the field.
 """
@@ -319,6 +323,7 @@ class Scenario:
     uncertainty: Uncertainty = field(default_factory=Uncertainty)
     limits: Limits = field(default_factory=Limits)
     payload: float = 0.0
+    model: ArmParams | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
@@ -327,6 +332,9 @@ class Scenario:
             if not isinstance(getattr(self, sec), cls):
                 raise InputError(f"{sec} must be a {cls.__name__}, got "
                                  f"{type(getattr(self, sec)).__name__}")
+        if self.model is not None and not isinstance(self.model, ArmParams):
+            raise InputError(f"model must be an ArmParams or None, got "
+                             f"{type(self.model).__name__}")
         object.__setattr__(self, "payload", check_real("payload", self.payload, low=0.0))
         step = self.plant_step_us
         periods = [("timing.control_period_us", self.timing.control_period_us)]
@@ -341,6 +349,16 @@ class Scenario:
                              f"(its PI runs at 20 kHz), got {step}")
 
     # --- derived quantities ------------------------------------------------------------------
+
+    @property
+    def controller_model(self) -> ArmParams:
+        """The arm the controllers' model-based terms assume (:math:`\\hat M`, :math:`\\hat c`,
+        :math:`\\hat G` of Eq. 12 and PD + gravity's :math:`\\hat G`): the ``[model]`` section
+        when the scenario has one (a calibrated rig's ``scenario.toml`` carries the fitted arm
+        there), else the paper's nominal arm, ``ArmParams()`` (docs/design.md §3). It is not
+        drawn by :meth:`realize` nor changed with ``arm``: the controller keeps its model while
+        the plant varies. A controller given its own ``model`` uses that instead."""
+        return self.model if self.model is not None else ArmParams()
 
     @property
     def current_loop(self) -> bool:
@@ -385,6 +403,11 @@ class Scenario:
         Unknown field names raise ``ValueError`` (as do bad values, from the sections' checks).
         """
         check_fields("Scenario", changes, [f.name for f in dataclasses.fields(self)])
+        if isinstance(changes.get("model"), dict):
+            check_fields("[model]", changes["model"],
+                         [f.name for f in dataclasses.fields(ArmParams)])
+            changes["model"] = _in_section("model", lambda: dataclasses.replace(
+                self.controller_model, **changes["model"]))
         for sec, sec_cls in _SECTIONS.items():
             if isinstance(changes.get(sec), dict):
                 check_fields(f"[{sec}]", changes[sec],
@@ -450,6 +473,8 @@ class Scenario:
         d: dict[str, Any] = {"name": self.name, "payload": self.payload}
         for sec in _SECTIONS:
             d[sec] = plain(getattr(self, sec))
+        if self.model is not None:
+            d["model"] = plain(self.model)
         return d
 
     @classmethod
@@ -462,12 +487,13 @@ class Scenario:
         if not isinstance(data, dict):
             raise InputError(f"scenario data must be a table, got {type(data).__name__}")
         base = base if base is not None else cls()
-        unknown = set(data) - set(_SECTIONS) - {"name", "payload"}
+        unknown = set(data) - set(_SECTIONS) - {"name", "payload", "model"}
         if unknown:
             raise InputError(f"unknown scenario section(s) {sorted(unknown)}; allowed: "
-                             f"{sorted([*_SECTIONS, 'name', 'payload'])}")
+                             f"{sorted([*_SECTIONS, 'model', 'name', 'payload'])}")
         changes: dict[str, Any] = {k: data[k] for k in ("name", "payload") if k in data}
-        for sec, sec_cls in _SECTIONS.items():
+        sections = {**_SECTIONS, "model": ArmParams}
+        for sec, sec_cls in sections.items():
             if sec not in data:
                 continue
             sub = data[sec]
@@ -479,8 +505,8 @@ class Scenario:
                 raise InputError(f"unknown field(s) {sorted(bad)} in [{sec}]; allowed: "
                                  f"{sorted(allowed)}")
             vals = {k: tuple(v) if isinstance(v, list) else v for k, v in sub.items()}
-            changes[sec] = _in_section(sec, lambda s=sec, v=vals: dataclasses.replace(
-                getattr(base, s), **v))
+            start = base.controller_model if sec == "model" else getattr(base, sec)
+            changes[sec] = _in_section(sec, lambda a=start, v=vals: dataclasses.replace(a, **v))
         return dataclasses.replace(base, **changes)
 
     @classmethod

@@ -8,7 +8,8 @@
 3. :func:`check_logs` -- each log's torque and simulation error, fitted and base;
 4. :func:`rigid_warnings` -- what the user should read;
 5. the verdict on the fitted rig and the files (``scenario.toml``, ``fit.json``,
-   ``report.md``, ``validation.png``).
+   ``report.md``, ``validation.png``). The fitted scenario's ``[model]`` is the fitted arm,
+   so the controllers of every command (and the exported C) assume the calibrated arm.
 """
 
 from __future__ import annotations
@@ -379,7 +380,8 @@ def identify_rigid(logs: Sequence[RigLog], out: str | os.PathLike[str], base: Sc
     held = [c for c in checks if c.role == "validation"]
     lap("validation")
     warnings = left_out + rigid_warnings(fit, held)
-    fitted = fit.scenario.replace(name=FITTED_NAME)
+    # the controllers of every command run on it assume the fitted arm ([model])
+    fitted = fit.scenario.replace(name=FITTED_NAME, model=fit.scenario.arm)
     the_verdict = ranking = ranking_table = verdict_table = None
     if verdict:
         tell("the verdict and the ranking on the fitted rig ...")
