@@ -38,6 +38,7 @@ from twolink_gym.errors import InputError
 from twolink_gym.identify import cli as identify_cli
 from twolink_gym.identify import identify
 from twolink_gym.identify.api import scenario_value
+from twolink_gym.identify.design import design_excitation
 from twolink_gym.identify.timebase import scenario_at_log_period
 from twolink_gym.riglog import RigLog
 from twolink_gym.scenarios import Scenario, get_scenario
@@ -74,7 +75,8 @@ def _cli(*argv: str) -> tuple[int, str, str]:
 def known(tmp_path_factory):
     """The whole loop on the known world, through the command line."""
     d = tmp_path_factory.mktemp("identify")
-    rc, out, err = _cli("identify", "--design", d / "excitation.csv", "--duration", "30")
+    rc, out, err = _cli("identify", "--design", d / "excitation.csv", "--duration", "30",
+                        "--model", "point-mass")
     assert rc == 0, err
     assert "excitation.csv" in out
     WORLD.scenario().save(d / "world.toml")
@@ -366,7 +368,8 @@ def test_a_huge_log_is_refused_before_reading(tmp_path, monkeypatch):
                                   "scenario-unknown", "no-log-no-design", "log-and-design",
                                   "log-without-out", "design-with-out", "design-not-csv",
                                   "design-folder-missing", "log-with-seed", "bad-duration",
-                                  "design-with-zero", "zero-sideways"])
+                                  "design-with-zero", "zero-sideways", "design-bad-center",
+                                  "design-nan-center", "log-with-center"])
 def test_bad_flags_are_one_line_and_exit_2(case, tmp_path):
     (tmp_path / "file.txt").write_text("x")
     log = _write_log(tmp_path / "log.csv")
@@ -384,6 +387,9 @@ def test_bad_flags_are_one_line_and_exit_2(case, tmp_path):
         "log-with-seed": [log, "--out", tmp_path / "o", "--seed", "3"],
         "bad-duration": ["--design", tmp_path / "d.csv", "--duration", "-1"],
         "design-with-zero": ["--design", tmp_path / "d.csv", "--zero", "down"],
+        "design-bad-center": ["--design", tmp_path / "d.csv", "--center", "3.1"],
+        "design-nan-center": ["--design", tmp_path / "d.csv", "--center", "nan,0"],
+        "log-with-center": [log, "--out", tmp_path / "o", "--center", "3.1,0"],
         "zero-sideways": [log, "--out", tmp_path / "o", "--zero", "sideways"],
     }[case]
     rc, out, err = _cli("identify", *argv)
@@ -401,6 +407,25 @@ def test_design_writes_a_reference_the_simulator_reads(tmp_path):
     traj = make_trajectory(str(tmp_path / "x.csv"))
     assert isinstance(traj, FourierSeries) and 0 < traj.period <= 12.0
     assert str(tmp_path / "x.csv") in out
+
+
+def test_design_takes_the_model_the_posture_and_the_scenario_s_period(tmp_path):
+    """--model and --center reach design_excitation (the same series as from Python), and the
+    table is sampled at the base scenario's control period."""
+    scen = tmp_path / "slow.toml"
+    get_scenario("paper").replace(timing={"control_period_us": 2000}).save(scen)
+    for model in ("rigid", "point-mass"):
+        path = tmp_path / f"{model}.csv"
+        rc, out, err = _cli("identify", "--design", path, "--duration", "6", "--model", model,
+                            "--center", "3.14159,0.2", "--scenario", scen)
+        assert rc == 0, err
+        want = design_excitation(6.0, scenario=Scenario.load(scen), seed=0, model=model,
+                                 center=(3.14159, 0.2))
+        assert make_trajectory(str(path)) == want
+        t = np.loadtxt(path, delimiter=",", skiprows=2, usecols=0)
+        assert t.size == 3000 and t[1] == 0.002
+    assert make_trajectory(str(tmp_path / "rigid.csv")) != make_trajectory(
+        str(tmp_path / "point-mass.csv"))
 
 
 # --- logs as rigs write them ---------------------------------------------------------------------

@@ -84,6 +84,11 @@ def _parser() -> argparse.ArgumentParser:
                    help="its duration and period [s] (default 30)")
     d.add_argument("--seed", type=seed_arg, default=None,
                    help="seed of the design's search (default 0)")
+    d.add_argument("--center", metavar="Q1,Q2", default=None,
+                   help="the posture it swings about [rad], from the upward vertical (the "
+                        "simulator's convention, as the CSV is): 1.5708,0 (default) the arm "
+                        "horizontal, 3.14159,0 hanging. --model picks the regressor it "
+                        "conditions (default rigid, the fit's default)")
     return p
 
 
@@ -95,7 +100,6 @@ def _check(args: argparse.Namespace) -> None:
         given = [flag for flag, v in (("--out", args.out), ("--validate", args.validate),
                                       ("--no-refine", args.no_refine),
                                       ("--no-figures", args.no_figures),
-                                      ("--model", args.model),
                                       ("--torque-weight", args.torque_weight),
                                       ("--zero", args.zero),
                                       ("--columns", args.columns))
@@ -106,7 +110,8 @@ def _check(args: argparse.Namespace) -> None:
         if args.out is None:
             raise UsageError("LOG.csv needs --out DIR (the folder for the fitted scenario and "
                              "the report)")
-        given = [flag for flag, v in (("--duration", args.duration), ("--seed", args.seed))
+        given = [flag for flag, v in (("--duration", args.duration), ("--seed", args.seed),
+                                      ("--center", args.center))
                  if v is not None]
         if given:
             raise UsageError(f"{', '.join(given)} go with --design, not with LOG.csv")
@@ -116,13 +121,31 @@ def _design(args: argparse.Namespace) -> int:
     path = output_file(args.design, "--design", suffix=".csv", create_folder=False)
     scenario = get_scenario(args.scenario or "paper", name="--scenario")
     duration = 30.0 if args.duration is None else args.duration
+    center = None if args.center is None else _center(args.center)
+    model = args.model or "rigid"
     traj = design_excitation(duration, scenario=scenario, seed=0 if args.seed is None
-                             else args.seed)
-    write_design(path, traj, duration)
-    print(f"wrote {path}: a {duration:g} s excitation for the '{scenario.name}' arm. Run it on "
-          f"the rig (or: twolink simulate ncsmc --trajectory {path} --duration {duration:g} "
-          f"--log LOG.csv), then: twolink identify LOG.csv --out DIR")
+                             else args.seed, model=model, center=center)
+    write_design(path, traj, duration, scenario.control_period)
+    c1, c2 = (float(x) for x in np.broadcast_to(np.asarray(traj.offset, dtype=float), (2,)))
+    print(f"wrote {path}: a {duration:g} s excitation for the '{scenario.name}' arm (the "
+          f"{model} model's regressor, about q = ({c1:.4g}, {c2:.4g}) rad "
+          f"from the upward vertical). Run it on the rig (or: twolink simulate ncsmc "
+          f"--trajectory {path} --duration {duration:g} --log LOG.csv), then: twolink identify "
+          f"LOG.csv --out DIR" + ("" if model == "rigid" else f" --model {model}"))
     return 0
+
+
+def _center(text: str) -> tuple[float, float]:
+    """``--center Q1,Q2`` as two finite angles [rad]."""
+    parts = [x.strip() for x in text.split(",")]
+    try:
+        q = tuple(float(x) for x in parts)
+    except ValueError:
+        q = ()
+    if len(q) != 2 or not all(math.isfinite(x) for x in q):
+        raise UsageError(f"--center must be two angles Q1,Q2 [rad], e.g. 3.14159,0; got "
+                         f"{text!r}")
+    return q[0], q[1]
 
 
 def _fmt(v: float) -> str:

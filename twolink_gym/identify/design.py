@@ -189,7 +189,7 @@ def design_excitation(duration: float = 30.0, *, scenario: str | Scenario = "pap
     if center is None:
         center = (Q1_CENTER, Q2_CENTER)
     if len(center) != 2:
-        raise ValueError(f"center must be (q1, q2) [rad], got {center!r}")
+        raise InputError(f"center must be (q1, q2) [rad], got {center!r}")
     centre = np.array([check_real("center[0]", center[0]), check_real("center[1]", center[1])])
     half = np.array([Q1_HALF_RANGE, Q2_HALF_RANGE])
     omega = 2.0 * math.pi / period

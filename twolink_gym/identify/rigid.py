@@ -316,6 +316,8 @@ def fit_base(logs: Sequence[Any], base: Scenario, *, cutoff_hz: float | None = N
             continue
         fits.append((replay_rms(logs, base, fit.theta), fit))
     if not fits:
+        if all("barely moves" in f for f in failed):  # at every cutoff: say it once
+            raise InputError(failed[-1].partition(": ")[2])
         raise InputError("logs: no filter cutoff fits: " + "; ".join(failed))
     scores = {float(f.cutoff_hz[0]): r for r, f in fits}
     best = min(fits, key=lambda rf: rf[0])[1]
@@ -334,8 +336,14 @@ def _fit_at(logs: Sequence[Any], base: Scenario, cutoff_hz: float,
     fixed = np.zeros(N_BASE, dtype=bool)
     n_joint = [sum(b_l[j].size for b_l in bs) for j in range(2)]
     if min(n_joint) < 10 * N_BASE:
-        raise InputError(f"logs: only {n_joint[0]} / {n_joint[1]} usable samples on joint 1 / "
-                         f"2 after the exclusions {excluded}")
+        j = int(np.argmin(n_joint))
+        span = max(float(np.ptp(np.asarray(lg.q, dtype=float)[:, j])) for lg in logs)
+        raise InputError(
+            f"logs: joint {j + 1} barely moves: {n_joint[j]} of its samples are usable, the "
+            f"rigid fit needs {10 * N_BASE} (its angle spans {span:.3g} rad at most in a log; "
+            f"(row, joint) pairs left out: {excluded}). Log both joints moving, e.g. along the "
+            f"excitation `twolink identify --design OUT.csv --model rigid` writes; with masses "
+            f"and centres of mass known, `--model point-mass` needs less")
     # first pass, unweighted: the joints' residual RMS sets their weights
     rows = _stack(As, bs, idx, lengths, np.ones(2))
     for j in range(2):  # Coulomb needs motion both ways
