@@ -416,30 +416,23 @@ def test_validate_several_logs_gives_each_logs_residuals_and_together_beats_alon
 # --- the design's default period ----------------------------------------------------------------
 
 SLOW = 10.0
-"""Seconds of a log run on the design's default excitation (one 10 s period, 0.1-0.3 Hz)."""
-SLOW_MISSES = {
-    "upright-hall": "measured: least squares inertia_12 -6.5 %, the refinement takes it to "
-                    "-36 % (viscous_1 -16 %): on slow motion the replayed angles barely see "
-                    "inertia_12, and the stiction the model lacks pulls it",
-    "upright-geared-sticky": "measured: least squares inertia_12 +35 % (stiction at the "
-                             "reversals leaks through the zero-phase filter into the kept "
-                             "rows), refined +22 %",
-}
-"""Arms where the fit on the slow default excitation misses 5 % today: strict expected
-failures, so that a fix shows."""
+"""Seconds of a log run on the design's default excitation."""
 
 
-@pytest.mark.parametrize("arm", [
-    pytest.param(a, marks=pytest.mark.xfail(reason=SLOW_MISSES[a.name], strict=True))
-    for a in ARMS if a.name in SLOW_MISSES], ids=list(SLOW_MISSES))
-def test_default_design_period_inertial_within_5_percent(arm, tmp_path):
-    """The excitation of ``twolink identify --design`` at its default period (10 s), 10 s on
-    the rig: the inertial base parameters within 5 %."""
-    traj = design_excitation(SLOW, scenario=arm.base_scenario(), seed=0)
+@pytest.mark.parametrize("arm", ARMS, ids=[a.name for a in ARMS])
+def test_default_design_inertial_within_5_percent(arm, tmp_path):
+    """The excitation ``twolink identify --design`` writes by default (the rigid model's,
+    period 2.5 s), 10 s on every rig: the inertial base parameters within 5 %, the friction
+    within 25 %. The point-mass model's 10 s
+    period missed this on the upright arms (inertia_12 +5.5 % and +18 %: too little
+    acceleration to tell the inertias from gravity and friction)."""
+    traj = design_excitation(SLOW, scenario=arm.base_scenario(), seed=0, model="rigid")
+    assert traj.period == 2.5
     rows = run_rig(arm, traj.replace(offset=(arm.swing, 0.0)), SLOW, seed=0, late=10)
     res = identify(write_rig_log(tmp_path / "rig.csv", rows), tmp_path / "fit",
                    scenario=arm.base_scenario(), zero=arm.log_zero, verdict=False,
                    figures=False)
     errors = relative_errors(res.parameters, base_truth(arm))
-    print(f"\n{arm.name}, default period: {_fmt(errors)}")
+    print(f"\n{arm.name}, default design: {_fmt(errors)}")
     assert all(abs(errors[n]) <= INERTIAL_TOL for n in INERTIAL), _fmt(errors)
+    assert all(abs(errors[n]) <= FRICTION_TOL for n in FRICTION), _fmt(errors)

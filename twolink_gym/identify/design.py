@@ -52,7 +52,8 @@ from .baseparams import calibration_regressor
 from .regressor import regressor
 
 __all__ = ["design_excitation", "write_design", "regressor_condition", "MODELS", "Q1_CENTER",
-           "Q1_HALF_RANGE", "Q2_CENTER", "Q2_HALF_RANGE", "SPEED_MARGIN", "MAX_DESIGN_ROWS"]
+           "Q1_HALF_RANGE", "Q2_CENTER", "Q2_HALF_RANGE", "SPEED_MARGIN", "MAX_DESIGN_ROWS",
+           "DEFAULT_PERIOD", "DEFAULT_PERIODS"]
 
 Q1_CENTER = math.pi / 2
 """Centre of joint 1's range [rad]: horizontal, as the default reference (docs/design.md §4)."""
@@ -146,7 +147,13 @@ def _series(x: np.ndarray, period: float, center: np.ndarray) -> FourierSeries:
 
 
 DEFAULT_PERIOD = 10.0
-"""The excitation's default base period [s] (:func:`design_excitation`)."""
+"""The excitation's default base period [s] for the point-mass model (:func:`design_excitation`)."""
+DEFAULT_PERIODS: dict[str, float] = {"point-mass": DEFAULT_PERIOD, "rigid": 2.5}
+"""The default base period [s] per model. The rigid model separates the inertial base
+parameters from the first moments (gravity) and the friction only if the arm accelerates:
+harmonics of 0.4-1.2 Hz (2.5 s) give every MuJoCo arm of tests/test_identify_mujoco.py its
+inertial base parameters within 5 % from a 10 s log, where the point-mass period of 10 s
+(0.1-0.3 Hz) leaves inertia_12 off by up to 18 % on the upright arms."""
 
 
 def design_excitation(duration: float = 30.0, *, scenario: str | Scenario = "paper",
@@ -155,10 +162,11 @@ def design_excitation(duration: float = 30.0, *, scenario: str | Scenario = "pap
                       center: tuple[float, float] | None = None) -> FourierSeries:
     """A Fourier-series excitation for identifying a rig, ``duration`` [s] long.
 
-    Its base ``period`` [s] defaults to ``min(duration, DEFAULT_PERIOD)``: a 30 s run repeats
-    a 10 s period three times, so the harmonics (up to 0.3 Hz) accelerate the arm enough for
-    the rotor inertia to show in the torque beside the friction, and the repeats average the
-    sensor noise. ``period`` must not exceed ``duration``.
+    Its base ``period`` [s] defaults to ``min(duration, DEFAULT_PERIODS[model])``: for the
+    point-mass model a 30 s run repeats a 10 s period three times, so the harmonics (up to
+    0.3 Hz) accelerate the arm enough for the rotor inertia to show in the torque beside the
+    friction, and the repeats average the sensor noise; the rigid model's 2.5 s period
+    (:data:`DEFAULT_PERIODS`) accelerates it enough to separate the inertial base parameters. ``period`` must not exceed ``duration``.
 
     Minimises :func:`regressor_condition` (module docstring) over the six sine and cosine
     coefficients per joint, within the angle box (:data:`Q1_HALF_RANGE`,
@@ -182,10 +190,10 @@ def design_excitation(duration: float = 30.0, *, scenario: str | Scenario = "pap
         vmax = SPEED_MARGIN * limit if math.isfinite(limit) else 5.0
     else:
         vmax = check_real("max_speed", max_speed, low=0.0, high=limit, low_open=True)
-    if period is None:
-        period = min(duration, DEFAULT_PERIOD)
-    period = check_real("period", period, low=0.0, high=duration, low_open=True)
     check_choice("model", model, MODELS)
+    if period is None:
+        period = min(duration, DEFAULT_PERIODS[model])
+    period = check_real("period", period, low=0.0, high=duration, low_open=True)
     if center is None:
         center = (Q1_CENTER, Q2_CENTER)
     if len(center) != 2:
