@@ -147,7 +147,8 @@ def _series(x: np.ndarray, period: float, center: np.ndarray) -> FourierSeries:
 
 
 DEFAULT_PERIOD = 10.0
-"""The excitation's default base period [s] for the point-mass model (:func:`design_excitation`)."""
+"""The excitation's default base period [s] for the point-mass model
+(:func:`design_excitation`)."""
 DEFAULT_PERIODS: dict[str, float] = {"point-mass": DEFAULT_PERIOD, "rigid": 2.5}
 """The default base period [s] per model. The rigid model separates the inertial base
 parameters from the first moments (gravity) and the friction only if the arm accelerates:
@@ -166,7 +167,8 @@ def design_excitation(duration: float = 30.0, *, scenario: str | Scenario = "pap
     point-mass model a 30 s run repeats a 10 s period three times, so the harmonics (up to
     0.3 Hz) accelerate the arm enough for the rotor inertia to show in the torque beside the
     friction, and the repeats average the sensor noise; the rigid model's 2.5 s period
-    (:data:`DEFAULT_PERIODS`) accelerates it enough to separate the inertial base parameters. ``period`` must not exceed ``duration``.
+    (:data:`DEFAULT_PERIODS`) accelerates it enough to separate the inertial base parameters.
+    ``period`` must not exceed ``duration``.
 
     Minimises :func:`regressor_condition` (module docstring) over the six sine and cosine
     coefficients per joint, within the angle box (:data:`Q1_HALF_RANGE`,
