@@ -36,7 +36,7 @@ import twolink_gym as tg
 from twolink_gym import dynamics as dyn
 from twolink_gym.cli import main
 from twolink_gym.identify import identify
-from twolink_gym.identify.design import design_excitation
+from twolink_gym.identify.design import DEFAULT_PERIODS, design_excitation
 from twolink_gym.trajectories import Trajectory
 
 if os.environ.get("CI"):  # the dev extra has mujoco: on CI its absence is a failure
@@ -422,12 +422,12 @@ SLOW = 10.0
 @pytest.mark.parametrize("arm", ARMS, ids=[a.name for a in ARMS])
 def test_default_design_inertial_within_5_percent(arm, tmp_path):
     """The excitation ``twolink identify --design`` writes by default (the rigid model's,
-    period 2.5 s), 10 s on every rig: the inertial base parameters within 5 %, the friction
+    period 5 s), 10 s on every rig: the inertial base parameters within 5 %, the friction
     within 25 %. The point-mass model's 10 s
     period missed this on the upright arms (inertia_12 +5.5 % and +18 %: too little
     acceleration to tell the inertias from gravity and friction)."""
     traj = design_excitation(SLOW, scenario=arm.base_scenario(), seed=0, model="rigid")
-    assert traj.period == 2.5
+    assert traj.period == DEFAULT_PERIODS["rigid"]
     rows = run_rig(arm, traj.replace(offset=(arm.swing, 0.0)), SLOW, seed=0, late=10)
     res = identify(write_rig_log(tmp_path / "rig.csv", rows), tmp_path / "fit",
                    scenario=arm.base_scenario(), zero=arm.log_zero, verdict=False,

@@ -149,12 +149,14 @@ def _series(x: np.ndarray, period: float, center: np.ndarray) -> FourierSeries:
 DEFAULT_PERIOD = 10.0
 """The excitation's default base period [s] for the point-mass model
 (:func:`design_excitation`)."""
-DEFAULT_PERIODS: dict[str, float] = {"point-mass": DEFAULT_PERIOD, "rigid": 2.5}
+DEFAULT_PERIODS: dict[str, float] = {"point-mass": DEFAULT_PERIOD, "rigid": 5.0}
 """The default base period [s] per model. The rigid model separates the inertial base
 parameters from the first moments (gravity) and the friction only if the arm accelerates:
-harmonics of 0.4-1.2 Hz (2.5 s) give every MuJoCo arm of tests/test_identify_mujoco.py its
-inertial base parameters within 5 % from a 10 s log, where the point-mass period of 10 s
-(0.1-0.3 Hz) leaves inertia_12 off by up to 18 % on the upright arms."""
+harmonics of 0.2-0.6 Hz (5 s) give every MuJoCo arm of tests/test_identify_mujoco.py its
+inertial base parameters within 5 % from one 10 s log (and the project's ten arms of
+tests/test_identify_rigid.py every base parameter within 2 %), where the point-mass period of
+10 s (0.1-0.3 Hz) left inertia_12 off by 5.5 % and 18 % on the upright MuJoCo arms. A faster
+2.5 s period fitted the MuJoCo arms too but cost viscous_1 up to 4 % on two of the ten."""
 
 
 def design_excitation(duration: float = 30.0, *, scenario: str | Scenario = "paper",
@@ -166,7 +168,7 @@ def design_excitation(duration: float = 30.0, *, scenario: str | Scenario = "pap
     Its base ``period`` [s] defaults to ``min(duration, DEFAULT_PERIODS[model])``: for the
     point-mass model a 30 s run repeats a 10 s period three times, so the harmonics (up to
     0.3 Hz) accelerate the arm enough for the rotor inertia to show in the torque beside the
-    friction, and the repeats average the sensor noise; the rigid model's 2.5 s period
+    friction, and the repeats average the sensor noise; the rigid model's 5 s period
     (:data:`DEFAULT_PERIODS`) accelerates it enough to separate the inertial base parameters.
     ``period`` must not exceed ``duration``.
 
