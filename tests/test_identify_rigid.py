@@ -247,17 +247,20 @@ def test_every_segment_is_its_own_stretch():
 
 
 def test_a_log_with_a_joint_held_still_is_refused_in_one_line_naming_it():
-    """Joint 2 held by the rig's controller while joint 1 swings: no sample of joint 2 is fast
-    enough to fit (its dry friction is unknown at rest), so the rigid fit says which joint and
-    what to log instead, once (not once per filter cutoff)."""
+    """Joint 2 locked (its angle reads one value) while joint 1 swings: no sample of joint 2 is
+    fast enough to fit (its dry friction is unknown at rest), so the rigid fit says which joint
+    and what to log instead, once (not once per filter cutoff)."""
     name, arm, payload, j, b, fc, hanging = WORLDS[0]
     truth = _world(arm, payload, j, b, fc)
     traj = _design(hanging, truth.arm.L1, truth.arm.L2, 10.0)
     c1 = float(np.broadcast_to(traj.offset, (2,))[0])
     held = dataclasses.replace(traj, a2=(0.0, 0.0, 0.0), b2=(0.0, 0.0, 0.0), offset=(c1, 0.4))
     run = tg.simulate(_rig_controller(truth), scenario=truth, trajectory=held, duration=10.0)
+    lg = log_from_rollout(run)
+    q = np.array(lg.q, dtype=float)
+    q[:, 1] = q[0, 1]  # the locked joint
     with pytest.raises(ValueError) as exc:
-        fit_rigid([log_from_rollout(run)], _lengths_only(truth))
+        fit_rigid([dataclasses.replace(lg, q=q)], _lengths_only(truth))
     msg = str(exc.value)
     assert msg.startswith("logs: joint 2 barely moves: 0 of its samples are usable"), msg
     assert "\n" not in msg and msg.count("barely moves") == 1 and "--design" in msg
