@@ -352,7 +352,8 @@ def test_simd_kernel_within_1e9_rad_of_the_scalar_kernel():
     rb = np.full_like(ra, np.nan)
     done_b = np.zeros(n_arms, dtype=np.int64)
     S.run_serial(n, b.plant, b.model, b.cid, b.cparams, b.tkind, b.tparams, b.fcfg, b.icfg,
-                 b.x, b.sens, b.cstate, b.tick, b.status, b.residual, rb, L.REC_FULL, done_b)
+                 b.x, b.sens, b.cstate, b.tick, b.status, b.residual, b.fx, rb, L.REC_FULL,
+                 done_b)
     np.testing.assert_array_equal(a.status, b.status)
     np.testing.assert_array_equal(done, done_b)
     assert np.all(done == n)

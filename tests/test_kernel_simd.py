@@ -130,7 +130,7 @@ def test_current_loop_runs_on_the_scalar_kernel():
     ra, _ = a.step(200)
     rb = np.full_like(ra, np.nan)
     S.run_serial(200, b.plant, b.model, b.cid, b.cparams, b.tkind, b.tparams, b.fcfg, b.icfg,
-                 b.x, b.sens, b.cstate, b.tick, b.status, b.residual, rb, L.REC_FULL, b._done)
+                 b.x, b.sens, b.cstate, b.tick, b.status, b.residual, b.fx, rb, L.REC_FULL, b._done)
     np.testing.assert_array_equal(ra, rb)
 
 

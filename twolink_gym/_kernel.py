@@ -64,6 +64,7 @@ from .controllers import (
     model_trig,
 )
 from .dynamics import accel_terms_trig
+from .effects import command_effects, effects_on, sense_noise, tick_torque
 from .jit import (
     njit_inline,
     njit_inline_fma,
@@ -103,10 +104,16 @@ _QD, _DQD, _DDQD = 69, 71, 73  # reference at the control step
 _TRIG = 75  # 75..78 sin qm1, sin(qm1+qm2), sin qm2, cos qm2 of the sensed angles
 _TAU, _F = 79, 81  # saturated torque, sliding variable
 _TP = 83  # 83..98 the reference's packed parameters
-N_FIELDS = _TP + N_TRAJ_PARAMS
+# the loop's effects (twolink_gym.effects), used only in blocks that have them on
+_TAUA = _TP + N_TRAJ_PARAMS  # 99, 100: the torque the plant gets over the tick
+_FXA, _FXB, _FXN = _TAUA + 2, _TAUA + 4, _TAUA + 6  # delayed commands before / from tick
+_FXR = _TAUA + 8  # _FXR of the step, and the step's torque noise
+_NZ = _TAUA + 9  # 108..111 the sample's angle and speed noise
+_NZS = _TAUA + 13  # 112..115 their standard deviations
+N_FIELDS = _NZS + 4
 
 # plant row index of each _PL field
-_PL_ROWS = np.array(list(range(15)) + list(range(L.P_D0, L.N_PLANT)), dtype=np.int64)
+_PL_ROWS = np.array(list(range(15)) + list(range(L.P_D0, L.P_DP + 2)), dtype=np.int64)
 # offsets of the plant fields inside _PL
 _A1, _A2, _A3, _GB1, _GB2, _MODE, _J1, _J2 = range(_PL, _PL + 8)  # arm: dynamics_constants
 _B1, _B2, _FC1, _FC2, _VEPS, _TMAX1, _TMAX2 = range(_PL + 8, _PL + 15)
@@ -154,7 +161,7 @@ def _turn(s, c, x):
 
 
 @njit_inline_fma
-def _tick(buf, nb, h, qmax, dqmax, vlim, disturbed):
+def _tick(buf, nb, h, qmax, dqmax, vlim, disturbed, fx):
     """One RK4 plant tick of every running arm of the block (lanes 0..nb-1) and its checks.
 
     The sines and cosines at the three later RK4 stages turn those of the tick's start by the
@@ -166,7 +173,8 @@ def _tick(buf, nb, h, qmax, dqmax, vlim, disturbed):
         q1, q2 = buf[_Q1 * _SLOT + l], buf[_Q2 * _SLOT + l]
         dq1, dq2 = buf[_DQ1 * _SLOT + l], buf[_DQ2 * _SLOT + l]
         tick = buf[_TICK * _SLOT + l]
-        tc1, tc2 = buf[_TAU * _SLOT + l], buf[_TAU * _SLOT + _SLOT + l]
+        tf = _TAUA if fx else _TAU  # with the loop's effects: the torque they leave
+        tc1, tc2 = buf[tf * _SLOT + l], buf[tf * _SLOT + _SLOT + l]
         # the arm's constants (a1, a2, a3, g b1, g b2): computed once per arm, not per tick
         A1, A2, A3 = buf[_A1 * _SLOT + l], buf[_A2 * _SLOT + l], buf[_A3 * _SLOT + l]
         G1, G2 = buf[_GB1 * _SLOT + l], buf[_GB2 * _SLOT + l]
@@ -226,20 +234,36 @@ def _tick(buf, nb, h, qmax, dqmax, vlim, disturbed):
 
 
 @njit_lanes_fma
-def _tick_of(buf, nb, h, qmax, dqmax, vlim, disturbed):
-    """:func:`_tick`, compiled once with the disturbance and once without: inside the loop, a
-    branch on it would be turned into computing both sides for every arm."""
-    if disturbed:
-        _tick(buf, nb, h, qmax, dqmax, vlim, True)
+def _tick_of(buf, nb, h, qmax, dqmax, vlim, disturbed, fx):
+    """:func:`_tick`, compiled with and without the disturbance and the loop's effects: inside
+    the loop, a branch on them would be turned into computing both sides for every arm."""
+    if fx:
+        if disturbed:
+            _tick(buf, nb, h, qmax, dqmax, vlim, True, True)
+        else:
+            _tick(buf, nb, h, qmax, dqmax, vlim, False, True)
+    elif disturbed:
+        _tick(buf, nb, h, qmax, dqmax, vlim, True, False)
     else:
-        _tick(buf, nb, h, qmax, dqmax, vlim, False)
+        _tick(buf, nb, h, qmax, dqmax, vlim, False, False)
 
 
 @njit_lanes
-def _sample(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, aligned):
+def _sample(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, aligned, noisy):
+    """:func:`_sample_lanes`, compiled with the sensor noise and without."""
+    if noisy:
+        _sample_lanes(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, aligned, True)
+    else:
+        _sample_lanes(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, aligned, False)
+
+
+@njit_inline
+def _sample_lanes(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, aligned, noisy):
     """A sensor sample of every running arm whose tick is a multiple of ``n_sens``.
 
     ``aligned``: the caller knows every running arm is at a sampling tick (no per-arm test).
+    ``noisy``: the noise in ``_NZ`` (:func:`_sense_noise`) is added to the angle before the
+    quantisation and to the speed after the filter, on joints whose deviation is not zero.
     """
     res, ts = fcfg[L.F_RES], fcfg[L.F_TS]
     vb0, vb1, vb2, va1, va2 = (fcfg[L.F_VF], fcfg[L.F_VF + 1], fcfg[L.F_VF + 2],
@@ -257,6 +281,9 @@ def _sample(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, aligned):
             qprev = buf[(_QPREV + j) * _SLOT + l]
             vz1, vz2 = buf[(_VZ + 2 * j) * _SLOT + l], buf[(_VZ + 2 * j + 1) * _SLOT + l]
             az1, az2 = buf[(_AZ + 2 * j) * _SLOT + l], buf[(_AZ + 2 * j + 1) * _SLOT + l]
+            if noisy:
+                sq = buf[(_NZS + j) * _SLOT + l]
+                q = q + buf[(_NZ + j) * _SLOT + l] if sq != 0.0 else q
             if exact:
                 qo, dqo = q, buf[(_DQ1 + j) * _SLOT + l]
             else:
@@ -271,6 +298,9 @@ def _sample(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, aligned):
                     qo, az1, az2 = biquad_step(qq, az1, az2, ab0, ab1, ab2, aa1, aa2)
                 else:
                     qo = qq
+            if noisy:
+                sv = buf[(_NZS + 2 + j) * _SLOT + l]
+                dqo = dqo + buf[(_NZ + 2 + j) * _SLOT + l] if sv != 0.0 else dqo
             k = (_QPREV + j) * _SLOT + l
             buf[k] = qprev if due else buf[k]
             k = (_VZ + 2 * j) * _SLOT + l
@@ -462,15 +492,68 @@ def _record(buf, nb, arms, rec, record, k, h):
                 row[L.R_QM + j] = buf[(_QOUT + j) * _SLOT + l]
                 row[L.R_DQM + j] = buf[(_DQOUT + j) * _SLOT + l]
                 row[L.R_F + j] = buf[(_F + j) * _SLOT + l]
+                row[L.R_TAUA + j] = buf[(_TAU + j) * _SLOT + l]  # effects off: as commanded
+
+
+@njit_lanes
+def _fx_command(buf, nb, arms, plant, fx, n_ctrl):
+    """The loop's effects at a control step, for each arm that took it (scalar: the delay's
+    ring is the arm's own row of ``fx``): :func:`twolink_gym.effects.command_effects`."""
+    for l in range(nb):
+        if buf[_OK * _SLOT + l] == 0.0:
+            continue
+        n = arms[l]
+        a1, a2, b1, b2, n1, n2, b = command_effects(
+            plant[n], fx[n], buf[_TICK * _SLOT + l], n_ctrl, buf[_TAU * _SLOT + l],
+            buf[(_TAU + 1) * _SLOT + l])
+        buf[_FXA * _SLOT + l], buf[(_FXA + 1) * _SLOT + l] = a1, a2
+        buf[_FXB * _SLOT + l], buf[(_FXB + 1) * _SLOT + l] = b1, b2
+        buf[_FXN * _SLOT + l], buf[(_FXN + 1) * _SLOT + l] = n1, n2
+        buf[_FXR * _SLOT + l] = b
+
+
+@njit_lanes
+def _fx_tick(buf, nb, arms, plant, fx, r, h, pulsed, rec, record, k):
+    """The torque each running arm's plant gets over tick ``r`` of the control step (scalar):
+    :func:`twolink_gym.effects.tick_torque`; at ``r == 0`` also the record's ``R_TAUA``."""
+    for l in range(nb):
+        if buf[_STATUS * _SLOT + l] != L.STATUS_OK:
+            continue
+        n = arms[l]
+        _, _, u1, u2 = tick_torque(
+            plant[n], fx[n], r, int(buf[_FXR * _SLOT + l]), buf[_FXA * _SLOT + l],
+            buf[(_FXA + 1) * _SLOT + l], buf[_FXB * _SLOT + l], buf[(_FXB + 1) * _SLOT + l],
+            buf[_FXN * _SLOT + l], buf[(_FXN + 1) * _SLOT + l], buf[_Q1 * _SLOT + l],
+            buf[_Q2 * _SLOT + l], buf[_TICK * _SLOT + l] * h, h, pulsed)
+        buf[_TAUA * _SLOT + l], buf[(_TAUA + 1) * _SLOT + l] = u1, u2
+        if record == L.REC_FULL and r == 0 and buf[_OK * _SLOT + l] != 0.0:
+            rec[n, k, L.R_TAUA], rec[n, k, L.R_TAUA + 1] = u1, u2
+
+
+@njit_lanes
+def _fx_sense(buf, nb, arms, plant, fx, n_sens, aligned):
+    """The sensor noise of each running arm due for a sample at its tick, into ``_NZ``."""
+    fns = float(n_sens)
+    for l in range(nb):
+        tick = buf[_TICK * _SLOT + l]
+        if buf[_STATUS * _SLOT + l] != L.STATUS_OK or (
+                not aligned and tick - fns * np.floor(tick / fns) != 0.0):
+            continue
+        n = arms[l]
+        nq1, nq2, ndq1, ndq2 = sense_noise(plant[n], fx[n], tick)
+        buf[_NZ * _SLOT + l], buf[(_NZ + 1) * _SLOT + l] = nq1, nq2
+        buf[(_NZ + 2) * _SLOT + l], buf[(_NZ + 3) * _SLOT + l] = ndq1, ndq2
 
 
 @njit_lanes
 def _run_block(arms, nb, cid, linear, kind, n_steps, plant, model, cparams, tkind, tparams,
-               fcfg, icfg, x, sens, cstate, tick, status, residual, rec, record, steps_done):
+               fcfg, icfg, x, sens, cstate, tick, status, residual, fx, rec, record,
+               steps_done):
     """Advance the arms ``arms[:nb]`` (one controller, one kind of reference) by up to
     ``n_steps`` control steps."""
     buf = np.zeros(N_FIELDS * _SLOT)
     disturbed = False
+    effects, noisy, pulsed = False, False, False  # the loop's effects: any arm has them
     for l in range(nb):  # copy in
         n = arms[l]
         for j in range(4):
@@ -495,6 +578,13 @@ def _run_block(arms, nb, cid, linear, kind, n_steps, plant, model, cparams, tkin
         for j in range(N_TRAJ_PARAMS):
             buf[(_TP + j) * _SLOT + l] = tparams[n, j]
         disturbed = disturbed or plant[n, L.P_DA] != 0.0 or plant[n, L.P_DA + 1] != 0.0
+        on, sn, pu = effects_on(plant[n])
+        effects = effects or on
+        noisy = noisy or sn
+        pulsed = pulsed or pu
+        for j in range(2):
+            buf[(_NZS + j) * _SLOT + l] = plant[n, L.P_QNOISE + j]
+            buf[(_NZS + 2 + j) * _SLOT + l] = plant[n, L.P_DQNOISE + j]
     h = fcfg[L.F_DT]
     tc_dt = fcfg[L.F_TC]
     n_ctrl, n_sens = icfg[L.I_CTRL_TICKS], icfg[L.I_SENS_TICKS]
@@ -522,13 +612,21 @@ def _run_block(arms, nb, cid, linear, kind, n_steps, plant, model, cparams, tkin
             break
         if record != L.REC_NONE:
             _record(buf, nb, arms, rec, record, k, h)
-        for _ in range(n_ctrl):
-            _tick_of(buf, nb, h, qmax, dqmax, vlim, disturbed)
+        if effects:
+            _fx_command(buf, nb, arms, plant, fx, n_ctrl)
+        for r in range(n_ctrl):
+            if effects:
+                _fx_tick(buf, nb, arms, plant, fx, r, h, pulsed, rec, record, k)
+            _tick_of(buf, nb, h, qmax, dqmax, vlim, disturbed, effects)
             ticks += 1
             if not aligned:
-                _sample(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, False)
+                if noisy:
+                    _fx_sense(buf, nb, arms, plant, fx, n_sens, False)
+                _sample(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, False, noisy)
             elif ticks % n_sens == 0:
-                _sample(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, True)
+                if noisy:
+                    _fx_sense(buf, nb, arms, plant, fx, n_sens, True)
+                _sample(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, True, noisy)
     for l in range(nb):  # copy out
         n = arms[l]
         for j in range(4):
@@ -589,45 +687,45 @@ def _blocks(cid, cparams, tkind, n_threads):
 
 @njit_lanes
 def _one_block(b, order, starts, n_steps, plant, model, cid, cparams, tkind, tparams,
-               fcfg, icfg, x, sens, cstate, tick, status, residual, rec, record, steps_done):
+               fcfg, icfg, x, sens, cstate, tick, status, residual, fx, rec, record, steps_done):
     arms = order[starts[b]:starts[b + 1]]
     first = arms[0]
     c = cid[first]
     linear = (c == CTRL_NSMC or c == CTRL_NCSMC) and cparams[first, 10] == 1.0
     _run_block(arms, arms.shape[0], c, linear, tkind[first], n_steps, plant, model, cparams,
-               tkind, tparams, fcfg, icfg, x, sens, cstate, tick, status, residual, rec, record,
-               steps_done)
+               tkind, tparams, fcfg, icfg, x, sens, cstate, tick, status, residual, fx, rec,
+               record, steps_done)
 
 
 @njit_lanes
 def run_serial(n_steps, plant, model, cid, cparams, tkind, tparams, fcfg, icfg,
-               x, sens, cstate, tick, status, residual, rec, record, steps_done):
+               x, sens, cstate, tick, status, residual, fx, rec, record, steps_done):
     """Advance every arm by ``n_steps`` control steps, block after block."""
     if icfg[L.I_ELEC] != 0:
         S.run_serial(n_steps, plant, model, cid, cparams, tkind, tparams, fcfg, icfg, x, sens,
-                     cstate, tick, status, residual, rec, record, steps_done)
+                     cstate, tick, status, residual, fx, rec, record, steps_done)
         return
     order, starts = _blocks(cid, cparams, tkind, 1)
     for b in range(starts.shape[0] - 1):
         _one_block(b, order, starts, n_steps, plant, model, cid, cparams, tkind, tparams,
-                   fcfg, icfg, x, sens, cstate, tick, status, residual, rec, record, steps_done)
+                   fcfg, icfg, x, sens, cstate, tick, status, residual, fx, rec, record, steps_done)
 
 
 @njit_lanes_parallel
 def _run_parallel(n_threads, n_steps, plant, model, cid, cparams, tkind, tparams, fcfg, icfg,
-                  x, sens, cstate, tick, status, residual, rec, record, steps_done):
+                  x, sens, cstate, tick, status, residual, fx, rec, record, steps_done):
     if icfg[L.I_ELEC] != 0:
         S.run_parallel(n_steps, plant, model, cid, cparams, tkind, tparams, fcfg, icfg, x,
-                       sens, cstate, tick, status, residual, rec, record, steps_done)
+                       sens, cstate, tick, status, residual, fx, rec, record, steps_done)
         return
     order, starts = _blocks(cid, cparams, tkind, n_threads)
     for b in prange(starts.shape[0] - 1):
         _one_block(b, order, starts, n_steps, plant, model, cid, cparams, tkind, tparams,
-                   fcfg, icfg, x, sens, cstate, tick, status, residual, rec, record, steps_done)
+                   fcfg, icfg, x, sens, cstate, tick, status, residual, fx, rec, record, steps_done)
 
 
 def run_parallel(n_steps, plant, model, cid, cparams, tkind, tparams, fcfg, icfg,
-                 x, sens, cstate, tick, status, residual, rec, record, steps_done):
+                 x, sens, cstate, tick, status, residual, fx, rec, record, steps_done):
     """As :func:`run_serial`, blocks spread over numba's threads (same results, bit for bit)."""
     _run_parallel(numba.get_num_threads(), n_steps, plant, model, cid, cparams, tkind, tparams,
-                  fcfg, icfg, x, sens, cstate, tick, status, residual, rec, record, steps_done)
+                  fcfg, icfg, x, sens, cstate, tick, status, residual, fx, rec, record, steps_done)

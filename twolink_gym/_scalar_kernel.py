@@ -36,17 +36,29 @@ import numpy as np
 from . import layout as L
 from .controllers import control_law
 from .dynamics import accel_terms
+from .effects import (
+    command_effects,
+    effects_on,
+    sense_noise,
+    tick_torque,
+)
 from .jit import njit, njit_parallel, prange
 from .sensing import biquad_step, quantize
 from .trajectories import traj_terms_jit as traj_terms
 
 
 @njit
-def _deriv(t, q1, q2, dq1, dq2, i1, i2, tc1, tc2, v1, v2, pp, elec):
-    """Time derivative of the plant state (q, dq, i) under torque command / voltage (held)."""
+def _deriv(t, q1, q2, dq1, dq2, i1, i2, tc1, tc2, v1, v2, pp, elec, ex1, ex2, fx):
+    """Time derivative of the plant state (q, dq, i) under torque command / voltage (held).
+
+    With the motor electrics, ``fx`` adds the effects' torque ``ex`` (ripple, torque noise,
+    pulses) to the motors'; without, ``tc`` already holds it."""
     if elec:
         tm1 = pp[L.P_N1] * pp[L.P_KT] * i1
         tm2 = pp[L.P_N2] * pp[L.P_KT] * i2
+        if fx:
+            tm1 = tm1 + ex1
+            tm2 = tm2 + ex2
         di1 = (v1 - pp[L.P_R] * i1 - pp[L.P_KT] * pp[L.P_N1] * dq1) / pp[L.P_LIND]
         di2 = (v2 - pp[L.P_R] * i2 - pp[L.P_KT] * pp[L.P_N2] * dq2) / pp[L.P_LIND]
     else:
@@ -68,20 +80,21 @@ def _deriv(t, q1, q2, dq1, dq2, i1, i2, tc1, tc2, v1, v2, pp, elec):
 
 
 @njit
-def _rk4(t, h, x, tc1, tc2, v1, v2, pp, elec):
+def _rk4(t, h, x, tc1, tc2, v1, v2, pp, elec, ex1, ex2, fx):
     """One classical RK4 step of length h on the state row x (updated in place)."""
     q1, q2, dq1, dq2, i1, i2 = x[0], x[1], x[2], x[3], x[4], x[5]
     hh = 0.5 * h
-    a0, a1, a2, a3, a4, a5 = _deriv(t, q1, q2, dq1, dq2, i1, i2, tc1, tc2, v1, v2, pp, elec)
+    a0, a1, a2, a3, a4, a5 = _deriv(t, q1, q2, dq1, dq2, i1, i2, tc1, tc2, v1, v2, pp, elec,
+                                    ex1, ex2, fx)
     b0, b1, b2, b3, b4, b5 = _deriv(t + hh, q1 + hh * a0, q2 + hh * a1, dq1 + hh * a2,
                                     dq2 + hh * a3, i1 + hh * a4, i2 + hh * a5,
-                                    tc1, tc2, v1, v2, pp, elec)
+                                    tc1, tc2, v1, v2, pp, elec, ex1, ex2, fx)
     c0, c1, c2, c3, c4, c5 = _deriv(t + hh, q1 + hh * b0, q2 + hh * b1, dq1 + hh * b2,
                                     dq2 + hh * b3, i1 + hh * b4, i2 + hh * b5,
-                                    tc1, tc2, v1, v2, pp, elec)
+                                    tc1, tc2, v1, v2, pp, elec, ex1, ex2, fx)
     d0, d1, d2, d3, d4, d5 = _deriv(t + h, q1 + h * c0, q2 + h * c1, dq1 + h * c2,
                                     dq2 + h * c3, i1 + h * c4, i2 + h * c5,
-                                    tc1, tc2, v1, v2, pp, elec)
+                                    tc1, tc2, v1, v2, pp, elec, ex1, ex2, fx)
     s = h / 6.0
     x[0] = q1 + s * (a0 + 2.0 * (b0 + c0) + d0)
     x[1] = q2 + s * (a1 + 2.0 * (b1 + c1) + d1)
@@ -92,15 +105,30 @@ def _rk4(t, h, x, tc1, tc2, v1, v2, pp, elec):
 
 
 @njit
-def _sample(x, ss, fcfg, icfg):
-    """Sensor sample: Hall quantisation, backward-difference velocity, filters (or exact)."""
+def _sample(x, ss, fcfg, icfg, pp, fxs, tick, noisy):
+    """Sensor sample: Hall quantisation, backward-difference velocity, filters (or exact).
+
+    ``noisy``: the angle noise enters before the quantisation, the speed noise after the
+    filter (docs/model.md, "The loop's effects")."""
+    nq1, nq2, ndq1, ndq2 = 0.0, 0.0, 0.0, 0.0
+    if noisy:
+        nq1, nq2, ndq1, ndq2 = sense_noise(pp, fxs, tick)
     if icfg[L.I_EXACT]:
         ss[L.S_QOUT], ss[L.S_QOUT + 1] = x[0], x[1]
         ss[L.S_DQOUT], ss[L.S_DQOUT + 1] = x[2], x[3]
+        if noisy:
+            for j in range(2):
+                if pp[L.P_QNOISE + j] != 0.0:
+                    ss[L.S_QOUT + j] = x[j] + (nq1 if j == 0 else nq2)
+                if pp[L.P_DQNOISE + j] != 0.0:
+                    ss[L.S_DQOUT + j] = x[2 + j] + (ndq1 if j == 0 else ndq2)
         return
     res, ts = fcfg[L.F_RES], fcfg[L.F_TS]
     for j in range(2):
-        qq = quantize(x[j], res)
+        qj = x[j]
+        if noisy and pp[L.P_QNOISE + j] != 0.0:
+            qj = qj + (nq1 if j == 0 else nq2)
+        qq = quantize(qj, res)
         vraw = (qq - ss[L.S_QPREV + j]) / ts
         ss[L.S_QPREV + j] = qq
         if icfg[L.I_FILT_VEL]:
@@ -111,6 +139,8 @@ def _sample(x, ss, fcfg, icfg):
             ss[L.S_DQOUT + j] = y
         else:
             ss[L.S_DQOUT + j] = vraw
+        if noisy and pp[L.P_DQNOISE + j] != 0.0:
+            ss[L.S_DQOUT + j] = ss[L.S_DQOUT + j] + (ndq1 if j == 0 else ndq2)
         if icfg[L.I_FILT_ANG]:
             k = L.S_AZ + 2 * j
             y, ss[k], ss[k + 1] = biquad_step(qq, ss[k], ss[k + 1], fcfg[L.F_AF],
@@ -139,14 +169,15 @@ def _pi_joint(j, x, ss, pp, fcfg, tc, h):
 
 @njit
 def _run_arm(n, n_steps, plant, model, cid, cparams, tkind, tparams, fcfg, icfg,
-             x, sens, cstate, tick, status, residual, rec, record, steps_done):
+             x, sens, cstate, tick, status, residual, fx, rec, record, steps_done):
     """Advance arm ``n`` by up to ``n_steps`` control steps (fewer if it diverges).
 
     ``record`` is ``REC_NONE``, ``REC_FULL`` (rows of ``N_REC`` fields) or ``REC_COMPACT``
     (rows of ``N_REC_COMPACT``: q, q_d, tau -- what the metrics need).
     """
     pp, mp, cp, tp = plant[n], model[n], cparams[n], tparams[n]
-    xs, ss, cs = x[n], sens[n], cstate[n]
+    xs, ss, cs, fxs = x[n], sens[n], cstate[n], fx[n]
+    fxon, noisy, pulsed = effects_on(pp)
     h = fcfg[L.F_DT]
     tc_dt = fcfg[L.F_TC]
     n_ctrl, n_sens = icfg[L.I_CTRL_TICKS], icfg[L.I_SENS_TICKS]
@@ -177,6 +208,10 @@ def _run_arm(n, n_steps, plant, model, cid, cparams, tkind, tparams, fcfg, icfg,
                 and abs(cs[1]) < np.inf and abs(cs[2]) < np.inf and abs(cs[3]) < np.inf):
             status[n] = L.STATUS_DIVERGED  # the controller's output or state overflowed
             break
+        ta1, ta2, tb1, tb2, tn1, tn2, b = tau1, tau2, tau1, tau2, 0.0, 0.0, 0
+        if fxon:
+            ta1, ta2, tb1, tb2, tn1, tn2, b = command_effects(pp, fxs, tick[n], n_ctrl, tau1,
+                                                              tau2)
         if record == L.REC_COMPACT:
             row = rec[n, k]
             row[L.RC_Q], row[L.RC_Q + 1] = xs[0], xs[1]
@@ -193,13 +228,24 @@ def _run_arm(n, n_steps, plant, model, cid, cparams, tkind, tparams, fcfg, icfg,
             row[L.R_QM], row[L.R_QM + 1] = ss[L.S_QOUT], ss[L.S_QOUT + 1]
             row[L.R_DQM], row[L.R_DQM + 1] = ss[L.S_DQOUT], ss[L.S_DQOUT + 1]
             row[L.R_F], row[L.R_F + 1] = f1, f2
+            row[L.R_TAUA], row[L.R_TAUA + 1] = tau1, tau2
         k_done = k + 1
         v1, v2 = 0.0, 0.0
-        for _ in range(n_ctrl):
+        tc1, tc2, ex1, ex2 = tau1, tau2, 0.0, 0.0
+        for r in range(n_ctrl):
+            if fxon:
+                m1, m2, ap1, ap2 = tick_torque(pp, fxs, r, b, ta1, ta2, tb1, tb2, tn1, tn2,
+                                               xs[0], xs[1], tick[n] * h, h, pulsed)
+                if record == L.REC_FULL and r == 0:
+                    rec[n, k, L.R_TAUA], rec[n, k, L.R_TAUA + 1] = ap1, ap2
+                if elec:  # the lagged, delayed command to the current loop, the rest added
+                    tc1, tc2, ex1, ex2 = m1, m2, ap1 - m1, ap2 - m2
+                else:
+                    tc1, tc2 = ap1, ap2
             if elec:
-                v1 = _pi_joint(0, xs, ss, pp, fcfg, tau1, h)
-                v2 = _pi_joint(1, xs, ss, pp, fcfg, tau2, h)
-            _rk4(tick[n] * h, h, xs, tau1, tau2, v1, v2, pp, elec)
+                v1 = _pi_joint(0, xs, ss, pp, fcfg, tc1, h)
+                v2 = _pi_joint(1, xs, ss, pp, fcfg, tc2, h)
+            _rk4(tick[n] * h, h, xs, tc1, tc2, v1, v2, pp, elec, ex1, ex2, fxon)
             tick[n] += 1
             if not (abs(xs[0]) < qmax and abs(xs[1]) < qmax and abs(xs[2]) < dqmax
                     and abs(xs[3]) < dqmax and abs(xs[4]) < 1e6 and abs(xs[5]) < 1e6):
@@ -209,35 +255,38 @@ def _run_arm(n, n_steps, plant, model, cid, cparams, tkind, tparams, fcfg, icfg,
                 status[n] = L.STATUS_OVERSPEED
                 break
             if tick[n] % n_sens == 0:
-                _sample(xs, ss, fcfg, icfg)
+                _sample(xs, ss, fcfg, icfg, pp, fxs, tick[n], noisy)
     steps_done[n] = k_done
 
 
 @njit
 def run_serial(n_steps, plant, model, cid, cparams, tkind, tparams, fcfg, icfg,
-               x, sens, cstate, tick, status, residual, rec, record, steps_done):
+               x, sens, cstate, tick, status, residual, fx, rec, record,
+               steps_done):
     """Advance every arm by ``n_steps`` control steps, one after another."""
     for n in range(x.shape[0]):
         _run_arm(n, n_steps, plant, model, cid, cparams, tkind, tparams, fcfg, icfg,
-                 x, sens, cstate, tick, status, residual, rec, record, steps_done)
+                 x, sens, cstate, tick, status, residual, fx, rec, record, steps_done)
 
 
 @njit_parallel
 def run_parallel(n_steps, plant, model, cid, cparams, tkind, tparams, fcfg, icfg,
-                 x, sens, cstate, tick, status, residual, rec, record, steps_done):
+                 x, sens, cstate, tick, status, residual, fx, rec, record,
+                 steps_done):
     """As :func:`run_serial`, arms spread over numba's threads (same results, bit for bit)."""
     for n in prange(x.shape[0]):
         _run_arm(n, n_steps, plant, model, cid, cparams, tkind, tparams, fcfg, icfg,
-                 x, sens, cstate, tick, status, residual, rec, record, steps_done)
+                 x, sens, cstate, tick, status, residual, fx, rec, record, steps_done)
 
 
 @njit
-def init_arms(idx, q0, dq0, plant, fcfg, icfg, x, sens, cstate, tick, status):
+def init_arms(idx, q0, dq0, plant, fcfg, icfg, x, sens, cstate, tick, status, fx):
     """Reset arms ``idx`` to rest state (q0, dq0) [rows of q0/dq0 match idx] at tick 0.
 
     The sensor starts as if the arm had been moving steadily at ``dq0``: its last quantised
     angle is that of ``q0 - dq0 Ts`` and the filters rest at their inputs. Currents start at
-    zero, the controller integrators at zero.
+    zero, the controller integrators at zero, the effects' lag, response and delay states at
+    zero (the drive outputs nothing before its first command); each arm's noise key is kept.
     """
     res, ts = fcfg[L.F_RES], fcfg[L.F_TS]
     for r in range(idx.shape[0]):
@@ -245,6 +294,7 @@ def init_arms(idx, q0, dq0, plant, fcfg, icfg, x, sens, cstate, tick, status):
         xs, ss = x[n], sens[n]
         ss[:] = 0.0
         cstate[n, :] = 0.0
+        fx[n, L.FX_LAG:] = 0.0
         for j in range(2):
             xs[j] = q0[r, j]
             xs[2 + j] = dq0[r, j]

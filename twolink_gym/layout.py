@@ -27,7 +27,21 @@ P_D0 = 24  # 24, 25: constant external torque [N m]
 P_DA = 26  # 26, 27: sinusoidal external torque amplitude [N m]
 P_DW = 28  # 28, 29: its angular frequency [rad/s]
 P_DP = 30  # 30, 31: its phase [rad]
-N_PLANT = 32
+# the loop's effects (twolink_gym.effects; every one off at its default, docs/model.md)
+P_DELAY = 32  # loop delay in plant ticks (Timing.delay_us / plant step)
+P_LAGA = 33  # 33, 34: first-order lag, exp(-h/T) per plant step h (0: no lag)
+P_LAGC = 35  # 35, 36: its mean over a step, (T/h)(1 - exp(-h/T)) (0: no lag)
+P_RESP = 37  # 37, 38: response factor k per control period (1: none)
+P_TNOISE = 39  # 39, 40: torque noise standard deviation [N m]
+P_RIPA = 41  # 41, 42: torque ripple amplitude [N m]
+P_RIPH = 43  # 43, 44: ripple harmonic per joint radian: n * gear ratio [1/rad]
+P_RIPP = 45  # 45, 46: ripple phase [rad]
+P_QNOISE = 47  # 47, 48: angle noise standard deviation [rad]
+P_DQNOISE = 49  # 49, 50: speed noise standard deviation [rad/s]
+P_NPULSE = 51  # number of torque pulses (at most MAX_PULSES)
+P_PULSE = 52  # 52..: pulse p at P_PULSE + 4 p: start [s], duration [s], size joint 1, 2 [N m]
+MAX_PULSES = 8
+N_PLANT = P_PULSE + 4 * MAX_PULSES
 
 # --- controller's model of the arm: model[n, :] ------------------------------------------------
 N_MODEL = 6  # a1, a2, a3, g b1, g b2, coriolis mode (as the plant's P_A1 .. P_MODE)
@@ -73,6 +87,13 @@ N_SENS = 22
 # q1, q2, dq1, dq2, i1, i2 (motor currents, used with the current loop)
 N_X = 6
 
+# --- per-arm effects stream key and state: fx[n, FX_*] (width FX_RING + 2 * ring length) -----
+FX_KEY = 0  # 0, 1: the world's noise stream key (two 32-bit words, from its seed)
+FX_LAG = 2  # 2, 3: first-order lag state [N m]
+FX_RESP = 4  # 4, 5: response-factor state [N m]
+FX_RING = 6  # 6..: ring of the last delay // control ticks + 2 commands, slot s of joint j at
+# FX_RING + 2 s + j [N m]
+
 # --- per-arm controller state: cstate[n, C_*] --------------------------------------------------
 C_INT = 0  # 0, 1: integral term of the NSMC surface, Eq. (6)
 C_V = 2  # 2, 3: super-twisting integrator
@@ -91,7 +112,9 @@ R_TAU = 9  # 9, 10 torque command after saturation
 R_QM = 11  # 11, 12 sensed angle
 R_DQM = 13  # 13, 14 sensed velocity
 R_F = 15  # 15, 16 sliding variable (f of Eq. 6, or s for conventional SMC)
-N_REC = 17
+R_TAUA = 17  # 17, 18 applied torque over the step's first plant tick: the command R_TAU after
+# delay and response, plus ripple, torque noise and pulses (= R_TAU with every effect off)
+N_REC = 19
 
 # --- the compact record (what the metrics need): rec[n, k, RC_*] -------------------------------
 RC_Q = 0  # 0, 1 true angle

@@ -21,6 +21,7 @@ import numpy as np
 from . import _kernel as K
 from . import layout as L
 from .controllers import Controller, KernelController, PythonController, make_controller
+from .effects import stream_key
 from .errors import InputError
 from .metrics import METRIC_KEYS, compute_metrics, min_samples
 from .params import GainSet
@@ -95,6 +96,21 @@ def _world(scenario: Scenario, seed: Any) -> World:
     return _realized(scenario, seed)
 
 
+def _fx_width(rows: Sequence[np.ndarray], icfg: np.ndarray) -> int:
+    """Columns of the kernel's per-arm effects array for plant rows ``rows``: the key, the
+    lag and response states, and a ring of (delay // control ticks + 2) commands."""
+    d = max(int(r[L.P_DELAY]) for r in rows) // int(icfg[L.I_CTRL_TICKS])
+    return L.FX_RING + 2 * (d + 2)
+
+
+def _set_keys(fx: np.ndarray, idx: Sequence[int] | np.ndarray,
+              seeds: Sequence[int | None]) -> None:
+    """Each arm's noise stream key from its world's seed (fresh entropy for None)."""
+    for i, sd in zip(idx, seeds, strict=True):
+        k = int(np.random.SeedSequence().generate_state(1, np.uint64)[0]) if sd is None else sd
+        fx[i, L.FX_KEY:L.FX_KEY + 2] = stream_key(k)
+
+
 def _each_once(items: list[Any], build: Callable[[Any], Any]) -> list[Any]:
     """``[build(x) for x in items]``, calling ``build`` once per distinct object (by
     identity): a batch of N arms usually repeats one controller, scenario or trajectory."""
@@ -136,7 +152,7 @@ class BatchSimulator:
     >>> sim = tg.BatchSimulator("ncsmc", "uncertain", n_arms=4, seeds=[0, 1, 2, 3])
     >>> rec, done = sim.step(16)                 # a chunk of 16 control steps (20 ms)
     >>> rec.shape, done.tolist()                 # (arms, steps, fields R_* of layout)
-    ((4, 16, 17), [16, 16, 16, 16])
+    ((4, 16, 19), [16, 16, 16, 16])
     >>> sim.set_residual(np.full((4, 2), 0.5))   # 0.5 N m more on every joint from now on
     >>> rec, done = sim.step(16, record="compact")
     >>> rec.shape, sim.time.round(3).tolist(), sim.diverged.tolist()
@@ -191,6 +207,9 @@ class BatchSimulator:
         self.tick = np.zeros(n, dtype=np.int64)
         self.status = np.zeros(n, dtype=np.int64)
         self.residual = np.zeros((n, 2))
+        # the loop's effects: each arm's noise key and its lag, response and delay states
+        self.fx = np.zeros((n, _fx_width(list(self.plant), self.icfg)))
+        _set_keys(self.fx, range(n), seed_list)
         self._done = np.zeros(n, dtype=np.int64)
         self._empty_rec = np.zeros((n, 1, L.N_REC))
         self.parallel = (n > 4) if parallel is None else bool(parallel)
@@ -213,7 +232,7 @@ class BatchSimulator:
         dq = ref[:, 1] if dq0 is None else self._initial("dq0", dq0, idx.size)
         K.init_arms(idx, np.ascontiguousarray(q, dtype=np.float64),
                     np.ascontiguousarray(dq, dtype=np.float64), self.plant, self.fcfg,
-                    self.icfg, self.x, self.sens, self.cstate, self.tick, self.status)
+                    self.icfg, self.x, self.sens, self.cstate, self.tick, self.status, self.fx)
         self.residual[idx] = 0.0
 
     @staticmethod
@@ -261,6 +280,10 @@ class BatchSimulator:
                 if not (np.array_equal(f, self.fcfg) and np.array_equal(i, self.icfg)):
                     raise InputError("scenarios: the new world must share the batch's timing, "
                                      "sensing and limits")
+            width = _fx_width([row for _, row, _ in new], self.icfg)
+            if width > self.fx.shape[1]:  # a longer delay: a longer ring
+                self.fx = np.pad(self.fx, ((0, 0), (0, width - self.fx.shape[1])))
+            _set_keys(self.fx, idx, seed_list)
             for r, i in enumerate(idx):
                 world, row, _ = new[r]
                 self.base_scenarios[i] = specs[r]
@@ -371,7 +394,7 @@ class BatchSimulator:
         run = K.run_parallel if self.parallel else K.run_serial
         run(n_steps, self.plant, self.model, self.cid, self.cparams, self.tkind, self.tparams,
             self.fcfg, self.icfg, self.x, self.sens, self.cstate, self.tick, self.status,
-            self.residual, rec, mode, self._done)
+            self.residual, self.fx, rec, mode, self._done)
         if mode == L.REC_NONE:
             return None, self._done.copy()
         for i in np.flatnonzero(self._done < n_steps):  # rows an arm did not reach
@@ -389,6 +412,9 @@ class Rollout:
     ``t`` (n,) [s]; ``q``, ``dq`` true state; ``q_des``, ``dq_des`` reference; ``tau`` torque
     command after saturation (held for one control period); ``q_meas``, ``dq_meas`` what the
     controller saw; ``sliding`` the sliding variable (Eq. 6's f, or s) -- all (n, 2).
+    ``tau_applied`` (n, 2) the torque the plant got over each step's first plant tick: ``tau``
+    after the loop delay and the actuator's response, plus ripple, torque noise and pulses
+    (docs/model.md, "The loop's effects"; equal to ``tau`` with them off).
     ``diverged`` flags a run that lost the arm (the scenario's ``limits``: tracking error or
     joint speed) or blew up, at ``diverged_at`` [s], for ``diverged_reason`` (a text of
     ``STATUS_REASONS``); its arrays stop there and its error and chattering metrics are ``inf``.
@@ -411,6 +437,7 @@ class Rollout:
     trajectory: Trajectory
     seed: int | None = None
     diverged_reason: str | None = None
+    tau_applied: np.ndarray | None = None
 
     @property
     def error(self) -> np.ndarray:
@@ -555,7 +582,7 @@ def simulate(
         q_meas=f(L.R_QM), dq_meas=f(L.R_DQM), sliding=f(L.R_F), metrics=m, diverged=diverged,
         diverged_at=float(sim.time[0]) if diverged else None, controller=ctrl,
         scenario=sim.scenarios[0], trajectory=traj, seed=seed,
-        diverged_reason=sim.divergence_reason(0),
+        diverged_reason=sim.divergence_reason(0), tau_applied=f(L.R_TAUA),
     )
 
 

@@ -53,15 +53,17 @@ __all__ = [
     "Disturbance",
     "Uncertainty",
     "Limits",
+    "Perturbation",
     "Scenario",
     "get_scenario",
     "SCENARIO_NAMES",
 ]
 
 
-def _pj(obj: Any, names: tuple[str, ...], low: float = 0.0, low_open: bool = False) -> None:
+def _pj(obj: Any, names: tuple[str, ...], low: float = 0.0, low_open: bool = False,
+        high: float = math.inf) -> None:
     for n in names:
-        pair = check_per_joint(n, getattr(obj, n), low=low, low_open=low_open)
+        pair = check_per_joint(n, getattr(obj, n), low=low, low_open=low_open, high=high)
         object.__setattr__(obj, n, pair[0] if pair[0] == pair[1] else pair)
 
 
@@ -102,6 +104,20 @@ class ActuatorParams:
       5.2), PI gains from pole-zero cancellation at ``current_bandwidth`` :math:`\omega` = 1000
       rad/s (:math:`K_p = L\omega`, :math:`K_i = R\omega`; a choice: below the 3000 rad/s
       feedback filter). The current limit is ``torque_limit / (k_t N)``.
+
+    The actuator's imperfections (docs/model.md, "The loop's effects"; all off by default):
+
+    - ``response_factor`` k in (0, 1] (1: off): the torque follows the command by
+      :math:`\tau_k = \tau_{k-1} + k\,(\tau_\mathrm{des} - \tau_{k-1})` once per control period;
+    - ``time_constant`` T [s] (0: off): a first-order lag :math:`T\dot\tau = \tau_\mathrm{cmd}
+      - \tau`, exact per plant step, after the loop delay;
+    - ``torque_noise`` [N m] (0: off): white Gaussian noise of that standard deviation on the
+      applied torque, drawn once per control period and held;
+    - ``ripple_amplitude`` A [N m], ``ripple_harmonic`` n [per motor revolution],
+      ``ripple_phase`` :math:`\varphi` [rad]: cogging :math:`A\sin(n N q + \varphi)` of the motor
+      angle :math:`N q` (0 amplitude: off).
+
+    With ``enabled = false`` none of them applies (the torque is the command).
     """
 
     enabled: bool = True
@@ -119,9 +135,18 @@ class ActuatorParams:
     current_bandwidth: float = 1000.0
     current_filter_zeta: float = 0.9
     current_filter_omega0: float = 3000.0
+    response_factor: PerJoint = 1.0
+    time_constant: PerJoint = 0.0
+    torque_noise: PerJoint = 0.0
+    ripple_amplitude: PerJoint = 0.0
+    ripple_harmonic: PerJoint = 0.0
+    ripple_phase: PerJoint = 0.0
 
     def __post_init__(self) -> None:
-        _pj(self, ("rotor_inertia", "viscous", "coulomb"))
+        _pj(self, ("rotor_inertia", "viscous", "coulomb", "time_constant", "torque_noise",
+                   "ripple_amplitude", "ripple_harmonic"))
+        _pj(self, ("response_factor",), low_open=True, high=1.0)
+        _pj(self, ("ripple_phase",), low=-math.inf)
         _pj(self, ("torque_limit",), low_open=True)
         for n in ("coulomb_velocity", "gear_ratio", "torque_constant", "resistance",
                   "inductance", "supply_voltage", "current_bandwidth", "current_filter_zeta",
@@ -149,6 +174,12 @@ class SensingParams:
     0.9, ``filter_omega0`` 30 rad/s) discretised by ``discretization`` ("zoh", exact for the
     held input, or "tustin") at the sensor rate; ``filter_angle`` filters the angle too.
     ``mode="exact"``: the controller reads the true state at each control update.
+
+    Measurement noise (docs/model.md, "The loop's effects"; off by default): white Gaussian
+    noise of standard deviation ``angle_noise`` [rad] on the joint angle *before* the Hall
+    quantisation (it jitters the Hall edges, and enters the differenced speed too), and
+    ``speed_noise`` [rad/s] on the measured speed *after* the filter (the speed the law uses);
+    drawn at every sensor sample (in exact mode: on the true state at each control update).
     """
 
     mode: str = "hall"
@@ -160,8 +191,11 @@ class SensingParams:
     filter_zeta: float = 0.9
     filter_omega0: float = 30.0
     discretization: str = "zoh"
+    angle_noise: PerJoint = 0.0
+    speed_noise: PerJoint = 0.0
 
     def __post_init__(self) -> None:
+        _pj(self, ("angle_noise", "speed_noise"))
         check_choice("mode", self.mode, ("hall", "exact"))
         check_choice("discretization", self.discretization, ("zoh", "tustin"))
         check_int("pole_pairs", self.pole_pairs, low=1)
@@ -183,13 +217,20 @@ class Timing:
     ``plant_step_us`` (default 250 us; 50 us when the current loop is on), which must divide
     the sensor and the control periods; the controller runs every ``control_period_us``
     (1250 us = 800 Hz, the paper's NI PXIe rate) on the latest sensor sample and holds its
-    torque in between."""
+    torque in between.
+
+    ``delay_us`` (default 0: none): the loop delay, a whole number of plant steps. The torque
+    the controller commands at t reaches the plant at t + delay_us; before the first command
+    arrives the plant gets zero torque (the drive outputs nothing). Records and logs keep the
+    torque as commanded (docs/model.md, "The loop's effects")."""
 
     control_period_us: int = 1250
     plant_step_us: int | None = None
+    delay_us: int = 0
 
     def __post_init__(self) -> None:
         check_int("control_period_us", self.control_period_us, low=1)
+        check_int("delay_us", self.delay_us, low=0)
         if self.plant_step_us is not None:
             check_int("plant_step_us", self.plant_step_us, low=1)
 
@@ -283,9 +324,51 @@ class Limits:
             object.__setattr__(self, n, float(v))
 
 
+@dataclass(frozen=True)
+class Perturbation:
+    """Torque pulses on the joints (docs/model.md, "The loop's effects"; none by default).
+
+    Pulse p adds ``sizes[p]`` [N m] (one number for both joints, or a pair) over
+    [``times[p]``, ``times[p] + durations[p]``) [s], on top of every other torque; its impulse
+    ``sizes[p] * durations[p]`` is delivered exactly whatever the plant step. At most
+    ``MAX_PULSES`` (8) pulses; the three lists have one entry per pulse.
+    """
+
+    times: tuple[float, ...] = ()
+    durations: tuple[float, ...] = ()
+    sizes: tuple[PerJoint, ...] = ()
+
+    def __post_init__(self) -> None:
+        lists = {}
+        for n in ("times", "durations", "sizes"):
+            v = getattr(self, n)
+            if isinstance(v, (str, bytes)) or not isinstance(v, (list, tuple)):
+                raise InputError(f"{n} must be a list (one entry per pulse), got {v!r}")
+            lists[n] = tuple(v)
+        k = len(lists["times"])
+        if k > L.MAX_PULSES:
+            raise InputError(f"times must hold at most {L.MAX_PULSES} pulses, got {k}")
+        for n in ("durations", "sizes"):
+            if len(lists[n]) != k:
+                raise InputError(f"{n} must have one entry per pulse (len(times) = {k}), got "
+                                 f"{len(lists[n])}")
+        times = tuple(check_real(f"times[{i}]", t, low=0.0) for i, t in enumerate(lists["times"]))
+        durs = tuple(check_real(f"durations[{i}]", d, low=0.0, low_open=True)
+                     for i, d in enumerate(lists["durations"]))
+        sizes = []
+        for i, sz in enumerate(lists["sizes"]):
+            pair = check_per_joint(f"sizes[{i}]", tuple(sz) if isinstance(sz, list) else sz,
+                                   low=-math.inf)
+            sizes.append(pair[0] if pair[0] == pair[1] else pair)
+        object.__setattr__(self, "times", times)
+        object.__setattr__(self, "durations", durs)
+        object.__setattr__(self, "sizes", tuple(sizes))
+
+
 _SECTIONS: dict[str, type] = {
     "arm": ArmParams, "actuator": ActuatorParams, "sensing": SensingParams, "timing": Timing,
     "disturbance": Disturbance, "uncertainty": Uncertainty, "limits": Limits,
+    "perturbation": Perturbation,
 }
 
 
@@ -319,6 +402,7 @@ class Scenario:
     uncertainty: Uncertainty = field(default_factory=Uncertainty)
     limits: Limits = field(default_factory=Limits)
     payload: float = 0.0
+    perturbation: Perturbation = field(default_factory=Perturbation)
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
@@ -336,6 +420,9 @@ class Scenario:
             if period % step:
                 raise InputError(f"{label} ({period}) must be a multiple of the plant step "
                                  f"({step} us)")
+        if self.timing.delay_us % step:
+            raise InputError(f"timing.delay_us ({self.timing.delay_us}) must be a whole "
+                             f"multiple (>= 0) of the plant step ({step} us)")
         if self.current_loop and step > 50:
             raise InputError(f"timing.plant_step_us must be <= 50 with the current loop on "
                              f"(its PI runs at 20 kHz), got {step}")
@@ -444,7 +531,8 @@ class Scenario:
                 v = getattr(obj, f.name)
                 if v is None:
                     continue
-                out[f.name] = list(v) if isinstance(v, tuple) else v
+                out[f.name] = [list(x) if isinstance(x, tuple) else x for x in v] if isinstance(
+                    v, tuple) else v
             return out
 
         d: dict[str, Any] = {"name": self.name, "payload": self.payload}
@@ -559,7 +647,37 @@ class Scenario:
         p[L.P_DA:L.P_DA + 2] = _arr(d.amplitude)
         p[L.P_DW:L.P_DW + 2] = 2 * np.pi * _arr(d.frequency)
         p[L.P_DP:L.P_DP + 2] = _arr(d.phase)
+        self._effects_row(p)
         return p
+
+    def _effects_row(self, p: np.ndarray) -> None:
+        """The loop's effects into the plant row ``p`` (docs/model.md; zeros and ones: off)."""
+        act, s, pert = self.actuator, self.sensing, self.perturbation
+        h = self.plant_step_us * 1e-6
+        p[L.P_DELAY] = self.timing.delay_us // self.plant_step_us
+        p[L.P_RESP:L.P_RESP + 2] = 1.0
+        if act.enabled:
+            tc = _arr(act.time_constant)
+            on = tc > 0
+            a = np.exp(-h / np.where(on, tc, 1.0))
+            p[L.P_LAGA:L.P_LAGA + 2] = np.where(on, a, 0.0)
+            p[L.P_LAGC:L.P_LAGC + 2] = np.where(on, np.where(on, tc, 1.0) / h * (1.0 - a), 0.0)
+            p[L.P_RESP:L.P_RESP + 2] = _arr(act.response_factor)
+            p[L.P_TNOISE:L.P_TNOISE + 2] = _arr(act.torque_noise)
+            p[L.P_RIPA:L.P_RIPA + 2] = _arr(act.ripple_amplitude)
+            p[L.P_RIPH:L.P_RIPH + 2] = _arr(act.ripple_harmonic) * act.gear_ratio
+            p[L.P_RIPP:L.P_RIPP + 2] = _arr(act.ripple_phase)
+        p[L.P_QNOISE:L.P_QNOISE + 2] = _arr(s.angle_noise)
+        p[L.P_DQNOISE:L.P_DQNOISE + 2] = _arr(s.speed_noise)
+        p[L.P_NPULSE] = len(pert.times)
+        for i, (t0, dur, size) in enumerate(zip(pert.times, pert.durations, pert.sizes,
+                                                strict=True)):
+            p[L.P_PULSE + 4 * i:L.P_PULSE + 4 * i + 4] = (t0, dur, *_arr(size))
+
+    @property
+    def has_effects(self) -> bool:
+        """True when any of the loop's effects is on (docs/model.md, "The loop's effects")."""
+        return has_effects(self.plant_row())
 
     def kernel_config(self) -> tuple[np.ndarray, np.ndarray]:
         """Shared configuration ``(fcfg, icfg)`` for the kernel."""
@@ -593,6 +711,15 @@ class Scenario:
         i[L.I_FILT_ANG] = int(s.filter_angle and not exact)
         i[L.I_ELEC] = int(self.current_loop)
         return f, i
+
+
+def has_effects(row: np.ndarray) -> bool:
+    """True when the plant row ``row`` switches on any of the loop's effects."""
+    return bool(row[L.P_DELAY] != 0 or np.any(row[L.P_LAGC:L.P_LAGC + 2] != 0)
+                or np.any(row[L.P_RESP:L.P_RESP + 2] != 1) or np.any(
+                    row[L.P_TNOISE:L.P_TNOISE + 2] != 0) or np.any(
+                    row[L.P_RIPA:L.P_RIPA + 2] != 0) or np.any(
+                    row[L.P_QNOISE:L.P_DQNOISE + 2] != 0) or row[L.P_NPULSE] != 0)
 
 
 def _in_section(sec: str, build: Any) -> Any:
