@@ -64,7 +64,15 @@ from .controllers import (
     model_trig,
 )
 from .dynamics import accel_terms_trig
-from .effects import command_effects, effects_on, sense_noise, tick_torque
+from .effects import (
+    command_effects,
+    delayed,
+    effects_on,
+    lag_step,
+    pulse_torque,
+    ripple,
+    sense_noise,
+)
 from .jit import (
     njit_inline,
     njit_inline_fma,
@@ -110,7 +118,9 @@ _FXA, _FXB, _FXN = _TAUA + 2, _TAUA + 4, _TAUA + 6  # delayed commands before / 
 _FXR = _TAUA + 8  # _FXR of the step, and the step's torque noise
 _NZ = _TAUA + 9  # 108..111 the sample's angle and speed noise
 _NZS = _TAUA + 13  # 112..115 their standard deviations
-N_FIELDS = _NZS + 4
+_LAGY, _LAGA, _LAGC = _TAUA + 17, _TAUA + 19, _TAUA + 21  # lag state, its P_LAGA, P_LAGC
+_TNS, _RIPA, _RIPH, _RIPP = _TAUA + 23, _TAUA + 25, _TAUA + 27, _TAUA + 29  # P_TNOISE ...
+N_FIELDS = _RIPP + 2
 
 # plant row index of each _PL field
 _PL_ROWS = np.array(list(range(15)) + list(range(L.P_D0, L.P_DP + 2)), dtype=np.int64)
@@ -125,6 +135,9 @@ _QUARTER_PI = 0.7853981633974483  # the range of the stage turns' polynomials [r
 # the control law and the model's trigonometry inlined into the lane loops (numba's inlining):
 # LLVM's own inliner leaves these calls in place, and a call stops SIMD
 _law_lane = njit_inline(control_law_lane)
+_delayed = njit_inline(delayed)
+_lag_step = njit_inline(lag_step)
+_ripple = njit_inline(ripple)
 _model_trig_lane = njit_inline(model_trig)
 _traj_lane = njit_inline(traj_terms)
 
@@ -161,7 +174,7 @@ def _turn(s, c, x):
 
 
 @njit_inline_fma
-def _tick(buf, nb, h, qmax, dqmax, vlim, disturbed, fx):
+def _tick(buf, nb, h, qmax, dqmax, vlim, disturbed, tf):
     """One RK4 plant tick of every running arm of the block (lanes 0..nb-1) and its checks.
 
     The sines and cosines at the three later RK4 stages turn those of the tick's start by the
@@ -173,7 +186,6 @@ def _tick(buf, nb, h, qmax, dqmax, vlim, disturbed, fx):
         q1, q2 = buf[_Q1 * _SLOT + l], buf[_Q2 * _SLOT + l]
         dq1, dq2 = buf[_DQ1 * _SLOT + l], buf[_DQ2 * _SLOT + l]
         tick = buf[_TICK * _SLOT + l]
-        tf = _TAUA if fx else _TAU  # with the loop's effects: the torque they leave
         tc1, tc2 = buf[tf * _SLOT + l], buf[tf * _SLOT + _SLOT + l]
         # the arm's constants (a1, a2, a3, g b1, g b2): computed once per arm, not per tick
         A1, A2, A3 = buf[_A1 * _SLOT + l], buf[_A2 * _SLOT + l], buf[_A3 * _SLOT + l]
@@ -234,27 +246,35 @@ def _tick(buf, nb, h, qmax, dqmax, vlim, disturbed, fx):
 
 
 @njit_lanes_fma
-def _tick_of(buf, nb, h, qmax, dqmax, vlim, disturbed, fx):
-    """:func:`_tick`, compiled with and without the disturbance and the loop's effects: inside
-    the loop, a branch on them would be turned into computing both sides for every arm."""
-    if fx:
-        if disturbed:
-            _tick(buf, nb, h, qmax, dqmax, vlim, True, True)
-        else:
-            _tick(buf, nb, h, qmax, dqmax, vlim, False, True)
-    elif disturbed:
-        _tick(buf, nb, h, qmax, dqmax, vlim, True, False)
+def _tick_of(buf, nb, h, qmax, dqmax, vlim, disturbed):
+    """:func:`_tick` under the held command, compiled once with the disturbance and once
+    without: inside the loop, a branch on it would be turned into computing both sides for
+    every arm."""
+    if disturbed:
+        _tick(buf, nb, h, qmax, dqmax, vlim, True, _TAU)
     else:
-        _tick(buf, nb, h, qmax, dqmax, vlim, False, False)
+        _tick(buf, nb, h, qmax, dqmax, vlim, False, _TAU)
+
+
+@njit_lanes_fma
+def _tick_fx_of(buf, nb, h, qmax, dqmax, vlim, disturbed):
+    """:func:`_tick_of` under the torque the loop's effects leave (``_TAUA``)."""
+    if disturbed:
+        _tick(buf, nb, h, qmax, dqmax, vlim, True, _TAUA)
+    else:
+        _tick(buf, nb, h, qmax, dqmax, vlim, False, _TAUA)
 
 
 @njit_lanes
-def _sample(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, aligned, noisy):
-    """:func:`_sample_lanes`, compiled with the sensor noise and without."""
-    if noisy:
-        _sample_lanes(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, aligned, True)
-    else:
-        _sample_lanes(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, aligned, False)
+def _sample(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, aligned):
+    """:func:`_sample_lanes` without sensor noise."""
+    _sample_lanes(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, aligned, False)
+
+
+@njit_lanes
+def _sample_noisy(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, aligned):
+    """:func:`_sample_lanes` with the sensor noise of ``_NZ``."""
+    _sample_lanes(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, aligned, True)
 
 
 @njit_inline
@@ -513,21 +533,52 @@ def _fx_command(buf, nb, arms, plant, fx, n_ctrl):
 
 
 @njit_lanes
-def _fx_tick(buf, nb, arms, plant, fx, r, h, pulsed, rec, record, k):
-    """The torque each running arm's plant gets over tick ``r`` of the control step (scalar):
-    :func:`twolink_gym.effects.tick_torque`; at ``r == 0`` also the record's ``R_TAUA``."""
+def _fx_tick(buf, nb, r, h):
+    """The torque each arm's plant gets over tick ``r`` of the control step, on SIMD lanes:
+    the delayed command through the lag (advanced on running arms), plus the step's torque
+    noise and the ripple -- the operations of :func:`twolink_gym.effects.tick_torque`, in its
+    order (the pulses follow in :func:`_fx_pulses`)."""
+    fr = float(r)
+    for j in range(2):
+        for l in range(nb):
+            run = buf[_STATUS * _SLOT + l] == L.STATUS_OK
+            u = _delayed(fr, buf[_FXR * _SLOT + l], buf[(_FXA + j) * _SLOT + l],
+                         buf[(_FXB + j) * _SLOT + l])
+            k = (_LAGY + j) * _SLOT + l
+            m, y = _lag_step(u, buf[k], buf[(_LAGA + j) * _SLOT + l],
+                             buf[(_LAGC + j) * _SLOT + l])
+            buf[k] = y if run else buf[k]
+            ns = buf[(_TNS + j) * _SLOT + l]
+            m = m + buf[(_FXN + j) * _SLOT + l] if ns != 0.0 else m
+            amp = buf[(_RIPA + j) * _SLOT + l]
+            rip = _ripple(buf[(_Q1 + j) * _SLOT + l], amp, buf[(_RIPH + j) * _SLOT + l],
+                          buf[(_RIPP + j) * _SLOT + l])
+            buf[(_TAUA + j) * _SLOT + l] = m + rip if amp != 0.0 else m
+
+
+@njit_lanes
+def _fx_pulses(buf, nb, arms, plant, h):
+    """The torque pulses of each running arm over this tick, added to ``_TAUA`` (scalar)."""
     for l in range(nb):
         if buf[_STATUS * _SLOT + l] != L.STATUS_OK:
             continue
-        n = arms[l]
-        _, _, u1, u2 = tick_torque(
-            plant[n], fx[n], r, int(buf[_FXR * _SLOT + l]), buf[_FXA * _SLOT + l],
-            buf[(_FXA + 1) * _SLOT + l], buf[_FXB * _SLOT + l], buf[(_FXB + 1) * _SLOT + l],
-            buf[_FXN * _SLOT + l], buf[(_FXN + 1) * _SLOT + l], buf[_Q1 * _SLOT + l],
-            buf[_Q2 * _SLOT + l], buf[_TICK * _SLOT + l] * h, h, pulsed)
+        pp = plant[arms[l]]
+        t = buf[_TICK * _SLOT + l] * h
+        u1, u2 = buf[_TAUA * _SLOT + l], buf[(_TAUA + 1) * _SLOT + l]
+        for p in range(int(pp[L.P_NPULSE])):
+            o = L.P_PULSE + 4 * p
+            u1 = u1 + pulse_torque(t, h, pp[o], pp[o + 1], pp[o + 2])
+            u2 = u2 + pulse_torque(t, h, pp[o], pp[o + 1], pp[o + 3])
         buf[_TAUA * _SLOT + l], buf[(_TAUA + 1) * _SLOT + l] = u1, u2
-        if record == L.REC_FULL and r == 0 and buf[_OK * _SLOT + l] != 0.0:
-            rec[n, k, L.R_TAUA], rec[n, k, L.R_TAUA + 1] = u1, u2
+
+
+@njit_lanes
+def _record_applied(buf, nb, arms, rec, k):
+    """The applied torque of the step's first tick into the record's ``R_TAUA`` (scalar)."""
+    for l in range(nb):
+        if buf[_OK * _SLOT + l] != 0.0:
+            rec[arms[l], k, L.R_TAUA] = buf[_TAUA * _SLOT + l]
+            rec[arms[l], k, L.R_TAUA + 1] = buf[(_TAUA + 1) * _SLOT + l]
 
 
 @njit_lanes
@@ -582,9 +633,17 @@ def _run_block(arms, nb, cid, linear, kind, n_steps, plant, model, cparams, tkin
         effects = effects or on
         noisy = noisy or sn
         pulsed = pulsed or pu
-        for j in range(2):
-            buf[(_NZS + j) * _SLOT + l] = plant[n, L.P_QNOISE + j]
-            buf[(_NZS + 2 + j) * _SLOT + l] = plant[n, L.P_DQNOISE + j]
+        if on:
+            for j in range(2):
+                buf[(_NZS + j) * _SLOT + l] = plant[n, L.P_QNOISE + j]
+                buf[(_NZS + 2 + j) * _SLOT + l] = plant[n, L.P_DQNOISE + j]
+                buf[(_LAGY + j) * _SLOT + l] = fx[n, L.FX_LAG + j]
+                buf[(_LAGA + j) * _SLOT + l] = plant[n, L.P_LAGA + j]
+                buf[(_LAGC + j) * _SLOT + l] = plant[n, L.P_LAGC + j]
+                buf[(_TNS + j) * _SLOT + l] = plant[n, L.P_TNOISE + j]
+                buf[(_RIPA + j) * _SLOT + l] = plant[n, L.P_RIPA + j]
+                buf[(_RIPH + j) * _SLOT + l] = plant[n, L.P_RIPH + j]
+                buf[(_RIPP + j) * _SLOT + l] = plant[n, L.P_RIPP + j]
     h = fcfg[L.F_DT]
     tc_dt = fcfg[L.F_TC]
     n_ctrl, n_sens = icfg[L.I_CTRL_TICKS], icfg[L.I_SENS_TICKS]
@@ -616,17 +675,26 @@ def _run_block(arms, nb, cid, linear, kind, n_steps, plant, model, cparams, tkin
             _fx_command(buf, nb, arms, plant, fx, n_ctrl)
         for r in range(n_ctrl):
             if effects:
-                _fx_tick(buf, nb, arms, plant, fx, r, h, pulsed, rec, record, k)
-            _tick_of(buf, nb, h, qmax, dqmax, vlim, disturbed, effects)
+                _fx_tick(buf, nb, r, h)
+                if pulsed:
+                    _fx_pulses(buf, nb, arms, plant, h)
+                if record == L.REC_FULL and r == 0:
+                    _record_applied(buf, nb, arms, rec, k)
+                _tick_fx_of(buf, nb, h, qmax, dqmax, vlim, disturbed)
+            else:
+                _tick_of(buf, nb, h, qmax, dqmax, vlim, disturbed)
             ticks += 1
-            if not aligned:
-                if noisy:
+            if noisy:
+                if not aligned:
                     _fx_sense(buf, nb, arms, plant, fx, n_sens, False)
-                _sample(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, False, noisy)
-            elif ticks % n_sens == 0:
-                if noisy:
+                    _sample_noisy(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, False)
+                elif ticks % n_sens == 0:
                     _fx_sense(buf, nb, arms, plant, fx, n_sens, True)
-                _sample(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, True, noisy)
+                    _sample_noisy(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, True)
+            elif not aligned:
+                _sample(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, False)
+            elif ticks % n_sens == 0:
+                _sample(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, True)
     for l in range(nb):  # copy out
         n = arms[l]
         for j in range(4):
@@ -642,6 +710,9 @@ def _run_block(arms, nb, cid, linear, kind, n_steps, plant, model, cparams, tkin
             sens[n, L.S_AZ + j] = buf[(_AZ + j) * _SLOT + l]
             cstate[n, j] = buf[(_CS + j) * _SLOT + l]
         steps_done[n] = int(buf[_DONE * _SLOT + l])
+        if effects:
+            for j in range(2):
+                fx[n, L.FX_LAG + j] = buf[(_LAGY + j) * _SLOT + l]
 
 
 @njit_lanes
