@@ -597,6 +597,81 @@ def _fx_sense(buf, nb, arms, plant, fx, n_sens, aligned):
 
 
 @njit_lanes
+def _steps(buf, nb, arms, kind, tkind, tparams, cid, linear, n_steps, fcfg, icfg, rec, record,
+           disturbed, aligned, ticks):
+    """The block's control steps (its arms in ``buf``), none of the loop's effects on."""
+    h = fcfg[L.F_DT]
+    tc_dt = fcfg[L.F_TC]
+    n_ctrl, n_sens = icfg[L.I_CTRL_TICKS], icfg[L.I_SENS_TICKS]
+    exact, filt_vel, filt_ang = icfg[L.I_EXACT] != 0, icfg[L.I_FILT_VEL] != 0, icfg[
+        L.I_FILT_ANG] != 0
+    dqmax, qmax = fcfg[L.F_DQMAX], fcfg[L.F_QMAX]
+    emax, vlim = fcfg[L.F_EMAX], fcfg[L.F_VLIM]
+    for k in range(n_steps):
+        _reference_of(buf, nb, kind, arms, tkind, tparams, h, emax)
+        _law_of(buf, nb, cid, linear, tc_dt)
+        live = False
+        for l in range(nb):
+            live = live or buf[_OK * _SLOT + l] != 0.0
+        if not live:
+            break
+        if record != L.REC_NONE:
+            _record(buf, nb, arms, rec, record, k, h)
+        for _ in range(n_ctrl):
+            _tick_of(buf, nb, h, qmax, dqmax, vlim, disturbed)
+            ticks += 1
+            if not aligned:
+                _sample(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, False)
+            elif ticks % n_sens == 0:
+                _sample(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, True)
+
+
+@njit_lanes
+def _steps_fx(buf, nb, arms, kind, tkind, tparams, cid, linear, n_steps, plant, fx, fcfg, icfg,
+              rec, record, disturbed, noisy, pulsed, aligned, ticks):
+    """As :func:`_steps`, with the loop's effects (twolink_gym.effects): the command through
+    the response factor and the delay at each control step, the applied torque before each
+    plant tick, the sensor noise before each sample (``noisy``)."""
+    h = fcfg[L.F_DT]
+    tc_dt = fcfg[L.F_TC]
+    n_ctrl, n_sens = icfg[L.I_CTRL_TICKS], icfg[L.I_SENS_TICKS]
+    exact, filt_vel, filt_ang = icfg[L.I_EXACT] != 0, icfg[L.I_FILT_VEL] != 0, icfg[
+        L.I_FILT_ANG] != 0
+    dqmax, qmax = fcfg[L.F_DQMAX], fcfg[L.F_QMAX]
+    emax, vlim = fcfg[L.F_EMAX], fcfg[L.F_VLIM]
+    for k in range(n_steps):
+        _reference_of(buf, nb, kind, arms, tkind, tparams, h, emax)
+        _law_of(buf, nb, cid, linear, tc_dt)
+        live = False
+        for l in range(nb):
+            live = live or buf[_OK * _SLOT + l] != 0.0
+        if not live:
+            break
+        if record != L.REC_NONE:
+            _record(buf, nb, arms, rec, record, k, h)
+        _fx_command(buf, nb, arms, plant, fx, n_ctrl)
+        for r in range(n_ctrl):
+            _fx_tick(buf, nb, r, h)
+            if pulsed:
+                _fx_pulses(buf, nb, arms, plant, h)
+            if record == L.REC_FULL and r == 0:
+                _record_applied(buf, nb, arms, rec, k)
+            _tick_fx_of(buf, nb, h, qmax, dqmax, vlim, disturbed)
+            ticks += 1
+            if noisy:
+                if not aligned:
+                    _fx_sense(buf, nb, arms, plant, fx, n_sens, False)
+                    _sample_noisy(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, False)
+                elif ticks % n_sens == 0:
+                    _fx_sense(buf, nb, arms, plant, fx, n_sens, True)
+                    _sample_noisy(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, True)
+            elif not aligned:
+                _sample(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, False)
+            elif ticks % n_sens == 0:
+                _sample(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, True)
+
+
+@njit_lanes
 def _run_block(arms, nb, cid, linear, kind, n_steps, plant, model, cparams, tkind, tparams,
                fcfg, icfg, x, sens, cstate, tick, status, residual, fx, rec, record,
                steps_done):
@@ -644,13 +719,6 @@ def _run_block(arms, nb, cid, linear, kind, n_steps, plant, model, cparams, tkin
                 buf[(_RIPA + j) * _SLOT + l] = plant[n, L.P_RIPA + j]
                 buf[(_RIPH + j) * _SLOT + l] = plant[n, L.P_RIPH + j]
                 buf[(_RIPP + j) * _SLOT + l] = plant[n, L.P_RIPP + j]
-    h = fcfg[L.F_DT]
-    tc_dt = fcfg[L.F_TC]
-    n_ctrl, n_sens = icfg[L.I_CTRL_TICKS], icfg[L.I_SENS_TICKS]
-    exact, filt_vel, filt_ang = icfg[L.I_EXACT] != 0, icfg[L.I_FILT_VEL] != 0, icfg[
-        L.I_FILT_ANG] != 0
-    dqmax, qmax = fcfg[L.F_DQMAX], fcfg[L.F_QMAX]
-    emax, vlim = fcfg[L.F_EMAX], fcfg[L.F_VLIM]
     # running arms that share one tick stay in step: then a sample is due for all or none
     t0 = -1.0
     aligned = True
@@ -661,40 +729,12 @@ def _run_block(arms, nb, cid, linear, kind, n_steps, plant, model, cparams, tkin
             elif buf[_TICK * _SLOT + l] != t0:
                 aligned = False
     ticks = int(t0)
-    for k in range(n_steps):
-        _reference_of(buf, nb, kind, arms, tkind, tparams, h, emax)
-        _law_of(buf, nb, cid, linear, tc_dt)
-        live = False
-        for l in range(nb):
-            live = live or buf[_OK * _SLOT + l] != 0.0
-        if not live:
-            break
-        if record != L.REC_NONE:
-            _record(buf, nb, arms, rec, record, k, h)
-        if effects:
-            _fx_command(buf, nb, arms, plant, fx, n_ctrl)
-        for r in range(n_ctrl):
-            if effects:
-                _fx_tick(buf, nb, r, h)
-                if pulsed:
-                    _fx_pulses(buf, nb, arms, plant, h)
-                if record == L.REC_FULL and r == 0:
-                    _record_applied(buf, nb, arms, rec, k)
-                _tick_fx_of(buf, nb, h, qmax, dqmax, vlim, disturbed)
-            else:
-                _tick_of(buf, nb, h, qmax, dqmax, vlim, disturbed)
-            ticks += 1
-            if noisy:
-                if not aligned:
-                    _fx_sense(buf, nb, arms, plant, fx, n_sens, False)
-                    _sample_noisy(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, False)
-                elif ticks % n_sens == 0:
-                    _fx_sense(buf, nb, arms, plant, fx, n_sens, True)
-                    _sample_noisy(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, True)
-            elif not aligned:
-                _sample(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, False)
-            elif ticks % n_sens == 0:
-                _sample(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, True)
+    if effects:
+        _steps_fx(buf, nb, arms, kind, tkind, tparams, cid, linear, n_steps, plant, fx, fcfg,
+                  icfg, rec, record, disturbed, noisy, pulsed, aligned, ticks)
+    else:
+        _steps(buf, nb, arms, kind, tkind, tparams, cid, linear, n_steps, fcfg, icfg, rec,
+               record, disturbed, aligned, ticks)
     for l in range(nb):  # copy out
         n = arms[l]
         for j in range(4):

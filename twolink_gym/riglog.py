@@ -539,8 +539,9 @@ def write_log(path: str | os.PathLike[str], log: RigLog, name: str = "--log") ->
 
 def log_from_rollout(rollout: Any) -> RigLog:
     """The log a rig would have recorded of a simulated run (:class:`~twolink_gym.rollout.
-    Rollout`): ``t``, ``q = q_meas`` (what the controller read), ``tau`` (applied, after the
-    limit), ``q_des`` and ``dq_meas``."""
+    Rollout`): ``t``, ``q = q_meas`` (what the controller read), ``tau`` (as commanded, after
+    the limit; before a loop delay and the actuator's response, as a rig logs it), ``q_des``
+    and ``dq_meas``."""
     for f in ("t", "q_meas", "tau", "q_des", "dq_meas"):
         if not hasattr(rollout, f):
             raise InputError(f"rollout must be a twolink_gym Rollout (no field {f!r})")
