@@ -64,6 +64,15 @@ from .controllers import (
     model_trig,
 )
 from .dynamics import accel_terms_trig
+from .effects import (
+    command_effects,
+    delayed,
+    effects_on,
+    lag_step,
+    pulse_torque,
+    ripple,
+    sense_noise,
+)
 from .jit import (
     njit_inline,
     njit_inline_fma,
@@ -103,10 +112,18 @@ _QD, _DQD, _DDQD = 69, 71, 73  # reference at the control step
 _TRIG = 75  # 75..78 sin qm1, sin(qm1+qm2), sin qm2, cos qm2 of the sensed angles
 _TAU, _F = 79, 81  # saturated torque, sliding variable
 _TP = 83  # 83..98 the reference's packed parameters
-N_FIELDS = _TP + N_TRAJ_PARAMS
+# the loop's effects (twolink_gym.effects), used only in blocks that have them on
+_TAUA = _TP + N_TRAJ_PARAMS  # 99, 100: the torque the plant gets over the tick
+_FXA, _FXB, _FXN = _TAUA + 2, _TAUA + 4, _TAUA + 6  # delayed commands before / from tick
+_FXR = _TAUA + 8  # _FXR of the step, and the step's torque noise
+_NZ = _TAUA + 9  # 108..111 the sample's angle and speed noise
+_NZS = _TAUA + 13  # 112..115 their standard deviations
+_LAGY, _LAGA, _LAGC = _TAUA + 17, _TAUA + 19, _TAUA + 21  # lag state, its P_LAGA, P_LAGC
+_TNS, _RIPA, _RIPH, _RIPP = _TAUA + 23, _TAUA + 25, _TAUA + 27, _TAUA + 29  # P_TNOISE ...
+N_FIELDS = _RIPP + 2
 
 # plant row index of each _PL field
-_PL_ROWS = np.array(list(range(15)) + list(range(L.P_D0, L.N_PLANT)), dtype=np.int64)
+_PL_ROWS = np.array(list(range(15)) + list(range(L.P_D0, L.P_DP + 2)), dtype=np.int64)
 # offsets of the plant fields inside _PL
 _A1, _A2, _A3, _GB1, _GB2, _MODE, _J1, _J2 = range(_PL, _PL + 8)  # arm: dynamics_constants
 _B1, _B2, _FC1, _FC2, _VEPS, _TMAX1, _TMAX2 = range(_PL + 8, _PL + 15)
@@ -118,6 +135,9 @@ _QUARTER_PI = 0.7853981633974483  # the range of the stage turns' polynomials [r
 # the control law and the model's trigonometry inlined into the lane loops (numba's inlining):
 # LLVM's own inliner leaves these calls in place, and a call stops SIMD
 _law_lane = njit_inline(control_law_lane)
+_delayed = njit_inline(delayed)
+_lag_step = njit_inline(lag_step)
+_ripple = njit_inline(ripple)
 _model_trig_lane = njit_inline(model_trig)
 _traj_lane = njit_inline(traj_terms)
 
@@ -154,7 +174,7 @@ def _turn(s, c, x):
 
 
 @njit_inline_fma
-def _tick(buf, nb, h, qmax, dqmax, vlim, disturbed):
+def _tick(buf, nb, h, qmax, dqmax, vlim, disturbed, tf):
     """One RK4 plant tick of every running arm of the block (lanes 0..nb-1) and its checks.
 
     The sines and cosines at the three later RK4 stages turn those of the tick's start by the
@@ -166,7 +186,7 @@ def _tick(buf, nb, h, qmax, dqmax, vlim, disturbed):
         q1, q2 = buf[_Q1 * _SLOT + l], buf[_Q2 * _SLOT + l]
         dq1, dq2 = buf[_DQ1 * _SLOT + l], buf[_DQ2 * _SLOT + l]
         tick = buf[_TICK * _SLOT + l]
-        tc1, tc2 = buf[_TAU * _SLOT + l], buf[_TAU * _SLOT + _SLOT + l]
+        tc1, tc2 = buf[tf * _SLOT + l], buf[tf * _SLOT + _SLOT + l]
         # the arm's constants (a1, a2, a3, g b1, g b2): computed once per arm, not per tick
         A1, A2, A3 = buf[_A1 * _SLOT + l], buf[_A2 * _SLOT + l], buf[_A3 * _SLOT + l]
         G1, G2 = buf[_GB1 * _SLOT + l], buf[_GB2 * _SLOT + l]
@@ -227,19 +247,43 @@ def _tick(buf, nb, h, qmax, dqmax, vlim, disturbed):
 
 @njit_lanes_fma
 def _tick_of(buf, nb, h, qmax, dqmax, vlim, disturbed):
-    """:func:`_tick`, compiled once with the disturbance and once without: inside the loop, a
-    branch on it would be turned into computing both sides for every arm."""
+    """:func:`_tick` under the held command, compiled once with the disturbance and once
+    without: inside the loop, a branch on it would be turned into computing both sides for
+    every arm."""
     if disturbed:
-        _tick(buf, nb, h, qmax, dqmax, vlim, True)
+        _tick(buf, nb, h, qmax, dqmax, vlim, True, _TAU)
     else:
-        _tick(buf, nb, h, qmax, dqmax, vlim, False)
+        _tick(buf, nb, h, qmax, dqmax, vlim, False, _TAU)
+
+
+@njit_lanes_fma
+def _tick_fx_of(buf, nb, h, qmax, dqmax, vlim, disturbed):
+    """:func:`_tick_of` under the torque the loop's effects leave (``_TAUA``)."""
+    if disturbed:
+        _tick(buf, nb, h, qmax, dqmax, vlim, True, _TAUA)
+    else:
+        _tick(buf, nb, h, qmax, dqmax, vlim, False, _TAUA)
 
 
 @njit_lanes
 def _sample(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, aligned):
+    """:func:`_sample_lanes` without sensor noise."""
+    _sample_lanes(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, aligned, False)
+
+
+@njit_lanes
+def _sample_noisy(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, aligned):
+    """:func:`_sample_lanes` with the sensor noise of ``_NZ``."""
+    _sample_lanes(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, aligned, True)
+
+
+@njit_inline
+def _sample_lanes(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, aligned, noisy):
     """A sensor sample of every running arm whose tick is a multiple of ``n_sens``.
 
     ``aligned``: the caller knows every running arm is at a sampling tick (no per-arm test).
+    ``noisy``: the noise in ``_NZ`` (:func:`_sense_noise`) is added to the angle before the
+    quantisation and to the speed after the filter, on joints whose deviation is not zero.
     """
     res, ts = fcfg[L.F_RES], fcfg[L.F_TS]
     vb0, vb1, vb2, va1, va2 = (fcfg[L.F_VF], fcfg[L.F_VF + 1], fcfg[L.F_VF + 2],
@@ -257,6 +301,9 @@ def _sample(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, aligned):
             qprev = buf[(_QPREV + j) * _SLOT + l]
             vz1, vz2 = buf[(_VZ + 2 * j) * _SLOT + l], buf[(_VZ + 2 * j + 1) * _SLOT + l]
             az1, az2 = buf[(_AZ + 2 * j) * _SLOT + l], buf[(_AZ + 2 * j + 1) * _SLOT + l]
+            if noisy:
+                sq = buf[(_NZS + j) * _SLOT + l]
+                q = q + buf[(_NZ + j) * _SLOT + l] if sq != 0.0 else q
             if exact:
                 qo, dqo = q, buf[(_DQ1 + j) * _SLOT + l]
             else:
@@ -271,6 +318,9 @@ def _sample(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, aligned):
                     qo, az1, az2 = biquad_step(qq, az1, az2, ab0, ab1, ab2, aa1, aa2)
                 else:
                     qo = qq
+            if noisy:
+                sv = buf[(_NZS + 2 + j) * _SLOT + l]
+                dqo = dqo + buf[(_NZ + 2 + j) * _SLOT + l] if sv != 0.0 else dqo
             k = (_QPREV + j) * _SLOT + l
             buf[k] = qprev if due else buf[k]
             k = (_VZ + 2 * j) * _SLOT + l
@@ -462,15 +512,174 @@ def _record(buf, nb, arms, rec, record, k, h):
                 row[L.R_QM + j] = buf[(_QOUT + j) * _SLOT + l]
                 row[L.R_DQM + j] = buf[(_DQOUT + j) * _SLOT + l]
                 row[L.R_F + j] = buf[(_F + j) * _SLOT + l]
+                row[L.R_TAUA + j] = buf[(_TAU + j) * _SLOT + l]  # effects off: as commanded
+
+
+@njit_lanes
+def _fx_command(buf, nb, arms, plant, fx, n_ctrl):
+    """The loop's effects at a control step, for each arm that took it (scalar: the delay's
+    ring is the arm's own row of ``fx``): :func:`twolink_gym.effects.command_effects`."""
+    for l in range(nb):
+        if buf[_OK * _SLOT + l] == 0.0:
+            continue
+        n = arms[l]
+        a1, a2, b1, b2, n1, n2, b = command_effects(
+            plant[n], fx[n], buf[_TICK * _SLOT + l], n_ctrl, buf[_TAU * _SLOT + l],
+            buf[(_TAU + 1) * _SLOT + l])
+        buf[_FXA * _SLOT + l], buf[(_FXA + 1) * _SLOT + l] = a1, a2
+        buf[_FXB * _SLOT + l], buf[(_FXB + 1) * _SLOT + l] = b1, b2
+        buf[_FXN * _SLOT + l], buf[(_FXN + 1) * _SLOT + l] = n1, n2
+        buf[_FXR * _SLOT + l] = b
+
+
+@njit_lanes
+def _fx_tick(buf, nb, r, h):
+    """The torque each arm's plant gets over tick ``r`` of the control step, on SIMD lanes:
+    the delayed command through the lag (advanced on running arms), plus the step's torque
+    noise and the ripple -- the operations of :func:`twolink_gym.effects.tick_torque`, in its
+    order (the pulses follow in :func:`_fx_pulses`)."""
+    fr = float(r)
+    for j in range(2):
+        for l in range(nb):
+            run = buf[_STATUS * _SLOT + l] == L.STATUS_OK
+            u = _delayed(fr, buf[_FXR * _SLOT + l], buf[(_FXA + j) * _SLOT + l],
+                         buf[(_FXB + j) * _SLOT + l])
+            k = (_LAGY + j) * _SLOT + l
+            m, y = _lag_step(u, buf[k], buf[(_LAGA + j) * _SLOT + l],
+                             buf[(_LAGC + j) * _SLOT + l])
+            buf[k] = y if run else buf[k]
+            ns = buf[(_TNS + j) * _SLOT + l]
+            m = m + buf[(_FXN + j) * _SLOT + l] if ns != 0.0 else m
+            amp = buf[(_RIPA + j) * _SLOT + l]
+            rip = _ripple(buf[(_Q1 + j) * _SLOT + l], amp, buf[(_RIPH + j) * _SLOT + l],
+                          buf[(_RIPP + j) * _SLOT + l])
+            buf[(_TAUA + j) * _SLOT + l] = m + rip if amp != 0.0 else m
+
+
+@njit_lanes
+def _fx_pulses(buf, nb, arms, plant, h):
+    """The torque pulses of each running arm over this tick, added to ``_TAUA`` (scalar)."""
+    for l in range(nb):
+        if buf[_STATUS * _SLOT + l] != L.STATUS_OK:
+            continue
+        pp = plant[arms[l]]
+        t = buf[_TICK * _SLOT + l] * h
+        u1, u2 = buf[_TAUA * _SLOT + l], buf[(_TAUA + 1) * _SLOT + l]
+        for p in range(int(pp[L.P_NPULSE])):
+            o = L.P_PULSE + 4 * p
+            u1 = u1 + pulse_torque(t, h, pp[o], pp[o + 1], pp[o + 2])
+            u2 = u2 + pulse_torque(t, h, pp[o], pp[o + 1], pp[o + 3])
+        buf[_TAUA * _SLOT + l], buf[(_TAUA + 1) * _SLOT + l] = u1, u2
+
+
+@njit_lanes
+def _record_applied(buf, nb, arms, rec, k):
+    """The applied torque of the step's first tick into the record's ``R_TAUA`` (scalar)."""
+    for l in range(nb):
+        if buf[_OK * _SLOT + l] != 0.0:
+            rec[arms[l], k, L.R_TAUA] = buf[_TAUA * _SLOT + l]
+            rec[arms[l], k, L.R_TAUA + 1] = buf[(_TAUA + 1) * _SLOT + l]
+
+
+@njit_lanes
+def _fx_sense(buf, nb, arms, plant, fx, n_sens, aligned):
+    """The sensor noise of each running arm due for a sample at its tick, into ``_NZ``."""
+    fns = float(n_sens)
+    for l in range(nb):
+        tick = buf[_TICK * _SLOT + l]
+        if buf[_STATUS * _SLOT + l] != L.STATUS_OK or (
+                not aligned and tick - fns * np.floor(tick / fns) != 0.0):
+            continue
+        n = arms[l]
+        nq1, nq2, ndq1, ndq2 = sense_noise(plant[n], fx[n], tick)
+        buf[_NZ * _SLOT + l], buf[(_NZ + 1) * _SLOT + l] = nq1, nq2
+        buf[(_NZ + 2) * _SLOT + l], buf[(_NZ + 3) * _SLOT + l] = ndq1, ndq2
+
+
+@njit_lanes
+def _steps(buf, nb, arms, kind, tkind, tparams, cid, linear, n_steps, fcfg, icfg, rec, record,
+           disturbed, aligned, ticks):
+    """The block's control steps (its arms in ``buf``), none of the loop's effects on."""
+    h = fcfg[L.F_DT]
+    tc_dt = fcfg[L.F_TC]
+    n_ctrl, n_sens = icfg[L.I_CTRL_TICKS], icfg[L.I_SENS_TICKS]
+    exact, filt_vel, filt_ang = icfg[L.I_EXACT] != 0, icfg[L.I_FILT_VEL] != 0, icfg[
+        L.I_FILT_ANG] != 0
+    dqmax, qmax = fcfg[L.F_DQMAX], fcfg[L.F_QMAX]
+    emax, vlim = fcfg[L.F_EMAX], fcfg[L.F_VLIM]
+    for k in range(n_steps):
+        _reference_of(buf, nb, kind, arms, tkind, tparams, h, emax)
+        _law_of(buf, nb, cid, linear, tc_dt)
+        live = False
+        for l in range(nb):
+            live = live or buf[_OK * _SLOT + l] != 0.0
+        if not live:
+            break
+        if record != L.REC_NONE:
+            _record(buf, nb, arms, rec, record, k, h)
+        for _ in range(n_ctrl):
+            _tick_of(buf, nb, h, qmax, dqmax, vlim, disturbed)
+            ticks += 1
+            if not aligned:
+                _sample(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, False)
+            elif ticks % n_sens == 0:
+                _sample(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, True)
+
+
+@njit_lanes
+def _steps_fx(buf, nb, arms, kind, tkind, tparams, cid, linear, n_steps, plant, fx, fcfg, icfg,
+              rec, record, disturbed, noisy, pulsed, aligned, ticks):
+    """As :func:`_steps`, with the loop's effects (twolink_gym.effects): the command through
+    the response factor and the delay at each control step, the applied torque before each
+    plant tick, the sensor noise before each sample (``noisy``)."""
+    h = fcfg[L.F_DT]
+    tc_dt = fcfg[L.F_TC]
+    n_ctrl, n_sens = icfg[L.I_CTRL_TICKS], icfg[L.I_SENS_TICKS]
+    exact, filt_vel, filt_ang = icfg[L.I_EXACT] != 0, icfg[L.I_FILT_VEL] != 0, icfg[
+        L.I_FILT_ANG] != 0
+    dqmax, qmax = fcfg[L.F_DQMAX], fcfg[L.F_QMAX]
+    emax, vlim = fcfg[L.F_EMAX], fcfg[L.F_VLIM]
+    for k in range(n_steps):
+        _reference_of(buf, nb, kind, arms, tkind, tparams, h, emax)
+        _law_of(buf, nb, cid, linear, tc_dt)
+        live = False
+        for l in range(nb):
+            live = live or buf[_OK * _SLOT + l] != 0.0
+        if not live:
+            break
+        if record != L.REC_NONE:
+            _record(buf, nb, arms, rec, record, k, h)
+        _fx_command(buf, nb, arms, plant, fx, n_ctrl)
+        for r in range(n_ctrl):
+            _fx_tick(buf, nb, r, h)
+            if pulsed:
+                _fx_pulses(buf, nb, arms, plant, h)
+            if record == L.REC_FULL and r == 0:
+                _record_applied(buf, nb, arms, rec, k)
+            _tick_fx_of(buf, nb, h, qmax, dqmax, vlim, disturbed)
+            ticks += 1
+            if noisy:
+                if not aligned:
+                    _fx_sense(buf, nb, arms, plant, fx, n_sens, False)
+                    _sample_noisy(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, False)
+                elif ticks % n_sens == 0:
+                    _fx_sense(buf, nb, arms, plant, fx, n_sens, True)
+                    _sample_noisy(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, True)
+            elif not aligned:
+                _sample(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, False)
+            elif ticks % n_sens == 0:
+                _sample(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, True)
 
 
 @njit_lanes
 def _run_block(arms, nb, cid, linear, kind, n_steps, plant, model, cparams, tkind, tparams,
-               fcfg, icfg, x, sens, cstate, tick, status, residual, rec, record, steps_done):
+               fcfg, icfg, x, sens, cstate, tick, status, residual, fx, rec, record,
+               steps_done):
     """Advance the arms ``arms[:nb]`` (one controller, one kind of reference) by up to
     ``n_steps`` control steps."""
     buf = np.zeros(N_FIELDS * _SLOT)
     disturbed = False
+    effects, noisy, pulsed = False, False, False  # the loop's effects: any arm has them
     for l in range(nb):  # copy in
         n = arms[l]
         for j in range(4):
@@ -495,13 +704,21 @@ def _run_block(arms, nb, cid, linear, kind, n_steps, plant, model, cparams, tkin
         for j in range(N_TRAJ_PARAMS):
             buf[(_TP + j) * _SLOT + l] = tparams[n, j]
         disturbed = disturbed or plant[n, L.P_DA] != 0.0 or plant[n, L.P_DA + 1] != 0.0
-    h = fcfg[L.F_DT]
-    tc_dt = fcfg[L.F_TC]
-    n_ctrl, n_sens = icfg[L.I_CTRL_TICKS], icfg[L.I_SENS_TICKS]
-    exact, filt_vel, filt_ang = icfg[L.I_EXACT] != 0, icfg[L.I_FILT_VEL] != 0, icfg[
-        L.I_FILT_ANG] != 0
-    dqmax, qmax = fcfg[L.F_DQMAX], fcfg[L.F_QMAX]
-    emax, vlim = fcfg[L.F_EMAX], fcfg[L.F_VLIM]
+        on, sn, pu = effects_on(plant[n])
+        effects = effects or on
+        noisy = noisy or sn
+        pulsed = pulsed or pu
+        if on:
+            for j in range(2):
+                buf[(_NZS + j) * _SLOT + l] = plant[n, L.P_QNOISE + j]
+                buf[(_NZS + 2 + j) * _SLOT + l] = plant[n, L.P_DQNOISE + j]
+                buf[(_LAGY + j) * _SLOT + l] = fx[n, L.FX_LAG + j]
+                buf[(_LAGA + j) * _SLOT + l] = plant[n, L.P_LAGA + j]
+                buf[(_LAGC + j) * _SLOT + l] = plant[n, L.P_LAGC + j]
+                buf[(_TNS + j) * _SLOT + l] = plant[n, L.P_TNOISE + j]
+                buf[(_RIPA + j) * _SLOT + l] = plant[n, L.P_RIPA + j]
+                buf[(_RIPH + j) * _SLOT + l] = plant[n, L.P_RIPH + j]
+                buf[(_RIPP + j) * _SLOT + l] = plant[n, L.P_RIPP + j]
     # running arms that share one tick stay in step: then a sample is due for all or none
     t0 = -1.0
     aligned = True
@@ -512,23 +729,12 @@ def _run_block(arms, nb, cid, linear, kind, n_steps, plant, model, cparams, tkin
             elif buf[_TICK * _SLOT + l] != t0:
                 aligned = False
     ticks = int(t0)
-    for k in range(n_steps):
-        _reference_of(buf, nb, kind, arms, tkind, tparams, h, emax)
-        _law_of(buf, nb, cid, linear, tc_dt)
-        live = False
-        for l in range(nb):
-            live = live or buf[_OK * _SLOT + l] != 0.0
-        if not live:
-            break
-        if record != L.REC_NONE:
-            _record(buf, nb, arms, rec, record, k, h)
-        for _ in range(n_ctrl):
-            _tick_of(buf, nb, h, qmax, dqmax, vlim, disturbed)
-            ticks += 1
-            if not aligned:
-                _sample(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, False)
-            elif ticks % n_sens == 0:
-                _sample(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, True)
+    if effects:
+        _steps_fx(buf, nb, arms, kind, tkind, tparams, cid, linear, n_steps, plant, fx, fcfg,
+                  icfg, rec, record, disturbed, noisy, pulsed, aligned, ticks)
+    else:
+        _steps(buf, nb, arms, kind, tkind, tparams, cid, linear, n_steps, fcfg, icfg, rec,
+               record, disturbed, aligned, ticks)
     for l in range(nb):  # copy out
         n = arms[l]
         for j in range(4):
@@ -544,6 +750,9 @@ def _run_block(arms, nb, cid, linear, kind, n_steps, plant, model, cparams, tkin
             sens[n, L.S_AZ + j] = buf[(_AZ + j) * _SLOT + l]
             cstate[n, j] = buf[(_CS + j) * _SLOT + l]
         steps_done[n] = int(buf[_DONE * _SLOT + l])
+        if effects:
+            for j in range(2):
+                fx[n, L.FX_LAG + j] = buf[(_LAGY + j) * _SLOT + l]
 
 
 @njit_lanes
@@ -589,45 +798,45 @@ def _blocks(cid, cparams, tkind, n_threads):
 
 @njit_lanes
 def _one_block(b, order, starts, n_steps, plant, model, cid, cparams, tkind, tparams,
-               fcfg, icfg, x, sens, cstate, tick, status, residual, rec, record, steps_done):
+               fcfg, icfg, x, sens, cstate, tick, status, residual, fx, rec, record, steps_done):
     arms = order[starts[b]:starts[b + 1]]
     first = arms[0]
     c = cid[first]
     linear = (c == CTRL_NSMC or c == CTRL_NCSMC) and cparams[first, 10] == 1.0
     _run_block(arms, arms.shape[0], c, linear, tkind[first], n_steps, plant, model, cparams,
-               tkind, tparams, fcfg, icfg, x, sens, cstate, tick, status, residual, rec, record,
-               steps_done)
+               tkind, tparams, fcfg, icfg, x, sens, cstate, tick, status, residual, fx, rec,
+               record, steps_done)
 
 
 @njit_lanes
 def run_serial(n_steps, plant, model, cid, cparams, tkind, tparams, fcfg, icfg,
-               x, sens, cstate, tick, status, residual, rec, record, steps_done):
+               x, sens, cstate, tick, status, residual, fx, rec, record, steps_done):
     """Advance every arm by ``n_steps`` control steps, block after block."""
     if icfg[L.I_ELEC] != 0:
         S.run_serial(n_steps, plant, model, cid, cparams, tkind, tparams, fcfg, icfg, x, sens,
-                     cstate, tick, status, residual, rec, record, steps_done)
+                     cstate, tick, status, residual, fx, rec, record, steps_done)
         return
     order, starts = _blocks(cid, cparams, tkind, 1)
     for b in range(starts.shape[0] - 1):
         _one_block(b, order, starts, n_steps, plant, model, cid, cparams, tkind, tparams,
-                   fcfg, icfg, x, sens, cstate, tick, status, residual, rec, record, steps_done)
+                   fcfg, icfg, x, sens, cstate, tick, status, residual, fx, rec, record, steps_done)
 
 
 @njit_lanes_parallel
 def _run_parallel(n_threads, n_steps, plant, model, cid, cparams, tkind, tparams, fcfg, icfg,
-                  x, sens, cstate, tick, status, residual, rec, record, steps_done):
+                  x, sens, cstate, tick, status, residual, fx, rec, record, steps_done):
     if icfg[L.I_ELEC] != 0:
         S.run_parallel(n_steps, plant, model, cid, cparams, tkind, tparams, fcfg, icfg, x,
-                       sens, cstate, tick, status, residual, rec, record, steps_done)
+                       sens, cstate, tick, status, residual, fx, rec, record, steps_done)
         return
     order, starts = _blocks(cid, cparams, tkind, n_threads)
     for b in prange(starts.shape[0] - 1):
         _one_block(b, order, starts, n_steps, plant, model, cid, cparams, tkind, tparams,
-                   fcfg, icfg, x, sens, cstate, tick, status, residual, rec, record, steps_done)
+                   fcfg, icfg, x, sens, cstate, tick, status, residual, fx, rec, record, steps_done)
 
 
 def run_parallel(n_steps, plant, model, cid, cparams, tkind, tparams, fcfg, icfg,
-                 x, sens, cstate, tick, status, residual, rec, record, steps_done):
+                 x, sens, cstate, tick, status, residual, fx, rec, record, steps_done):
     """As :func:`run_serial`, blocks spread over numba's threads (same results, bit for bit)."""
     _run_parallel(numba.get_num_threads(), n_steps, plant, model, cid, cparams, tkind, tparams,
-                  fcfg, icfg, x, sens, cstate, tick, status, residual, rec, record, steps_done)
+                  fcfg, icfg, x, sens, cstate, tick, status, residual, fx, rec, record, steps_done)
