@@ -4,8 +4,10 @@
 episode_start, deterministic)``: an SB3 model or a :class:`twolink_gym.envs.policies
 .BaselinePolicy` -- for one episode on each held-out world. A world is a ``scenario_seed``:
 ``reset(options={"scenario_seed": k})`` gives the world of ``simulate(..., seed=k)``. The
-episodes run side by side in one unwrapped single env per seed, and the policy is asked once
-per decision step for all of them (one batched ``predict``), deterministically.
+episodes run side by side in one unwrapped single env per seed, and the policy acts
+deterministically at every decision step on each of them *as if it were alone*
+(:func:`row_actions`): a world's metrics are the same bits whatever other worlds share the
+call, so ``--seeds 9001-9003`` gives each world what ``--seeds 9001`` ... give one at a time.
 
 Per episode it keeps the env's final ``info["metrics"]`` (equal to ``Rollout.metrics``: the
 metrics of docs/design.md §5 per joint on the true angles, whole window t >= 0), the env return
@@ -21,7 +23,7 @@ same seeds; :mod:`agents.report` turns the result into tables, JSON and figures,
 from __future__ import annotations
 
 import sys
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
@@ -33,8 +35,10 @@ from twolink_gym.envs.policies import baseline_policy
 from twolink_gym.errors import InputError
 from twolink_gym.metrics import METRIC_KEYS
 
+from .actor import row_forward
+
 __all__ = ["EpisodeResults", "PolicyEntry", "baseline_entry", "evaluate_policies",
-           "make_env", "run_episodes", "COMMON_ENV_KEYS"]
+           "make_env", "row_actions", "run_episodes", "COMMON_ENV_KEYS"]
 
 COMMON_ENV_KEYS = ("scenario", "trajectory", "duration", "decision_period", "q0", "dq0",
                    "reward_weights", "reward_refs", "preview")
@@ -83,6 +87,49 @@ class EpisodeResults:
         return float(self.metrics[key].mean())
 
 
+def row_actions(policy: Any) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+    """The deterministic actions of ``policy`` for a batch of observations (n, obs_dim), each
+    observation computed on its own, so that a world's episode is the same bits whatever
+    other worlds share its batch.
+
+    A matrix product of a batch (torch's or a BLAS's) picks its blocking, and so the order of
+    its sums, from the number of rows: the same observation beside other ones gets an action
+    that differs in its last bits (up to ~2e-6 for the shipped residual agent's torch actor,
+    whose rows differ once the batch holds 2 or more), and in a closed loop that grows into
+    another trajectory (about 1 % of ``tv_rate`` over 10 s). So:
+
+    - a policy that says its batch cannot matter (``batch_invariant = True``: the baselines,
+      a portable agent, whose numpy forward multiplies one row at a time) gets one call;
+    - an SB3 model whose actor is a plain MLP (SAC, TD3, PPO with ``MlpPolicy``) runs its
+      actor's layers on one observation at a time (:func:`agents.actor.row_forward`: the same
+      float32 operations as its ``predict``): the action of ``predict`` on that observation
+      alone, bit for bit, for about an eighth of a ``predict`` call;
+    - any other policy is asked ``predict`` one observation at a time.
+
+    The result is (n, act_dim); ``episode_start`` (n,) is passed on to ``predict``.
+    """
+    if getattr(policy, "batch_invariant", False) is True:
+        def batch(obs: np.ndarray, starts: np.ndarray) -> np.ndarray:
+            actions, _ = policy.predict(obs, episode_start=starts, deterministic=True)
+            return np.asarray(actions).reshape(len(obs), -1)
+        return batch
+    sb3 = sys.modules.get("stable_baselines3")
+    if sb3 is not None and isinstance(policy, sb3.common.base_class.BaseAlgorithm):
+        try:
+            forward = row_forward(policy)
+        except InputError:  # no plain MLP (gSDE, another features extractor): its predict
+            pass
+        else:
+            return lambda obs, starts: forward(obs)
+
+    def rows(obs: np.ndarray, starts: np.ndarray) -> np.ndarray:
+        out = [np.asarray(policy.predict(obs[r:r + 1], episode_start=starts[r:r + 1],
+                                         deterministic=True)[0]).reshape(-1)
+               for r in range(len(obs))]
+        return np.stack(out)
+    return rows
+
+
 @contextmanager
 def one_torch_thread() -> Iterator[None]:
     """torch on one intra-op thread inside the block (if torch is loaded), restored after.
@@ -107,10 +154,10 @@ def run_episodes(policy: Any, env_id: str, env_kwargs: dict[str, Any], seeds: Se
                  *, record_seed: int | None = None) -> EpisodeResults:
     """Play ``policy`` deterministically for one episode on every world in ``seeds``.
 
-    ``policy.predict`` is called once per decision step with the observations of all episodes
-    still running, shape (n_running, obs_dim), with torch on one thread
-    (:func:`one_torch_thread`). Diverged episodes end early (terminated); their metrics are
-    inf and the reason is kept.
+    At each decision step the episodes still running act on their observations, each as if
+    alone (:func:`row_actions`), with torch on one thread (:func:`one_torch_thread`): a world's
+    results do not depend on the other seeds. Diverged episodes end early (terminated); their
+    metrics are inf and the reason is kept.
     """
     with one_torch_thread():
         return _run_episodes(policy, env_id, env_kwargs, seeds, record_seed)
@@ -137,11 +184,10 @@ def _run_episodes(policy: Any, env_id: str, env_kwargs: dict[str, Any], seeds: S
         record = None
         steps = 0
         episode_start = np.ones(n, dtype=bool)
+        act = row_actions(policy)
         while running.any():
             idx = np.flatnonzero(running)
-            actions, _ = policy.predict(obs[idx], episode_start=episode_start[idx],
-                                        deterministic=True)
-            actions = np.asarray(actions).reshape(len(idx), -1)
+            actions = act(obs[idx], episode_start[idx])
             episode_start[:] = False
             steps += 1
             for r, i in enumerate(idx):

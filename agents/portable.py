@@ -44,10 +44,9 @@ import tempfile
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
-from gymnasium import spaces
 
 from twolink_gym.errors import InputError
 from twolink_gym.export.policy import MLPPolicy, load_policy, save_policy
@@ -59,6 +58,7 @@ from twolink_gym.files import (
     read_settings,
 )
 
+from .actor import as_action, policy_from_model, torch_actor
 from .episodes import run_episodes
 from .model_io import MODELS_DIR, AgentSettings, agent_paths, load_agent
 
@@ -66,9 +66,10 @@ if TYPE_CHECKING:  # torch only when exporting
     from torch import nn
 
 __all__ = ["FORMAT", "ONNX_INPUT", "ONNX_OUTPUT", "ONNX_TOLERANCE", "NUMPY_TOLERANCE",
-           "PortablePolicy", "export_agent", "is_portable", "load_portable",
+           "PortablePolicy", "as_action", "export_agent", "is_portable", "load_portable",
            "load_portable_settings", "policy_from_model", "portable_paths", "shipped_portable",
            "torch_actor"]
+# policy_from_model and torch_actor live in agents.actor; they stay importable from here.
 
 FORMAT = "twolink-portable-agent/1"
 """The ``format`` entry of a portable agent's ``agent.json``."""
@@ -138,125 +139,6 @@ def portable_label(path: str | Path) -> str:
     return f"{stem}, portable"
 
 
-# --- the policy of an SB3 model ---------------------------------------------------------------
-
-
-def _check_alternating(modules: list[Any], where: str) -> None:
-    """``modules`` must be ``(Linear, act)*`` (hidden layers) exactly."""
-    from torch import nn  # noqa: PLC0415  optional: the rl extra
-
-    for k, m in enumerate(modules):
-        want = nn.Linear if k % 2 == 0 else (nn.ReLU, nn.Tanh)
-        if not isinstance(m, want):
-            raise InputError(f"{where}: expected Linear and activation layers in turn, got "
-                             f"{[type(x).__name__ for x in modules]}")
-    if len(modules) % 2:
-        raise InputError(f"{where}: a hidden Linear layer without its activation")
-
-
-def _parts(model: Any) -> tuple[Any, list[Any], Any, bool]:
-    """(features extractor, hidden modules, output Linear, squash) of an SB3 actor."""
-    from stable_baselines3 import PPO, SAC, TD3  # noqa: PLC0415  optional: the rl extra
-    from stable_baselines3.common.distributions import (  # noqa: PLC0415  optional: the rl extra
-        DiagGaussianDistribution,
-        SquashedDiagGaussianDistribution,
-    )
-    from stable_baselines3.common.torch_layers import (  # noqa: PLC0415  optional: the rl extra
-        FlattenExtractor,
-    )
-    from torch import nn  # noqa: PLC0415  optional: the rl extra
-
-    obs_space, act_space = model.observation_space, model.action_space
-    if not (isinstance(obs_space, spaces.Box) and len(obs_space.shape) == 1):
-        raise InputError(f"the model observes {obs_space}, not a 1-d Box")
-    if not (isinstance(act_space, spaces.Box) and len(act_space.shape) == 1
-            and np.all(act_space.low == -1.0) and np.all(act_space.high == 1.0)):
-        raise InputError(f"the model acts in {act_space}, not Box(-1, 1, (n,)) as the twolink "
-                         "envs do")
-    if isinstance(model, SAC):
-        actor = model.actor
-        if not isinstance(actor.action_dist, SquashedDiagGaussianDistribution):
-            raise InputError("SAC with gSDE (use_sde=True) has a clipped mean: not exported")
-        hidden, out, squash, fx = list(actor.latent_pi), actor.mu, True, actor.features_extractor
-    elif isinstance(model, TD3):
-        mods = list(model.actor.mu)
-        if not mods or not isinstance(mods[-1], nn.Tanh):
-            raise InputError("TD3 actor: its mu does not end in Tanh")
-        hidden, out, squash, fx = mods[:-2], mods[-2], True, model.actor.features_extractor
-    elif isinstance(model, PPO):
-        pol = model.policy
-        if not isinstance(pol.action_dist, DiagGaussianDistribution) or pol.squash_output:
-            raise InputError("PPO with gSDE or squash_output: not exported")
-        hidden, out, squash = list(pol.mlp_extractor.policy_net), pol.action_net, False
-        fx = pol.pi_features_extractor
-    else:
-        raise InputError(f"model must be a SAC, TD3 or PPO model, got {type(model).__name__}")
-    if not isinstance(fx, FlattenExtractor):
-        raise InputError(f"features extractor {type(fx).__name__} is not SB3's "
-                         "FlattenExtractor: not a plain MLP")
-    if not isinstance(out, nn.Linear):
-        raise InputError(f"the actor's output layer is {type(out).__name__}, not Linear")
-    _check_alternating(hidden, f"{type(model).__name__} actor")
-    return fx, hidden, out, squash
-
-
-def policy_from_model(model: Any) -> MLPPolicy:
-    """The deterministic policy of an SB3 SAC, TD3 or PPO ``MlpPolicy`` model as numpy data.
-
-    ``ValueError`` for a model that is no plain MLP (gSDE, another features extractor, an
-    action space other than [-1, 1])."""
-    from torch import nn  # noqa: PLC0415  optional: the rl extra
-
-    _, hidden, out, squash = _parts(model)
-    linears = [m for m in hidden if isinstance(m, nn.Linear)] + [out]
-    acts = {"relu" if isinstance(m, nn.ReLU) else "tanh" for m in hidden
-            if isinstance(m, (nn.ReLU, nn.Tanh))}
-    if len(acts) > 1:
-        raise InputError(f"the actor mixes activations {sorted(acts)}")
-    weights, biases = [], []
-    for lin in linears:
-        w = lin.weight.detach().cpu().numpy().astype(np.float32)
-        b = (np.zeros(w.shape[0], np.float32) if lin.bias is None
-             else lin.bias.detach().cpu().numpy().astype(np.float32))
-        weights.append(w)
-        biases.append(b)
-    activation = acts.pop() if acts else ("relu" if squash else "tanh")  # no hidden layer
-    return MLPPolicy(weights=tuple(weights), biases=tuple(biases), activation=activation,
-                     squash=squash)
-
-
-def torch_actor(model: Any) -> nn.Module:
-    """The actor of an SB3 model as a torch module ``obs (batch, obs_dim) -> action (batch,
-    act_dim)`` in [-1, 1]: the deterministic action SB3's ``predict`` computes (before its
-    rescaling to the action space, the identity on [-1, 1]). Shares the model's layers."""
-    import torch  # noqa: PLC0415  optional: the rl extra
-    from torch import nn  # noqa: PLC0415  optional: the rl extra
-
-    fx, hidden, out, squash = _parts(model)
-
-    class Actor(nn.Module):
-        def __init__(self) -> None:
-            super().__init__()
-            self.features = fx
-            self.hidden = nn.Sequential(*hidden)
-            self.out = out
-
-        def forward(self, obs: torch.Tensor) -> torch.Tensor:
-            y = self.out(self.hidden(self.features(obs.float())))
-            return torch.tanh(y) if squash else torch.clamp(y, -1.0, 1.0)
-
-    return Actor().train(False)  # inference mode
-
-
-def _as_action(y: np.ndarray, squash: bool) -> np.ndarray:
-    """SB3's last step of ``predict`` on Box(-1, 1): ``low + 0.5 (a + 1) (high - low)`` for a
-    squashed policy, ``clip(a, low, high)`` otherwise, in float32 as SB3 does."""
-    low, high = np.float32(-1.0), np.float32(1.0)
-    if squash:
-        return np.asarray(low + (0.5 * (y + 1.0) * (high - low)), dtype=np.float32)
-    return np.clip(y, low, high).astype(np.float32)
-
-
 # --- the loaded policy ------------------------------------------------------------------------
 
 
@@ -272,6 +154,10 @@ class PortablePolicy:
     policy: MLPPolicy
     settings: AgentSettings
     source: Path
+
+    batch_invariant: ClassVar[bool] = True
+    """An observation's action does not depend on the rest of its batch (the MLP's forward
+    is one product per observation: :meth:`twolink_gym.export.policy.MLPPolicy.__call__`)."""
 
     @property
     def observation_shape(self) -> tuple[int]:
@@ -291,7 +177,7 @@ class PortablePolicy:
         if obs.shape != (n,) and not (obs.ndim == 2 and obs.shape[1] == n):
             raise InputError(f"observation must have shape ({n},) or (n_envs, {n}), got "
                              f"{obs.shape}")
-        return _as_action(self.policy(obs), self.policy.squash), None
+        return as_action(self.policy(obs), self.policy.squash), None
 
 
 def load_portable_settings(path: str | Path, name: str = "--model"
@@ -433,7 +319,7 @@ def export_agent(model_path: str | Path, out: str | Path, *, check_seed: int = C
     run_episodes(recorder, settings.env_id, settings.env_kwargs, [check_seed])
     obs = np.concatenate(recorder.obs)
     sb3 = np.concatenate(recorder.actions)
-    ours = _as_action(policy(obs), policy.squash)
+    ours = as_action(policy(obs), policy.squash)
     err_np = float(np.max(np.abs(ours - sb3)))
     if not err_np <= NUMPY_TOLERANCE:
         raise InputError(f"model_path {zpath}: the numpy policy differs from SB3's predict by "

@@ -11,9 +11,10 @@
 Closed loop, two float32 forwards of one network (torch's, and numpy's) differ by ~1e-7 in
 the action; the episodes then agree to ~1e-7 relative until a measured angle crosses a Hall
 level in one run and not in the other (the shipped agent, world 100: after ~8 s), from where
-they differ by ~1e-3 relative. SB3 itself differs from itself that much between a batch of one
-and a batch of three observations. So the 1e-6 comparison of episodes is on 2 s episodes, and
-the 10 s one is to 2 %.
+they differ by ~1e-3 relative. SB3's ``predict`` of a batch of three observations differs that
+much from three ``predict`` calls of one (which is why ``run_episodes`` computes every
+observation alone: tests/test_batch_independence.py). So the 1e-6 comparison of episodes is on
+2 s episodes, and the 10 s one is to 2 %.
 """
 
 from __future__ import annotations
@@ -111,7 +112,7 @@ def test_numpy_policy_equals_sb3_predict_for_td3_and_ppo(algo):
     rec = portable._Recorder(model)
     run_episodes(rec, "twolink_gym/Residual-v0", kwargs, [3])
     obs, actions = np.concatenate(rec.obs), np.concatenate(rec.actions)
-    ours = portable._as_action(policy(obs), policy.squash)
+    ours = portable.as_action(policy(obs), policy.squash)
     assert np.max(np.abs(ours - actions)) <= 1e-6
     assert np.any(np.abs(actions) > 0.9)  # the squash / clip was exercised
     actor = portable.torch_actor(model)

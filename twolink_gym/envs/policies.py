@@ -31,7 +31,7 @@ relative (exp of a rounded log).
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -60,6 +60,9 @@ class BaselinePolicy:
     shape. ``name``, ``gains`` and ``env_id`` say which baseline this is (for logs and saved
     results).
     """
+
+    batch_invariant: ClassVar[bool] = True
+    """An observation's action does not depend on the rest of its batch (it is constant)."""
 
     def __init__(self, action: np.ndarray, observation_shape: tuple[int, ...], *, name: str,
                  gains: GainSet | None, env_id: str | None) -> None:

@@ -31,6 +31,7 @@ import os
 import struct
 from dataclasses import dataclass
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
@@ -60,6 +61,10 @@ class MLPPolicy:
     biases: tuple[np.ndarray, ...]
     activation: str
     squash: bool
+
+    batch_invariant: ClassVar[bool] = True
+    """An observation's action does not depend on the other observations of its batch
+    (:meth:`__call__`)."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.weights, (tuple, list)) or not isinstance(self.biases,
@@ -112,18 +117,25 @@ class MLPPolicy:
         return (self.n_in, *(int(w.shape[0]) for w in self.weights))
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        """The action in [-1, 1] (..., n_out), float32, of observations (..., n_in)."""
+        """The action in [-1, 1] (..., n_out), float32, of observations (..., n_in).
+
+        Each observation is its own one-row product (a stack of (1, n_in) matrices, which
+        numpy multiplies one at a time), never a row of one (n, n_in) matrix product: a BLAS
+        matrix product picks its blocking, and so the order of its sums, from the number of
+        rows, so a row's last bits would depend on the rows beside it. Here an observation's
+        action is the same bits whatever else is in the batch (:attr:`batch_invariant`)."""
         x32 = np.asarray(obs, dtype=np.float32)
         if x32.ndim == 0 or x32.shape[-1] != self.n_in:
             raise InputError(f"obs must have shape (..., {self.n_in}), got {x32.shape}")
-        x = x32.astype(np.float64)
+        lead = x32.shape[:-1]
+        x = x32.astype(np.float64).reshape(-1, 1, self.n_in)  # a stack of one-row matrices
         last = len(self.weights) - 1
         for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
             x = x @ w.T.astype(np.float64) + b.astype(np.float64)
             if i < last:
                 x = np.maximum(x, 0.0) if self.activation == "relu" else np.tanh(x)
         y = np.tanh(x) if self.squash else np.clip(x, -1.0, 1.0)
-        return y.astype(np.float32)
+        return y.astype(np.float32).reshape(*lead, self.n_out)
 
 
 def save_policy(policy: MLPPolicy, path: str | os.PathLike[str]) -> Path:
