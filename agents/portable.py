@@ -66,10 +66,10 @@ if TYPE_CHECKING:  # torch only when exporting
     from torch import nn
 
 __all__ = ["FORMAT", "ONNX_INPUT", "ONNX_OUTPUT", "ONNX_TOLERANCE", "NUMPY_TOLERANCE",
-           "PortablePolicy", "as_action", "export_agent", "is_portable", "load_portable",
-           "load_portable_settings", "policy_from_model", "portable_paths", "shipped_portable",
-           "torch_actor"]
-# policy_from_model and torch_actor live in agents.actor; they stay importable from here.
+           "PortablePolicy", "export_agent", "is_portable", "load_portable",
+           "load_portable_settings", "portable_paths", "shipped_portable"]
+# as_action, policy_from_model and torch_actor live in agents.actor (documented there); they
+# stay importable from here.
 
 FORMAT = "twolink-portable-agent/1"
 """The ``format`` entry of a portable agent's ``agent.json``."""
