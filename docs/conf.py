@@ -34,7 +34,8 @@ source_suffix = {".md": "myst-nb", ".ipynb": "myst-nb"}
 root_doc = "index"
 # results/metrics_*.md are pieces of tables (quoted on the paper page); intervals.md files are
 # untitled tables that the evaluation pages beside them already carry
-exclude_patterns = ["_build", "**/.ipynb_checkpoints", "results/*.md", "agents/**/intervals.md"]
+exclude_patterns = ["_build", "**/.ipynb_checkpoints", "results/*.md", "agents/**/intervals.md",
+                    "robustness/*.md"]  # robustness.md includes its leaderboard
 
 # Markdown: $...$ maths, ::: fences, heading anchors for the #links between pages.
 myst_enable_extensions = ["dollarmath", "colon_fence", "deflist"]

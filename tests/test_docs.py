@@ -55,6 +55,7 @@ DOCTEST_MODULES = [
     "twolink_gym.validation", "twolink_gym.verdict", "twolink_gym.files", "twolink_gym.errors",
     "twolink_gym.export.clit", "twolink_gym.envs.gains", "twolink_gym.riglog",
     "twolink_gym.envs.residual", "twolink_gym.envs.torque", "tuning.api", "agents.api",
+    "twolink_gym.robustness",
 ]
 
 # Run in the example's process before the example: every import of a blocked top-level module

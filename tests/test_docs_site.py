@@ -99,6 +99,7 @@ def site(tmp_path_factory) -> Path:
 
 def test_the_site_has_its_pages(site):
     for page in ("index", "getting-started", "paper", "envs", "tuning", "agents", "identify",
+                 "robustness",
                  "deploy", "reliability", "benchmarks", "design", "api", "notebooks",
                  "generated/envs/gains", "generated/envs/residual", "generated/envs/torque",
                  "generated/notebooks/01_reproduce_paper", "benchmarks/results", "changelog",

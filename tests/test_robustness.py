@@ -65,8 +65,9 @@ def _sweep(**sweep):
 def test_builtin_protocols_parse_with_their_levels():
     std = get_protocol("standard")
     assert std.name == "standard" and std.version >= 1 and std.base.name == "paper"
-    assert [c.name for c in std.criteria][:4] == ["model", "coulomb", "payload",
-                                                  "sensor_period"]
+    assert [c.name for c in std.criteria] == [
+        "model", "coulomb", "payload", "sensor_period", "delay", "angle_noise", "speed_noise",
+        "torque_noise", "torque_response", "perturbation"]
     assert std.n_points == sum(len(s.levels) for c in std.criteria for s in c.sweeps)
     model = std.criterion("model")
     m1 = [p for p in model.points if p.field == "arm.m1"]
@@ -118,6 +119,31 @@ set = {"sensing.filter_velocity" = false}
     assert [pt.scenario.actuator.coulomb for pt in pts] == [0.0, 2.0]
     assert all(pt.scenario.sensing.filter_velocity is False for pt in pts)
     assert all(pt.scenario.payload == 0.1 for pt in pts)
+
+
+def test_the_effects_criteria_of_the_standard_protocol():
+    std = get_protocol("standard")
+    delay = std.criterion("delay").points
+    assert [p.scenario.timing.delay_us for p in delay] == [250, 1250, 2500, 3750, 5000]
+    speed = std.criterion("speed_noise")
+    assert [s.fixed for s in speed.sweeps] == [{}, {"sensing.filter_velocity": False}]
+    assert [p.scenario.sensing.filter_velocity for p in speed.points] == [True] * 4 + [False] * 2
+    pulses = std.criterion("perturbation")
+    sweep = pulses.sweeps[0]
+    assert sweep.unit_scale and sweep.axis == "pulse size [N m]"
+    pert = pulses.points[2].scenario.perturbation  # x20 of the set 1 N m pulses
+    assert pert.times == (2.0, 4.0, 6.0, 8.0) and pert.sizes == (20.0,) * 4
+    resp = std.criterion("torque_response").points
+    assert {p.field for p in resp} == {"actuator.response_factor", "actuator.time_constant"}
+
+
+def test_a_field_twice_in_a_criterion_needs_another_set():
+    two = [{"field": "payload", "values": [0.5]},
+           {"field": "payload", "values": [0.5], "set": {"actuator.coulomb": 0.0}}]
+    ok = parse_protocol(_with(criteria=[{"name": "c", "sweeps": two}]), "p")
+    assert [p.scenario.actuator.coulomb for p in ok.criteria[0].points] == [1.0, 0.0]
+    with pytest.raises(InputError, match="sweeps a field twice with the same set"):
+        parse_protocol(_with(criteria=[{"name": "c", "sweeps": [two[0], two[0]]}]), "p")
 
 
 @pytest.mark.parametrize(("data", "words"), [

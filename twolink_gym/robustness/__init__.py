@@ -14,8 +14,8 @@ shipped agent.
 
 >>> from twolink_gym.robustness import ControllerPolicy, get_protocol, run_robustness
 >>> quick = get_protocol("quick")
->>> [c.name for c in quick.criteria], quick.bounds.rms_error   # bounds: rad, N m/s
-(['model', 'coulomb', 'payload', 'sensor_period'], 0.1)
+>>> len(quick.criteria), quick.criteria[4].name, quick.bounds.rms_error   # rms bound [rad]
+(10, 'delay', 0.1)
 >>> res = run_robustness(quick, [ControllerPolicy("pd")])
 >>> 0.0 <= res.policies[0].overall <= 1.0
 True

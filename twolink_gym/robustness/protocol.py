@@ -121,19 +121,28 @@ class Sweep:
     label: str = ""
 
     @property
+    def unit_scale(self) -> bool:
+        """True for a scale of a unit value the sweep sets itself (``set`` gives the swept
+        field, every number of it 1): the level is then the field's value, in ``unit``."""
+        if self.mode != "scale" or self.field not in self.fixed:
+            return False
+        return all(v == 1 for v in _flat(self.fixed[self.field]))
+
+    @property
     def axis(self) -> str:
         """The figure's axis label: the label or field, with the unit or "x nominal"."""
         text = self.label or self.field
-        if self.mode == "scale":
-            return f"{text} (x nominal)"
+        if self.mode == "scale" and not self.unit_scale:
+            return f"{text} (x {'the set value' if self.field in self.fixed else 'nominal'})"
         return f"{text} [{self.unit}]" if self.unit else text
 
     def points(self, base: Scenario, criterion: str, index: int) -> tuple[Point, ...]:
         """The scenario of every level on ``base`` (``ValueError`` naming the field and the
         level for a value the scenario refuses)."""
         start = base
-        for path, value in self.fixed.items():
-            start = _with_field(start, path, _plain(value), f"set {path}")
+        if self.fixed:  # at once: a section's fields may only make sense together
+            start = _with_fields(base, {k: _plain(v) for k, v in self.fixed.items()},
+                                 f"set {sorted(self.fixed)}")
         out = []
         for level in self.levels:
             value = (_scaled(field_value(start, self.field), level, self.field)
@@ -204,6 +213,13 @@ def _plain(value: Any) -> Any:
     return value
 
 
+def _flat(value: Any) -> list[Any]:
+    """The numbers of a number or a (nested) list or tuple of them."""
+    if isinstance(value, (list, tuple)):
+        return [x for v in value for x in _flat(v)]
+    return [value]
+
+
 def _split(path: str) -> tuple[str, ...]:
     parts = tuple(path.split("."))
     if not 1 <= len(parts) <= 2 or not all(parts):
@@ -223,14 +239,23 @@ def field_value(scen: Scenario, path: str) -> Any:
     return obj
 
 
-def _with_field(scen: Scenario, path: str, value: Any, what: str) -> Scenario:
-    parts = _split(path)
-    try:
+def _with_fields(scen: Scenario, values: Mapping[str, Any], what: str) -> Scenario:
+    """``scen`` with every ``path: value`` of ``values`` set in one ``replace``."""
+    changes: dict[str, Any] = {}
+    for path, value in values.items():
+        parts = _split(path)
         if len(parts) == 1:
-            return scen.replace(**{parts[0]: value})
-        return scen.replace(**{parts[0]: {parts[1]: value}})
+            changes[parts[0]] = value
+        else:
+            changes.setdefault(parts[0], {})[parts[1]] = value
+    try:
+        return scen.replace(**changes)
     except (ValueError, TypeError) as exc:
         raise InputError(f"{what}: {exc}") from None
+
+
+def _with_field(scen: Scenario, path: str, value: Any, what: str) -> Scenario:
+    return _with_fields(scen, {path: value}, what)
 
 
 def _scaled(value: Any, factor: float, path: str) -> Any:
@@ -302,8 +327,9 @@ def _sweep(where: str, table: Any) -> Sweep:
         raise InputError(f"{where}.set must be a table of field = value, got {fixed!r}")
     for key in fixed:
         _split(key)
-        if key == path:
-            raise InputError(f"{where}.set must not set the swept field {path!r}")
+        if key == path and mode == "values":
+            raise InputError(f"{where}.set must not set the swept field {path!r} (its values "
+                             "are the levels; with scale, set gives the value scaled)")
     return Sweep(field=path, mode=mode, levels=levels, fixed=dict(fixed),
                  unit=_text(f"{where}.unit", table.get("unit")),
                  label=_text(f"{where}.label", table.get("label")))
@@ -384,9 +410,10 @@ def _parse(data: dict[str, Any], source: str, folder: Path | None) -> Robustness
             raise InputError(f"{where} must have a non-empty array of sweeps "
                              "([[criteria.sweeps]])")
         sweeps = tuple(_sweep(f"{where} sweep {k}", s) for k, s in enumerate(sweeps_t))
-        fields = [s.field for s in sweeps]
-        if len(set(fields)) != len(fields):
-            raise InputError(f"{where} sweeps a field twice: {fields}")
+        keys = [(s.field, json.dumps(s.fixed, sort_keys=True)) for s in sweeps]
+        if len(set(keys)) != len(keys):  # a field twice is fine with other fixed fields
+            raise InputError(f"{where} sweeps a field twice with the same set: "
+                             f"{[k[0] for k in keys]}")
         points: list[Point] = []
         for k, sw in enumerate(sweeps):
             try:

@@ -95,7 +95,7 @@ def _why(lv: LevelResult, protocol: RobustnessProtocol) -> str:
 
 def _level_label(sweep: Sweep, level: float) -> str:
     text = sweep.label or sweep.field
-    if sweep.mode == "scale":
+    if sweep.mode == "scale" and not sweep.unit_scale:
         return f"{text} ×{level:g}"
     return f"{text} {level:g}{(' ' + sweep.unit) if sweep.unit else ''}"
 
@@ -163,9 +163,13 @@ def criterion_figure(result: RobustnessResult, criterion: Criterion, path: str |
 
     pr = result.protocol
     sweeps = criterion.sweeps
-    fig, axes = plt.subplots(2, len(sweeps), figsize=(3.2 * len(sweeps) + 1.5, 5.6),
-                             squeeze=False, sharey="row")
-    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    legend_w = 3.4  # inches, on the right
+    width = max(3.3 * len(sweeps), 5.0) + legend_w
+    fig, axes = plt.subplots(2, len(sweeps), figsize=(width, 5.6), squeeze=False,
+                             sharey="row")
+    n = len(result.policies)
+    colours = [plt.get_cmap("tab10" if n <= 10 else "tab20")(i % 20) for i in range(n)]
+    styles = ["-", "--", "-.", ":"]
     for k, sweep in enumerate(sweeps):
         nominal_x = _nominal_x(sweep, pr)
         for r, (key, bound, label) in enumerate((
@@ -183,9 +187,9 @@ def criterion_figure(result: RobustnessResult, criterion: Criterion, path: str |
                 x = np.array([p[0] for p in pts])
                 y = np.array([p[1] if math.isfinite(p[1]) and not p[2] else np.nan
                               for p in pts])
-                colour = colours[i % len(colours)]
-                ax.plot(x, y, "o-", color=colour, ms=4, lw=1.3,
-                        label=pol.name if (r, k) == (0, 0) else None)
+                colour = colours[i]
+                ax.plot(x, y, marker="o", ls=styles[(i // 20) % len(styles)], color=colour,
+                        ms=4, lw=1.3, label=pol.name if (r, k) == (0, 0) else None)
                 lost = [p[0] for p in pts if p[2] or not math.isfinite(p[1])]
                 if lost:
                     ax.scatter(lost, [0.96] * len(lost), marker="x", color=colour,
@@ -199,11 +203,11 @@ def criterion_figure(result: RobustnessResult, criterion: Criterion, path: str |
                 ax.set_ylabel(f"{label}, worse joint")
             if r == 1:
                 ax.set_xlabel(sweep.axis)
-    fig.suptitle(f"{criterion.title}: protocol {pr.name} v{pr.version} (dashed: the bound; "
-                 "x: a world lost; grey: nominal)", fontsize=10)
-    fig.legend(loc="lower center", ncol=min(4, len(result.policies)), fontsize=8,
-               frameon=False)
-    fig.tight_layout(rect=(0, 0.04 + 0.035 * math.ceil(len(result.policies) / 4), 1, 0.95))
+    fig.suptitle(f"{criterion.title} (protocol {pr.name} v{pr.version})\ndashed: the bound; "
+                 "x: a world lost; grey: the nominal world", fontsize=9)
+    fig.legend(loc="center right", ncol=1, fontsize=7.5, frameon=False,
+               title="best first", title_fontsize=8)
+    fig.tight_layout(rect=(0, 0, 1 - legend_w / width, 0.92))
     out = Path(path)
     with atomic_output(out, name="figure") as tmp:
         fig.savefig(tmp, dpi=110, format="png")
