@@ -9,6 +9,10 @@
   the torch policy); for a residual agent also the whole residual controller as C
   (:func:`twolink_gym.export.c_policy.export_residual`: the base controller, the observation
   builder, the network, the action filter and scale).
+- Beside the C law, the real-time runner (:func:`twolink_gym.export.runner.export_runner`):
+  ``twolink_run.c``, the rig interface ``twolink_rig.h`` with ``rig_udp.c`` and
+  ``rig_stub.c``, the reference ``twolink_reference.c`` (``--trajectory``) and a ``Makefile``
+  whose default target builds ``twolink_run`` (docs/deploy.md, "Run it on the rig").
 
 ``--float32`` makes the C single precision. Bad input (an unknown controller, gains out of
 range, a model of another kind or a truncated one, an output folder that takes no files): one
@@ -26,8 +30,10 @@ from twolink_gym.errors import InputError
 from twolink_gym.export import export_controller
 from twolink_gym.export.c_policy import export_residual
 from twolink_gym.export.policy import load_policy
+from twolink_gym.export.runner import export_runner, reference_source
 from twolink_gym.files import ensure_dir
 from twolink_gym.scenarios import SCENARIO_NAMES, Scenario, get_scenario
+from twolink_gym.trajectories import make_trajectory
 
 from .api import model_path
 from .formats import load_settings
@@ -61,15 +67,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", default=None,
                    help="with --controller: the scenario whose sensing chain, model and limit "
                         "are exported, a built-in name or a .toml file (default paper)")
+    p.add_argument("--trajectory", default=None, metavar="NAME|FILE.csv",
+                   help="with --controller: the reference the real-time runner (twolink_run) "
+                        "follows, a trajectory name or a Fourier table of twolink identify "
+                        "--design (default: the default sinusoid, as twolink simulate)")
     p.add_argument("--float32", action="store_true", help="single-precision C (float)")
     p.add_argument("--out", required=True, help="output folder")
     return p
 
 
 def _run(args: argparse.Namespace) -> int:
-    if args.model is not None and (args.gains is not None or args.scenario is not None):
-        raise UsageError("--gains and --scenario go with --controller; a model exports the "
-                         "gains and scenario it was trained with")
+    if args.model is not None and (args.gains is not None or args.scenario is not None
+                                   or args.trajectory is not None):
+        raise UsageError("--gains, --scenario and --trajectory go with --controller; a model "
+                         "exports the gains, scenario and reference it was trained with")
     out = ensure_dir(args.out, "--out")
     if args.controller is not None:
         return _export_controller(args, out)
@@ -90,11 +101,16 @@ def _export_controller(args: argparse.Namespace, out: Path) -> int:
     else:
         raise InputError(f"--scenario must be one of {list(SCENARIO_NAMES)} or a .toml file, "
                          f"got {spec!r}")
+    trajectory = make_trajectory(args.trajectory)  # checked before anything is written
+    reference_source(trajectory)
     res = export_controller(args.controller, gains, scenario, out, float32=args.float32,
                             source=args.gains or "default gains")
+    run = export_runner(out, res.controller, scenario, trajectory)
     print("wrote " + ", ".join(str(p) for p in (res.header, res.source, res.example,
-                                                 res.readme)))
+                                                 res.readme, *run.paths.values())))
     print(f"build (in {res.folder}): {res.build_command}")
+    print(f"the real-time runner (in {res.folder}): make && ./twolink_run --rig "
+          "udp://HOST:PORT --duration S --log run.csv --stats stats.json")
     return 0
 
 
@@ -109,6 +125,16 @@ def _export_model(args: argparse.Namespace, out: Path) -> int:
         print(f"build (in {out}): cc -std=c99 -O2 -ffp-contract=off -c "
               f"{' '.join(p.name for p in res.sources)}  (link with -lm; the base controller "
               f"alone: {res.base.build_command})")
+        cfg = res.settings.config
+        try:
+            run = export_runner(out, f"{cfg.controller} + residual agent", cfg.scenario,
+                                cfg.trajectory, residual=True)
+        except InputError as exc:  # a reference the runner cannot compute (drawn per episode)
+            print(f"note: no real-time runner: {exc}")
+        else:
+            paths.update(run.paths)
+            print(f"the real-time runner (in {out}): make && ./twolink_run --rig "
+                  "udp://HOST:PORT --duration S --log run.csv")
     else:
         print(f"note: a {settings.env} agent is exported as safetensors/JSON/ONNX only; the C "
               "export covers residual agents (base controller + network)")

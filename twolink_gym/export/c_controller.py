@@ -59,7 +59,7 @@ from .cbuild import BUILD_FLAGS, build_shared
 from .clit import c_literal
 
 __all__ = ["EXPORTABLE_CONTROLLERS", "ExportedController", "build_command", "controller_sources",
-           "export_controller"]
+           "export_controller", "sincos_source"]
 
 EXPORTABLE_CONTROLLERS: tuple[str, ...] = ("ncsmc", "nsmc", "smc", "blsmc", "sta", "pd")
 """The controllers :func:`export_controller` writes as C: every one with gains."""
@@ -73,6 +73,40 @@ def build_command(compiler: str = "cc") -> str:
     """The one-line shell command that builds and runs ``example.c`` in the export folder."""
     return (f"{compiler} {' '.join(BUILD_FLAGS)} -o example {EXAMPLE_NAME} {SOURCE_NAME} -lm "
             "&& ./example")
+
+
+def sincos_source(float32: bool = False, name: str = "tl_sincos") -> str:
+    """The C of ``static void NAME(x, *s, *c)``: sin x and cos x by Cephes' polynomials
+    operation for operation as :func:`twolink_gym.trig.sincos` computes them (the kernel's
+    controller and reference use the same), so the C gives the simulator's values bit for bit
+    without libm's sin/cos. ``float32``: in ``float``."""
+    r = _Real(float32)
+    t, L, fn = r.t, r.lit, r.fn
+    tc = {k: L(v) for k, v in CEPHES_CONSTANTS.items()}
+    return f"""\
+/* sin x and cos x: Cephes' polynomials as twolink_gym.trig computes them, operation for
+ * operation (the kernel's controller uses the same), so no libm sin/cos is needed. */
+static void {name}({t} x, {t} *s, {t} *c)
+{{
+    const {t} ax = {fn('fabs')}(x);
+    {t} y = {fn('floor')}(ax * {tc['FOPI']});
+    y = y + (y - {L(2.0)} * {fn('floor')}({L(0.5)} * y)); /* odd octants round up */
+    const {t} z = ((ax - y * {tc['DP1']}) - y * {tc['DP2']}) - y * {tc['DP3']};
+    const {t} j = y - {L(8.0)} * {fn('floor')}({L(0.125)} * y);
+    const {t} zz = z * z;
+    const {t} ps = z + z * zz * ((((({tc['S0']} * zz + {tc['S1']}) * zz + {tc['S2']}) * zz
+                                  + {tc['S3']}) * zz + {tc['S4']}) * zz + {tc['S5']});
+    const {t} pc = {L(1.0)} - {L(0.5)} * zz + zz * zz * ((((({tc['C0']} * zz + {tc['C1']}) * zz
+                   + {tc['C2']}) * zz + {tc['C3']}) * zz + {tc['C4']}) * zz + {tc['C5']});
+    const int swap = (j == {L(2.0)}) || (j == {L(6.0)});
+    {t} sv = swap ? pc : ps;
+    {t} cv = swap ? ps : pc;
+    if (j >= {L(4.0)}) sv = -sv;
+    if ((j == {L(2.0)}) || (j == {L(4.0)})) cv = -cv;
+    *s = x < {L(0.0)} ? -sv : sv;
+    *c = cv;
+}}
+"""
 
 
 # --- literals -----------------------------------------------------------------------------------
@@ -423,31 +457,7 @@ static {t} tl_sig({t} x)
     return tl_sign(x) * {fn('pow')}({fn('fabs')}(x), TL_ALPHA);
 }}
 """)
-    tc = {k: L(v) for k, v in CEPHES_CONSTANTS.items()}
-    parts.append(f"""
-/* sin x and cos x: Cephes' polynomials as twolink_gym.trig computes them, operation for
- * operation (the kernel's controller uses the same), so no libm sin/cos is needed. */
-static void tl_sincos({t} x, {t} *s, {t} *c)
-{{
-    const {t} ax = {fn('fabs')}(x);
-    {t} y = {fn('floor')}(ax * {tc['FOPI']});
-    y = y + (y - {L(2.0)} * {fn('floor')}({L(0.5)} * y)); /* odd octants round up */
-    const {t} z = ((ax - y * {tc['DP1']}) - y * {tc['DP2']}) - y * {tc['DP3']};
-    const {t} j = y - {L(8.0)} * {fn('floor')}({L(0.125)} * y);
-    const {t} zz = z * z;
-    const {t} ps = z + z * zz * ((((({tc['S0']} * zz + {tc['S1']}) * zz + {tc['S2']}) * zz
-                                  + {tc['S3']}) * zz + {tc['S4']}) * zz + {tc['S5']});
-    const {t} pc = {L(1.0)} - {L(0.5)} * zz + zz * zz * ((((({tc['C0']} * zz + {tc['C1']}) * zz
-                   + {tc['C2']}) * zz + {tc['C3']}) * zz + {tc['C4']}) * zz + {tc['C5']});
-    const int swap = (j == {L(2.0)}) || (j == {L(6.0)});
-    {t} sv = swap ? pc : ps;
-    {t} cv = swap ? ps : pc;
-    if (j >= {L(4.0)}) sv = -sv;
-    if ((j == {L(2.0)}) || (j == {L(4.0)})) cv = -cv;
-    *s = x < {L(0.0)} ? -sv : sv;
-    *c = cv;
-}}
-
+    parts.append("\n" + sincos_source(r.f32) + f"""
 /* sin q1, sin(q1 + q2), sin q2, cos q2 (twolink_gym.controllers.model_trig). */
 static void tl_trig({t} q1, {t} q2, {t} *s1, {t} *s12, {t} *s2, {t} *c2)
 {{

@@ -17,10 +17,9 @@ import argparse
 import sys
 
 from ..commands import Command, new_parser, run_command
-from ..errors import InputError
 from ..files import output_file
-from ..scenarios import SCENARIO_NAMES, Scenario, get_scenario
-from ..trajectories import TRAJECTORIES, Trajectory, load_fourier_table, make_trajectory
+from ..scenarios import SCENARIO_NAMES, get_scenario
+from ..trajectories import make_trajectory
 from ..validation import int_arg, real_arg, seed_arg
 from .serve import FAULT_KINDS, RigServer, parse_faults
 
@@ -40,26 +39,6 @@ examples:
   twolink rig serve --scenario uncertain --seed 3 --port 9000 --fault stop-after=2
   deploy_ncsmc/twolink_run --rig udp://127.0.0.1:9000 --duration 10 --log run.csv
 """
-
-
-def _scenario(spec: str) -> Scenario:
-    if spec.endswith(".toml"):
-        return Scenario.load(spec, name="--scenario")
-    if spec not in SCENARIO_NAMES:
-        raise InputError(f"--scenario must be one of {list(SCENARIO_NAMES)} or a .toml file, "
-                         f"got {spec!r}")
-    return get_scenario(spec)
-
-
-def _trajectory(spec: str | None) -> Trajectory | None:
-    if spec is None:
-        return None
-    if spec.lower().endswith(".csv"):
-        return load_fourier_table(spec, name="--trajectory")
-    if spec not in TRAJECTORIES:
-        raise InputError(f"--trajectory must be one of {sorted(TRAJECTORIES)} or a .csv table "
-                         f"of twolink identify --design, got {spec!r}")
-    return make_trajectory(spec)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -100,9 +79,10 @@ def _run(args: argparse.Namespace) -> int:
     faults = parse_faults(args.fault, seed=args.fault_seed)
     log = None if args.log is None else output_file(args.log, "--log", suffix=".csv",
                                                     create_folder=False)
-    server = RigServer(_scenario(args.scenario), port=args.port, host=args.host,
-                       lockstep=args.lockstep, duration=args.duration, seed=args.seed,
-                       trajectory=_trajectory(args.trajectory), faults=faults, log=log,
+    server = RigServer(get_scenario(args.scenario, name="--scenario"), port=args.port,
+                       host=args.host, lockstep=args.lockstep, duration=args.duration,
+                       seed=args.seed, trajectory=make_trajectory(args.trajectory),
+                       faults=faults, log=log,
                        idle_timeout=args.idle_timeout)
     mode = "lockstep" if args.lockstep else "real time"
     print(f"rig: listening on udp://{server.host}:{server.port} ({mode}, scenario "
