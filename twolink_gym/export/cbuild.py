@@ -104,9 +104,15 @@ def build_shared(sources: Sequence[str | os.PathLike[str]],
 
 def build_executable(sources: Sequence[str | os.PathLike[str]], output: str | os.PathLike[str],
                      *, include_dirs: Sequence[str | os.PathLike[str]] = (),
-                     compiler: str = "cc", strict: bool = False) -> Path:
-    """Compile and link C ``sources`` into the program ``output`` and return its path."""
-    return _compile("program", list(sources), Path(output), include_dirs, compiler, strict, ())
+                     compiler: str = "cc", strict: bool = False,
+                     extra_flags: Sequence[str] = ()) -> Path:
+    """Compile and link C ``sources`` into the program ``output`` and return its path;
+    ``extra_flags`` go after the documented ones (e.g. ``-fsanitize=address,undefined`` or
+    ``-DNAME=VALUE``)."""
+    if isinstance(extra_flags, str) or not all(isinstance(f, str) for f in extra_flags):
+        raise InputError(f"extra_flags must be a list of compiler flags, got {extra_flags!r}")
+    return _compile("program", list(sources), Path(output), include_dirs, compiler, strict,
+                    tuple(extra_flags))
 
 
 def load_library(path: str | os.PathLike[str]) -> ctypes.CDLL:

@@ -293,10 +293,12 @@ LAW = {law}
 HEADERS = {heads}
 
 twolink_run: twolink_run.c rig_udp.c $(LAW) $(HEADERS)
-\t$(CC) $(TWOLINK_FLAGS) $(CFLAGS) $(CPPFLAGS) -o $@ twolink_run.c rig_udp.c $(LAW) $(LDFLAGS) $(LDLIBS)
+\t$(CC) $(TWOLINK_FLAGS) $(CFLAGS) $(CPPFLAGS) -o $@ twolink_run.c rig_udp.c $(LAW) \\
+\t\t$(LDFLAGS) $(LDLIBS)
 
 twolink_run_stub: twolink_run.c rig_stub.c $(LAW) $(HEADERS)
-\t$(CC) $(TWOLINK_FLAGS) $(CFLAGS) $(CPPFLAGS) -o $@ twolink_run.c rig_stub.c $(LAW) $(LDFLAGS) $(LDLIBS)
+\t$(CC) $(TWOLINK_FLAGS) $(CFLAGS) $(CPPFLAGS) -o $@ twolink_run.c rig_stub.c $(LAW) \\
+\t\t$(LDFLAGS) $(LDLIBS)
 
 clean:
 \trm -f twolink_run twolink_run_stub

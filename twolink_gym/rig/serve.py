@@ -37,6 +37,7 @@ arrived [s since START], ``tau1_cmd, tau2_cmd`` as received, ``stop`` (1 on the 
 
 from __future__ import annotations
 
+import gc
 import math
 import os
 import select
@@ -323,6 +324,9 @@ class RigServer:
             self._log.write(",".join(LOG_COLUMNS) + "\n")
         try:
             try:
+                if not self.lockstep:  # what exists now is never collected: shorter pauses
+                    gc.collect()
+                    gc.freeze()
                 self._handshake()
                 pl = self.plant
                 self._t0 = time.monotonic_ns()

@@ -102,6 +102,7 @@ typedef struct run {
     /* the rig and the law */
     twolink_rig *rig;
     twolink_rig_start start;
+    twolink_rig_counters counters;
     twolink_state law;
 #if TWOLINK_RUN_HAS_RESIDUAL
     twolink_residual_state res;
@@ -207,6 +208,16 @@ static int parse_args(int argc, char **argv)
     if (R.duration < 0.0) return bad_arg("--duration S is required");
     if (strncmp(R.rig_uri, "udp://", 6) != 0)
         return bad_arg("--rig must be udp://HOST:PORT, got '%s'", R.rig_uri);
+    {
+        const char *colon = strrchr(R.rig_uri + 6, ':');
+        char *end;
+        long port;
+        if (colon == NULL || colon == R.rig_uri + 6)
+            return bad_arg("--rig must be udp://HOST:PORT, got '%s'", R.rig_uri);
+        port = strtol(colon + 1, &end, 10);
+        if (end == colon + 1 || *end != '\0' || port < 1 || port > 65535)
+            return bad_arg("--rig: the port must be in [1, 65535], got '%s'", colon + 1);
+    }
     return 0;
 }
 
@@ -364,7 +375,7 @@ static int write_stats(void)
 {
     FILE *f;
     struct utsname un;
-    twolink_rig_counters c = {0, 0, 0};
+    const twolink_rig_counters c = R.counters;
     if (R.stats_path == NULL) return 0;
     f = fopen(R.stats_path, "w");
     if (f == NULL) {
@@ -372,7 +383,6 @@ static int write_stats(void)
                 strerror(errno));
         return -1;
     }
-    if (R.rig != NULL) twolink_rig_counters_get(R.rig, &c);
     if (uname(&un) != 0) memset(&un, 0, sizeof un);
     fprintf(f, "{\n \"controller\": ");
     json_string(f, R.use_residual ? TWOLINK_RUN_CONTROLLER " + residual agent"
@@ -446,6 +456,7 @@ static int finish(int code, long k, const char *fmt, ...)
         }
     }
     if (R.rig != NULL) {
+        twolink_rig_counters_get(R.rig, &R.counters);
         twolink_rig_close(R.rig, code, R.reason);
         R.rig = NULL;
     }
