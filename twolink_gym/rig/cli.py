@@ -72,6 +72,13 @@ def _parser() -> argparse.ArgumentParser:
                    help="seed of the drop/duplicate draws (default 0)")
     s.add_argument("--idle-timeout", type=real_arg(0.0, low_open=True), default=30.0,
                    help="give up after this long without a message [s] (default 30)")
+    s.add_argument("--rt", type=int_arg(1, 99), default=None, metavar="PRIORITY",
+                   help="serve at SCHED_FIFO PRIORITY (1-99) where permitted, so that the "
+                        "emulator itself pauses less (e.g. 70, below the runner's 80)")
+    s.add_argument("--max-lag", type=real_arg(0.0, low_open=True), default=20.0, metavar="MS",
+                   help="real time: a pause of this process longer than MS ms (the host's, "
+                        "not the rig's physics) shifts the rig's clock instead of running the "
+                        "plant through it unattended (default 20)")
     return p
 
 
@@ -82,15 +89,17 @@ def _run(args: argparse.Namespace) -> int:
     server = RigServer(get_scenario(args.scenario, name="--scenario"), port=args.port,
                        host=args.host, lockstep=args.lockstep, duration=args.duration,
                        seed=args.seed, trajectory=make_trajectory(args.trajectory),
-                       faults=faults, log=log,
-                       idle_timeout=args.idle_timeout)
+                       faults=faults, log=log, idle_timeout=args.idle_timeout,
+                       max_lag=args.max_lag / 1000.0, priority=args.rt)
     mode = "lockstep" if args.lockstep else "real time"
     print(f"rig: listening on udp://{server.host}:{server.port} ({mode}, scenario "
           f"{server.plant.scenario.name!r}, seed {args.seed}"
           + (f", faults {', '.join(args.fault)}" if faults.any else "") + ")", flush=True)
     res = server.serve()
+    paused = (f", {res.pauses} pauses of this process shifted its clock (longest "
+              f"{res.longest_pause * 1e3:.1f} ms)" if res.pauses else "")
     print(f"rig: {res.reason} (plant time {res.plant_time:.4f} s, {res.torques} torques, "
-          f"{res.samples_sent} samples sent)", flush=True)
+          f"{res.samples_sent} samples sent{paused})", flush=True)
     return res.exit_code
 
 

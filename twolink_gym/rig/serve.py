@@ -13,7 +13,10 @@ rig.plant.RigPlant`:
 - **real time** (default): the plant follows the rig's wall clock (``time.monotonic_ns``):
   one SAMPLES message per sensing instant, sent when the wall clock reaches it; a TORQUE is
   applied from the first plant tick after it arrived, whatever its index, so a late command
-  acts late, as on a rig. The plant never runs ahead of the clock.
+  acts late, as on a rig. The plant never runs ahead of the clock. A pause of this process
+  longer than ``max_lag`` (the host's scheduling, not the rig's physics) shifts the rig's clock
+  by the pause instead of running the plant through it unattended; the pauses are counted
+  and reported.
 
 The rig stops on the runner's final TORQUE (:data:`~twolink_gym.rig.protocol.FLAG_STOP`) or
 its BYE, at ``duration`` seconds of plant time (BYE reason
@@ -53,7 +56,7 @@ from typing import Any, TextIO
 import numpy as np
 
 from ..errors import InputError
-from ..validation import check_real, check_seed
+from ..validation import check_int, check_real, check_seed
 from . import protocol as P
 from .plant import RigPlant, Sample
 
@@ -130,13 +133,16 @@ class RigResult:
     """How a :meth:`RigServer.serve` ended: ``exit_code`` (0: the runner stopped it or the
     duration ran out; 1: the arm was lost, the lockstep broke or the runner went silent; 130:
     interrupted), ``reason`` (one line), ``torques`` received, ``samples_sent``,
-    ``plant_time`` [s]."""
+    ``plant_time`` [s]; ``pauses`` of the emulator's process that shifted its clock and the
+    ``longest_pause`` [s] (real time)."""
 
     exit_code: int
     reason: str
     torques: int
     samples_sent: int
     plant_time: float
+    pauses: int = 0
+    longest_pause: float = 0.0
 
 
 class _Stop(Exception):
@@ -153,14 +159,20 @@ class RigServer:
     :func:`twolink_gym.simulate`), ``q0``/``dq0``: the plant (:class:`~twolink_gym.rig.
     plant.RigPlant`). ``lockstep``, ``duration`` [s of plant time; None: until the runner
     stops], ``faults``, ``log`` (a CSV path) and ``idle_timeout`` [s]: module docstring.
-    ``say``: where status lines go (default: print, flushed).
+    ``max_lag`` [s]: in real time, when this process finds itself that far behind the wall
+    clock (the host paused it: not the rig's physics), it shifts its clock by the lag instead
+    of running the plant ahead unattended; :attr:`pauses` counts those, ``longest_pause`` [s]
+    the longest. ``priority``: ask for SCHED_FIFO at this priority (1-99) while serving (the
+    emulator's own pauses are then rarer; where not permitted it says so and serves as it
+    is). ``say``: where status lines go (default: print, flushed).
     """
 
     def __init__(self, scenario: Any = "paper", *, port: int = 0, host: str = "127.0.0.1",
                  lockstep: bool = False, duration: float | None = None, seed: int = 0,
                  trajectory: Any = None, q0: Any = None, dq0: Any = None,
                  faults: Faults | None = None, log: str | os.PathLike[str] | None = None,
-                 idle_timeout: float = 30.0, say: Callable[[str], None] | None = None) -> None:
+                 idle_timeout: float = 30.0, max_lag: float = 0.02, priority: int | None = None,
+                 say: Callable[[str], None] | None = None) -> None:
         self.plant = RigPlant(scenario, seed=seed, trajectory=trajectory, q0=q0, dq0=dq0)
         if duration is not None:
             duration = check_real("duration", duration, low=0.0, low_open=True)
@@ -168,6 +180,11 @@ class RigServer:
         self.lockstep = bool(lockstep)
         self.faults = faults or Faults()
         self.idle_timeout = check_real("idle_timeout", idle_timeout, low=0.0, low_open=True)
+        self.max_lag_ns = int(check_real("max_lag", max_lag, low=0.0, low_open=True) * 1e9)
+        self.pauses = 0
+        self.longest_pause = 0.0
+        self.priority = None if priority is None else check_int("priority", priority, low=1,
+                                                                 high=99)
         self.log_path = None if log is None else Path(log)
         self.say = say or (lambda s: print(s, flush=True))
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -324,6 +341,12 @@ class RigServer:
             self._log.write(",".join(LOG_COLUMNS) + "\n")
         try:
             try:
+                if self.priority is not None:
+                    try:
+                        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.priority))
+                        self.say(f"rig: SCHED_FIFO priority {self.priority}")
+                    except (OSError, AttributeError) as exc:
+                        self.say(f"rig: could not get SCHED_FIFO ({exc}); serving without")
                 if not self.lockstep:  # what exists now is never collected: shorter pauses
                     gc.collect()
                     gc.freeze()
@@ -344,7 +367,7 @@ class RigServer:
                 raise _Stop(130, "interrupted") from None
         except _Stop as stop:
             return RigResult(stop.code, stop.reason, self.torques, self.samples_sent,
-                             self.plant.time)
+                             self.plant.time, self.pauses, self.longest_pause)
         finally:
             if self._log is not None:
                 self._log.close()
@@ -426,10 +449,21 @@ class RigServer:
                     next_sense += pl.sense_ticks
                 self._end_checks()
 
+        def paused(now: int) -> bool:
+            lag = now - next_sense * pl.h_ns
+            if lag <= self.max_lag_ns:
+                return False
+            self._t0 += lag  # this process was paused (the host's): shift its clock
+            self.pauses += 1
+            self.longest_pause = max(self.longest_pause, lag * 1e-9)
+            return True
+
         while True:
             self._flush_queue()
             now = self._now()
             due = next_sense * pl.h_ns
+            if paused(now):
+                continue
             if now >= due:
                 advance_to(now // pl.h_ns)
                 continue
@@ -445,6 +479,8 @@ class RigServer:
             if m.type != P.TORQUE:
                 self._other(m)
                 continue
+            if paused(at):
+                at = self._now()
             advance_to(-(-at // pl.h_ns))  # the first plant tick at or after its arrival
             if self._torque(m, at):
                 raise _Stop(0, "the runner stopped (zero torque)")
