@@ -8,7 +8,8 @@ pass"`` process loading one core for the whole run), in one run on this machine:
 
 1. ``twolink export --controller ncsmc`` with the identification excitation as the reference,
    the runner built by its ``Makefile`` (``make``);
-2. ``twolink rig serve --scenario paper --trajectory exc.csv --rt 70`` (real time) as a
+2. ``twolink rig serve --scenario rig.toml --trajectory exc.csv --rt 70`` (real time; the
+   paper scenario with its speed stop raised to ``--max-speed``, 30 rad/s) as a
    subprocess, ``twolink_run --duration S --log --stats`` against it (SCHED_FIFO 80 and
    mlockall where permitted; ``--watchdog 400``: the benchmark measures the loop, it does not
    stop at the host's pauses);
@@ -65,7 +66,7 @@ def one_run(work: Path, load: str, duration: float) -> dict[str, Any]:
         busy = subprocess.Popen([sys.executable, "-c", "while 1: pass"])
     try:
         rig = subprocess.Popen([sys.executable, "-m", "twolink_gym.rig.cli", "serve", "--port",
-                                "0", "--scenario", "paper", "--trajectory",
+                                "0", "--scenario", str(work / "rig.toml"), "--trajectory",
                                 str(work / "exc.csv"), "--rt", "70", "--log",
                                 str(work / f"rig_{load}.csv")], stdout=subprocess.PIPE,
                                text=True, env=env)
@@ -105,6 +106,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=60.0, help="seconds per run (60)")
     ap.add_argument("--loads", default="idle,busy", help="idle,busy (default both)")
+    ap.add_argument("--max-speed", type=float, default=30.0,
+                    help="the emulated rig's speed stop [rad/s] (default 30; paper: 10.5)")
     ap.add_argument("--json", help="write every number here")
     args = ap.parse_args()
     out: dict[str, Any] = {"machine": machine_info(), "kernel": platform.release(),
@@ -113,6 +116,10 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         write_design(work / "exc.csv", EXCITATION, 10.0)
+        # the paper's arm; its speed stop raised so that the emulator does not end the run
+        # when the host takes the runner's vCPU away (the runner's own stops stay as built)
+        (work / "rig.toml").write_text(f'extends = "paper"\nname = "paper_rig"\n\n[limits]\n'
+                                       f'max_speed = {args.max_speed}\n')
         assert twolink(["export", "--controller", "ncsmc", "--trajectory",
                         str(work / "exc.csv"), "--out", str(work / "deploy")]) == 0
         subprocess.run(["make", "-C", str(work / "deploy")], check=True, capture_output=True)

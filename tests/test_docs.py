@@ -54,7 +54,8 @@ DOCTEST_MODULES = [
     "twolink_gym.rollout", "twolink_gym.params", "twolink_gym.scenarios",
     "twolink_gym.validation", "twolink_gym.verdict", "twolink_gym.files", "twolink_gym.errors",
     "twolink_gym.export.clit", "twolink_gym.envs.gains", "twolink_gym.riglog",
-    "twolink_gym.envs.residual", "twolink_gym.envs.torque", "tuning.api", "agents.api",
+    "twolink_gym.envs.residual", "twolink_gym.envs.torque", "twolink_gym.rig.protocol",
+    "tuning.api", "agents.api",
 ]
 
 # Run in the example's process before the example: every import of a blocked top-level module
