@@ -79,8 +79,8 @@ def build_parser() -> argparse.ArgumentParser:
 def _run(args: argparse.Namespace) -> int:
     if args.model is not None and (args.gains is not None or args.scenario is not None
                                    or args.trajectory is not None):
-        raise UsageError("--gains, --scenario and --trajectory go with --controller; a model "
-                         "exports the gains, scenario and reference it was trained with")
+        raise UsageError("--gains and --scenario go with --controller (and --trajectory); a "
+                         "model exports the gains, scenario and reference it was trained with")
     out = ensure_dir(args.out, "--out")
     if args.controller is not None:
         return _export_controller(args, out)
@@ -108,9 +108,9 @@ def _export_controller(args: argparse.Namespace, out: Path) -> int:
     run = export_runner(out, res.controller, scenario, trajectory)
     print("wrote " + ", ".join(str(p) for p in (res.header, res.source, res.example,
                                                  res.readme, *run.paths.values())))
-    print(f"build (in {res.folder}): {res.build_command}")
     print(f"the real-time runner (in {res.folder}): make && ./twolink_run --rig "
           "udp://HOST:PORT --duration S --log run.csv --stats stats.json")
+    print(f"build (in {res.folder}): {res.build_command}")
     return 0
 
 
