@@ -301,8 +301,10 @@ def test_runner_enforces_its_own_torque_limit(law: dict[str, Any], tmp_path: Pat
 def test_lost_and_duplicated_packets_are_counted(law: dict[str, Any], tmp_path: Path) -> None:
     rig = ThreadRig(scenario="uncertain", seed=4, faults=Faults(drop=0.2, duplicate=0.2,
                                                                  seed=1))
-    res = runner(law["exe"], rig.uri, "--duration", "1.5", "--no-rt", "--stats",
-                 str(tmp_path / "stats.json"))
+    # --watchdog 40: 20 % of the packets lost leaves gaps of a few periods, and the emulator's
+    # Python thread may pause on a shared machine; the watchdog is tested on its own above
+    res = runner(law["exe"], rig.uri, "--duration", "1.5", "--no-rt", "--watchdog", "40",
+                 "--stats", str(tmp_path / "stats.json"))
     assert res.returncode == 0, res.stderr
     stats = json.loads((tmp_path / "stats.json").read_text())
     assert stats["messages_lost"] > 100 and stats["samples_lost"] >= stats["messages_lost"] - 5
