@@ -188,13 +188,15 @@ def _top_help() -> str:
              "--debug: on an internal error (a bug, exit code 70), print its traceback",
              "",
              "commands (twolink COMMAND --help for each):"]
-    for name in available_commands():
+    names = available_commands()
+    width = max((len(n) for n in names), default=8) + 2
+    for name in names:
         try:
             cmd = load_command(name)
             text = cmd.summary + (f" (needs the {cmd.extra} extra)" if cmd.extra else "")
         except Exception as exc:  # a broken plugin must not break the listing
             text = f"(cannot be loaded: {exc})"
-        lines.append(f"  {name:<10}{text}")
+        lines.append(f"  {name:<{width}}{text}")
     return "\n".join(lines)
 
 
