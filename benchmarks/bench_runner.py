@@ -2,6 +2,7 @@
 
     python benchmarks/bench_runner.py                       # 2 x 60 s, prints the table
     python benchmarks/bench_runner.py --duration 10 --json /tmp/runner.json
+    python benchmarks/bench_runner.py --end-stop-margin 3   # wider end stops (make CPPFLAGS)
 
 For each load (``idle``: nothing else of ours running; ``busy``: a ``python -c "while 1:
 pass"`` process loading one core for the whole run), in one run on this machine:
@@ -36,6 +37,8 @@ import sys
 import tempfile
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from twolink_gym.bench.common import machine_info
 from twolink_gym.cli import main as twolink
@@ -108,6 +111,9 @@ def main() -> int:
     ap.add_argument("--loads", default="idle,busy", help="idle,busy (default both)")
     ap.add_argument("--max-speed", type=float, default=30.0,
                     help="the emulated rig's speed stop [rad/s] (default 30; paper: 10.5)")
+    ap.add_argument("--end-stop-margin", type=float, default=None,
+                    help="build the runner with end stops at the reference's range +- this "
+                         "[rad] (default: as exported, +- 1 rad)")
     ap.add_argument("--json", help="write every number here")
     args = ap.parse_args()
     out: dict[str, Any] = {"machine": machine_info(), "kernel": platform.release(),
@@ -122,7 +128,15 @@ def main() -> int:
                                        f'max_speed = {args.max_speed}\n')
         assert twolink(["export", "--controller", "ncsmc", "--trajectory",
                         str(work / "exc.csv"), "--out", str(work / "deploy")]) == 0
-        subprocess.run(["make", "-C", str(work / "deploy")], check=True, capture_output=True)
+        make = ["make", "-C", str(work / "deploy")]
+        if args.end_stop_margin is not None:  # wider software end stops, at build time
+            q, _, _ = EXCITATION.evaluate(np.linspace(0.0, EXCITATION.period, 20001))
+            lo, hi = q.min(axis=0) - args.end_stop_margin, q.max(axis=0) + args.end_stop_margin
+            make.append("CPPFLAGS=" + " ".join(
+                f"-DTWOLINK_RUN_Q{j + 1}_{side}={v!r}" for j in range(2)
+                for side, v in (("MIN", float(lo[j])), ("MAX", float(hi[j])))))
+        out["end_stop_margin_rad"] = args.end_stop_margin
+        subprocess.run(make, check=True, capture_output=True)
         for load in args.loads.split(","):
             out["runs"][load] = one_run(work, load, args.duration)
     print(f"\nkernel {out['kernel']} ({out['kernel_version']}), {out['preempt']}")
