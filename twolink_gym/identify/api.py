@@ -25,6 +25,7 @@ from ..riglog import ZEROS, RigLog, read_log
 from ..scenarios import Scenario, get_scenario
 from ..verdict import Run, Verdict
 from .baseparams import BASE_NAMES, LinkParams, base_of_scenario
+from .delay import DelayEstimate, check_delay_us
 from .fit import LinearFit
 from .outputs import FITTED_NAME, verdict_lines, write_scenario
 from .pointmass_run import HOLDOUT_FRACTION, VALIDATION_WINDOW_S, identify_point_mass
@@ -70,7 +71,8 @@ class IdentifyResult:
       ``ranking`` / ``ranking_table``: the controllers ranked there (None with
       ``verdict=False``).
     - ``links``: with ``"rigid"``, the consistent ``baseparams.LinkParams``; ``per_log`` each
-      log's (segment's) ``rigid_run.LogCheck``.
+      log's (segment's) ``rigid_run.LogCheck``; ``delay``: with ``"rigid"``, the loop delay
+      written into the fitted scenario (``delay.DelayEstimate``: estimated, or as given).
     - ``warnings``: everything the user should read; ``files``: what was written, by key
       (``scenario``, ``fit_json``, ``report``, ``torque_fit``, ``validation``);
       ``seconds``: wall time per step [s].
@@ -99,6 +101,7 @@ class IdentifyResult:
     model: str = "point-mass"
     links: LinkParams | None = None
     per_log: tuple[LogCheck, ...] = ()
+    delay: DelayEstimate | None = None
 
     @property
     def parameters(self) -> dict[str, float]:
@@ -163,6 +166,7 @@ def identify(
     say: Callable[[str], None] | None = None,
     zero: str = "up",
     columns: Mapping[str, str] | None = None,
+    delay_us: int | None = None,
 ) -> IdentifyResult:
     """Fit the rig behind ``log`` and write the fitted scenario and the report into ``out``.
 
@@ -181,7 +185,10 @@ def identify(
     CSV logs' angle zero is, ``"up"`` or ``"down"`` (:func:`~twolink_gym.riglog.read_log`).
     ``columns``: the CSV logs' own column names for the format's, file's -> format's
     (``{"time": "t", "pos_meas1": "q1", ...}``; :func:`~twolink_gym.riglog.parse_columns` reads
-    it from ``t=time,q1=pos_meas1``).
+    it from ``t=time,q1=pos_meas1``). ``delay_us``: the rig's loop delay [us], a whole number
+    of the base's plant steps; None (default) estimates it with ``model="rigid"``
+    (:mod:`twolink_gym.identify.delay`) and keeps the base's ``timing.delay_us`` with
+    ``"point-mass"``; the fitted scenario's ``[timing] delay_us`` is that value.
 
     Every input is checked, and ``out`` created, before the fit. Returns an
     :class:`IdentifyResult`.
@@ -204,10 +211,15 @@ def identify(
     rigs = _read(logs, "LOG", zero, columns)
     others = None if held is None else _read(held, "--validate", zero, columns)
     base = scenario_at_log_period(base, rigs[0])  # the fitted scenario runs at the log's period
+    if delay_us is not None:
+        delay_us = check_delay_us(delay_us, base)
     if model == "rigid":
         run = identify_rigid(rigs, out, base, validate=others, refine=refine,
-                             verdict=verdict, figures=figures, torque_weight=float(tw), say=say)
+                             verdict=verdict, figures=figures, torque_weight=float(tw), say=say,
+                             delay_us=delay_us)
         return _rigid_result(run, rigs, base)
+    if delay_us is not None:  # the point-mass model replays with it and writes it
+        base = base.replace(timing={"delay_us": delay_us})
     pm = identify_point_mass(rigs[0], out, base, validate=None if others is None else others[0],
                              refine_fit=refine, verdict=verdict, figures=figures, say=say)
     return IdentifyResult(
@@ -234,4 +246,4 @@ def _rigid_result(run: RigidRun, rigs: list[RigLog], base: Scenario) -> Identify
         held_out_source=val["description"], verdict=run.verdict, ranking=run.ranking,
         ranking_table=run.data.get("ranking_table"), warnings=tuple(run.data["warnings"]),
         files=run.files, seconds=dict(run.data["seconds_by_step"]), model="rigid",
-        links=fit.links, per_log=tuple(run.checks))
+        links=fit.links, per_log=tuple(run.checks), delay=fit.delay)

@@ -3,6 +3,7 @@
     twolink identify LOG.csv [LOG.csv ...] --out DIR [--scenario BASE] [--model rigid]
                      [--validate LOG.csv [LOG.csv ...]] [--torque-weight W] [--no-refine]
                      [--no-figures] [--zero {up,down}] [--columns t=time,q1=pos1,...]
+                     [--delay {auto,US}]
     twolink identify --design OUT.csv [--duration 30] [--scenario S] [--seed N]
 
 The first fits (:func:`twolink_gym.identify.identify`) and writes ``DIR/scenario.toml``,
@@ -77,6 +78,12 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--columns", metavar="OURS=THEIRS,...", default=None,
                    help="the logs' own column names, e.g. t=time,q1=pos_meas1,q2=pos_meas2,"
                         "tau1=tau_meas1,tau2=tau_meas2 (the others ignored)")
+    p.add_argument("--delay", metavar="{auto,US}", type=_delay_arg, default=None,
+                   help="the rig's loop delay (the torque logged as commanded reaches the arm "
+                        "this late): auto (default with --model rigid) estimates it, a number "
+                        "of microseconds (a whole number of plant steps) fixes it; point-mass: "
+                        "the base scenario's unless given. Written into scenario.toml's "
+                        "[timing] delay_us")
     d = p.add_argument_group("design (instead of LOG)")
     d.add_argument("--design", metavar="OUT.csv",
                    help="write an excitation reference here (the folder must exist)")
@@ -85,6 +92,21 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--seed", type=seed_arg, default=None,
                    help="seed of the design's search (default 0)")
     return p
+
+
+def _delay_arg(text: str) -> str | int:
+    """``--delay``: ``auto`` or a whole number of microseconds >= 0."""
+    if text.strip().lower() == "auto":
+        return "auto"
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be auto or a whole number of microseconds, "
+                                         f"got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be auto or a number of microseconds >= 0, got "
+                                         f"{text!r}")
+    return value
 
 
 def _check(args: argparse.Namespace) -> None:
@@ -98,7 +120,8 @@ def _check(args: argparse.Namespace) -> None:
                                       ("--model", args.model),
                                       ("--torque-weight", args.torque_weight),
                                       ("--zero", args.zero),
-                                      ("--columns", args.columns))
+                                      ("--columns", args.columns),
+                                      ("--delay", args.delay))
                  if v is not None and v is not False]
         if given:
             raise UsageError(f"{', '.join(given)} go with LOG.csv, not with --design")
@@ -110,6 +133,9 @@ def _check(args: argparse.Namespace) -> None:
                  if v is not None]
         if given:
             raise UsageError(f"{', '.join(given)} go with --design, not with LOG.csv")
+        if args.delay == "auto" and args.model == "point-mass":
+            raise UsageError("--delay auto goes with --model rigid (the point-mass model does "
+                             "not estimate the delay; give it in microseconds)")
 
 
 def _design(args: argparse.Namespace) -> int:
@@ -138,7 +164,8 @@ def _run(args: argparse.Namespace) -> int:
                    validate=args.validate, model=args.model or "rigid",
                    refine=not args.no_refine, figures=not args.no_figures,
                    torque_weight=args.torque_weight, say=None, zero=args.zero or "up",
-                   columns=parse_columns(args.columns) if args.columns else None)
+                   columns=parse_columns(args.columns) if args.columns else None,
+                   delay_us=None if args.delay in (None, "auto") else args.delay)
     units = {n: u for n, u in zip(res.names, _units(res.names), strict=True)}
     print(f"fitted {res.source} on the base '{res.base.name}' in "
           f"{res.seconds['total']:.1f} s:")
@@ -151,6 +178,9 @@ def _run(args: argparse.Namespace) -> int:
         print("  a consistent arm with these base parameters (scenario.toml):")
         for n, u in zip(LINK_NAMES, LINK_UNITS, strict=True):
             print(f"  {n:<16} {_fmt(getattr(res.links, n)):>10}  {u}")
+    if res.delay is not None:
+        for k, line in enumerate(res.delay.lines()):
+            print(("  " if k else "") + line)
     print(f"held-out data, {res.held_out_source}: RMS angle error joint 1 / 2 "
           f"fitted {_mrad(res.rms_fitted)} mrad, base {_mrad(res.rms_base)} mrad")
     if res.verdict is not None:

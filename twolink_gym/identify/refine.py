@@ -36,6 +36,20 @@ Windows are left out, with the reason reported, when a logged torque sits on the
 (non-finite), or when the simulated arm is lost at the starting parameters; a window lost
 during the search costs a fixed penalty per row (so the trust region shrinks) and is reported
 if it is still lost at the solution.
+
+**The loop delay.** A rig's torque reaches its arm ``D`` after it was commanded (the scenario's
+``[timing] delay_us``). The replay models it by shifting time rather than the torque: the
+plant is time-invariant, so the arm driven by the commands delayed by ``D`` is the arm driven by
+the commands themselves, seen ``D`` later. A window replays the torques of the rows ``c`` before
+its own (``c`` whole control periods, ``round(D / T)``; a log's windows start at its row
+``c``, so no torque from before the log is needed: what the rig applied then is not in the
+log), each on its own control step as the rig held it, and compares its simulated
+angle at the sim instant ``s_r + cT - D - lag_k`` with the angle logged at row ``k = k_0 + r``
+(second-order Taylor from the control instant ``s_r``, the acceleration from the simulated
+speeds: an offset of at most about one control period). The kernel itself then runs without a
+delay, so a window needs no torque from before its start and the fraction of a control period
+costs nothing. ``D`` may be searched (:data:`DELAY`, in seconds, continuous) like any other
+parameter; it is off (today's replay exactly) when it is zero and not searched.
 """
 
 from __future__ import annotations
@@ -58,7 +72,12 @@ from .regressor import PARAM_NAMES
 from .timebase import grid_ticks
 
 __all__ = ["PARAM_NAMES", "Refinement", "refine", "predict", "scenario_params",
-           "with_params", "sample_lags", "shoot", "Shot", "ParamSpace", "TorqueTerm"]
+           "with_params", "sample_lags", "shoot", "Shot", "ParamSpace", "TorqueTerm", "DELAY",
+           "replay_delay", "delay_shift", "replay_error"]
+
+DELAY = "loop_delay"
+"""The name of the loop delay [s] among a :class:`ParamSpace`'s parameters (module docstring:
+searched like the others when named; not a plant parameter)."""
 
 _SCALE_FLOOR = {"rotor_inertia": 0.05, "viscous": 0.05, "coulomb": 0.5, "payload": 0.1}
 """Smallest scale of each parameter kind in the search [its unit]: near-zero start values
@@ -160,9 +179,9 @@ def sample_lags(t: np.ndarray, base: Scenario) -> np.ndarray:
 
 
 def _start_state(t: np.ndarray, q: np.ndarray, ts: np.ndarray, k0: int,
-                 half: int) -> tuple[np.ndarray, np.ndarray]:
-    """Angle [rad] and velocity [rad/s] at row ``k0`` from a cubic fitted to the logged angles
-    of rows ``k0 - half .. k0 + half`` at their sample instants ``ts``."""
+                 half: int, at: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Angle [rad] and velocity [rad/s] at ``t[k0] + at`` [s] from a cubic fitted to the logged
+    angles of rows ``k0 - half .. k0 + half`` at their sample instants ``ts``."""
     lo, hi = max(0, k0 - half), min(t.size, k0 + half + 1)
     x = ts[lo:hi] - t[k0]
     y = q[lo:hi]
@@ -172,7 +191,12 @@ def _start_state(t: np.ndarray, q: np.ndarray, ts: np.ndarray, k0: int,
     scale = max(float(np.max(np.abs(x))), 1e-9)
     a = np.vander(x / scale, deg + 1, increasing=True)
     coef, *_ = np.linalg.lstsq(a, y, rcond=None)
-    return coef[0], coef[1] / scale
+    if at == 0.0:
+        return coef[0], coef[1] / scale
+    x0 = at / scale
+    powers = x0 ** np.arange(deg + 1)
+    slope = np.arange(1, deg + 1) * x0 ** np.arange(deg)
+    return powers @ coef, (slope @ coef[1:]) / scale
 
 
 @dataclass(frozen=True)
@@ -183,19 +207,25 @@ class _Windows:
     dq0: np.ndarray  # (W, 2) start velocity [rad/s]
     excluded: tuple[tuple[float, float, str], ...]
 
+    def keep(self, mask: np.ndarray) -> _Windows:
+        """The windows where ``mask`` (W,) holds."""
+        return _Windows(self.starts[mask], self.m, self.q0[mask], self.dq0[mask], ())
+
 
 def _cut(t: np.ndarray, q: np.ndarray, tau: np.ndarray, ts: np.ndarray, base: Scenario,
          window_s: float | None, smooth_s: float, dt: float,
-         exclude_saturated: bool) -> _Windows:
+         exclude_saturated: bool, at: float = 0.0, first: int = 0) -> _Windows:
+    """The windows of a log from its row ``first`` on, each ``window_s`` [s] (None: the rest
+    of the log), with their start states at ``t[k0] + at`` (and those left out)."""
     n = t.size
-    m = n if window_s is None else int(round(window_s / dt))
+    m = n - first if window_s is None else int(round(window_s / dt))
     if m < 4 or m > n:
         raise InputError(f"window_s must cover 4 rows to the whole log ({4 * dt:g} to "
                          f"{n * dt:g} s), got {window_s!r}")
     half = max(3, int(round(smooth_s / dt)))
     lim = base.torque_limit
     starts, q0, dq0, excluded = [], [], [], []
-    for k0 in range(0, n - m + 1, m):
+    for k0 in range(first, n - m + 1, m):
         rows = slice(k0, k0 + m)
         span = (float(t[k0]), float(t[k0 + m - 1] + dt))
         if not (np.all(np.isfinite(q[rows])) and np.all(np.isfinite(tau[rows]))):
@@ -208,7 +238,7 @@ def _cut(t: np.ndarray, q: np.ndarray, tau: np.ndarray, ts: np.ndarray, base: Sc
                 excluded.append((*span, f"torque on the limit (joint {j + 1} at "
                                         f"t = {t[k0 + k]:.4f} s)"))
                 continue
-        a, v = _start_state(t, q, ts, k0, half)
+        a, v = _start_state(t, q, ts, k0, half, at)
         starts.append(k0)
         q0.append(a)
         dq0.append(v)
@@ -231,21 +261,30 @@ class _Replay:
     def __init__(self, base: Scenario, win: _Windows, tau: np.ndarray, lags: np.ndarray,
                  n_blocks: int, row_of: Callable[[Scenario, np.ndarray], np.ndarray]
                  | None = None, names: Sequence[str] = PARAM_NAMES,
-                 max_speed: float | None = None) -> None:
+                 max_speed: float | None = None, delay: float | None = None,
+                 shift: int = 0) -> None:
         # a replay follows the logged torque, not a reference: no tracking bound; an arm is lost
         # beyond max_speed (lost_speed: well above what the log shows, so a real arm swinging
         # faster than the paper's motor allows is replayed, and one spinning off is not)
         limits = {"max_error": math.inf}
         if max_speed is not None:
             limits["max_speed"] = max_speed
-        self.base = base.replace(limits=limits, uncertainty=Uncertainty())
+        # the delay is the replay's (module docstring), not the kernel's
+        self.base = base.replace(limits=limits, uncertainty=Uncertainty(),
+                                 timing={"delay_us": 0})
         self.win = win
         self.n_blocks = n_blocks
         self.names = tuple(names)
+        self.plant_names = tuple(n for n in self.names if n != DELAY)
         self.row_of = row_of
+        self.delay = replay_delay(base) if delay is None else float(delay)
+        self.delayed = DELAY in self.names or self.delay != 0.0
+        self.shift = int(shift) if self.delayed else 0
+        self.dt = base.control_period
         w, m = win.starts.size, win.m
         idx = win.starts[:, None] + np.arange(m)[None, :]
-        self.tau = np.ascontiguousarray(np.tile(tau[idx], (n_blocks, 1, 1)))  # (B W, m, 2)
+        idx_tau = idx - self.shift  # the torques of the rows c before (windows start at c)
+        self.tau = np.ascontiguousarray(np.tile(tau[idx_tau], (n_blocks, 1, 1)))  # (B W, m, 2)
         self.lag = lags[idx][None, :, :, None]  # (1, W, m, 1)
         # serial: one kernel call per control step is too short to amortise waking threads,
         # and on a busy machine a parallel step waits for its slowest thread
@@ -256,13 +295,14 @@ class _Replay:
     def _plant_row(self, values: Mapping[str, float]) -> np.ndarray:
         """The kernel's plant row of the base with ``values``, as ``set_world`` would set it
         (or as ``row_of`` makes it)."""
-        key = tuple(float(values[k]) for k in self.names)
+        key = tuple(float(values[k]) for k in self.plant_names)
         row = self._rows.get(key)
         if row is None:
             if len(self._rows) > 256:
                 self._rows.clear()
             if self.row_of is None:
-                row = with_params(self.base, values).plant_row()
+                row = with_params(self.base, {k: values[k] for k in self.plant_names}
+                                  ).plant_row()
             else:
                 row = self.row_of(self.base, np.array(key))
             self._rows[key] = row
@@ -289,7 +329,13 @@ class _Replay:
                 out[lost, k + 1] = np.nan
         self.n_sims += 1
         arms = out.reshape(nb, w, m, 4)
-        return arms[..., 0:2] - self.lag * arms[..., 2:4]
+        if not self.delayed:
+            return arms[..., 0:2] - self.lag * arms[..., 2:4]
+        delays = np.array([float(v.get(DELAY, self.delay)) for v in block_values])
+        off = self.shift * self.dt - delays[:, None, None, None] - self.lag  # (nb, W, m, 1)
+        dq = arms[..., 2:4]
+        ddq = np.gradient(dq, self.dt, axis=2)
+        return arms[..., 0:2] + off * dq + 0.5 * off * off * ddq
 
 
 LOST_SPEED_FACTOR = 5.0
@@ -310,6 +356,18 @@ def _per_joint_rms(r: np.ndarray) -> np.ndarray:
     """RMS over all but the last axis (the joint) of finite entries [rad], shape (2,)."""
     r = r.reshape(-1, 2)
     return np.sqrt(np.nanmean(r * r, axis=0))
+
+
+def replay_delay(scenario: Scenario) -> float:
+    """The loop delay [s] a replay under ``scenario`` applies by default: its
+    ``timing.delay_us``."""
+    return scenario.timing.delay_us * 1e-6
+
+
+def delay_shift(delay: float, dt: float) -> int:
+    """The whole control periods ``c = round(delay / dt)`` a replay shifts the torques by
+    (module docstring); ``delay`` and ``dt`` [s]."""
+    return max(int(round(delay / dt)), 0)
 
 
 # --- the result --------------------------------------------------------------------------------
@@ -362,13 +420,23 @@ class ParamSpace:
     """What :func:`shoot` searches: parameter ``names``, their start ``values`` (p,), ``scale``
     (p,) (the search works in units of it), ``lower`` bounds (p,), and ``row_of(scenario,
     values)``, the kernel's plant row of ``scenario`` with ``values`` (None: the actuator and
-    payload parameters of :data:`PARAM_NAMES` through :func:`with_params`)."""
+    payload parameters of :data:`PARAM_NAMES` through :func:`with_params`; it is given the
+    values of the names other than :data:`DELAY`). ``delay`` [s]: the loop delay of the replay
+    when :data:`DELAY` is not among ``names`` (None: the scenario's ``timing.delay_us``);
+    named, it is searched from its start value like the others (module docstring)."""
 
     names: tuple[str, ...]
     values: np.ndarray
     scale: np.ndarray
     lower: np.ndarray
     row_of: Callable[[Scenario, np.ndarray], np.ndarray] | None = None
+    delay: float | None = None
+
+    def start_delay(self, scenario: Scenario) -> float:
+        """The loop delay [s] at the start values (module docstring)."""
+        if DELAY in self.names:
+            return float(self.values[self.names.index(DELAY)])
+        return replay_delay(scenario) if self.delay is None else float(self.delay)
 
 
 @dataclass(frozen=True)
@@ -395,6 +463,7 @@ class _Data:
     win: _Windows
     log_of_window: np.ndarray
     dt: float
+    shift: int = 0
 
 
 def _as_logs(log: Any) -> list[Any]:
@@ -406,10 +475,14 @@ def _as_logs(log: Any) -> list[Any]:
 
 
 def _datasets(logs: Sequence[Any], base: Scenario, window_s: float, smooth_s: float,
-              sample_lag: Any, exclude_saturated: bool, match_period: bool
+              sample_lag: Any, exclude_saturated: bool, match_period: bool,
+              delay: float = 0.0, first: int | None = None
               ) -> tuple[list[_Data], list[tuple[float, float, str]]]:
     """Cut every log into windows and group them by control period (step 1 of
-    :func:`shoot`); returns the groups and the windows left out, (start, stop, reason)."""
+    :func:`shoot`); returns the groups and the windows left out, (start, stop, reason).
+    ``delay`` [s]: the loop delay at the start values (the torque shift and the start
+    states' instant, module docstring); ``first``: the row the windows start from (None: the
+    delay's whole control periods, the fewest possible)."""
     groups: dict[int, list[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
                                  _Windows]]] = {}
     excluded: list[tuple[float, float, str]] = []
@@ -425,7 +498,9 @@ def _datasets(logs: Sequence[Any], base: Scenario, window_s: float, smooth_s: fl
         key = scen.timing.control_period_us
         scen_of[key] = scen
         lags = _lags(t, scen, sample_lag if len(logs) == 1 else None)
-        win = _cut(t, q, tau, t - lags, scen, window_s, smooth_s, dt, exclude_saturated)
+        c = delay_shift(delay, dt)
+        win = _cut(t, q, tau, t - lags, scen, window_s, smooth_s, dt, exclude_saturated,
+                   delay - c * dt, c if first is None else max(first, c))
         excluded += [(a, b, f"log {i + 1}: {why}" if len(logs) > 1 else why)
                      for a, b, why in win.excluded]
         groups.setdefault(key, []).append((i, t, q, tau, lags, win))
@@ -440,11 +515,12 @@ def _datasets(logs: Sequence[Any], base: Scenario, window_s: float, smooth_s: fl
             off += t.size
         m = items[0][5].m
         win = _Windows(np.concatenate(starts), m, np.concatenate(q0), np.concatenate(dq0), ())
+        dt_g = scen_of[key].control_period
         out.append(_Data(scen_of[key], np.concatenate([it[1] for it in items]),
                          np.concatenate([it[2] for it in items]),
                          np.concatenate([it[3] for it in items]),
                          np.concatenate([it[4] for it in items]), win, np.concatenate(owner),
-                         scen_of[key].control_period))
+                         dt_g, delay_shift(delay, dt_g)))
     return out, excluded
 
 
@@ -468,7 +544,7 @@ def _drop_lost(data: list[_Data], space: ParamSpace,
     vals = dict(zip(space.names, space.values.tolist(), strict=True))
     for d in data:
         probe = _Replay(d.scenario, d.win, d.tau, d.lags, 1, space.row_of, space.names,
-                        lost_speed(d.q, d.dt, d.scenario))
+                        lost_speed(d.q, d.dt, d.scenario), space.delay, d.shift)
         sim0 = probe.run([vals], d.win.q0[None], d.win.dq0[None])[0]
         lost = ~np.all(np.isfinite(sim0), axis=(1, 2))
         for w in np.flatnonzero(lost):
@@ -477,10 +553,8 @@ def _drop_lost(data: list[_Data], space: ParamSpace,
                              "the simulated arm is lost at the start values"))
         keep = ~lost
         if keep.any():
-            dw = d.win
-            out.append(_Data(d.scenario, d.t, d.q, d.tau, d.lags,
-                             _Windows(dw.starts[keep], dw.m, dw.q0[keep], dw.dq0[keep], ()),
-                             d.log_of_window[keep], d.dt))
+            out.append(_Data(d.scenario, d.t, d.q, d.tau, d.lags, d.win.keep(keep),
+                             d.log_of_window[keep], d.dt, d.shift))
     if not out:
         raise InputError("log: the simulated arm is lost in every window at the start values")
     return out
@@ -511,10 +585,12 @@ class _Shooting:
         self.p = len(space.names)
         self.n_start = 4 if fit_start else 0
         self.fun_sim = [_Replay(d.scenario, d.win, d.tau, d.lags, 1 + self.n_start,
-                                space.row_of, space.names, lost_speed(d.q, d.dt, d.scenario))
+                                space.row_of, space.names, lost_speed(d.q, d.dt, d.scenario),
+                                space.delay, d.shift)
                         for d in data]
         self.jac_sim = [_Replay(d.scenario, d.win, d.tau, d.lags, self.p, space.row_of,
-                                space.names, lost_speed(d.q, d.dt, d.scenario)) for d in data]
+                                space.names, lost_speed(d.q, d.dt, d.scenario), space.delay,
+                                d.shift) for d in data]
         self.q_log = [d.q[d.win.starts[:, None] + np.arange(d.win.m)[None, :]] for d in data]
         self.offsets = [np.zeros((d.win.starts.size, 4)) for d in data]
         self.best_cost = np.inf
@@ -663,7 +739,10 @@ class Shot:
     """What :func:`shoot` found: ``values`` (p,) at the solution, ``stderr`` (p,), the RMS angle
     error per joint [rad] ``cost_before`` / ``cost_after`` (2,) and per log ``per_log_before`` /
     ``per_log_after`` (n_logs, 2), the windows used and left out (start, stop[, reason]) [s],
-    the replays ``nfev`` / ``njev``, the wall time ``seconds`` and the optimiser's message."""
+    the replays ``nfev`` / ``njev``, the wall time ``seconds`` and the optimiser's message;
+    ``stderr_windows`` (p,) the delete-one-window jackknife standard errors (linearised at the
+    solution: a window's rows are strongly correlated in time, which the Jacobian's ``stderr``
+    ignores, so this is the one to quote where it is larger; NaN with fewer than 3 windows)."""
 
     values: np.ndarray
     stderr: np.ndarray
@@ -677,6 +756,26 @@ class Shot:
     njev: int
     seconds: float
     message: str
+    stderr_windows: np.ndarray | None = None
+
+
+def _window_jackknife(jm: np.ndarray, r: np.ndarray, sizes: Sequence[int]) -> np.ndarray:
+    """Delete-one-window jackknife standard errors (scaled unknowns) from the projected
+    Jacobian ``jm`` and residual ``r`` at the solution, the first ``sum(sizes)`` rows being
+    windows of ``sizes`` rows each (the rest, a torque term, always kept): leaving window
+    ``g`` out moves the Gauss-Newton solution by ``(H - H_g)^-1 J_g^T r_g``."""
+    p = jm.shape[1]
+    if len(sizes) < 3:
+        return np.full(p, np.nan)
+    h = jm.T @ jm
+    moves, start = [], 0
+    for size in sizes:
+        jg, rg = jm[start:start + size], r[start:start + size]
+        start += size
+        moves.append(np.linalg.pinv(h - jg.T @ jg) @ (jg.T @ rg))
+    d = np.asarray(moves)
+    g = d.shape[0]
+    return np.sqrt((g - 1) / g * np.sum((d - d.mean(axis=0)) ** 2, axis=0))
 
 
 def shoot(logs: Sequence[Any], base: Scenario, space: ParamSpace, *, window_s: float = 0.5,
@@ -700,7 +799,7 @@ def shoot(logs: Sequence[Any], base: Scenario, space: ParamSpace, *, window_s: f
     """
     t_begin = time.perf_counter()
     data, excluded = _datasets(logs, base, window_s, smooth_s, sample_lag, exclude_saturated,
-                               match_period)
+                               match_period, space.start_delay(base))
     data = _drop_lost(data, space, excluded)
     prob = _Shooting(data, space, fit_start=fit_start, rel_step=rel_step,
                      sim_weight=1.0 if sim_weight is None else sim_weight, torque=torque)
@@ -720,6 +819,8 @@ def shoot(logs: Sequence[Any], base: Scenario, space: ParamSpace, *, window_s: f
     r_after = prob.residual(sol.x)
     jm = prob.jacobian(sol.x)
     stderr = _stderr(jm, r_after, p, prob.n_nuisance) * space.scale
+    sizes = [d.win.m * 2 for d in data for _ in range(d.win.starts.size)]
+    jack = _window_jackknife(jm, r_after, sizes) * space.scale
     used = []
     for g, d in enumerate(data):  # windows still lost at the solution
         for wi, kw0 in enumerate(d.win.starts.tolist()):
@@ -731,7 +832,25 @@ def shoot(logs: Sequence[Any], base: Scenario, space: ParamSpace, *, window_s: f
     return Shot(values=sol.x * space.scale, stderr=stderr, cost_before=cost_b,
                 cost_after=cost_a, per_log_before=per_b, per_log_after=per_a,
                 windows=tuple(used), excluded=tuple(sorted(excluded)), nfev=prob.n_sims,
-                njev=prob.n_jac, seconds=time.perf_counter() - t_begin, message=str(sol.message))
+                njev=prob.n_jac, seconds=time.perf_counter() - t_begin, message=str(sol.message),
+                stderr_windows=jack)
+
+
+def replay_error(logs: Sequence[Any], base: Scenario, space: ParamSpace, *,
+                 window_s: float = 0.5, smooth_s: float = 0.03, first: int | None = None
+                 ) -> float:
+    """The RMS angle error [rad] of :func:`shoot`'s criterion at the start values of ``space``
+    (each window's start state fitted, every log at its own control period, windows on the
+    torque limit left out; a row of a lost window costs ``_LOST_PENALTY``): what one
+    evaluation of the refinement's cost says, without a search. ``first``: the row every
+    log's windows start from (None: as :func:`shoot`; give the largest delay's whole control
+    periods to compare delays on the same windows)."""
+    data, _ = _datasets(logs, base, window_s, smooth_s, None, True, False,
+                        space.start_delay(base), first)
+    prob = _Shooting(data, space, fit_start=True, rel_step=1e-5)
+    z0 = np.maximum(space.values / space.scale, space.lower / space.scale)
+    r = prob.residual(z0)
+    return float(np.sqrt(np.mean(r * r)))
 
 
 def refine(
@@ -856,13 +975,17 @@ def predict(log: Any, scenario: Scenario, *, window_s: float | None = None,
         dt = float(np.median(np.diff(t)))
         scenario = _with_period(scenario, dt)
     lags = _lags(t, scenario, sample_lag)
-    win = _cut(t, q, tau, t - lags, scenario, window_s, smooth_s, dt, False)
+    delay = replay_delay(scenario) if space is None else space.start_delay(scenario)
+    shift = delay_shift(delay, dt)
+    win = _cut(t, q, tau, t - lags, scenario, window_s, smooth_s, dt, False,
+               delay - shift * dt, shift)
     if space is None:
-        rep = _Replay(scenario, win, tau, lags, 1, max_speed=lost_speed(q, dt, scenario))
+        rep = _Replay(scenario, win, tau, lags, 1, max_speed=lost_speed(q, dt, scenario),
+                      shift=shift)
         sim = rep.run([scenario_params(scenario)], win.q0[None], win.dq0[None])[0]
     else:
         rep = _Replay(scenario, win, tau, lags, 1, space.row_of, space.names,
-                      lost_speed(q, dt, scenario))
+                      lost_speed(q, dt, scenario), space.delay, shift)
         vals = dict(zip(space.names, space.values.tolist(), strict=True))
         sim = rep.run([vals], win.q0[None], win.dq0[None])[0]
     out = np.full((t.size, 2), np.nan)

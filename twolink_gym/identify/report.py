@@ -316,6 +316,13 @@ def render_rigid_report(data: Mapping[str, Any]) -> str:
     else:
         lines += ["No refinement was run (`--no-refine`): the values are the least squares'.",
                   ""]
+    delay = data.get("loop_delay")
+    if delay:
+        lines += ["## Loop delay", "",
+                  "The delay between the torque the log holds (as commanded) and the motion it "
+                  "causes, written into the fitted scenario's `[timing] delay_us` "
+                  "(docs/identify.md, \"The loop delay\"):", "",
+                  *[f"- {x}" for x in delay["lines"]], ""]
     lines += ["## Link parameters", "",
               "One physically consistent arm with these base parameters (masses > 0, inertias "
               ">= 0, M(q) positive definite), the closest to the base's where the logs cannot "

@@ -72,8 +72,9 @@ from .baseparams import (
     calibration_regressor,
     consistent_links,
 )
+from .delay import DelayedLog
 from .fit import CUTOFF_RANGE, N_BLOCKS, Prepared, prepare
-from .refine import ParamSpace, Shot, TorqueTerm, predict, shoot
+from .refine import DELAY, ParamSpace, Shot, TorqueTerm, delay_shift, predict, shoot
 
 __all__ = ["BaseFit", "fit_base", "refine_base", "base_row", "TORQUE_WEIGHT",
            "base_rows", "base_space", "links_of_base", "torque_rms", "min_rows"]
@@ -107,9 +108,12 @@ def min_rows(dt: float, window_s: float = 0.5) -> int:
 
 @dataclass(frozen=True)
 class Rows:
-    """The weighted least-squares rows of some logs: ``A`` (n, 9) and ``b`` (n,) [N m, after
+    r"""The weighted least-squares rows of some logs: ``A`` (n, 9) and ``b`` (n,) [N m, after
     the joint weights], ``joint`` (n,) and ``log`` (n,) of each row, ``block`` (n,) its
-    jackknife block, the per-joint ``weight`` (2,) [1/(N m)]."""
+    jackknife block, the per-joint ``weight`` (2,) [1/(N m)]; ``db`` (n,) the time derivative
+    of ``b`` [N m/s, weighted] (the refinement's torque term moves ``b`` with the delay by it:
+    :math:`b(D) \approx b(D_0) - (D - D_0)\,\dot b`, :math:`D_0` = ``delay`` [s], the loop
+    delay the rows were made for)."""
 
     A: np.ndarray
     b: np.ndarray
@@ -117,6 +121,8 @@ class Rows:
     log: np.ndarray
     block: np.ndarray
     weight: np.ndarray
+    db: np.ndarray | None = None
+    delay: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -147,9 +153,10 @@ class BaseFit:
 
 def _filtered_rows(pre: Prepared, base: Scenario, exclude_speed: float | None,
                    torque_margin: float, excluded: dict[str, int]
-                   ) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray]]:
-    """One log's filtered regressor rows per joint (A_j, b_j, row index), after the
-    exclusions (counted into ``excluded``)."""
+                   ) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray],
+                              list[np.ndarray]]:
+    """One log's filtered regressor rows per joint (A_j, b_j, row index, the time derivative
+    of b_j), after the exclusions (counted into ``excluded``)."""
     arm, act = base.arm, base.actuator
     n = pre.t.size
     Y = calibration_regressor(pre.q, pre.dq, pre.ddq, arm, act.coulomb_velocity)
@@ -182,30 +189,39 @@ def _filtered_rows(pre: Prepared, base: Scenario, exclude_speed: float | None,
         v_min = np.full(2, float(exclude_speed))
     drop("slow", np.abs(pre.dq) < v_min[None, :])
     rows = [np.nonzero(mask[:, j])[0] for j in range(2)]
-    return ([Y_f[rows[j], j, :] for j in range(2)], [y_f[rows[j], j] for j in range(2)], rows)
+    dy_f = np.gradient(y_f, pre.dt, axis=0)
+    return ([Y_f[rows[j], j, :] for j in range(2)], [y_f[rows[j], j] for j in range(2)], rows,
+            [dy_f[rows[j], j] for j in range(2)])
 
 
 def base_rows(logs: Sequence[Any], base: Scenario, *, cutoff_hz: float | None = None,
-              exclude_speed: float | None = None, torque_margin: float = 1e-3
+              exclude_speed: float | None = None, torque_margin: float = 1e-3,
+              delay: float = 0.0
               ) -> tuple[list[list[np.ndarray]], list[list[np.ndarray]], list[list[np.ndarray]],
-                         dict[str, int], np.ndarray, list[int]]:
+                         dict[str, int], np.ndarray, list[int], list[list[np.ndarray]]]:
     """The unweighted rows of every log (per log, per joint: A, b, row index), the exclusion
-    counts, the cutoffs [Hz] and the logs' lengths (step 1 of :func:`fit_base`)."""
+    counts, the cutoffs [Hz], the logs' lengths and (per log, per joint) the time derivative
+    of b (step 1 of :func:`fit_base`); ``delay``
+    [s] the loop delay (each row's torque the one its interval received,
+    :func:`~twolink_gym.identify.delay.applied_torque`)."""
     excluded: dict[str, int] = {}
-    As, bs, idx, cut, lengths = [], [], [], [], []
+    As, bs, idx, cut, lengths, dbs = [], [], [], [], [], []
     for lg in logs:
-        pre = prepare(lg, base, cutoff_hz=cutoff_hz, min_rows=10 * N_BASE)
-        a, b, r = _filtered_rows(pre, base, exclude_speed, torque_margin, excluded)
+        pre = prepare(DelayedLog.of(lg, delay), base, cutoff_hz=cutoff_hz,
+                      min_rows=10 * N_BASE)
+        a, b, r, db = _filtered_rows(pre, base, exclude_speed, torque_margin, excluded)
         As.append(a)
         bs.append(b)
         idx.append(r)
+        dbs.append(db)
         cut.append(pre.cutoff_hz)
         lengths.append(pre.t.size)
-    return As, bs, idx, excluded, np.array(cut), lengths
+    return As, bs, idx, excluded, np.array(cut), lengths, dbs
 
 
 def _stack(As: list[list[np.ndarray]], bs: list[list[np.ndarray]], idx: list[list[np.ndarray]],
-           lengths: list[int], weight: np.ndarray) -> Rows:
+           lengths: list[int], weight: np.ndarray,
+           dbs: list[list[np.ndarray]] | None = None, delay: float = 0.0) -> Rows:
     """Every log's rows stacked, joint ``j`` weighted by ``weight[j]``; jackknife blocks are
     10 equal stretches of the logs laid end to end."""
     A, b, joint, log, pos = [], [], [], [], []
@@ -220,8 +236,10 @@ def _stack(As: list[list[np.ndarray]], bs: list[list[np.ndarray]], idx: list[lis
         offset += lengths[i]
     position = np.concatenate(pos)
     block = np.minimum((position * N_BLOCKS) // max(offset, 1), N_BLOCKS - 1)
+    db = None if dbs is None else np.concatenate(
+        [weight[j] * d_l[j] for d_l in dbs for j in range(2)])
     return Rows(np.concatenate(A), np.concatenate(b), np.concatenate(joint),
-                np.concatenate(log), block, weight)
+                np.concatenate(log), block, weight, db, delay)
 
 
 def _solve(A: np.ndarray, b: np.ndarray, theta: np.ndarray, free: np.ndarray
@@ -266,21 +284,23 @@ def _typical(base: Scenario) -> np.ndarray:
 
 
 def replay_rms(logs: Sequence[Any], base: Scenario, theta: np.ndarray,
-               window_s: float = 0.5) -> float:
+               window_s: float = 0.5, delay: float | None = None) -> float:
     """RMS angle error [rad] over both joints of ``logs`` replayed in windows of ``window_s``
     [s] from the smoothed measured state (:func:`~twolink_gym.identify.refine.predict`) under
     the base parameters ``theta``; a row of a window whose simulated arm is lost counts pi (a
-    tail shorter than a window is left out)."""
+    tail shorter than a window is left out); ``delay`` [s] the loop delay (None: ``base``'s)."""
     base0 = base.replace(payload=0.0)
-    space = base_space(theta, base)
+    space = base_space(theta, base, delay=delay)
     sse, n = 0.0, 0
     for lg in logs:
-        m = int(round(window_s / float(np.median(np.diff(lg.t)))))
-        cover = (len(lg.t) // m) * m
-        if cover == 0:
+        dt = float(np.median(np.diff(lg.t)))
+        m = int(round(window_s / dt))
+        first = delay_shift(space.start_delay(base), dt)  # windows start there (refine)
+        cover = ((len(lg.t) - first) // m) * m
+        if cover <= 0:
             continue
         err = (predict(lg, base0, window_s=window_s, space=space, match_period=False)
-               - np.asarray(lg.q, dtype=float))[:cover]
+               - np.asarray(lg.q, dtype=float))[first:first + cover]
         err = np.where(np.isfinite(err), np.clip(err, -math.pi, math.pi), math.pi)
         sse += float(np.sum(err * err))
         n += err.size
@@ -288,7 +308,8 @@ def replay_rms(logs: Sequence[Any], base: Scenario, theta: np.ndarray,
 
 
 def fit_base(logs: Sequence[Any], base: Scenario, *, cutoff_hz: float | None = None,
-             exclude_speed: float | None = None, torque_margin: float = 1e-3) -> BaseFit:
+             exclude_speed: float | None = None, torque_margin: float = 1e-3,
+             delay: float | None = None) -> BaseFit:
     """Fit the nine base parameters to ``logs`` by weighted, bounded least squares (step 1 of
     the module docstring), at the filter cutoff whose fit replays the logs best.
 
@@ -297,24 +318,28 @@ def fit_base(logs: Sequence[Any], base: Scenario, *, cutoff_hz: float | None = N
     values kept for what the logs do not excite. ``cutoff_hz`` [Hz] fixes the cutoff (None:
     each of :data:`CUTOFFS_HZ` up to 0.4 of the highest sampling rate is tried and the fit with
     the smallest :func:`replay_rms` kept; ``BaseFit.cutoff_scores`` holds every candidate's),
-    ``exclude_speed`` [rad/s] the slow-row threshold.
+    ``exclude_speed`` [rad/s] the slow-row threshold; ``delay`` [s] the loop delay (None:
+    ``base``'s ``timing.delay_us``; the torque of each row the one its interval received, the
+    replays delayed alike).
     """
+    if delay is None:
+        delay = base.timing.delay_us * 1e-6 if isinstance(base, Scenario) else 0.0
     if not isinstance(base, Scenario):
         raise InputError(f"base must be a Scenario, got {type(base).__name__}")
     if not logs:
         raise InputError("logs: give at least one log")
     if cutoff_hz is not None:
-        return _fit_at(logs, base, cutoff_hz, exclude_speed, torque_margin)
+        return _fit_at(logs, base, cutoff_hz, exclude_speed, torque_margin, delay)
     fs = min(1.0 / float(np.median(np.diff(np.asarray(lg.t, dtype=float)))) for lg in logs)
     fits: list[tuple[float, BaseFit]] = []
     failed: list[str] = []
     for cut in (c for c in CUTOFFS_HZ if c <= 0.4 * fs):
         try:
-            fit = _fit_at(logs, base, cut, exclude_speed, torque_margin)
+            fit = _fit_at(logs, base, cut, exclude_speed, torque_margin, delay)
         except ValueError as exc:  # a stretch too short for this cutoff's filter edges
             failed.append(f"{cut:g} Hz: {exc}")
             continue
-        fits.append((replay_rms(logs, base, fit.theta), fit))
+        fits.append((replay_rms(logs, base, fit.theta, delay=delay), fit))
     if not fits:
         raise InputError("logs: no filter cutoff fits: " + "; ".join(failed))
     scores = {float(f.cutoff_hz[0]): r for r, f in fits}
@@ -323,11 +348,11 @@ def fit_base(logs: Sequence[Any], base: Scenario, *, cutoff_hz: float | None = N
 
 
 def _fit_at(logs: Sequence[Any], base: Scenario, cutoff_hz: float,
-            exclude_speed: float | None, torque_margin: float) -> BaseFit:
+            exclude_speed: float | None, torque_margin: float, delay: float = 0.0) -> BaseFit:
     """:func:`fit_base` at the filter cutoff ``cutoff_hz`` [Hz]."""
-    As, bs, idx, excluded, cutoffs, lengths = base_rows(
+    As, bs, idx, excluded, cutoffs, lengths, dbs = base_rows(
         logs, base, cutoff_hz=cutoff_hz, exclude_speed=exclude_speed,
-        torque_margin=torque_margin)
+        torque_margin=torque_margin, delay=delay)
     theta0 = base_of_scenario(base)
     typical = _typical(base)
     warnings: list[str] = []
@@ -352,7 +377,7 @@ def _fit_at(logs: Sequence[Any], base: Scenario, cutoff_hz: float,
     r = rows.b - rows.A @ th
     rms = np.array([math.sqrt(float(np.mean(r[rows.joint == j] ** 2))) for j in range(2)])
     weight = 1.0 / np.maximum(rms, 1e-6 * max(rms.max(), 1e-12))
-    rows = _stack(As, bs, idx, lengths, weight)
+    rows = _stack(As, bs, idx, lengths, weight, dbs, delay)
     tau_rms = float(np.sqrt(np.mean(rows.b ** 2))) or 1.0
     for i in range(N_BASE):
         if fixed[i]:
@@ -414,10 +439,14 @@ def base_row(scenario: Scenario, theta: np.ndarray) -> np.ndarray:
 
 
 def base_space(theta: np.ndarray, base: Scenario, fixed: Sequence[str] = (),
-               lower_fraction: float = 0.01) -> ParamSpace:
+               lower_fraction: float = 0.01, delay: float | None = None,
+               fit_delay: bool = False) -> ParamSpace:
     """The search space of :func:`refine_base` (or of a replay of ``theta``): the base
     parameters not in ``fixed``, from ``theta``, scaled by their size (at least the base's
-    yardstick), the inertial ones bounded below by ``lower_fraction`` of their start value."""
+    yardstick), the inertial ones bounded below by ``lower_fraction`` of their start value.
+    ``delay`` [s]: the loop delay of the replays (None: ``base``'s); ``fit_delay`` searches it
+    too, from there (:data:`~twolink_gym.identify.refine.DELAY`, last; scaled by the control
+    period, bounded below by 0)."""
     names = tuple(n for n in BASE_NAMES if n not in fixed)
     free = np.array([n in names for n in BASE_NAMES])
     th0 = np.asarray(theta, dtype=float).copy()
@@ -430,22 +459,31 @@ def base_space(theta: np.ndarray, base: Scenario, fixed: Sequence[str] = (),
         th[free] = values
         return base_row(scen, th)
 
-    return ParamSpace(names=names, values=th0[free],
-                      scale=np.maximum(np.abs(th0), typical)[free], lower=lower[free],
-                      row_of=row_of)
+    values, scale, low = th0[free], np.maximum(np.abs(th0), typical)[free], lower[free]
+    if fit_delay:
+        d0 = base.timing.delay_us * 1e-6 if delay is None else float(delay)
+        names = (*names, DELAY)
+        values = np.append(values, d0)
+        scale = np.append(scale, base.control_period)
+        low = np.append(low, 0.0)
+    return ParamSpace(names=names, values=values, scale=scale, lower=low, row_of=row_of,
+                      delay=None if fit_delay else delay)
 
 
 def refine_base(logs: Sequence[Any], base: Scenario, fit: BaseFit, *,
                 torque_weight: float = TORQUE_WEIGHT, window_s: float = 0.5,
                 max_nfev: int = 30, fixed: Sequence[str] = (), xtol: float = 1e-8,
-                ftol: float = 1e-8) -> Shot:
+                ftol: float = 1e-8, delay: float | None = None, fit_delay: bool = False,
+                start: np.ndarray | None = None) -> Shot:
     """Refine the base parameters by the criterion of the module docstring (step 2), from the
-    least-squares fit ``fit``; ``torque_weight`` is lambda (0: the angles alone), ``fixed``
-    names base parameters held at ``fit``'s values. Every log keeps its own control period."""
+    least-squares fit ``fit`` (or from ``start``, (9,)); ``torque_weight`` is lambda (0: the
+    angles alone), ``fixed`` names base parameters held at ``fit``'s values. Every log keeps
+    its own control period. ``delay`` [s] the loop delay (None: ``base``'s); ``fit_delay``
+    searches it too (:func:`base_space`; the Shot's last value)."""
     if not (math.isfinite(torque_weight) and torque_weight >= 0):
         raise InputError(f"torque_weight must be a finite number >= 0, got {torque_weight!r}")
-    th0 = np.asarray(fit.theta, dtype=float)
-    space = base_space(th0, base, fixed)
+    th0 = np.asarray(fit.theta if start is None else start, dtype=float)
+    space = base_space(th0, base, fixed, delay=delay, fit_delay=fit_delay)
     free = np.array([n in space.names for n in BASE_NAMES])
     base0 = base.replace(payload=0.0)
     rows = fit.rows
@@ -455,6 +493,11 @@ def refine_base(logs: Sequence[Any], base: Scenario, fit: BaseFit, *,
         b = rows.b - rows.A[:, ~free] @ th0[~free]
         r_tau = A @ th0[free] - b
         sigma_t = float(np.sqrt(np.mean(r_tau ** 2))) or 1.0
+        if fit_delay:  # b moves with the delay: b(D) ~ b(D0) - (D - D0) db (Rows)
+            d0 = rows.delay
+            db = np.zeros(b.size) if rows.db is None else rows.db
+            A = np.hstack([A, db[:, None]])
+            b = b + d0 * db
         torque = TorqueTerm(A=A, b=b, weight=math.sqrt(torque_weight / (b.size * sigma_t ** 2)))
     return shoot(logs, base0, space, window_s=window_s, max_nfev=max_nfev, torque=torque,
                  match_period=False, auto_weight=True, xtol=xtol, ftol=ftol)
@@ -465,12 +508,14 @@ def links_of_base(theta: np.ndarray, base: Scenario) -> tuple[LinkParams, np.nda
     return consistent_links(np.asarray(theta, dtype=float)[INERTIAL], base)
 
 
-def torque_rms(log: Any, base: Scenario, theta: np.ndarray, cutoff_hz: float | None = None
-               ) -> np.ndarray:
+def torque_rms(log: Any, base: Scenario, theta: np.ndarray, cutoff_hz: float | None = None,
+               delay: float | None = None) -> np.ndarray:
     """RMS [N m] per joint of the logged torque minus the torque the base parameters ``theta``
     predict from ``log``'s filtered motion (:func:`~twolink_gym.identify.fit.prepare`), on the
-    rows away from the filter's edges."""
-    pre = prepare(log, base, cutoff_hz=cutoff_hz, min_rows=10 * N_BASE)
+    rows away from the filter's edges; ``delay`` [s] the loop delay (None: ``base``'s; the
+    torque each row's interval received)."""
+    d = base.timing.delay_us * 1e-6 if delay is None else float(delay)
+    pre = prepare(DelayedLog.of(log, d), base, cutoff_hz=cutoff_hz, min_rows=10 * N_BASE)
     arm = base.arm
     Y = calibration_regressor(pre.q, pre.dq, pre.ddq, arm, base.actuator.coulomb_velocity)
     e = (Y @ np.asarray(theta, dtype=float) - pre.tau)[pre.n_edge:pre.t.size - pre.n_edge]

@@ -13,6 +13,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import os
 import time
 from collections.abc import Callable, Sequence
@@ -47,8 +49,9 @@ from .baseparams import (
     mass_matrix_pd,
     scenario_with_links,
 )
+from .delay import DelayEstimate, candidates_us, round_to_step
 from .outputs import FITTED_NAME, estimate, mrad, verdict_lines, write_scenario
-from .refine import predict
+from .refine import delay_shift, predict, replay_error
 from .rigid import (
     TORQUE_WEIGHT,
     BaseFit,
@@ -117,6 +120,11 @@ class RigidFit:
     links_note: str
     identifiable: dict[str, bool]
     scenario: Scenario
+    delay: DelayEstimate | None = None
+
+    def delayed_base(self, base: Scenario) -> Scenario:
+        """``base`` with the fitted loop delay (what the fitted model replays)."""
+        return base.replace(timing={"delay_us": self.scenario.timing.delay_us})
 
 
 @dataclass(frozen=True)
@@ -159,27 +167,74 @@ def read_logs(logs: Sequence[RigLog], validate: Sequence[RigLog] | None
             f"{n_logs}", f"the last {100 * HOLDOUT_FRACTION:g} % of each")
 
 
+def _least_squares(logs: Sequence[RigLog], base: Scenario, delay_us: int | None
+                   ) -> tuple[BaseFit, int, dict[int, float]]:
+    """The least squares at the given loop delay [us], or (None) at the best candidate of the
+    profile (:mod:`twolink_gym.identify.delay`, step 1): (fit, its delay [us], the profile)."""
+    if delay_us is not None:
+        return fit_base(logs, base, delay=delay_us * 1e-6), delay_us, {}
+    lin0 = fit_base(logs, base, delay=0.0)  # the cutoff chosen without a delay
+    base0 = base.replace(payload=0.0)
+    cands = candidates_us(base)
+    first = len(cands) - 1  # every candidate on the same windows
+    profile = {cand: replay_error(logs, base0, base_space(lin0.theta, base, delay=cand * 1e-6),
+                                  first=first) for cand in cands}
+    best = min(profile, key=lambda k: profile[k])
+    if best == 0:
+        return lin0, 0, profile
+    lin = fit_base(logs, base, cutoff_hz=float(lin0.cutoff_hz[0]), delay=best * 1e-6)
+    return dataclasses.replace(lin, cutoff_scores=lin0.cutoff_scores), best, profile
+
+
 def fit_rigid(logs: Sequence[RigLog], base: Scenario, *, refine: bool = True,
-              torque_weight: float = TORQUE_WEIGHT, max_nfev: int = 30) -> RigidFit:
+              torque_weight: float = TORQUE_WEIGHT, max_nfev: int = 30,
+              delay_us: int | None = None) -> RigidFit:
     """Steps 1-3 of :mod:`twolink_gym.identify.rigid` on ``logs`` (each a uniform stretch):
     least squares, the refinement (``refine``), consistent link parameters; the fitted
-    scenario keeps ``base``'s every other field, at the first log's control period."""
-    lin = fit_base(logs, base)
+    scenario keeps ``base``'s every other field, at the first log's control period.
+
+    ``delay_us``: the rig's loop delay [us] (a whole number of ``base``'s plant steps); None
+    estimates it (:mod:`twolink_gym.identify.delay`: the least-squares profile, then searched
+    in the refinement) and writes it into the fitted scenario's ``[timing] delay_us``."""
+    estimate_it = delay_us is None
+    lin, d0_us, profile = _least_squares(logs, base, delay_us)
     theta, stderr, shot = lin.theta.copy(), lin.stderr.copy(), None
+    d_s, d_se = d0_us * 1e-6, math.nan
     if refine:
         fixed = [n for n, ok in zip(BASE_NAMES, lin.identified, strict=True)
                  if not ok and not np.isfinite(lin.stderr[BASE_NAMES.index(n)])]
-        shot = refine_base(logs, base, lin, torque_weight=torque_weight, max_nfev=max_nfev,
-                           fixed=fixed)
         free = np.array([n not in fixed for n in BASE_NAMES])
-        theta[free] = shot.values
-        stderr[free] = shot.stderr
+        shot = refine_base(logs, base, lin, torque_weight=torque_weight, max_nfev=max_nfev,
+                           fixed=fixed, delay=d_s, fit_delay=estimate_it)
+        dt = base.control_period
+        if estimate_it and delay_shift(float(shot.values[-1]), dt) != delay_shift(d_s, dt):
+            # the delay left the whole control periods the windows were cut for: cut them
+            # again about it and go on from there
+            start = theta.copy()
+            start[free] = shot.values[:-1]
+            shot = refine_base(logs, base, lin, torque_weight=torque_weight,
+                               max_nfev=max_nfev, fixed=fixed, delay=float(shot.values[-1]),
+                               fit_delay=True, start=start)
+        n_free = int(free.sum())
+        theta[free] = shot.values[:n_free]
+        stderr[free] = shot.stderr[:n_free]
+        if estimate_it:  # the larger of the two standard errors (refine.Shot)
+            jack = np.nan if shot.stderr_windows is None else float(shot.stderr_windows[-1])
+            d_s, d_se = float(shot.values[-1]), float(np.nanmax([shot.stderr[-1], jack]))
+    if estimate_it:
+        final_us = round_to_step(d_s, base)
+        method = "refined" if refine else "least squares"
+    else:
+        final_us, method = int(d0_us), "given"
+    delay = DelayEstimate(delay_us=final_us, method=method, seconds=d_s, stderr_s=d_se,
+                          plant_step_us=base.plant_step_us,
+                          control_period_us=base.timing.control_period_us, profile=profile)
     links, achieved, note = links_of_base(theta, base)
     scen = scenario_with_links(scenario_at_log_period(base, logs[0]), links, theta[5:7],
-                               theta[7:9])
+                               theta[7:9]).replace(timing={"delay_us": final_us})
     return RigidFit(linear=lin, shot=shot, theta=theta, stderr=stderr, links=links,
                     achieved=achieved, links_note=note,
-                    identifiable=identifiability(links, base), scenario=scen)
+                    identifiable=identifiability(links, base), scenario=scen, delay=delay)
 
 
 def _sim_rms(log: RigLog, base: Scenario, theta: np.ndarray | None) -> np.ndarray:
@@ -204,20 +259,21 @@ def _torque_rms(log: RigLog, base: Scenario, theta: np.ndarray) -> np.ndarray:
 
 
 def check_logs(stretches: Sequence[Stretch], base: Scenario, fit: RigidFit) -> list[LogCheck]:
-    """Each stretch's errors (:class:`LogCheck`) under the fitted, the least-squares and the
-    base model (NaN where a stretch is too short to check)."""
+    """Each stretch's errors (:class:`LogCheck`) under the fitted, the least-squares (both with
+    the fitted loop delay) and the base model (NaN where a stretch is too short to check)."""
     th_base = base_of_scenario(base)
+    fitted = fit.delayed_base(base)  # the fitted model replays with the fitted delay
     out = []
     for st in stretches:
         lg = st.log
         out.append(LogCheck(
             source=st.label, role=st.role, rows=len(lg),
-            torque_rms=_torque_rms(lg, base, fit.theta),
-            torque_rms_linear=_torque_rms(lg, base, fit.linear.theta),
+            torque_rms=_torque_rms(lg, fitted, fit.theta),
+            torque_rms_linear=_torque_rms(lg, fitted, fit.linear.theta),
             torque_rms_base=_torque_rms(lg, base, th_base),
-            sim_rms=_sim_rms(lg, base, fit.theta),
-            sim_rms_linear=(_sim_rms(lg, base, fit.linear.theta) if fit.shot is not None
-                            else _sim_rms(lg, base, fit.theta)),
+            sim_rms=_sim_rms(lg, fitted, fit.theta),
+            sim_rms_linear=(_sim_rms(lg, fitted, fit.linear.theta) if fit.shot is not None
+                            else _sim_rms(lg, fitted, fit.theta)),
             sim_rms_base=_sim_rms(lg, base, None)))
     return out
 
@@ -353,9 +409,11 @@ def identify_rigid(logs: Sequence[RigLog], out: str | os.PathLike[str], base: Sc
                    validate: Sequence[RigLog] | None = None, refine: bool = True,
                    verdict: bool = True, figures: bool = True,
                    torque_weight: float = TORQUE_WEIGHT,
-                   say: Callable[[str], None] | None = None) -> RigidRun:
+                   say: Callable[[str], None] | None = None,
+                   delay_us: int | None = None) -> RigidRun:
     """The rigid-arm calibration of ``logs`` on ``base`` (at the logs' control period) into
-    the folder ``out`` (module docstring)."""
+    the folder ``out`` (module docstring); ``delay_us`` the loop delay [us] (None: estimated,
+    :func:`fit_rigid`)."""
     tell = say if say is not None else (lambda _msg: None)
     seconds: dict[str, float] = {}
     clock = time.perf_counter()
@@ -372,7 +430,7 @@ def identify_rigid(logs: Sequence[RigLog], out: str | os.PathLike[str], base: Sc
     lap("read")
     tell(f"least squares and refinement on {fit_desc} ...")
     fit = fit_rigid([st.log for st in fit_st], base, refine=refine,
-                    torque_weight=torque_weight)
+                    torque_weight=torque_weight, delay_us=delay_us)
     lap("fit")
     tell(f"checking on {held_desc} ...")
     checks = check_logs(fit_st, base, fit) + check_logs(held_st, base, fit)
@@ -395,8 +453,9 @@ def identify_rigid(logs: Sequence[RigLog], out: str | os.PathLike[str], base: Sc
     loaded = write_scenario(files["scenario"], fitted, base)
     if figures:
         lg = max((st.log for st in held_st), key=len)
-        q_fit = predict(lg, base.replace(payload=0.0), window_s=VALIDATION_WINDOW_S,
-                        space=base_space(fit.theta, base), match_period=False)
+        q_fit = predict(lg, fit.delayed_base(base).replace(payload=0.0),
+                        window_s=VALIDATION_WINDOW_S, space=base_space(fit.theta, base),
+                        match_period=False)
         q_base = predict(lg, base, window_s=VALIDATION_WINDOW_S, match_period=False)
         R.validation_figure(files["validation"], lg.t, lg.q, q_fit, q_base, base.name)
         lap("figures")
@@ -407,6 +466,7 @@ def identify_rigid(logs: Sequence[RigLog], out: str | os.PathLike[str], base: Sc
         "logs": [_log_data(lg) for lg in logs],
         "control_period_us": fitted.timing.control_period_us,
         "base_scenario": base.name,
+        "loop_delay": None if fit.delay is None else fit.delay.to_dict(),
         "fit_window": {"description": fit_desc, "stretches": len(fit_st)},
         "base_parameters": _parameters(fit, base),
         "links": _links(fit, base),
