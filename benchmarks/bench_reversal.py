@@ -24,6 +24,14 @@ default gains fall into a saturated limit cycle when friction is low; a second t
 gravity and NCSMC over Coulomb friction alone (the Coulomb rows of the first table and
 ``FRICTION_SWEEP``) to show where.
 
+A third table runs the paper's verdict against **the loop's effects** (docs/model.md, "The
+loop's effects"): a loop delay of 0, 1 and 2 control periods (``[timing] delay_us``), crossed
+with the measurement noise of ``LOOP_NOISE``, and 3, 4 and 6 periods without noise (white noise on the angle before the Hall
+quantisation, in Hall quanta; on the filtered speed the law uses, in rad/s), for SMC, NSMC,
+NCSMC and PD + gravity at their default gains (the paper's for NSMC and NCSMC). Noisy rows run
+``LOOP_SEEDS`` (each seed its own noise) and count the seeds where each verdict holds; a
+controller *breaks* where it loses the arm or tracks worse than ``BREAK_RMS`` on a joint.
+
     python benchmarks/bench_reversal.py [--out benchmarks/REVERSAL.md] [--duration 10]
 
 ``compute_row`` / ``CASES`` are shared with tests/test_claims.py, which pins the verdicts, and
@@ -46,6 +54,7 @@ import twolink_gym as tg
 from twolink_gym.errors import InputError
 from twolink_gym.files import atomic_write_text, output_file
 from twolink_gym.verdict import (
+    CONTROLLER_LABELS,
     NCSMC_SATURATES_MAX,
     NSMC_SATURATES,
     TV_CUT,
@@ -57,7 +66,9 @@ from twolink_gym.verdict import (
 
 __all__ = ["NSMC_SATURATES", "NCSMC_SATURATES_MAX", "TV_CUT", "NO_LIMITS", "Case", "CASES",
            "CASE_BY_KEY", "FRICTION_SWEEP", "Run", "Row", "FrictionPoint", "run_case",
-           "compute_row", "friction_sweep", "table", "friction_table", "main"]
+           "compute_row", "friction_sweep", "table", "friction_table", "main",
+           "LoopCase", "LOOP_CASES", "LOOP_SEEDS", "LOOP_CONTROLLERS", "BREAK_RMS", "LoopRow",
+           "compute_loop_row", "loop_table"]
 
 NO_LIMITS = {"max_error": math.inf, "max_speed": math.inf}
 
@@ -195,6 +206,159 @@ def friction_sweep(rows: list[Row], duration: float = 10.0) -> list[FrictionPoin
     return sorted(points, key=lambda p: p.coulomb)
 
 
+# --- the verdict against the loop's effects -----------------------------------------------------
+
+LOOP_CONTROLLERS = ("smc", "nsmc", "ncsmc", "pd")
+"""The controllers of the loop-effects table, at their default gains (the paper's for NSMC and
+NCSMC)."""
+
+LOOP_SEEDS = (0, 1, 2)
+"""The seeds of a noisy row: each its own noise (the world's seed keys it, docs/model.md)."""
+
+BREAK_RMS = 0.3
+"""A controller breaks where it loses the arm or its ``rms_error`` exceeds this [rad] on a
+joint: about 17 degrees, a third above the loosest tracking of the four at the paper's
+setting (SMC's joint 2, 0.225 rad)."""
+
+HALL_QUANTUM = float(tg.get_scenario("paper").hall_resolution)
+"""The paper scenario's Hall resolution [rad] (1.309 mrad): the unit of the angle noise."""
+
+LOOP_DELAYS = (0, 1, 2)
+"""Loop delays of the table [control periods of 1250 us]."""
+
+LOOP_NOISE = (("no noise", 0.0, 0.0), ("angle noise 2 quanta", 2.0, 0.0),
+              ("speed noise 0.5 rad/s", 0.0, 0.5), ("both", 2.0, 0.5))
+"""(label, angle noise [Hall quanta], speed noise [rad/s]): a standard deviation of two Hall
+quanta jitters the angle's edges by a count or two (a noisy encoder line); 0.5 rad/s on the
+filtered speed is about three times what the filter leaves of the raw speed's quantum (1.309
+rad/s, white over the 1 kHz samples, through the 30 rad/s filter: about 0.16 rad/s)."""
+
+
+@dataclass(frozen=True)
+class LoopCase:
+    """One row of the loop-effects table: ``delay_periods`` control periods of loop delay,
+    angle noise ``angle_quanta`` [Hall quanta] and speed noise ``speed_noise`` [rad/s]."""
+
+    delay_periods: int
+    noise_label: str
+    angle_quanta: float
+    speed_noise: float
+
+    @property
+    def key(self) -> str:
+        return f"delay_{self.delay_periods}_{self.noise_label.split()[0]}"
+
+    @property
+    def noisy(self) -> bool:
+        return self.angle_quanta > 0 or self.speed_noise > 0
+
+    def scenario(self) -> tg.Scenario:
+        paper = tg.get_scenario("paper")
+        return paper.replace(
+            timing={"delay_us": self.delay_periods * paper.timing.control_period_us},
+            sensing={"angle_noise": self.angle_quanta * HALL_QUANTUM,
+                     "speed_noise": self.speed_noise})
+
+
+LOOP_BREAK_DELAYS = (3, 4, 6)
+"""Longer delays [control periods], without noise: where the controllers break."""
+
+LOOP_CASES: tuple[LoopCase, ...] = tuple(LoopCase(d, lab, a, v) for d in LOOP_DELAYS
+                                         for lab, a, v in LOOP_NOISE) + tuple(
+    LoopCase(d, *LOOP_NOISE[0]) for d in LOOP_BREAK_DELAYS)
+"""The rows of the loop-effects table: every delay of ``LOOP_DELAYS`` with every noise of
+``LOOP_NOISE``, then the delays of ``LOOP_BREAK_DELAYS`` without noise."""
+
+
+@dataclass(frozen=True, eq=False)
+class LoopRow:
+    """One loop case's runs: ``runs[controller]`` one Run per seed (one seed without noise)."""
+
+    case: LoopCase
+    runs: dict[str, list[Run]]
+
+    def verdicts(self) -> list[Verdict]:
+        return [Verdict(a, b) for a, b in zip(self.runs["nsmc"], self.runs["ncsmc"],
+                                              strict=True)]
+
+    def count(self, part: str) -> int:
+        """Seeds where the verdict's ``part`` (a Verdict property) holds."""
+        return sum(bool(getattr(v, part)) for v in self.verdicts())
+
+    def broken(self, controller: str) -> int:
+        """Seeds where ``controller`` lost the arm or tracked worse than BREAK_RMS."""
+        return sum((not r.kept) or bool(np.any(r.rms_error > BREAK_RMS))
+                   for r in self.runs[controller])
+
+    def mean(self, controller: str, metric: str) -> np.ndarray:
+        """The seeds' mean of a Run field (inf if any seed lost the arm)."""
+        return np.mean([np.asarray(getattr(r, metric), float) for r in self.runs[controller]],
+                       axis=0)
+
+
+def compute_loop_row(case: LoopCase, duration: float = 10.0,
+                     seeds: tuple[int, ...] = LOOP_SEEDS) -> LoopRow:
+    """Every controller of ``LOOP_CONTROLLERS`` on ``case`` (each seed of ``seeds`` when it is
+    noisy, seed 0 otherwise)."""
+    scen = case.scenario()
+    use = seeds if case.noisy else (0,)
+    return LoopRow(case, {c: [run_controller(c, scen, duration, seed=sd) for sd in use]
+                          for c in LOOP_CONTROLLERS})
+
+
+# Like the friction table, without outer pipes: the lines starting with "| " are the verdict
+# table's alone.
+LOOP_HEADER = (
+    "delay [periods] | noise | SMC rms [rad] | NSMC rms [rad] | NCSMC rms [rad] "
+    "| PD rms [rad] | SMC tv [N m/s] | NSMC tv [N m/s] | NCSMC tv [N m/s] | PD tv [N m/s] "
+    "| NSMC sat. | NCSMC sat. | NCSMC / NSMC tv | NSMC saturates | NCSMC cuts tv "
+    "| NCSMC tracks better | paper's picture | broken (lost or rms > "
+    f"{BREAK_RMS:g} rad)\n"
+    "---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: "
+    "| :-: | :-: | :-: | :-: | ---"
+)
+
+
+def _count(n: int, of: int) -> str:
+    if of == 1:
+        return _yes(bool(n))
+    return f"**{n}/{of}**" if n == of else f"{n}/{of}"
+
+
+def format_loop_row(row: LoopRow) -> str:
+    """One line of the loop-effects table (seed means; verdicts counted over the seeds)."""
+    n = len(row.runs["nsmc"])
+    c = row.case
+    ratios = np.array([v.tv_ratio for v in row.verdicts()])
+    ratio = (_pair(np.mean(ratios, axis=0), ".2f") if np.all(np.isfinite(ratios))
+             else "lost")
+    broken = [f"{CONTROLLER_LABELS.get(k, k)}" + (f" {b}/{n}" if n > 1 else "")
+              for k in LOOP_CONTROLLERS if (b := row.broken(k))]
+    cells = [str(c.delay_periods), c.noise_label,
+             *(_pair(row.mean(k, "rms_error"), ".3f") for k in LOOP_CONTROLLERS),
+             *(_pair(row.mean(k, "tv_rate"), ".0f") for k in LOOP_CONTROLLERS),
+             _pair(row.mean("nsmc", "saturation"), ".2f"),
+             _pair(row.mean("ncsmc", "saturation"), ".2f"), ratio,
+             _count(row.count("nsmc_saturates"), n), _count(row.count("ncsmc_cuts_tv"), n),
+             _count(row.count("ncsmc_tracks_better"), n), _count(row.count("holds"), n),
+             ", ".join(broken) or "none"]
+    return " | ".join(cells)
+
+
+def loop_table(rows: list[LoopRow]) -> str:
+    """The loop-effects table, then notes on lost arms."""
+    notes = []
+    for r in rows:
+        for k in LOOP_CONTROLLERS:
+            lost = [f"seed {sd}: {run.lost}" for sd, run in zip(
+                LOOP_SEEDS if r.case.noisy else (0,), r.runs[k], strict=True) if run.lost]
+            if lost:
+                notes.append(f"- delay {r.case.delay_periods}, {r.case.noise_label}: "
+                             f"{CONTROLLER_LABELS.get(k, k)} lost the arm ({'; '.join(lost)}).")
+    return "\n".join([LOOP_HEADER, *(format_loop_row(r) for r in rows)]) + (
+        "\n\n" + "\n".join(notes) if notes else "")
+
+
 def _pair(x: np.ndarray, fmt: str) -> str:
     return " / ".join("lost" if not np.isfinite(v) else format(v, fmt) for v in x)
 
@@ -278,6 +442,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", help="also write the tables (Markdown) to this file")
     ap.add_argument("--duration", type=float, default=10.0, help="seconds per run (10)")
+    ap.add_argument("--no-loop", action="store_true",
+                    help="leave out the loop-effects table (delay and noise)")
     args = ap.parse_args(argv)
     if not (args.duration > 0 and math.isfinite(args.duration)):
         ap.error(f"--duration must be a finite number > 0, got {args.duration}")
@@ -291,9 +457,12 @@ def main(argv: list[str] | None = None) -> int:
     points = friction_sweep(rows, args.duration)
     text = table(rows)
     sweep = friction_table(points)
+    loop_rows = [] if args.no_loop else [compute_loop_row(c, args.duration) for c in LOOP_CASES]
+    loop = loop_table(loop_rows) if loop_rows else ""
     elapsed = time.perf_counter() - t0
-    n_runs = 3 * len(rows) + 2 * len(FRICTION_SWEEP)
-    print(text + "\n\n" + sweep)
+    n_runs = 3 * len(rows) + 2 * len(FRICTION_SWEEP) + sum(
+        len(runs) for r in loop_rows for runs in r.runs.values())
+    print(text + "\n\n" + sweep + ("\n\n" + loop if loop else ""))
     print(f"\n({elapsed:.1f} s, {n_runs} runs)")
     if args.out:
         cmd = "python benchmarks/bench_reversal.py --out " + args.out
@@ -318,7 +487,17 @@ def main(argv: list[str] | None = None) -> int:
             "Both at their default gains (NCSMC: the paper's), Coulomb friction changed alone "
             "(the Coulomb rows above, the default's 1.0 N m, and "
             + ", ".join(f"{c.coulomb:g}" for c in FRICTION_SWEEP) + " N m).\n\n"
-            + sweep + "\n"))
+            + sweep + "\n" + ("" if not loop else (
+                "\n## The verdict against the loop's delay and measurement noise\n\n"
+                "SMC, NSMC, NCSMC (the paper's gains) and PD + gravity (default gains) on "
+                "`paper` with a loop delay (`[timing] delay_us`, in control periods of "
+                "1250 us) and white measurement noise (`[sensing] angle_noise` in Hall quanta "
+                f"of {1e3 * HALL_QUANTUM:.3f} mrad, before the quantisation; `speed_noise` on "
+                "the filtered speed), docs/model.md \"The loop's effects\". Noisy rows: seeds "
+                + ", ".join(str(x) for x in LOOP_SEEDS) + " (each its own noise); cells are "
+                "the seeds' means, verdicts count the seeds where they hold (bold: all). "
+                f"Broken = lost the arm or rms_error > {BREAK_RMS:g} rad on a joint (the count "
+                "of seeds).\n\n" + loop + "\n"))))
     return 0
 
 

@@ -118,6 +118,9 @@ def test_reversal_benchmark_cli_writes_its_table(tmp_path):
     assert rev.main(["--out", str(out), "--duration", "2"]) == 0
     text = out.read_text()
     assert text.count("\n| ") == len(rev.CASES) + 1  # header + one row per case
+    loop = text.split("## The verdict against the loop's delay")[1]
+    assert sum(line.startswith(("0 |", "1 |", "2 |", "3 |", "4 |", "6 |"))
+               for line in loop.splitlines()) == len(rev.LOOP_CASES)
     assert "bench_reversal.py --out" in text and "--duration 2" in text
 
 
@@ -205,3 +208,38 @@ def test_optuna_cmaes_stores_a_pickle_in_the_study():
     first = [t.system_attrs["cma:optimizer:0"] for t in study.trials
              if "cma:optimizer:0" in t.system_attrs]
     assert first and first[0].startswith("80")  # hex of a pickle's PROTO opcode, 0x80
+
+
+# --- the verdict against the loop's delay and measurement noise (REVERSAL.md's third table) ---
+# Pinned: the findings that held on every seed of the benchmark (docs/paper.md, "The verdict
+# against the loop's delay and measurement noise"), each with its margin there.
+
+def _loop_case(delay: int, noise: str):
+    return next(c for c in rev.LOOP_CASES if c.delay_periods == delay
+                and c.noise_label.startswith(noise))
+
+
+def test_one_control_period_of_delay_keeps_the_papers_picture():
+    """1.25 ms of delay: NSMC on the limit 50 % (threshold 10 %), NCSMC's tv_rate 0.66 / 0.42
+    of NSMC's (threshold 0.9) with joint 1 on the limit 0.25 % (threshold 1 %), tracking better
+    on both joints (ratios 0.26 / 0.28)."""
+    row = rev.compute_loop_row(_loop_case(1, "no"))
+    (v,) = row.verdicts()
+    assert v.holds, (v.tv_ratio, v.ncsmc.saturation, v.rms_ratio)
+
+
+def test_two_control_periods_of_delay_put_ncsmc_in_a_saturated_limit_cycle():
+    """2.5 ms of delay, with and without noise: NCSMC's joint 1 on the limit 36-39 % of the time
+    on every seed (the verdict allows 1 %), so it no longer cuts NSMC's chattering."""
+    for noise in ("no", "angle", "speed", "both"):
+        for v in rev.compute_loop_row(_loop_case(2, noise)).verdicts():
+            assert v.ncsmc.saturation[0] > 0.2, (noise, v.ncsmc.saturation)
+            assert not v.ncsmc_cuts_tv
+
+
+def test_angle_noise_of_two_hall_quanta_makes_ncsmc_chatter_more_than_nsmc():
+    """Without delay, on every seed: NCSMC's joint-1 tv_rate 1.9-2.4x NSMC's, while it still
+    tracks better on both joints."""
+    for v in rev.compute_loop_row(_loop_case(0, "angle")).verdicts():
+        assert v.tv_ratio[0] > 1.3, v.tv_ratio
+        assert v.ncsmc_tracks_better, v.rms_ratio
