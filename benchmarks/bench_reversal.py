@@ -26,11 +26,12 @@ gravity and NCSMC over Coulomb friction alone (the Coulomb rows of the first tab
 
 A third table runs the paper's verdict against **the loop's effects** (docs/model.md, "The
 loop's effects"): a loop delay of 0, 1 and 2 control periods (``[timing] delay_us``), crossed
-with the measurement noise of ``LOOP_NOISE``, and 3, 4 and 6 periods without noise (white noise on the angle before the Hall
-quantisation, in Hall quanta; on the filtered speed the law uses, in rad/s), for SMC, NSMC,
-NCSMC and PD + gravity at their default gains (the paper's for NSMC and NCSMC). Noisy rows run
-``LOOP_SEEDS`` (each seed its own noise) and count the seeds where each verdict holds; a
-controller *breaks* where it loses the arm or tracks worse than ``BREAK_RMS`` on a joint.
+with the measurement noise of ``LOOP_NOISE`` (white noise on the angle before the Hall
+quantisation, in Hall quanta; on the filtered speed the law uses, in rad/s), and 3, 4 and 6
+periods without noise, for SMC, NSMC, NCSMC and PD + gravity at their default gains (the
+paper's for NSMC and NCSMC). Noisy rows run ``LOOP_SEEDS`` (each seed its own noise) and
+count the seeds where each verdict holds; a controller *breaks* where it loses the arm or
+tracks worse than ``BREAK_RMS`` on a joint.
 
     python benchmarks/bench_reversal.py [--out benchmarks/REVERSAL.md] [--duration 10]
 

@@ -20,7 +20,9 @@ estimates :math:`D` in two steps (docs/identify.md, "The loop delay"):
    :mod:`twolink_gym.identify.refine`). :math:`D` is then rounded to the base scenario's plant
    step (the simulator's ``delay_us`` is a whole number of them); its standard error (the
    larger of the refinement's Jacobian one and its delete-one-window jackknife, which counts
-   the correlation of a window's rows) and the profile say how sure it is.
+   the correlation of a window's rows) and the profile say how sure it is. An estimate within
+   :data:`SIGNIFICANCE` standard errors of the base scenario's delay is not told apart from
+   it: the base's is kept and the parameters are refined again at it.
 
 Why not the least squares' own residual: its regressor's noise (the differentiated Hall
 angles) is the noise the controller reacted to, so it correlates with the logged torque and
@@ -42,11 +44,18 @@ from ..errors import InputError
 from ..scenarios import Scenario
 from .fit import log_arrays
 
-__all__ = ["CANDIDATE_PERIODS", "DelayEstimate", "DelayedLog", "applied_torque",
+__all__ = ["CANDIDATE_PERIODS", "SIGNIFICANCE", "DelayEstimate", "DelayedLog", "applied_torque",
            "candidates_us", "check_delay_us", "round_to_step"]
 
 CANDIDATE_PERIODS = 5
-"""The least-squares profile tries delays of 0 to this many whole control periods."""
+"""The profile tries delays of 0 to this many whole control periods."""
+
+SIGNIFICANCE = 2.0
+"""An estimated delay closer than this many standard errors to the base scenario's (usually
+none) is not told apart from it: the base's is kept and the parameters refined again at it
+(the simpler model, where the log cannot tell; measured: on the round-trip arms without a delay
+the free estimate reached 0.4 ms on a slow hanging arm, and its parameters then missed the 2 %
+they keep at the base's)."""
 
 
 def applied_torque(tau: np.ndarray, dt: float, delay: float) -> np.ndarray:
@@ -122,7 +131,9 @@ class DelayEstimate:
     alone, ``--no-refine``) or ``"given"`` (``--delay``); ``seconds`` the continuous estimate
     [s] and ``stderr_s`` its standard error [s] (NaN where not searched); ``plant_step_us`` and
     ``control_period_us`` of the base; ``profile``: candidate [us] -> the RMS angle error [rad]
-    of the replays under the least squares' parameters (empty when given).
+    of the replays under the least squares' parameters (empty when given); ``kept_base``: the
+    estimate was within :data:`SIGNIFICANCE` standard errors of the base's delay, which was
+    kept.
     """
 
     delay_us: int
@@ -132,6 +143,7 @@ class DelayEstimate:
     plant_step_us: int
     control_period_us: int
     profile: dict[int, float] = field(default_factory=dict)
+    kept_base: bool = False
 
     @property
     def profile_best_us(self) -> int | None:
@@ -147,9 +159,14 @@ class DelayEstimate:
             return [head + ", as given (--delay)"]
         out = [head]
         if self.method == "refined":
-            out.append(f"estimated in the refinement: {1e6 * self.seconds:.4g} us +- "
-                       f"{1e6 * self.stderr_s:.2g} us (standard error), rounded to the plant "
-                       "step")
+            est = (f"estimated in the refinement: {1e6 * self.seconds:.4g} us +- "
+                   f"{1e6 * self.stderr_s:.2g} us (standard error)")
+            if self.kept_base:
+                out.append(est + f", within {SIGNIFICANCE:g} standard errors of the base "
+                           "scenario's: not told apart from it, so the base's is kept (give "
+                           "--delay US if you know better)")
+            else:
+                out.append(est + ", rounded to the plant step")
         else:
             out.append("from the profile alone (--no-refine): resolved to the control period; "
                        "refine to resolve the plant step")
@@ -168,4 +185,5 @@ class DelayEstimate:
                 "plant_step_us": self.plant_step_us,
                 "control_period_us": self.control_period_us,
                 "profile_us_to_replay_rms_rad": {str(k): v for k, v in self.profile.items()},
-                "profile_best_us": self.profile_best_us, "lines": self.lines()}
+                "profile_best_us": self.profile_best_us, "kept_base": self.kept_base,
+                "lines": self.lines()}

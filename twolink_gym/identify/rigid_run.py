@@ -49,7 +49,7 @@ from .baseparams import (
     mass_matrix_pd,
     scenario_with_links,
 )
-from .delay import DelayEstimate, candidates_us, round_to_step
+from .delay import SIGNIFICANCE, DelayEstimate, candidates_us, round_to_step
 from .outputs import FITTED_NAME, estimate, mrad, verdict_lines, write_scenario
 from .refine import delay_shift, predict, replay_error
 from .rigid import (
@@ -186,6 +186,13 @@ def _least_squares(logs: Sequence[RigLog], base: Scenario, delay_us: int | None
     return dataclasses.replace(lin, cutoff_scores=lin0.cutoff_scores), best, profile
 
 
+def _fixed(lin: BaseFit) -> list[str]:
+    """The base parameters the refinement holds: those the least squares kept at the base's
+    value or left on a bound (no standard error)."""
+    return [n for n, ok in zip(BASE_NAMES, lin.identified, strict=True)
+            if not ok and not np.isfinite(lin.stderr[BASE_NAMES.index(n)])]
+
+
 def fit_rigid(logs: Sequence[RigLog], base: Scenario, *, refine: bool = True,
               torque_weight: float = TORQUE_WEIGHT, max_nfev: int = 30,
               delay_us: int | None = None) -> RigidFit:
@@ -200,9 +207,9 @@ def fit_rigid(logs: Sequence[RigLog], base: Scenario, *, refine: bool = True,
     lin, d0_us, profile = _least_squares(logs, base, delay_us)
     theta, stderr, shot = lin.theta.copy(), lin.stderr.copy(), None
     d_s, d_se = d0_us * 1e-6, math.nan
+    kept_base = False
     if refine:
-        fixed = [n for n, ok in zip(BASE_NAMES, lin.identified, strict=True)
-                 if not ok and not np.isfinite(lin.stderr[BASE_NAMES.index(n)])]
+        fixed = _fixed(lin)
         free = np.array([n not in fixed for n in BASE_NAMES])
         shot = refine_base(logs, base, lin, torque_weight=torque_weight, max_nfev=max_nfev,
                            fixed=fixed, delay=d_s, fit_delay=estimate_it)
@@ -221,14 +228,30 @@ def fit_rigid(logs: Sequence[RigLog], base: Scenario, *, refine: bool = True,
         if estimate_it:  # the larger of the two standard errors (refine.Shot)
             jack = np.nan if shot.stderr_windows is None else float(shot.stderr_windows[-1])
             d_s, d_se = float(shot.values[-1]), float(np.nanmax([shot.stderr[-1], jack]))
+            null = base.timing.delay_us * 1e-6
+            if abs(d_s - null) < SIGNIFICANCE * d_se:
+                # not told apart from the base's delay: the fit with it given, from its least
+                # squares (what --delay with the base's value gives)
+                kept_base = True
+                lin = dataclasses.replace(
+                    fit_base(logs, base, cutoff_hz=float(lin.cutoff_hz[0]), delay=null),
+                    cutoff_scores=lin.cutoff_scores)
+                fixed = _fixed(lin)
+                free = np.array([n not in fixed for n in BASE_NAMES])
+                shot = refine_base(logs, base, lin, torque_weight=torque_weight,
+                                   max_nfev=max_nfev, fixed=fixed, delay=null)
+                theta, stderr = lin.theta.copy(), lin.stderr.copy()
+                theta[free] = shot.values
+                stderr[free] = shot.stderr
     if estimate_it:
-        final_us = round_to_step(d_s, base)
+        final_us = base.timing.delay_us if kept_base else round_to_step(d_s, base)
         method = "refined" if refine else "least squares"
     else:
         final_us, method = int(d0_us), "given"
     delay = DelayEstimate(delay_us=final_us, method=method, seconds=d_s, stderr_s=d_se,
                           plant_step_us=base.plant_step_us,
-                          control_period_us=base.timing.control_period_us, profile=profile)
+                          control_period_us=base.timing.control_period_us, profile=profile,
+                          kept_base=kept_base)
     links, achieved, note = links_of_base(theta, base)
     scen = scenario_with_links(scenario_at_log_period(base, logs[0]), links, theta[5:7],
                                theta[7:9]).replace(timing={"delay_us": final_us})
