@@ -4,6 +4,7 @@ leaderboard consistent with the metrics and the bounds; bad arguments one line, 
 
 from __future__ import annotations
 
+import contextlib
 import json
 import re
 from importlib.metadata import EntryPoint
@@ -34,9 +35,12 @@ def test_the_entry_point_in_pyproject_is_the_command():
 @pytest.fixture(scope="module")
 def quick_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("rob")
-    rc = cmd.main(["--quick", "--controllers", "ncsmc,pd", "--gains",
-                   "ncsmc=docs/tuning/ncsmc/best_gains.json", "--model", "shipped",
-                   "--out", str(out), "--no-progress"])
+    # the gains path is relative to the repository (and names the policy): run from there,
+    # whatever folder an earlier test left the process in
+    with contextlib.chdir(ROOT):
+        rc = cmd.main(["--quick", "--controllers", "ncsmc,pd", "--gains",
+                       "ncsmc=docs/tuning/ncsmc/best_gains.json", "--model", "shipped",
+                       "--out", str(out), "--no-progress"])
     return rc, out
 
 
