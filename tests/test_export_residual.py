@@ -19,13 +19,13 @@ compile them with the system ``cc`` and run them as the simulator's controller w
 from __future__ import annotations
 
 import ctypes
-import os
 import re
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+from cc_util import require_compiler
 
 pytest.importorskip("torch")
 pytest.importorskip("stable_baselines3")
@@ -33,7 +33,7 @@ pytest.importorskip("stable_baselines3")
 from agents.episodes import make_env, run_episodes
 from agents.model_io import load_agent, shipped_model
 from agents.portable import policy_from_model
-from twolink_gym.export import build_shared, find_compiler
+from twolink_gym.export import build_shared
 from twolink_gym.export.c_policy import (
     RESIDUAL_HEADER,
     RESIDUAL_SOURCE,
@@ -47,12 +47,7 @@ from twolink_gym.export.policy import MLPPolicy
 SEEDS = (100, 101, 102)
 KEYS = ("rms_error", "tv_rate")
 
-try:
-    find_compiler()
-except ValueError:  # pragma: no cover - a machine without a C compiler
-    if os.environ.get("CI"):  # CI machines have cc: its absence is a failure there
-        raise
-    pytest.skip("no C compiler (cc) on PATH", allow_module_level=True)
+require_compiler()
 
 
 # --- helpers ------------------------------------------------------------------------------

@@ -10,29 +10,24 @@
 
 from __future__ import annotations
 
-import os
 import socket
 import struct
 
 import numpy as np
 import pytest
+from cc_util import require_compiler
 from rig_process import read_csv, start_rig
 
 from twolink_gym.commands import run_command
 from twolink_gym.errors import InputError
-from twolink_gym.export import CController, export_controller, find_compiler
+from twolink_gym.export import CController, export_controller
 from twolink_gym.export.loop import run_reference
 from twolink_gym.rig import RigClient, RigClosed, drive, parse_faults
 from twolink_gym.rig import protocol as P
 from twolink_gym.rig.cli import COMMAND
 from twolink_gym.trajectories import make_trajectory
 
-try:
-    find_compiler()
-except ValueError:  # pragma: no cover - a machine without a C compiler
-    if os.environ.get("CI"):
-        raise
-    pytest.skip("no C compiler (cc) on PATH", allow_module_level=True)
+require_compiler()
 
 PERIODS = (1_250_000, 1_000_000)  # the built-in scenarios' control and sensing periods [ns]
 

@@ -35,23 +35,18 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from cc_util import require_compiler
 from rig_process import env, rig_command
 
 import twolink_gym as tg
 from twolink_gym.cli import main
-from twolink_gym.export import find_compiler
 from twolink_gym.identify.baseparams import BASE_NAMES, base_of_scenario
 from twolink_gym.identify.design import write_design
 from twolink_gym.riglog import log_from_rollout, write_log
 from twolink_gym.trajectories import FourierSeries
 
 pytest.importorskip("optuna")
-try:
-    find_compiler()
-except ValueError:  # pragma: no cover - a machine without a C compiler
-    if os.environ.get("CI"):
-        raise
-    pytest.skip("no C compiler (cc) on PATH", allow_module_level=True)
+require_compiler()
 
 TRUE_TOML = """\
 extends = "paper"

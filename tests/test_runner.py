@@ -32,10 +32,11 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import pytest
+from cc_util import require_compiler
 from rig_process import read_csv, start_rig
 
 import twolink_gym.envs  # noqa: F401  # registers the envs
-from twolink_gym.export import export_controller, find_compiler
+from twolink_gym.export import export_controller
 from twolink_gym.export.c_policy import export_residual
 from twolink_gym.export.cbuild import build_executable, build_shared, load_library
 from twolink_gym.export.policy import load_policy
@@ -46,12 +47,7 @@ from twolink_gym.riglog import log_from_rollout, read_log
 from twolink_gym.rollout import simulate
 from twolink_gym.scenarios import get_scenario
 
-try:
-    find_compiler()
-except ValueError:  # pragma: no cover - a machine without a C compiler
-    if os.environ.get("CI"):
-        raise
-    pytest.skip("no C compiler (cc) on PATH", allow_module_level=True)
+require_compiler()
 
 ROOT = Path(__file__).resolve().parents[1]
 AGENT = ROOT / "agents" / "models" / "residual_sac"
