@@ -52,7 +52,8 @@ from .baseparams import calibration_regressor
 from .regressor import regressor
 
 __all__ = ["design_excitation", "write_design", "regressor_condition", "MODELS", "Q1_CENTER",
-           "Q1_HALF_RANGE", "Q2_CENTER", "Q2_HALF_RANGE", "SPEED_MARGIN", "MAX_DESIGN_ROWS"]
+           "Q1_HALF_RANGE", "Q2_CENTER", "Q2_HALF_RANGE", "SPEED_MARGIN", "MAX_DESIGN_ROWS",
+           "DEFAULT_PERIOD", "DEFAULT_PERIODS"]
 
 Q1_CENTER = math.pi / 2
 """Centre of joint 1's range [rad]: horizontal, as the default reference (docs/design.md §4)."""
@@ -146,7 +147,16 @@ def _series(x: np.ndarray, period: float, center: np.ndarray) -> FourierSeries:
 
 
 DEFAULT_PERIOD = 10.0
-"""The excitation's default base period [s] (:func:`design_excitation`)."""
+"""The excitation's default base period [s] for the point-mass model
+(:func:`design_excitation`)."""
+DEFAULT_PERIODS: dict[str, float] = {"point-mass": DEFAULT_PERIOD, "rigid": 5.0}
+"""The default base period [s] per model. The rigid model separates the inertial base
+parameters from the first moments (gravity) and the friction only if the arm accelerates:
+harmonics of 0.2-0.6 Hz (5 s) give every MuJoCo arm of tests/test_identify_mujoco.py its
+inertial base parameters within 5 % from one 10 s log (and the project's ten arms of
+tests/test_identify_rigid.py every base parameter within 2 %), where the point-mass period of
+10 s (0.1-0.3 Hz) left inertia_12 off by 5.5 % and 18 % on the upright MuJoCo arms. A faster
+2.5 s period fitted the MuJoCo arms too but cost viscous_1 up to 4 % on two of the ten."""
 
 
 def design_excitation(duration: float = 30.0, *, scenario: str | Scenario = "paper",
@@ -155,10 +165,12 @@ def design_excitation(duration: float = 30.0, *, scenario: str | Scenario = "pap
                       center: tuple[float, float] | None = None) -> FourierSeries:
     """A Fourier-series excitation for identifying a rig, ``duration`` [s] long.
 
-    Its base ``period`` [s] defaults to ``min(duration, DEFAULT_PERIOD)``: a 30 s run repeats
-    a 10 s period three times, so the harmonics (up to 0.3 Hz) accelerate the arm enough for
-    the rotor inertia to show in the torque beside the friction, and the repeats average the
-    sensor noise. ``period`` must not exceed ``duration``.
+    Its base ``period`` [s] defaults to ``min(duration, DEFAULT_PERIODS[model])``: for the
+    point-mass model a 30 s run repeats a 10 s period three times, so the harmonics (up to
+    0.3 Hz) accelerate the arm enough for the rotor inertia to show in the torque beside the
+    friction, and the repeats average the sensor noise; the rigid model's 5 s period
+    (:data:`DEFAULT_PERIODS`) accelerates it enough to separate the inertial base parameters.
+    ``period`` must not exceed ``duration``.
 
     Minimises :func:`regressor_condition` (module docstring) over the six sine and cosine
     coefficients per joint, within the angle box (:data:`Q1_HALF_RANGE`,
@@ -182,14 +194,14 @@ def design_excitation(duration: float = 30.0, *, scenario: str | Scenario = "pap
         vmax = SPEED_MARGIN * limit if math.isfinite(limit) else 5.0
     else:
         vmax = check_real("max_speed", max_speed, low=0.0, high=limit, low_open=True)
-    if period is None:
-        period = min(duration, DEFAULT_PERIOD)
-    period = check_real("period", period, low=0.0, high=duration, low_open=True)
     check_choice("model", model, MODELS)
+    if period is None:
+        period = min(duration, DEFAULT_PERIODS[model])
+    period = check_real("period", period, low=0.0, high=duration, low_open=True)
     if center is None:
         center = (Q1_CENTER, Q2_CENTER)
     if len(center) != 2:
-        raise ValueError(f"center must be (q1, q2) [rad], got {center!r}")
+        raise InputError(f"center must be (q1, q2) [rad], got {center!r}")
     centre = np.array([check_real("center[0]", center[0]), check_real("center[1]", center[1])])
     half = np.array([Q1_HALF_RANGE, Q2_HALF_RANGE])
     omega = 2.0 * math.pi / period
