@@ -255,6 +255,9 @@ class Disturbance:
         _pj(self, ("frequency",), low_open=True)
 
 
+_LOOP_NOISE_MAX = ("angle_noise_max", "speed_noise_max", "torque_noise_max")
+
+
 @dataclass(frozen=True)
 class Uncertainty:
     """What :meth:`Scenario.realize` draws, uniformly, from a seed.
@@ -266,6 +269,16 @@ class Uncertainty:
     by (1 + U(-friction_rel, friction_rel)), and an external torque with constant part
     U(-c, c) (added to the scenario's own), amplitude U(0, a), frequency U(f_lo, f_hi) [Hz] and a
     uniform phase, per joint (this sinusoid replaces the scenario's own when a > 0).
+
+    The loop's effects (docs/model.md, "The loop's effects") can be drawn too, for training
+    over them: a loop delay of k plant steps, k uniform in {0, 1, ..., delay_max_us /
+    plant step} (``delay_max_us`` [us], a whole number of plant steps), added to
+    ``timing.delay_us``; and per joint a standard deviation U(0, s_max) of angle noise
+    (``angle_noise_max`` [rad]), speed noise (``speed_noise_max`` [rad/s]) and torque noise
+    (``torque_noise_max`` [N m]), combined with the scenario's own level sigma_0 as independent
+    noises are, sqrt(sigma_0^2 + s^2). These are drawn after everything else, and only when
+    asked for: a scenario without them draws the same worlds, bit for bit, as before they
+    existed.
     """
 
     mass_rel: float = 0.0
@@ -275,10 +288,16 @@ class Uncertainty:
     disturbance_constant: PerJoint = 0.0
     disturbance_amplitude: PerJoint = 0.0
     disturbance_frequency: tuple[float, float] = (0.2, 2.0)
+    delay_max_us: int = 0
+    angle_noise_max: PerJoint = 0.0
+    speed_noise_max: PerJoint = 0.0
+    torque_noise_max: PerJoint = 0.0
 
     def __post_init__(self) -> None:
         for n in ("mass_rel", "length_rel", "friction_rel"):
             object.__setattr__(self, n, check_real(n, getattr(self, n), low=0.0, high=0.9))
+        check_int("delay_max_us", self.delay_max_us, low=0)
+        _pj(self, _LOOP_NOISE_MAX)
         object.__setattr__(self, "payload_max", check_real("payload_max", self.payload_max,
                                                            low=0.0))
         _pj(self, ("disturbance_constant", "disturbance_amplitude"))
@@ -294,7 +313,13 @@ class Uncertainty:
         """True when nothing is drawn."""
         return bool(self.mass_rel == 0 and self.length_rel == 0 and self.payload_max == 0
                 and self.friction_rel == 0 and np.all(_arr(self.disturbance_constant) == 0)
-                and np.all(_arr(self.disturbance_amplitude) == 0))
+                and np.all(_arr(self.disturbance_amplitude) == 0) and not self.draws_loop)
+
+    @property
+    def draws_loop(self) -> bool:
+        """True when a loop delay or a noise level is drawn (the ``*_max`` fields)."""
+        return bool(self.delay_max_us != 0 or any(np.any(_arr(getattr(self, n)) != 0)
+                                                  for n in _LOOP_NOISE_MAX))
 
 
 @dataclass(frozen=True)
@@ -428,9 +453,11 @@ class Scenario:
             if period % step:
                 raise InputError(f"{label} ({period}) must be a multiple of the plant step "
                                  f"({step} us)")
-        if self.timing.delay_us % step:
-            raise InputError(f"timing.delay_us ({self.timing.delay_us}) must be a whole "
-                             f"multiple (>= 0) of the plant step ({step} us)")
+        for label, delay in (("timing.delay_us", self.timing.delay_us),
+                             ("uncertainty.delay_max_us", self.uncertainty.delay_max_us)):
+            if delay % step:
+                raise InputError(f"{label} ({delay}) must be a whole multiple (>= 0) of the "
+                                 f"plant step ({step} us)")
         if self.current_loop and step > 50:
             raise InputError(f"timing.plant_step_us must be <= 50 with the current loop on "
                              f"(its PI runs at 20 kHz), got {step}")
@@ -542,8 +569,28 @@ class Scenario:
             d = Disturbance(constant=d.constant, amplitude=tuple(amp), frequency=tuple(freq),
                             phase=tuple(phase))
         dist = dataclasses.replace(d, constant=tuple(_arr(d.constant) + c))
-        return dataclasses.replace(self, arm=arm, actuator=act, disturbance=dist,
-                                   payload=payload, uncertainty=Uncertainty())
+        world = dataclasses.replace(self, arm=arm, actuator=act, disturbance=dist,
+                                    payload=payload, uncertainty=Uncertainty())
+        return world._loop_drawn(u, rng) if u.draws_loop else world
+
+    def _loop_drawn(self, u: Uncertainty, rng: np.random.Generator) -> Scenario:
+        """This world with the loop delay and noise levels of ``u`` drawn from ``rng`` (the
+        last draws of :meth:`realize`, in this fixed order)."""
+        step = self.plant_step_us
+        k = int(rng.integers(0, u.delay_max_us // step, endpoint=True))
+
+        def level(own: PerJoint, top: PerJoint) -> tuple[float, float]:
+            s = _arr(top) * rng.uniform(0.0, 1.0, size=2)
+            return (float(np.hypot(_arr(own)[0], s[0])), float(np.hypot(_arr(own)[1], s[1])))
+
+        sens, act = self.sensing, self.actuator
+        q = level(sens.angle_noise, u.angle_noise_max)
+        dq = level(sens.speed_noise, u.speed_noise_max)
+        tq = level(act.torque_noise, u.torque_noise_max)
+        return dataclasses.replace(
+            self, timing=dataclasses.replace(self.timing, delay_us=self.timing.delay_us + k * step),
+            sensing=dataclasses.replace(sens, angle_noise=q, speed_noise=dq),
+            actuator=dataclasses.replace(act, torque_noise=tq))
 
     def to_dict(self) -> dict[str, Any]:
         """Plain data (tuples become lists), the inverse of :meth:`from_dict`."""
