@@ -4,12 +4,18 @@ other draws untouched, validated, and per arm in a batch."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 import twolink_gym as tg
+from agents.config import load_config
 from twolink_gym import layout as L
 from twolink_gym.errors import InputError
+from twolink_gym.scenarios import Scenario
+
+ROOT = Path(__file__).resolve().parents[1]
 
 LOOP = {"delay_max_us": 2500, "angle_noise_max": 0.004, "speed_noise_max": (0.2, 0.1),
         "torque_noise_max": 1.0}
@@ -103,3 +109,16 @@ def test_each_arm_of_a_batch_gets_its_own_draw_and_runs_as_its_world_alone():
         one.reset()
         r1, _ = one.step(400)
         np.testing.assert_array_equal(rec[i], r1[0])
+
+
+def test_the_loop_training_config_is_uncertain_plus_the_loop_and_its_toml_the_same():
+    """agents/configs/sac_residual_loop.toml trains on benchmarks/uncertain_loop.toml's worlds:
+    `uncertain`'s draws, bit for bit, plus the delay and the noise."""
+    cfg = load_config(path=ROOT / "agents" / "configs" / "sac_residual_loop.toml")
+    trained = Scenario.from_dict(dict(cfg.env_kwargs["scenario"]))
+    assert trained == tg.get_scenario(ROOT / "benchmarks" / "uncertain_loop.toml")
+    plain = tg.get_scenario("uncertain")
+    assert trained.uncertainty.delay_max_us == 2 * trained.timing.control_period_us
+    for seed in range(3):
+        w, p = trained.realize(seed), plain.realize(seed)
+        assert (w.arm, w.payload, w.disturbance) == (p.arm, p.payload, p.disturbance)
