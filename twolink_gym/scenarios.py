@@ -571,26 +571,7 @@ class Scenario:
         dist = dataclasses.replace(d, constant=tuple(_arr(d.constant) + c))
         world = dataclasses.replace(self, arm=arm, actuator=act, disturbance=dist,
                                     payload=payload, uncertainty=Uncertainty())
-        return world._loop_drawn(u, rng) if u.draws_loop else world
-
-    def _loop_drawn(self, u: Uncertainty, rng: np.random.Generator) -> Scenario:
-        """This world with the loop delay and noise levels of ``u`` drawn from ``rng`` (the
-        last draws of :meth:`realize`, in this fixed order)."""
-        step = self.plant_step_us
-        k = int(rng.integers(0, u.delay_max_us // step, endpoint=True))
-
-        def level(own: PerJoint, top: PerJoint) -> tuple[float, float]:
-            s = _arr(top) * rng.uniform(0.0, 1.0, size=2)
-            return (float(np.hypot(_arr(own)[0], s[0])), float(np.hypot(_arr(own)[1], s[1])))
-
-        sens, act = self.sensing, self.actuator
-        q = level(sens.angle_noise, u.angle_noise_max)
-        dq = level(sens.speed_noise, u.speed_noise_max)
-        tq = level(act.torque_noise, u.torque_noise_max)
-        return dataclasses.replace(
-            self, timing=dataclasses.replace(self.timing, delay_us=self.timing.delay_us + k * step),
-            sensing=dataclasses.replace(sens, angle_noise=q, speed_noise=dq),
-            actuator=dataclasses.replace(act, torque_noise=tq))
+        return _loop_drawn(world, u, rng) if u.draws_loop else world
 
     def to_dict(self) -> dict[str, Any]:
         """Plain data (tuples become lists), the inverse of :meth:`from_dict`."""
@@ -784,6 +765,27 @@ class Scenario:
         i[L.I_FILT_ANG] = int(s.filter_angle and not exact)
         i[L.I_ELEC] = int(self.current_loop)
         return f, i
+
+
+def _loop_drawn(world: Scenario, u: Uncertainty, rng: np.random.Generator) -> Scenario:
+    """``world`` with the loop delay and noise levels of ``u`` drawn from ``rng`` (the last
+    draws of :meth:`Scenario.realize`, in this fixed order: the delay, then the angle, speed and
+    torque noise, two uniforms each)."""
+    step = world.plant_step_us
+    k = int(rng.integers(0, u.delay_max_us // step, endpoint=True))
+
+    def level(own: PerJoint, top: PerJoint) -> tuple[float, float]:
+        s = _arr(top) * rng.uniform(0.0, 1.0, size=2)
+        return (float(np.hypot(_arr(own)[0], s[0])), float(np.hypot(_arr(own)[1], s[1])))
+
+    sens, act = world.sensing, world.actuator
+    q = level(sens.angle_noise, u.angle_noise_max)
+    dq = level(sens.speed_noise, u.speed_noise_max)
+    tq = level(act.torque_noise, u.torque_noise_max)
+    return dataclasses.replace(
+        world, timing=dataclasses.replace(world.timing, delay_us=world.timing.delay_us + k * step),
+        sensing=dataclasses.replace(sens, angle_noise=q, speed_noise=dq),
+        actuator=dataclasses.replace(act, torque_noise=tq))
 
 
 def has_effects(row: np.ndarray) -> bool:
