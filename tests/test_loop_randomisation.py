@@ -4,6 +4,7 @@ other draws untouched, validated, and per arm in a batch."""
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +13,7 @@ import pytest
 import twolink_gym as tg
 from agents.config import load_config
 from twolink_gym import layout as L
+from twolink_gym.envs import REWARD_REFS
 from twolink_gym.errors import InputError
 from twolink_gym.scenarios import Scenario
 
@@ -113,8 +115,10 @@ def test_each_arm_of_a_batch_gets_its_own_draw_and_runs_as_its_world_alone():
 
 def test_the_loop_training_config_is_uncertain_plus_the_loop_and_its_toml_the_same():
     """agents/configs/sac_residual_loop.toml trains on benchmarks/uncertain_loop.toml's worlds:
-    `uncertain`'s draws, bit for bit, plus the delay and the noise."""
+    `uncertain`'s draws, bit for bit, plus the delay and the noise, under `uncertain`'s reward
+    references (the shipped agent's: a scenario of another name would take `paper`'s)."""
     cfg = load_config(path=ROOT / "agents" / "configs" / "sac_residual_loop.toml")
+    assert cfg.env_kwargs["reward_refs"] == dataclasses.asdict(REWARD_REFS["uncertain"])
     trained = Scenario.from_dict(dict(cfg.env_kwargs["scenario"]))
     assert trained == tg.get_scenario(ROOT / "benchmarks" / "uncertain_loop.toml")
     plain = tg.get_scenario("uncertain")
