@@ -260,7 +260,7 @@ _LOOP_NOISE_MAX = ("angle_noise_max", "speed_noise_max", "torque_noise_max")
 
 @dataclass(frozen=True)
 class Uncertainty:
-    """What :meth:`Scenario.realize` draws, uniformly, from a seed.
+    r"""What :meth:`Scenario.realize` draws, uniformly, from a seed.
 
     Relative mismatch of the true masses and lengths (``mass_rel``, ``length_rel``: each
     m_i (1 + U(-r, r)); a link's centre of mass moves with its length and its inertia scales
@@ -275,10 +275,10 @@ class Uncertainty:
     plant step} (``delay_max_us`` [us], a whole number of plant steps), added to
     ``timing.delay_us``; and per joint a standard deviation U(0, s_max) of angle noise
     (``angle_noise_max`` [rad]), speed noise (``speed_noise_max`` [rad/s]) and torque noise
-    (``torque_noise_max`` [N m]), combined with the scenario's own level sigma_0 as independent
-    noises are, sqrt(sigma_0^2 + s^2). These are drawn after everything else, and only when
-    asked for: a scenario without them draws the same worlds, bit for bit, as before they
-    existed.
+    (``torque_noise_max`` [N m]), with the scenario's own level :math:`\sigma_0` as independent
+    noises are, :math:`\sqrt{\sigma_0^2 + s^2}`. These are drawn after everything else, and
+    only when asked for: a scenario without them draws the same worlds, bit for bit, as before
+    they existed.
     """
 
     mass_rel: float = 0.0
