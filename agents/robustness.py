@@ -66,6 +66,7 @@ class AgentPolicy:
     settings: AgentSettings
     name: str
     source: str
+    path: Path
     kind: str = "agent"
     checked: bool = False
 
@@ -76,7 +77,7 @@ class AgentPolicy:
         kwargs = dict(self.settings.env_kwargs, scenario=scenario, duration=duration,
                       trajectory=trajectory)
         if not self.checked:  # the env must observe and act as the agent was trained to
-            check_layout(self.settings, kwargs, Path(self.source))
+            check_layout(self.settings, kwargs, self.path)
             self.checked = True
         r = run_episodes(self.model, self.settings.env_id, kwargs, seeds)
         return Outcome(metrics=r.metrics, diverged=r.diverged)
@@ -89,7 +90,8 @@ def agent_policy(text: str) -> AgentPolicy:
     settings = load_settings(path)  # JSON only: a bad file is refused before any unpickling
     model, _ = load_agent(path)
     label = portable_label(path) if is_portable(path) else Path(path).name
-    return AgentPolicy(model=model, settings=settings, source=str(path),
+    # the source as asked (``shipped``, or the path given), not the install's absolute path
+    return AgentPolicy(model=model, settings=settings, source=text, path=Path(path),
                        name=f"{settings.algo.upper()} {settings.env} ({label})")
 
 

@@ -62,6 +62,11 @@ def test_quick_protocol_end_to_end(quick_run):
     assert kinds == {"NCSMC (default gains)": "controller", "PD + gravity (default gains)":
                      "controller", "NCSMC (docs/tuning/ncsmc/best_gains.json)": "controller",
                      "SAC residual (residual_sac)": "agent"}
+    # sources as asked on the command line, not this machine's install paths
+    sources = {p["name"]: p["source"] for p in data["policies"]}
+    assert sources["SAC residual (residual_sac)"] == "shipped"
+    assert sources["NCSMC (docs/tuning/ncsmc/best_gains.json)"] == \
+        "docs/tuning/ncsmc/best_gains.json"
 
 
 def test_json_scores_follow_from_its_metrics_and_the_bounds(quick_run):
