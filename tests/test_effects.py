@@ -448,6 +448,69 @@ def test_arms_reset_at_other_ticks_keep_their_effects_exact():
         np.testing.assert_array_equal(rec[i], one.step(200)[0][0], err_msg=f"arm {i}")
 
 
+def _mixed_block(ctrl):
+    """Nine arms in one block, each with its own delay (none to four control periods, some
+    not a whole number of them), response, lag, noise and pulses (none, one, three)."""
+    delays = [0, 250, 1250, 1500, 2500, 3750, 5000, 0, 1000]
+    pulses = [None, {"times": [0.05], "durations": [0.01], "sizes": [[3.0, -1.0]]}, None,
+              {"times": [0.02, 0.06, 0.1], "durations": [0.004, 0.01, 0.0333],
+               "sizes": [[2.0, 0.0], [0.0, -2.0], 1.5]}]
+    sim = tg.BatchSimulator(ctrl, "paper", n_arms=len(delays), seeds=list(range(9)),
+                            parallel=False)
+    worlds = []
+    for i, d in enumerate(delays):
+        changes = {"timing": {"delay_us": d}}
+        if i % 2:
+            changes["actuator"] = {"response_factor": 0.6, "time_constant": 0.002 * i,
+                                   "torque_noise": 0.1 * i}
+        if i % 3 == 0:
+            changes["sensing"] = {"angle_noise": 2e-4 * (i + 1), "speed_noise": 0.01}
+        if pulses[i % 4] is not None:
+            changes["perturbation"] = pulses[i % 4]
+        worlds.append(_scen(**changes))
+        sim.set_world([i], scenarios=worlds[-1], seeds=i)
+    return sim, worlds
+
+
+def test_a_block_of_arms_with_different_delays_and_pulses_equals_each_alone_in_chunks():
+    """Rings of different lengths (and arms without a delay) share a block; stepped in
+    chunks of 7 control steps (the ring leaves and re-enters the block each time) and with
+    two arms reset at other ticks, each arm's record equals its world run alone."""
+    sim, worlds = _mixed_block("ncsmc")
+    sim.reset()
+    chunks = [sim.step(7)[0] for _ in range(30)]
+    rec = np.concatenate(chunks, axis=1)
+    for i, world in enumerate(worlds):
+        one = tg.BatchSimulator("ncsmc", world, n_arms=1, seeds=[i], parallel=False)
+        one.reset()
+        np.testing.assert_array_equal(rec[i], one.step(210)[0][0], err_msg=f"arm {i}")
+    sim.reset(arms=[2, 5])
+    rec = np.concatenate([sim.step(11)[0] for _ in range(10)], axis=1)
+    for i in (2, 5):
+        one = tg.BatchSimulator("ncsmc", worlds[i], n_arms=1, seeds=[i], parallel=False)
+        one.reset()
+        np.testing.assert_array_equal(rec[i], one.step(110)[0][0], err_msg=f"arm {i}")
+
+
+def test_simd_equals_scalar_with_different_delays_and_pulses_in_one_block():
+    """The same mixed block in both kernels (passive, constant commands): the applied torque
+    and the effects' state (lag, response, rings) bit for bit."""
+    a, _ = _mixed_block("passive")
+    b, _ = _mixed_block("passive")
+    res = np.linspace(-2.0, 2.0, 18).reshape(9, 2)
+    n = 160
+    ra = np.full((9, n, L.N_REC), np.nan)
+    rb = np.full_like(ra, np.nan)
+    for sim, kernel, r in ((a, K, ra), (b, S, rb)):
+        sim.reset()
+        sim.set_residual(res)
+        kernel.run_serial(n, sim.plant, sim.model, sim.cid, sim.cparams, sim.tkind, sim.tparams,
+                          sim.fcfg, sim.icfg, sim.x, sim.sens, sim.cstate, sim.tick, sim.status,
+                          sim.residual, sim.fx, r, L.REC_FULL, sim._done)
+    np.testing.assert_array_equal(ra[:, :, L.R_TAUA:], rb[:, :, L.R_TAUA:])
+    np.testing.assert_array_equal(a.fx, b.fx)
+
+
 def test_set_world_gives_a_longer_delay_its_ring():
     sim = tg.BatchSimulator("ncsmc", "paper", n_arms=2, parallel=False)
     long = _scen(timing={"delay_us": 5000})

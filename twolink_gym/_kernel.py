@@ -65,13 +65,16 @@ from .controllers import (
 )
 from .dynamics import accel_terms_trig
 from .effects import (
-    command_effects,
-    delayed,
+    CH_ANGLE,
+    CH_SPEED,
+    CH_TORQUE,
+    add_pulse,
+    box_muller,
     effects_on,
     lag_step,
-    pulse_torque,
+    response_step,
     ripple,
-    sense_noise,
+    uniform_pair,
 )
 from .jit import (
     njit_inline,
@@ -120,7 +123,21 @@ _NZ = _TAUA + 9  # 108..111 the sample's angle and speed noise
 _NZS = _TAUA + 13  # 112..115 their standard deviations
 _LAGY, _LAGA, _LAGC = _TAUA + 17, _TAUA + 19, _TAUA + 21  # lag state, its P_LAGA, P_LAGC
 _TNS, _RIPA, _RIPH, _RIPP = _TAUA + 23, _TAUA + 25, _TAUA + 27, _TAUA + 29  # P_TNOISE ...
-N_FIELDS = _RIPP + 2
+_RSV, _RSK = _TAUA + 31, _TAUA + 33  # the response factor's state (FX_RESP) and P_RESP
+_DLY = _TAUA + 35  # P_DELAY [plant ticks]
+_RS, _RSA, _RSB = _TAUA + 36, _TAUA + 37, _TAUA + 38  # ring slots: this step's, a's, b's
+_RGA, _RGB = _TAUA + 39, _TAUA + 41  # the ring's commands a and b of the step
+# per arm, from its delay d at the block's start: d // n_ctrl, the ring's length, d % n_ctrl,
+# and the ticks before which a and b are zero (no command yet)
+_RDC, _RNR, _RFR, _RTA, _RTB = _TAUA + 43, _TAUA + 44, _TAUA + 45, _TAUA + 46, _TAUA + 47
+_MZ = _TAUA + 48  # -0.0 in every lane, loaded at run time (:func:`_pick`)
+_RNX = _TAUA + 49  # the ring's slot of the next step
+_NPUL = _TAUA + 50  # P_NPULSE
+_RIPV = _TAUA + 51  # 150, 151: the ripple over the tick
+N_FIELDS = _RIPV + 2
+# then the delay's ring (the arm's FX_RING.. of fx): slot s of joint j at _RING_AT + 2 s + j,
+# then the block's pulses (the P_PULSE.. rows, as many as its arm with the most)
+_RING_AT = N_FIELDS
 
 # plant row index of each _PL field
 _PL_ROWS = np.array(list(range(15)) + list(range(L.P_D0, L.P_DP + 2)), dtype=np.int64)
@@ -135,9 +152,12 @@ _QUARTER_PI = 0.7853981633974483  # the range of the stage turns' polynomials [r
 # the control law and the model's trigonometry inlined into the lane loops (numba's inlining):
 # LLVM's own inliner leaves these calls in place, and a call stops SIMD
 _law_lane = njit_inline(control_law_lane)
-_delayed = njit_inline(delayed)
 _lag_step = njit_inline(lag_step)
 _ripple = njit_inline(ripple)
+_add_pulse = njit_inline(add_pulse)
+_response_step = njit_inline(response_step)
+_uniform_pair = njit_inline(uniform_pair)
+_box_muller = njit_inline(box_muller)
 _model_trig_lane = njit_inline(model_trig)
 _traj_lane = njit_inline(traj_terms)
 
@@ -282,7 +302,7 @@ def _sample_lanes(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, aligned, noi
     """A sensor sample of every running arm whose tick is a multiple of ``n_sens``.
 
     ``aligned``: the caller knows every running arm is at a sampling tick (no per-arm test).
-    ``noisy``: the noise in ``_NZ`` (:func:`_sense_noise`) is added to the angle before the
+    ``noisy``: the noise in ``_NZ`` (:func:`_fx_sense`) is added to the angle before the
     quantisation and to the speed after the filter, on joints whose deviation is not zero.
     """
     res, ts = fcfg[L.F_RES], fcfg[L.F_TS]
@@ -515,61 +535,195 @@ def _record(buf, nb, arms, rec, record, k, h):
                 row[L.R_TAUA + j] = buf[(_TAU + j) * _SLOT + l]  # effects off: as commanded
 
 
-@njit_lanes
-def _fx_command(buf, nb, arms, plant, fx, n_ctrl):
-    """The loop's effects at a control step, for each arm that took it (scalar: the delay's
-    ring is the arm's own row of ``fx``): :func:`twolink_gym.effects.command_effects`."""
+@njit_inline
+def _pick(c, a, b, mz):
+    """``a if c else b``, exactly, written so that LLVM keeps it on SIMD lanes when ``a`` and
+    ``b`` are both loads from ``buf``: as such a select it becomes one load from a selected
+    address, which does not vectorise. ``(a if c else mz) + (mz if c else b)`` with ``mz`` =
+    -0.0 loaded at run time (``_MZ``, so that the sum is not folded back) is ``a + (-0.0)`` or
+    ``(-0.0) + b``: ``a`` or ``b`` bit for bit, signed zeros, infinities and NaN included."""
+    return (a if c else mz) + (mz if c else b)
+
+
+@njit_inline
+def _draw(buf, nb, keys, channel, dst):
+    """A pair of standard normals per arm at its tick on ``channel`` into ``dst``, ``dst + 1``:
+    :func:`twolink_gym.effects.normal_pair`'s operations in three loops, the hashing and the
+    Box-Muller step on SIMD lanes, the logarithms (the C library's) in a loop of their own.
+    Every lane draws; the callers read the draws of the arms they concern."""
     for l in range(nb):
-        if buf[_OK * _SLOT + l] == 0.0:
-            continue
-        n = arms[l]
-        a1, a2, b1, b2, n1, n2, b = command_effects(
-            plant[n], fx[n], buf[_TICK * _SLOT + l], n_ctrl, buf[_TAU * _SLOT + l],
-            buf[(_TAU + 1) * _SLOT + l])
-        buf[_FXA * _SLOT + l], buf[(_FXA + 1) * _SLOT + l] = a1, a2
-        buf[_FXB * _SLOT + l], buf[(_FXB + 1) * _SLOT + l] = b1, b2
-        buf[_FXN * _SLOT + l], buf[(_FXN + 1) * _SLOT + l] = n1, n2
-        buf[_FXR * _SLOT + l] = b
+        u1, u2 = _uniform_pair(keys[l], keys[_SLOT + l], buf[_TICK * _SLOT + l], channel)
+        buf[dst * _SLOT + l], buf[(dst + 1) * _SLOT + l] = u1, u2
+    for l in range(nb):
+        buf[dst * _SLOT + l] = np.log(buf[dst * _SLOT + l])
+    for l in range(nb):
+        z0, z1 = _box_muller(buf[dst * _SLOT + l], buf[(dst + 1) * _SLOT + l])
+        buf[dst * _SLOT + l], buf[(dst + 1) * _SLOT + l] = z0, z1
+
+
+@njit_inline
+def _ring(buf, nb, n_slots):
+    """:func:`twolink_gym.effects.ring_push` on SIMD lanes, for the arms that took the step
+    and have a delay d: the command (in ``_FXA``) into the arm's slot of this step (``_RS``,
+    step mod the ring's length ``d // n_ctrl + 2``), and ``_FXA``, ``_FXB`` the commands of
+    steps ``step - d // n_ctrl - 1`` and ``step - d // n_ctrl`` (zero before the first),
+    ``_FXR`` = ``d % n_ctrl``. Each lane's slot differs, so every slot is visited and selected
+    by a mask (:func:`_pick`); the slot then moves on by one. Whole numbers in float64,
+    compared and added (exact), no division in the loop: :func:`_ring_start` did those once
+    per block."""
+    for l in range(nb):
+        use = (buf[_OK * _SLOT + l] != 0.0) & (buf[_DLY * _SLOT + l] != 0.0)
+        cur, nr = buf[_RS * _SLOT + l], buf[_RNR * _SLOT + l]
+        sb = cur - buf[_RDC * _SLOT + l]
+        sb = sb + nr if sb < 0.0 else sb
+        sa = sb - 1.0
+        sa = sa + nr if sa < 0.0 else sa
+        tick = buf[_TICK * _SLOT + l]
+        buf[_RSB * _SLOT + l] = sb if tick >= buf[_RTB * _SLOT + l] else -1.0
+        buf[_RSA * _SLOT + l] = sa if tick >= buf[_RTA * _SLOT + l] else -1.0
+        buf[_RS * _SLOT + l] = cur if use else -1.0  # the slot to store into (none: -1)
+        nxt = cur + 1.0
+        buf[_RNX * _SLOT + l] = 0.0 if nxt == nr else nxt
+        buf[_FXR * _SLOT + l] = buf[_RFR * _SLOT + l] if use else 0.0
+        for j in range(2):
+            buf[(_RGA + j) * _SLOT + l] = 0.0
+            buf[(_RGB + j) * _SLOT + l] = 0.0
+    for s in range(n_slots):  # store, then read (b is this step's command when d < n_ctrl)
+        fs = float(s)
+        for j in range(2):
+            for l in range(nb):
+                k = (_RING_AT + 2 * s + j) * _SLOT + l
+                buf[k] = _pick(buf[_RS * _SLOT + l] == fs, buf[(_FXA + j) * _SLOT + l], buf[k],
+                               buf[_MZ * _SLOT + l])
+    for s in range(n_slots):
+        fs = float(s)
+        for j in range(2):
+            for l in range(nb):
+                k = (_RING_AT + 2 * s + j) * _SLOT + l
+                ga, gb = (_RGA + j) * _SLOT + l, (_RGB + j) * _SLOT + l
+                mz = buf[_MZ * _SLOT + l]
+                buf[ga] = _pick(buf[_RSA * _SLOT + l] == fs, buf[k], buf[ga], mz)
+                buf[gb] = _pick(buf[_RSB * _SLOT + l] == fs, buf[k], buf[gb], mz)
+    for j in range(2):
+        for l in range(nb):
+            use = buf[_RS * _SLOT + l] >= 0.0
+            a, b = (_FXA + j) * _SLOT + l, (_FXB + j) * _SLOT + l
+            mz = buf[_MZ * _SLOT + l]
+            buf[a] = _pick(use, buf[(_RGA + j) * _SLOT + l], buf[a], mz)
+            buf[b] = _pick(use, buf[(_RGB + j) * _SLOT + l], buf[b], mz)
+    for l in range(nb):  # the next step's slot (an arm that did not store stops here)
+        buf[_RS * _SLOT + l] = buf[_RNX * _SLOT + l] if buf[_RS * _SLOT + l] >= 0.0 else -1.0
 
 
 @njit_lanes
-def _fx_tick(buf, nb, r, h):
+def _ring_start(buf, nb, n_ctrl):
+    """Each arm's ring constants and its slot at the block's start (scalar, once per block):
+    d // n_ctrl, the length d // n_ctrl + 2, d % n_ctrl, the ticks (d // n_ctrl + 1) n_ctrl
+    and (d // n_ctrl) n_ctrl before which the ring's a and b are zero, and the slot
+    (tick // n_ctrl) mod the length."""
+    for l in range(nb):
+        d = int(buf[_DLY * _SLOT + l])
+        dc = d // n_ctrl
+        nr = dc + 2
+        buf[_RDC * _SLOT + l] = dc
+        buf[_RNR * _SLOT + l] = nr
+        buf[_RFR * _SLOT + l] = d % n_ctrl
+        buf[_RTA * _SLOT + l] = (dc + 1) * n_ctrl
+        buf[_RTB * _SLOT + l] = dc * n_ctrl
+        buf[_RS * _SLOT + l] = (int(buf[_TICK * _SLOT + l]) // n_ctrl) % nr
+
+
+@njit_lanes
+def _fx_command(buf, nb, keys, n_ctrl, n_slots, delays, tnoisy):
+    """The loop's effects at a control step, on SIMD lanes, for each arm that took it: the
+    command through the response factor, into the delay's ring (``delays``: some arm has a
+    delay), the step's torque noise drawn (``tnoisy``) --
+    :func:`twolink_gym.effects.command_effects`' operations."""
+    for j in range(2):
+        for l in range(nb):
+            k = (_RSV + j) * _SLOT + l
+            c = _response_step(buf[(_TAU + j) * _SLOT + l], buf[k], buf[(_RSK + j) * _SLOT + l])
+            buf[k] = c if buf[_OK * _SLOT + l] != 0.0 else buf[k]
+            buf[(_FXA + j) * _SLOT + l] = c
+            buf[(_FXB + j) * _SLOT + l] = c
+    for l in range(nb):
+        buf[_FXR * _SLOT + l] = 0.0
+    if delays:
+        _ring(buf, nb, n_slots)
+    if tnoisy:
+        _draw(buf, nb, keys, CH_TORQUE, _FXN)
+        for j in range(2):
+            for l in range(nb):
+                k = (_FXN + j) * _SLOT + l
+                buf[k] = buf[(_TNS + j) * _SLOT + l] * buf[k]
+
+
+@njit_inline
+def _fx_tick_lanes(buf, nb, r, rippled):
     """The torque each arm's plant gets over tick ``r`` of the control step, on SIMD lanes:
     the delayed command through the lag (advanced on running arms), plus the step's torque
-    noise and the ripple -- the operations of :func:`twolink_gym.effects.tick_torque`, in its
-    order (the pulses follow in :func:`_fx_pulses`)."""
+    noise and (``rippled``: some arm has it) the ripple -- the operations of
+    :func:`twolink_gym.effects.tick_torque`, in its order (the pulses follow in
+    :func:`_fx_pulses`)."""
     fr = float(r)
     for j in range(2):
         for l in range(nb):
             run = buf[_STATUS * _SLOT + l] == L.STATUS_OK
-            u = _delayed(fr, buf[_FXR * _SLOT + l], buf[(_FXA + j) * _SLOT + l],
-                         buf[(_FXB + j) * _SLOT + l])
+            # effects.delayed, as a _pick: both commands are loads
+            u = _pick(fr < buf[_FXR * _SLOT + l], buf[(_FXA + j) * _SLOT + l],
+                      buf[(_FXB + j) * _SLOT + l], buf[_MZ * _SLOT + l])
             k = (_LAGY + j) * _SLOT + l
             m, y = _lag_step(u, buf[k], buf[(_LAGA + j) * _SLOT + l],
                              buf[(_LAGC + j) * _SLOT + l])
             buf[k] = y if run else buf[k]
             ns = buf[(_TNS + j) * _SLOT + l]
             m = m + buf[(_FXN + j) * _SLOT + l] if ns != 0.0 else m
-            amp = buf[(_RIPA + j) * _SLOT + l]
-            rip = _ripple(buf[(_Q1 + j) * _SLOT + l], amp, buf[(_RIPH + j) * _SLOT + l],
-                          buf[(_RIPP + j) * _SLOT + l])
-            buf[(_TAUA + j) * _SLOT + l] = m + rip if amp != 0.0 else m
+            if rippled:
+                m = m + buf[(_RIPV + j) * _SLOT + l] if buf[(_RIPA + j) * _SLOT + l] != 0.0 \
+                    else m
+            buf[(_TAUA + j) * _SLOT + l] = m
 
 
 @njit_lanes
-def _fx_pulses(buf, nb, arms, plant, h):
-    """The torque pulses of each running arm over this tick, added to ``_TAUA`` (scalar)."""
-    for l in range(nb):
-        if buf[_STATUS * _SLOT + l] != L.STATUS_OK:
-            continue
-        pp = plant[arms[l]]
-        t = buf[_TICK * _SLOT + l] * h
-        u1, u2 = buf[_TAUA * _SLOT + l], buf[(_TAUA + 1) * _SLOT + l]
-        for p in range(int(pp[L.P_NPULSE])):
-            o = L.P_PULSE + 4 * p
-            u1 = u1 + pulse_torque(t, h, pp[o], pp[o + 1], pp[o + 2])
-            u2 = u2 + pulse_torque(t, h, pp[o], pp[o + 1], pp[o + 3])
-        buf[_TAUA * _SLOT + l], buf[(_TAUA + 1) * _SLOT + l] = u1, u2
+def _fx_tick(buf, nb, r, rippled):
+    """:func:`_fx_tick_lanes`, compiled with the ripple (:func:`_fx_ripple` first) and
+    without: in the loop, the ripple's sine would be computed for every arm whatever its
+    amplitude."""
+    if rippled:
+        _fx_ripple(buf, nb)
+        _fx_tick_lanes(buf, nb, r, True)
+    else:
+        _fx_tick_lanes(buf, nb, r, False)
+
+
+@njit_inline
+def _fx_ripple(buf, nb):
+    """Each arm's ripple at its angles into ``_RIPV`` (:func:`twolink_gym.effects.ripple`), in
+    a loop of its own: beside the lag's and the noise's arithmetic, the sine vectorised less
+    well."""
+    for j in range(2):
+        for l in range(nb):
+            buf[(_RIPV + j) * _SLOT + l] = _ripple(
+                buf[(_Q1 + j) * _SLOT + l], buf[(_RIPA + j) * _SLOT + l],
+                buf[(_RIPH + j) * _SLOT + l], buf[(_RIPP + j) * _SLOT + l])
+
+
+@njit_lanes
+def _fx_pulses(buf, nb, h, n_pulses, pul):
+    """The torque pulses over this tick added to ``_TAUA``, on SIMD lanes: pulse p of an arm
+    (start, duration, size on joint 1 and 2) at fields ``pul + 4 p ..``, the arm's number
+    of pulses at ``_NPUL`` (:func:`twolink_gym.effects.add_pulse`, per joint in the pulses'
+    order, as :func:`twolink_gym.effects.tick_torque`)."""
+    for p in range(n_pulses):
+        fp = float(p)
+        o = pul + 4 * p
+        for j in range(2):
+            for l in range(nb):
+                k = (_TAUA + j) * _SLOT + l
+                u = buf[k]
+                v = _add_pulse(u, buf[_TICK * _SLOT + l] * h, h, buf[o * _SLOT + l],
+                               buf[(o + 1) * _SLOT + l], buf[(o + 2 + j) * _SLOT + l])
+                buf[k] = v if fp < buf[_NPUL * _SLOT + l] else u
 
 
 @njit_lanes
@@ -582,18 +736,16 @@ def _record_applied(buf, nb, arms, rec, k):
 
 
 @njit_lanes
-def _fx_sense(buf, nb, arms, plant, fx, n_sens, aligned):
-    """The sensor noise of each running arm due for a sample at its tick, into ``_NZ``."""
-    fns = float(n_sens)
-    for l in range(nb):
-        tick = buf[_TICK * _SLOT + l]
-        if buf[_STATUS * _SLOT + l] != L.STATUS_OK or (
-                not aligned and tick - fns * np.floor(tick / fns) != 0.0):
-            continue
-        n = arms[l]
-        nq1, nq2, ndq1, ndq2 = sense_noise(plant[n], fx[n], tick)
-        buf[_NZ * _SLOT + l], buf[(_NZ + 1) * _SLOT + l] = nq1, nq2
-        buf[(_NZ + 2) * _SLOT + l], buf[(_NZ + 3) * _SLOT + l] = ndq1, ndq2
+def _fx_sense(buf, nb, keys):
+    """The sensor noise of every arm at its tick into ``_NZ`` (angles, then speeds): drawn
+    for every lane, used by the sample of the arms due for one
+    (:func:`twolink_gym.effects.sense_noise`' operations)."""
+    _draw(buf, nb, keys, CH_ANGLE, _NZ)
+    _draw(buf, nb, keys, CH_SPEED, _NZ + 2)
+    for j in range(4):
+        for l in range(nb):
+            k = (_NZ + j) * _SLOT + l
+            buf[k] = buf[(_NZS + j) * _SLOT + l] * buf[k]
 
 
 @njit_lanes
@@ -627,14 +779,20 @@ def _steps(buf, nb, arms, kind, tkind, tparams, cid, linear, n_steps, fcfg, icfg
 
 
 @njit_lanes
-def _steps_fx(buf, nb, arms, kind, tkind, tparams, cid, linear, n_steps, plant, fx, fcfg, icfg,
-              rec, record, disturbed, noisy, pulsed, aligned, ticks):
+def _steps_fx(buf, nb, arms, kind, tkind, tparams, cid, linear, n_steps, plant, fx, keys, fcfg,
+              icfg, rec, record, disturbed, noisy, pulsed, delays, tnoisy, rippled, aligned,
+              ticks, n_pulses, p_first, p_last):
     """As :func:`_steps`, with the loop's effects (twolink_gym.effects): the command through
     the response factor and the delay at each control step, the applied torque before each
-    plant tick, the sensor noise before each sample (``noisy``)."""
+    plant tick, the sensor noise before each sample (``noisy``). ``keys``: the arms' noise
+    stream keys (``FX_KEY``) as integers, word 0 of lane l at l, word 1 at ``LANES + l``;
+    ``n_slots``: the ring's slots in ``buf`` (the width of ``fx``'s)."""
+    n_slots = (fx.shape[1] - L.FX_RING) // 2
     h = fcfg[L.F_DT]
     tc_dt = fcfg[L.F_TC]
     n_ctrl, n_sens = icfg[L.I_CTRL_TICKS], icfg[L.I_SENS_TICKS]
+    if delays:
+        _ring_start(buf, nb, n_ctrl)
     exact, filt_vel, filt_ang = icfg[L.I_EXACT] != 0, icfg[L.I_FILT_VEL] != 0, icfg[
         L.I_FILT_ANG] != 0
     dqmax, qmax = fcfg[L.F_DQMAX], fcfg[L.F_QMAX]
@@ -649,21 +807,23 @@ def _steps_fx(buf, nb, arms, kind, tkind, tparams, cid, linear, n_steps, plant, 
             break
         if record != L.REC_NONE:
             _record(buf, nb, arms, rec, record, k, h)
-        _fx_command(buf, nb, arms, plant, fx, n_ctrl)
+        _fx_command(buf, nb, keys, n_ctrl, n_slots, delays, tnoisy)
         for r in range(n_ctrl):
-            _fx_tick(buf, nb, r, h)
-            if pulsed:
-                _fx_pulses(buf, nb, arms, plant, h)
+            _fx_tick(buf, nb, r, rippled)
+            # no pulse reaches [t, t + h) of the block's (aligned) arms: add_pulse would add
+            # nothing (tested there as here)
+            if pulsed and not (aligned and (ticks * h + h <= p_first or ticks * h >= p_last)):
+                _fx_pulses(buf, nb, h, n_pulses, _RING_AT + 2 * n_slots)
             if record == L.REC_FULL and r == 0:
                 _record_applied(buf, nb, arms, rec, k)
             _tick_fx_of(buf, nb, h, qmax, dqmax, vlim, disturbed)
             ticks += 1
             if noisy:
                 if not aligned:
-                    _fx_sense(buf, nb, arms, plant, fx, n_sens, False)
+                    _fx_sense(buf, nb, keys)
                     _sample_noisy(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, False)
                 elif ticks % n_sens == 0:
-                    _fx_sense(buf, nb, arms, plant, fx, n_sens, True)
+                    _fx_sense(buf, nb, keys)
                     _sample_noisy(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, True)
             elif not aligned:
                 _sample(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, False)
@@ -677,9 +837,21 @@ def _run_block(arms, nb, cid, linear, kind, n_steps, plant, model, cparams, tkin
                steps_done):
     """Advance the arms ``arms[:nb]`` (one controller, one kind of reference) by up to
     ``n_steps`` control steps."""
-    buf = np.zeros(N_FIELDS * _SLOT)
+    n_slots = (fx.shape[1] - L.FX_RING) // 2
+    n_pulses, p_first, p_last = 0, np.inf, -np.inf  # the most pulses of an arm, their span
+    for l in range(nb):
+        pp = plant[arms[l]]
+        n_pulses = max(n_pulses, int(pp[L.P_NPULSE]))
+        for p in range(int(pp[L.P_NPULSE])):
+            o = L.P_PULSE + 4 * p
+            p_first = min(p_first, pp[o])
+            p_last = max(p_last, pp[o] + pp[o + 1])
+    pul = _RING_AT + 2 * n_slots  # the pulses' fields (_fx_pulses)
+    buf = np.zeros((pul + 4 * n_pulses) * _SLOT)
     disturbed = False
     effects, noisy, pulsed = False, False, False  # the loop's effects: any arm has them
+    delays, tnoisy, rippled = False, False, False
+    keys = np.zeros(2 * _SLOT, dtype=np.int64)
     for l in range(nb):  # copy in
         n = arms[l]
         for j in range(4):
@@ -708,6 +880,22 @@ def _run_block(arms, nb, cid, linear, kind, n_steps, plant, model, cparams, tkin
         effects = effects or on
         noisy = noisy or sn
         pulsed = pulsed or pu
+        # every arm's (an arm without effects in a block with them: response factor 1, ...)
+        keys[l], keys[_SLOT + l] = int(fx[n, L.FX_KEY]), int(fx[n, L.FX_KEY + 1])
+        buf[_MZ * _SLOT + l] = -0.0
+        buf[_NPUL * _SLOT + l] = plant[n, L.P_NPULSE]
+        for j in range(4 * int(plant[n, L.P_NPULSE])):
+            buf[(pul + j) * _SLOT + l] = plant[n, L.P_PULSE + j]
+        buf[_DLY * _SLOT + l] = plant[n, L.P_DELAY]
+        delays = delays or plant[n, L.P_DELAY] != 0.0
+        tnoisy = tnoisy or plant[n, L.P_TNOISE] != 0.0 or plant[n, L.P_TNOISE + 1] != 0.0
+        rippled = rippled or plant[n, L.P_RIPA] != 0.0 or plant[n, L.P_RIPA + 1] != 0.0
+        for j in range(2):
+            buf[(_RSV + j) * _SLOT + l] = fx[n, L.FX_RESP + j]
+            buf[(_RSK + j) * _SLOT + l] = plant[n, L.P_RESP + j]
+        if plant[n, L.P_DELAY] != 0.0:
+            for j in range(2 * n_slots):
+                buf[(_RING_AT + j) * _SLOT + l] = fx[n, L.FX_RING + j]
         if on:
             for j in range(2):
                 buf[(_NZS + j) * _SLOT + l] = plant[n, L.P_QNOISE + j]
@@ -730,8 +918,9 @@ def _run_block(arms, nb, cid, linear, kind, n_steps, plant, model, cparams, tkin
                 aligned = False
     ticks = int(t0)
     if effects:
-        _steps_fx(buf, nb, arms, kind, tkind, tparams, cid, linear, n_steps, plant, fx, fcfg,
-                  icfg, rec, record, disturbed, noisy, pulsed, aligned, ticks)
+        _steps_fx(buf, nb, arms, kind, tkind, tparams, cid, linear, n_steps, plant, fx, keys,
+                  fcfg, icfg, rec, record, disturbed, noisy, pulsed, delays, tnoisy, rippled,
+                  aligned, ticks, n_pulses, p_first, p_last)
     else:
         _steps(buf, nb, arms, kind, tkind, tparams, cid, linear, n_steps, fcfg, icfg, rec,
                record, disturbed, aligned, ticks)
@@ -753,6 +942,10 @@ def _run_block(arms, nb, cid, linear, kind, n_steps, plant, model, cparams, tkin
         if effects:
             for j in range(2):
                 fx[n, L.FX_LAG + j] = buf[(_LAGY + j) * _SLOT + l]
+                fx[n, L.FX_RESP + j] = buf[(_RSV + j) * _SLOT + l]
+            if plant[n, L.P_DELAY] != 0.0:
+                for j in range(2 * n_slots):
+                    fx[n, L.FX_RING + j] = buf[(_RING_AT + j) * _SLOT + l]
 
 
 @njit_lanes

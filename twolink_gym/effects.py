@@ -26,12 +26,12 @@ import numpy as np
 
 from . import layout as L
 from .jit import jitable
-from .trig import sin as tsin
-from .trig import sincos
+from .trig import sin_quadrant, sincos
 
-__all__ = ["stream_key", "normal_pair", "hash32", "CH_ANGLE", "CH_SPEED", "CH_TORQUE",
-           "effects_on", "sense_noise", "command_effects", "tick_torque",
-           "delayed", "lag_step", "response_step", "ripple", "pulse_torque", "ring_push"]
+__all__ = ["stream_key", "normal_pair", "uniform_pair", "box_muller", "hash32", "CH_ANGLE",
+           "CH_SPEED", "CH_TORQUE", "effects_on", "sense_noise", "command_effects", "tick_torque",
+           "delayed", "lag_step", "response_step", "ripple", "pulse_torque", "add_pulse",
+           "ring_push"]
 
 _M32 = 0xFFFFFFFF
 _M16 = 0xFFFF
@@ -76,25 +76,43 @@ def hash32(x):
 
 
 @jitable
-def normal_pair(k0, k1, counter, channel):
-    r"""Two independent standard normals for (key ``k0``, ``k1``; ``counter`` >= 0; ``channel``).
-
-    Two 32-bit words :math:`w_1, w_2` hashed from the inputs give :math:`u_1 = (w_1 + 1)/2^{32}
-    \in (0, 1]` and :math:`u_2 = w_2/2^{32}`; Box-Muller: :math:`z_0 = r\cos\theta`,
-    :math:`z_1 = r\sin\theta`, :math:`r = \sqrt{-2\ln u_1}`, :math:`\theta = 2\pi u_2`
-    (:math:`|z| \le 6.67`). ``counter`` is the plant tick of the draw.
-    """
+def uniform_pair(k0, k1, counter, channel):
+    r"""The two uniforms behind :func:`normal_pair`: 32-bit words :math:`w_1, w_2` hashed from
+    (key ``k0``, ``k1``; ``counter`` >= 0; ``channel``), :math:`u_1 = (w_1 + 1)/2^{32} \in (0, 1]`
+    and :math:`u_2 = w_2/2^{32} \in [0, 1)`. Integer arithmetic only (no call): the part of a
+    draw that runs on SIMD lanes."""
     c = int(counter)
     x = hash32((c & _M32) ^ int(k0))
     x = hash32(x ^ ((c >> 32) & _M32) ^ ((int(channel) * 0x9E3779B9) & _M32))
     x = hash32(x ^ int(k1))
     w1 = hash32(x ^ 0x68E31DA4)
     w2 = hash32(x ^ 0x1B56C4E9)
-    u1 = (w1 + 1.0) * _INV_2_32
-    u2 = w2 * _INV_2_32
-    r = np.sqrt(-2.0 * np.log(u1))
+    return (w1 + 1.0) * _INV_2_32, w2 * _INV_2_32
+
+
+@jitable
+def box_muller(log_u1, u2):
+    r"""Box-Muller from :math:`\ln u_1` and :math:`u_2`: :math:`(r\cos\theta, r\sin\theta)`,
+    :math:`r = \sqrt{-2\ln u_1}`, :math:`\theta = 2\pi u_2`. The logarithm is the caller's
+    (``np.log``: the C library's, which no SIMD loop here vectorises), so a kernel can take
+    the logarithms of a block's draws in a loop of their own."""
+    r = np.sqrt(-2.0 * log_u1)
     s, co = sincos(_TWO_PI * u2)
     return r * co, r * s
+
+
+@jitable
+def normal_pair(k0, k1, counter, channel):
+    r"""Two independent standard normals for (key ``k0``, ``k1``; ``counter`` >= 0; ``channel``).
+
+    Two 32-bit words :math:`w_1, w_2` hashed from the inputs give :math:`u_1 = (w_1 + 1)/2^{32}
+    \in (0, 1]` and :math:`u_2 = w_2/2^{32}` (:func:`uniform_pair`); Box-Muller
+    (:func:`box_muller`): :math:`z_0 = r\cos\theta`, :math:`z_1 = r\sin\theta`,
+    :math:`r = \sqrt{-2\ln u_1}`, :math:`\theta = 2\pi u_2` (:math:`|z| \le 6.67`).
+    ``counter`` is the plant tick of the draw.
+    """
+    u1, u2 = uniform_pair(k0, k1, counter, channel)
+    return box_muller(np.log(u1), u2)
 
 
 @jitable
@@ -134,7 +152,7 @@ def ripple(q, amp, harm, phase):
     r"""Cogging torque :math:`A \sin(n N q + \varphi)` [N m] at joint angle ``q`` [rad];
     ``harm`` is :math:`n N` (harmonics per motor revolution times the gear ratio)."""
     if amp != 0.0:
-        return amp * tsin(harm * q + phase)
+        return amp * sin_quadrant(harm * q + phase)
     return 0.0
 
 
@@ -146,6 +164,16 @@ def pulse_torque(t, h, t0, dur, size):
     lo = max(t, t0)
     hi = min(t + h, t0 + dur)
     return size * (hi - lo) / h if hi > lo else 0.0
+
+
+@jitable
+def add_pulse(u, t, h, t0, dur, size):
+    """``u`` plus the pulse (:func:`pulse_torque`) over the step [t, t + h), added only where
+    the two overlap: elsewhere ``u`` itself, not ``u + 0.0`` (which turns -0.0 into 0.0), so
+    a kernel may skip the steps that no pulse reaches and stay bit for bit the same."""
+    lo = max(t, t0)
+    hi = min(t + h, t0 + dur)
+    return u + size * (hi - lo) / h if hi > lo else u
 
 
 @jitable
@@ -239,6 +267,6 @@ def tick_torque(pp, fxs, r, b, a1, a2, b1, b2, n1, n2, q1, q2, t, h, pulsed):
     if pulsed:
         for p in range(int(pp[L.P_NPULSE])):
             o = L.P_PULSE + 4 * p
-            u1 = u1 + pulse_torque(t, h, pp[o], pp[o + 1], pp[o + 2])
-            u2 = u2 + pulse_torque(t, h, pp[o], pp[o + 1], pp[o + 3])
+            u1 = add_pulse(u1, t, h, pp[o], pp[o + 1], pp[o + 2])
+            u2 = add_pulse(u2, t, h, pp[o], pp[o + 1], pp[o + 3])
     return m1, m2, u1, u2

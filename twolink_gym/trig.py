@@ -24,7 +24,7 @@ import numpy as np
 
 from .jit import jitable
 
-__all__ = ["sin", "cos", "sincos", "sincos_small", "CEPHES_CONSTANTS"]
+__all__ = ["sin", "cos", "sincos", "sincos_small", "sin_quadrant", "CEPHES_CONSTANTS"]
 
 FOPI = 1.27323954473516268615  # 4 / pi
 DP1 = 7.85398125648498535156e-1  # pi/4 = DP1 + DP2 + DP3, DP1 and DP2 with trailing zeros
@@ -97,6 +97,33 @@ def sincos_small(x):
     """
     zz = x * x
     return _sin_poly(x, zz), _cos_poly(zz)
+
+
+_TWO_OVER_PI = 0.63661977236758134308  # 2 / pi
+_QP1, _QP2, _QP3 = 2.0 * DP1, 2.0 * DP2, 2.0 * DP3  # pi/2 in three parts (the DP scaled by 2)
+
+
+@jitable
+def sin_quadrant(x):
+    r"""sin x of an angle x [rad] with a quadrant reduction, for loops that need only a sine.
+
+    .. math::  x = k\,\tfrac{\pi}{2} + z, \quad k = \lfloor 2x/\pi + \tfrac12 \rfloor,
+               \quad \sin x = (\sin z, \cos z, -\sin z, -\cos z)[k \bmod 4]
+
+    with Cephes' polynomials of :func:`sincos` on :math:`|z| \le \pi/4` and the reduction in
+    three parts as there. Within 2 ulp of the C library's over :math:`|x| \le 10^4`
+    (``tests/test_trig.py``), as :func:`sin`, and not always equal to it: about half the
+    operations on SIMD lanes (no absolute value, one select fewer, two floors instead of
+    three). The kernels' torque ripple uses it (both kernels, so they agree bit for bit).
+    """
+    k = np.floor(x * _TWO_OVER_PI + 0.5)
+    z = ((x - k * _QP1) - k * _QP2) - k * _QP3
+    zz = z * z
+    ps = _sin_poly(z, zz)
+    pc = _cos_poly(zz)
+    m = k - 4.0 * np.floor(0.25 * k)  # the quadrant, 0..3
+    v = pc if (m == 1.0) | (m == 3.0) else ps
+    return -v if m >= 2.0 else v
 
 
 @jitable
