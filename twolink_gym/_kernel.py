@@ -832,26 +832,64 @@ def _steps_fx(buf, nb, arms, kind, tkind, tparams, cid, linear, n_steps, plant, 
 
 
 @njit_lanes
+def _fx_copy_in(buf, nb, arms, plant, fx, keys, n_slots, pul):
+    """The loop's effects of a block that has them, into ``buf`` (every arm's: one without
+    effects gets its plant row's zeros and a response factor of 1) and ``keys``."""
+    for l in range(nb):
+        n = arms[l]
+        keys[l], keys[_SLOT + l] = int(fx[n, L.FX_KEY]), int(fx[n, L.FX_KEY + 1])
+        buf[_MZ * _SLOT + l] = -0.0
+        buf[_DLY * _SLOT + l] = plant[n, L.P_DELAY]
+        buf[_NPUL * _SLOT + l] = plant[n, L.P_NPULSE]
+        for j in range(4 * int(plant[n, L.P_NPULSE])):
+            buf[(pul + j) * _SLOT + l] = plant[n, L.P_PULSE + j]
+        if plant[n, L.P_DELAY] != 0.0:
+            for j in range(2 * n_slots):
+                buf[(_RING_AT + j) * _SLOT + l] = fx[n, L.FX_RING + j]
+        for j in range(2):
+            buf[(_RSV + j) * _SLOT + l] = fx[n, L.FX_RESP + j]
+            buf[(_RSK + j) * _SLOT + l] = plant[n, L.P_RESP + j]
+            buf[(_NZS + j) * _SLOT + l] = plant[n, L.P_QNOISE + j]
+            buf[(_NZS + 2 + j) * _SLOT + l] = plant[n, L.P_DQNOISE + j]
+            buf[(_LAGY + j) * _SLOT + l] = fx[n, L.FX_LAG + j]
+            buf[(_LAGA + j) * _SLOT + l] = plant[n, L.P_LAGA + j]
+            buf[(_LAGC + j) * _SLOT + l] = plant[n, L.P_LAGC + j]
+            buf[(_TNS + j) * _SLOT + l] = plant[n, L.P_TNOISE + j]
+            buf[(_RIPA + j) * _SLOT + l] = plant[n, L.P_RIPA + j]
+            buf[(_RIPH + j) * _SLOT + l] = plant[n, L.P_RIPH + j]
+            buf[(_RIPP + j) * _SLOT + l] = plant[n, L.P_RIPP + j]
+
+
+@njit_lanes
 def _run_block(arms, nb, cid, linear, kind, n_steps, plant, model, cparams, tkind, tparams,
                fcfg, icfg, x, sens, cstate, tick, status, residual, fx, rec, record,
                steps_done):
     """Advance the arms ``arms[:nb]`` (one controller, one kind of reference) by up to
     ``n_steps`` control steps."""
     n_slots = (fx.shape[1] - L.FX_RING) // 2
-    n_pulses, p_first, p_last = 0, np.inf, -np.inf  # the most pulses of an arm, their span
-    for l in range(nb):
-        pp = plant[arms[l]]
-        n_pulses = max(n_pulses, int(pp[L.P_NPULSE]))
-        for p in range(int(pp[L.P_NPULSE])):
-            o = L.P_PULSE + 4 * p
-            p_first = min(p_first, pp[o])
-            p_last = max(p_last, pp[o] + pp[o + 1])
-    pul = _RING_AT + 2 * n_slots  # the pulses' fields (_fx_pulses)
-    buf = np.zeros((pul + 4 * n_pulses) * _SLOT)
-    disturbed = False
-    effects, noisy, pulsed = False, False, False  # the loop's effects: any arm has them
+    # the loop's effects: which ones some arm has; the most pulses of an arm, their span
+    effects, noisy, pulsed = False, False, False
     delays, tnoisy, rippled = False, False, False
+    n_pulses, p_first, p_last = 0, np.inf, -np.inf
+    for l in range(nb):
+        n = arms[l]
+        on, sn, pu = effects_on(plant[n])
+        effects = effects or on
+        noisy = noisy or sn
+        pulsed = pulsed or pu
+        delays = delays or plant[n, L.P_DELAY] != 0.0
+        tnoisy = tnoisy or plant[n, L.P_TNOISE] != 0.0 or plant[n, L.P_TNOISE + 1] != 0.0
+        rippled = rippled or plant[n, L.P_RIPA] != 0.0 or plant[n, L.P_RIPA + 1] != 0.0
+        n_pulses = max(n_pulses, int(plant[n, L.P_NPULSE]))
+        for p in range(int(plant[n, L.P_NPULSE])):
+            o = L.P_PULSE + 4 * p
+            p_first = min(p_first, plant[n, o])
+            p_last = max(p_last, plant[n, o] + plant[n, o + 1])
+    pul = _RING_AT + 2 * n_slots  # the pulses' fields (_fx_pulses)
+    # a block without effects uses the fields before _TAUA only
+    buf = np.zeros((pul + 4 * n_pulses if effects else _TAUA) * _SLOT)
     keys = np.zeros(2 * _SLOT, dtype=np.int64)
+    disturbed = False
     for l in range(nb):  # copy in
         n = arms[l]
         for j in range(4):
@@ -876,37 +914,8 @@ def _run_block(arms, nb, cid, linear, kind, n_steps, plant, model, cparams, tkin
         for j in range(N_TRAJ_PARAMS):
             buf[(_TP + j) * _SLOT + l] = tparams[n, j]
         disturbed = disturbed or plant[n, L.P_DA] != 0.0 or plant[n, L.P_DA + 1] != 0.0
-        on, sn, pu = effects_on(plant[n])
-        effects = effects or on
-        noisy = noisy or sn
-        pulsed = pulsed or pu
-        # every arm's (an arm without effects in a block with them: response factor 1, ...)
-        keys[l], keys[_SLOT + l] = int(fx[n, L.FX_KEY]), int(fx[n, L.FX_KEY + 1])
-        buf[_MZ * _SLOT + l] = -0.0
-        buf[_NPUL * _SLOT + l] = plant[n, L.P_NPULSE]
-        for j in range(4 * int(plant[n, L.P_NPULSE])):
-            buf[(pul + j) * _SLOT + l] = plant[n, L.P_PULSE + j]
-        buf[_DLY * _SLOT + l] = plant[n, L.P_DELAY]
-        delays = delays or plant[n, L.P_DELAY] != 0.0
-        tnoisy = tnoisy or plant[n, L.P_TNOISE] != 0.0 or plant[n, L.P_TNOISE + 1] != 0.0
-        rippled = rippled or plant[n, L.P_RIPA] != 0.0 or plant[n, L.P_RIPA + 1] != 0.0
-        for j in range(2):
-            buf[(_RSV + j) * _SLOT + l] = fx[n, L.FX_RESP + j]
-            buf[(_RSK + j) * _SLOT + l] = plant[n, L.P_RESP + j]
-        if plant[n, L.P_DELAY] != 0.0:
-            for j in range(2 * n_slots):
-                buf[(_RING_AT + j) * _SLOT + l] = fx[n, L.FX_RING + j]
-        if on:
-            for j in range(2):
-                buf[(_NZS + j) * _SLOT + l] = plant[n, L.P_QNOISE + j]
-                buf[(_NZS + 2 + j) * _SLOT + l] = plant[n, L.P_DQNOISE + j]
-                buf[(_LAGY + j) * _SLOT + l] = fx[n, L.FX_LAG + j]
-                buf[(_LAGA + j) * _SLOT + l] = plant[n, L.P_LAGA + j]
-                buf[(_LAGC + j) * _SLOT + l] = plant[n, L.P_LAGC + j]
-                buf[(_TNS + j) * _SLOT + l] = plant[n, L.P_TNOISE + j]
-                buf[(_RIPA + j) * _SLOT + l] = plant[n, L.P_RIPA + j]
-                buf[(_RIPH + j) * _SLOT + l] = plant[n, L.P_RIPH + j]
-                buf[(_RIPP + j) * _SLOT + l] = plant[n, L.P_RIPP + j]
+    if effects:
+        _fx_copy_in(buf, nb, arms, plant, fx, keys, n_slots, pul)
     # running arms that share one tick stay in step: then a sample is due for all or none
     t0 = -1.0
     aligned = True
