@@ -615,6 +615,29 @@ def _ring(buf, nb, n_slots):
         buf[_RS * _SLOT + l] = buf[_RNX * _SLOT + l] if buf[_RS * _SLOT + l] >= 0.0 else -1.0
 
 
+@njit_inline
+def _ring_of(buf, nb, n_slots):
+    """:func:`_ring` with the number of slots a constant for rings of up to 8 slots (a delay
+    of up to 6 control periods): with it known, the slot loops unroll and run on SIMD lanes;
+    counted at run time they do not (7x slower)."""
+    if n_slots == 2:
+        _ring(buf, nb, 2)
+    elif n_slots == 3:
+        _ring(buf, nb, 3)
+    elif n_slots == 4:
+        _ring(buf, nb, 4)
+    elif n_slots == 5:
+        _ring(buf, nb, 5)
+    elif n_slots == 6:
+        _ring(buf, nb, 6)
+    elif n_slots == 7:
+        _ring(buf, nb, 7)
+    elif n_slots == 8:
+        _ring(buf, nb, 8)
+    else:
+        _ring(buf, nb, n_slots)
+
+
 @njit_lanes
 def _ring_start(buf, nb, n_ctrl):
     """Each arm's ring constants and its slot at the block's start (scalar, once per block):
@@ -649,7 +672,7 @@ def _fx_command(buf, nb, keys, n_ctrl, n_slots, delays, tnoisy):
     for l in range(nb):
         buf[_FXR * _SLOT + l] = 0.0
     if delays:
-        _ring(buf, nb, n_slots)
+        _ring_of(buf, nb, n_slots)
     if tnoisy:
         _draw(buf, nb, keys, CH_TORQUE, _FXN)
         for j in range(2):
@@ -710,6 +733,28 @@ def _fx_ripple(buf, nb):
 
 @njit_lanes
 def _fx_pulses(buf, nb, h, n_pulses, pul):
+    """:func:`_fx_pulses_n` with the number of pulses a constant (at most ``MAX_PULSES``, 8):
+    counted at run time, the pulse loop does not run on SIMD lanes."""
+    if n_pulses == 1:
+        _fx_pulses_n(buf, nb, h, 1, pul)
+    elif n_pulses == 2:
+        _fx_pulses_n(buf, nb, h, 2, pul)
+    elif n_pulses == 3:
+        _fx_pulses_n(buf, nb, h, 3, pul)
+    elif n_pulses == 4:
+        _fx_pulses_n(buf, nb, h, 4, pul)
+    elif n_pulses == 5:
+        _fx_pulses_n(buf, nb, h, 5, pul)
+    elif n_pulses == 6:
+        _fx_pulses_n(buf, nb, h, 6, pul)
+    elif n_pulses == 7:
+        _fx_pulses_n(buf, nb, h, 7, pul)
+    else:
+        _fx_pulses_n(buf, nb, h, n_pulses, pul)
+
+
+@njit_inline
+def _fx_pulses_n(buf, nb, h, n_pulses, pul):
     """The torque pulses over this tick added to ``_TAUA``, on SIMD lanes: pulse p of an arm
     (start, duration, size on joint 1 and 2) at fields ``pul + 4 p ..``, the arm's number
     of pulses at ``_NPUL`` (:func:`twolink_gym.effects.add_pulse`, per joint in the pulses'
