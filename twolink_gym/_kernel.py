@@ -824,15 +824,15 @@ def _steps(buf, nb, arms, kind, tkind, tparams, cid, linear, n_steps, fcfg, icfg
 
 
 @njit_lanes
-def _steps_fx(buf, nb, arms, kind, tkind, tparams, cid, linear, n_steps, plant, fx, keys, fcfg,
+def _steps_fx(buf, nb, arms, kind, tkind, tparams, cid, linear, n_steps, n_slots, keys, fcfg,
               icfg, rec, record, disturbed, noisy, pulsed, delays, tnoisy, rippled, aligned,
               ticks, n_pulses, p_first, p_last):
     """As :func:`_steps`, with the loop's effects (twolink_gym.effects): the command through
     the response factor and the delay at each control step, the applied torque before each
     plant tick, the sensor noise before each sample (``noisy``). ``keys``: the arms' noise
     stream keys (``FX_KEY``) as integers, word 0 of lane l at l, word 1 at ``LANES + l``;
-    ``n_slots``: the ring's slots in ``buf`` (the width of ``fx``'s)."""
-    n_slots = (fx.shape[1] - L.FX_RING) // 2
+    ``n_slots``: the delay ring's slots in ``buf`` (as many as in ``fx``); ``n_pulses``: the
+    most pulses of an arm, ``p_first``, ``p_last``: the span of the block's pulses [s]."""
     h = fcfg[L.F_DT]
     tc_dt = fcfg[L.F_TC]
     n_ctrl, n_sens = icfg[L.I_CTRL_TICKS], icfg[L.I_SENS_TICKS]
@@ -972,7 +972,7 @@ def _run_block(arms, nb, cid, linear, kind, n_steps, plant, model, cparams, tkin
                 aligned = False
     ticks = int(t0)
     if effects:
-        _steps_fx(buf, nb, arms, kind, tkind, tparams, cid, linear, n_steps, plant, fx, keys,
+        _steps_fx(buf, nb, arms, kind, tkind, tparams, cid, linear, n_steps, n_slots, keys,
                   fcfg, icfg, rec, record, disturbed, noisy, pulsed, delays, tnoisy, rippled,
                   aligned, ticks, n_pulses, p_first, p_last)
     else:
