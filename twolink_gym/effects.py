@@ -169,11 +169,10 @@ def pulse_torque(t, h, t0, dur, size):
 @jitable
 def add_pulse(u, t, h, t0, dur, size):
     """``u`` plus the pulse (:func:`pulse_torque`) over the step [t, t + h), added only where
-    the two overlap: elsewhere ``u`` itself, not ``u + 0.0`` (which turns -0.0 into 0.0), so
+    it is not zero: elsewhere ``u`` itself, not ``u + 0.0`` (which turns -0.0 into 0.0), so
     a kernel may skip the steps that no pulse reaches and stay bit for bit the same."""
-    lo = max(t, t0)
-    hi = min(t + h, t0 + dur)
-    return u + size * (hi - lo) / h if hi > lo else u
+    p = pulse_torque(t, h, t0, dur, size)
+    return u + p if p != 0.0 else u
 
 
 @jitable
