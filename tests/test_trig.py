@@ -55,26 +55,28 @@ def test_scalar_python_path_is_the_same_arithmetic():
 
 
 @numba.njit(cache=True)
-def _sin_quadrant_many(x):
+def _sin_odd_many(x):
     s = np.empty_like(x)
     for i in range(x.size):
-        s[i] = trig.sin_quadrant(x[i])
+        s[i] = trig.sin_odd(x[i])
     return s
 
 
-@pytest.mark.parametrize("limit", [np.pi / 4, 4.0, 100.0, 1e4])
-def test_sin_quadrant_within_two_ulp_of_libm(limit):
+@pytest.mark.parametrize("limit", [np.pi / 2, 4.0, 100.0, 1e4])
+def test_sin_odd_within_two_ulp_of_libm(limit):
     x = np.random.default_rng(2).uniform(-limit, limit, 400_000)
-    assert _ulps(_sin_quadrant_many(x), np.sin(x)).max() <= 2.0
+    assert _ulps(_sin_odd_many(x), np.sin(x)).max() <= 2.0
 
 
-def test_sin_quadrant_at_quadrant_edges_and_specials():
+def test_sin_odd_at_the_reductions_edges_and_specials():
+    """At and beside multiples of pi/2 (where k of the reduction steps at the odd ones), the
+    tiny exact, NaN for NaN and inf."""
     k = np.arange(-64, 65)
-    x = np.concatenate([k * np.pi / 4, np.nextafter(k * np.pi / 4, np.inf),
-                        np.nextafter(k * np.pi / 4, -np.inf), [0.0, 1e-300, 5e-324]])
-    s = _sin_quadrant_many(x)
+    x = np.concatenate([k * np.pi / 2, np.nextafter(k * np.pi / 2, np.inf),
+                        np.nextafter(k * np.pi / 2, -np.inf), [0.0, 1e-300, 5e-324]])
+    s = _sin_odd_many(x)
     np.testing.assert_allclose(s, np.sin(x), rtol=0, atol=4.5e-16)
     assert s[-1] == 5e-324 and s[-2] == 1e-300
-    assert np.isnan(_sin_quadrant_many(np.array([np.nan, np.inf, -np.inf]))).all()
+    assert np.isnan(_sin_odd_many(np.array([np.nan, np.inf, -np.inf]))).all()
     for xi, si in zip(x[:40], s[:40], strict=True):  # plain Python: the same arithmetic
-        assert trig.sin_quadrant(float(xi)) == si
+        assert trig.sin_odd(float(xi)) == si

@@ -304,6 +304,8 @@ def _sample_lanes(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, aligned, noi
     ``aligned``: the caller knows every running arm is at a sampling tick (no per-arm test).
     ``noisy``: the noise in ``_NZ`` (:func:`_fx_sense`) is added to the angle before the
     quantisation and to the speed after the filter, on joints whose deviation is not zero.
+    Each in a loop of its own (the noisy angle into ``_NZ``): inside the sample's loop, LLVM's
+    cost model judged the additions not worth SIMD lanes and left the whole loop scalar.
     """
     res, ts = fcfg[L.F_RES], fcfg[L.F_TS]
     vb0, vb1, vb2, va1, va2 = (fcfg[L.F_VF], fcfg[L.F_VF + 1], fcfg[L.F_VF + 2],
@@ -311,19 +313,23 @@ def _sample_lanes(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, aligned, noi
     ab0, ab1, ab2, aa1, aa2 = (fcfg[L.F_AF], fcfg[L.F_AF + 1], fcfg[L.F_AF + 2],
                                fcfg[L.F_AF + 3], fcfg[L.F_AF + 4])
     fns = float(n_sens)
+    if noisy:
+        for j in range(2):
+            for l in range(nb):
+                k = (_NZ + j) * _SLOT + l
+                q, nq = buf[(_Q1 + j) * _SLOT + l], buf[k]
+                buf[k] = q + nq if buf[(_NZS + j) * _SLOT + l] != 0.0 else q
+    qf = _NZ if noisy else _Q1  # the angle sensed
     for j in range(2):  # joint outside, arms inside: the inner loop is the one on lanes
         for l in range(nb):
             tick = buf[_TICK * _SLOT + l]
             due = buf[_STATUS * _SLOT + l] == L.STATUS_OK
             if not aligned:
                 due = due & (tick - fns * np.floor(tick / fns) == 0.0)
-            q = buf[(_Q1 + j) * _SLOT + l]
+            q = buf[(qf + j) * _SLOT + l]
             qprev = buf[(_QPREV + j) * _SLOT + l]
             vz1, vz2 = buf[(_VZ + 2 * j) * _SLOT + l], buf[(_VZ + 2 * j + 1) * _SLOT + l]
             az1, az2 = buf[(_AZ + 2 * j) * _SLOT + l], buf[(_AZ + 2 * j + 1) * _SLOT + l]
-            if noisy:
-                sq = buf[(_NZS + j) * _SLOT + l]
-                q = q + buf[(_NZ + j) * _SLOT + l] if sq != 0.0 else q
             if exact:
                 qo, dqo = q, buf[(_DQ1 + j) * _SLOT + l]
             else:
@@ -338,9 +344,6 @@ def _sample_lanes(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, aligned, noi
                     qo, az1, az2 = biquad_step(qq, az1, az2, ab0, ab1, ab2, aa1, aa2)
                 else:
                     qo = qq
-            if noisy:
-                sv = buf[(_NZS + 2 + j) * _SLOT + l]
-                dqo = dqo + buf[(_NZ + 2 + j) * _SLOT + l] if sv != 0.0 else dqo
             k = (_QPREV + j) * _SLOT + l
             buf[k] = qprev if due else buf[k]
             k = (_VZ + 2 * j) * _SLOT + l
@@ -353,6 +356,17 @@ def _sample_lanes(buf, nb, fcfg, exact, filt_vel, filt_ang, n_sens, aligned, noi
             buf[k] = qo if due else buf[k]
             k = (_DQOUT + j) * _SLOT + l
             buf[k] = dqo if due else buf[k]
+    if noisy:  # the speed noise, after the filter, on the arms just sampled
+        for j in range(2):
+            for l in range(nb):
+                tick = buf[_TICK * _SLOT + l]
+                due = buf[_STATUS * _SLOT + l] == L.STATUS_OK
+                if not aligned:
+                    due = due & (tick - fns * np.floor(tick / fns) == 0.0)
+                due = due & (buf[(_NZS + 2 + j) * _SLOT + l] != 0.0)
+                k = (_DQOUT + j) * _SLOT + l
+                v, nv = buf[k], buf[(_NZ + 2 + j) * _SLOT + l]
+                buf[k] = v + nv if due else v
 
 
 @njit_inline
@@ -639,28 +653,74 @@ def _ring_of(buf, nb, n_slots):
 
 
 @njit_lanes
-def _ring_start(buf, nb, n_ctrl):
+def _ring_start(buf, nb, n_ctrl, aligned):
     """Each arm's ring constants and its slot at the block's start (scalar, once per block):
     d // n_ctrl, the length d // n_ctrl + 2, d % n_ctrl, the ticks (d // n_ctrl + 1) n_ctrl
     and (d // n_ctrl) n_ctrl before which the ring's a and b are zero, and the slot
-    (tick // n_ctrl) mod the length."""
+    (tick // n_ctrl) mod the length.
+
+    Returns ``(one, slot, dc, nr)``: ``one`` if the running arms with a delay share their
+    ring's phase (the block ``aligned`` and their delays equal; then every step's slots are
+    the same for all, :func:`_ring_one`), with that slot, d // n_ctrl and length."""
+    one = aligned
+    d0, slot0, dc0, nr0 = -1, 0, 0, 2
     for l in range(nb):
         d = int(buf[_DLY * _SLOT + l])
         dc = d // n_ctrl
         nr = dc + 2
+        slot = (int(buf[_TICK * _SLOT + l]) // n_ctrl) % nr
         buf[_RDC * _SLOT + l] = dc
         buf[_RNR * _SLOT + l] = nr
         buf[_RFR * _SLOT + l] = d % n_ctrl
         buf[_RTA * _SLOT + l] = (dc + 1) * n_ctrl
         buf[_RTB * _SLOT + l] = dc * n_ctrl
-        buf[_RS * _SLOT + l] = (int(buf[_TICK * _SLOT + l]) // n_ctrl) % nr
+        buf[_RS * _SLOT + l] = slot
+        if d != 0 and buf[_STATUS * _SLOT + l] == L.STATUS_OK:
+            if d0 < 0:
+                d0, slot0, dc0, nr0 = d, slot, dc, nr
+            elif d != d0:
+                one = False
+    return one, slot0, dc0, nr0
+
+
+@njit_inline
+def _ring_one(buf, nb, slot, sa, sb):
+    """:func:`_ring` for a block whose arms with a delay share the ring's phase: this step's
+    command into ``slot``, ``_FXA``, ``_FXB`` from slots ``sa`` and ``sb`` (-1: none yet,
+    zero), ``_FXR`` the remainder, on the arms that took the step and have a delay. The same
+    copies as :func:`_ring`'s masks make, without a pass over every slot. The slots are read
+    and written through views of ``buf``: indexed at an offset known only at run time, the
+    loops would not run on SIMD lanes."""
+    ring_s = buf[(_RING_AT + 2 * slot) * _SLOT:(_RING_AT + 2 * slot + 2) * _SLOT]
+    ka, kb = _RING_AT + 2 * max(sa, 0), _RING_AT + 2 * max(sb, 0)
+    ring_a = buf[ka * _SLOT:(ka + 2) * _SLOT]
+    ring_b = buf[kb * _SLOT:(kb + 2) * _SLOT]
+    va, vb = sa >= 0, sb >= 0
+    for l in range(nb):
+        use = (buf[_OK * _SLOT + l] != 0.0) & (buf[_DLY * _SLOT + l] != 0.0)
+        r = buf[_RFR * _SLOT + l]
+        buf[_FXR * _SLOT + l] = r if use else 0.0
+    for j in range(2):  # store, then read (b is this step's command when d < n_ctrl)
+        for l in range(nb):
+            use = (buf[_OK * _SLOT + l] != 0.0) & (buf[_DLY * _SLOT + l] != 0.0)
+            k = j * _SLOT + l
+            ring_s[k] = _pick(use, buf[(_FXA + j) * _SLOT + l], ring_s[k], buf[_MZ * _SLOT + l])
+    for j in range(2):
+        for l in range(nb):
+            use = (buf[_OK * _SLOT + l] != 0.0) & (buf[_DLY * _SLOT + l] != 0.0)
+            ga, gb = ring_a[j * _SLOT + l], ring_b[j * _SLOT + l]
+            a, b = (_FXA + j) * _SLOT + l, (_FXB + j) * _SLOT + l
+            mz = buf[_MZ * _SLOT + l]
+            buf[a] = _pick(use, ga if va else 0.0, buf[a], mz)
+            buf[b] = _pick(use, gb if vb else 0.0, buf[b], mz)
 
 
 @njit_lanes
-def _fx_command(buf, nb, keys, n_ctrl, n_slots, delays, tnoisy):
+def _fx_command(buf, nb, keys, n_ctrl, n_slots, delays, tnoisy, one, slot, sa, sb):
     """The loop's effects at a control step, on SIMD lanes, for each arm that took it: the
     command through the response factor, into the delay's ring (``delays``: some arm has a
-    delay), the step's torque noise drawn (``tnoisy``) --
+    delay; ``one``: its slots are ``slot``, ``sa``, ``sb`` for every arm, else each arm's
+    own), the step's torque noise drawn (``tnoisy``) --
     :func:`twolink_gym.effects.command_effects`' operations."""
     for j in range(2):
         for l in range(nb):
@@ -672,7 +732,10 @@ def _fx_command(buf, nb, keys, n_ctrl, n_slots, delays, tnoisy):
     for l in range(nb):
         buf[_FXR * _SLOT + l] = 0.0
     if delays:
-        _ring_of(buf, nb, n_slots)
+        if one:
+            _ring_one(buf, nb, slot, sa, sb)
+        else:
+            _ring_of(buf, nb, n_slots)
     if tnoisy:
         _draw(buf, nb, keys, CH_TORQUE, _FXN)
         for j in range(2):
@@ -758,16 +821,19 @@ def _fx_pulses_n(buf, nb, h, n_pulses, pul):
     """The torque pulses over this tick added to ``_TAUA``, on SIMD lanes: pulse p of an arm
     (start, duration, size on joint 1 and 2) at fields ``pul + 4 p ..``, the arm's number
     of pulses at ``_NPUL`` (:func:`twolink_gym.effects.add_pulse`, per joint in the pulses'
-    order, as :func:`twolink_gym.effects.tick_torque`)."""
+    order, as :func:`twolink_gym.effects.tick_torque`). The pulses are read through a view
+    of ``buf``: indexed at the offset ``pul``, known only at run time, the loop would not run
+    on SIMD lanes."""
+    pv = buf[pul * _SLOT:]
     for p in range(n_pulses):
         fp = float(p)
-        o = pul + 4 * p
+        o = 4 * p
         for j in range(2):
             for l in range(nb):
                 k = (_TAUA + j) * _SLOT + l
                 u = buf[k]
-                v = _add_pulse(u, buf[_TICK * _SLOT + l] * h, h, buf[o * _SLOT + l],
-                               buf[(o + 1) * _SLOT + l], buf[(o + 2 + j) * _SLOT + l])
+                v = _add_pulse(u, buf[_TICK * _SLOT + l] * h, h, pv[o * _SLOT + l],
+                               pv[(o + 1) * _SLOT + l], pv[(o + 2 + j) * _SLOT + l])
                 buf[k] = v if fp < buf[_NPUL * _SLOT + l] else u
 
 
@@ -836,8 +902,9 @@ def _steps_fx(buf, nb, arms, kind, tkind, tparams, cid, linear, n_steps, n_slots
     h = fcfg[L.F_DT]
     tc_dt = fcfg[L.F_TC]
     n_ctrl, n_sens = icfg[L.I_CTRL_TICKS], icfg[L.I_SENS_TICKS]
+    one, slot, dc, nr = False, 0, 0, 2
     if delays:
-        _ring_start(buf, nb, n_ctrl)
+        one, slot, dc, nr = _ring_start(buf, nb, n_ctrl, aligned)
     exact, filt_vel, filt_ang = icfg[L.I_EXACT] != 0, icfg[L.I_FILT_VEL] != 0, icfg[
         L.I_FILT_ANG] != 0
     dqmax, qmax = fcfg[L.F_DQMAX], fcfg[L.F_QMAX]
@@ -852,7 +919,12 @@ def _steps_fx(buf, nb, arms, kind, tkind, tparams, cid, linear, n_steps, n_slots
             break
         if record != L.REC_NONE:
             _record(buf, nb, arms, rec, record, k, h)
-        _fx_command(buf, nb, keys, n_ctrl, n_slots, delays, tnoisy)
+        sa, sb = -1, -1  # one phase: the slots of the commands a and b (-1: none yet)
+        if one:
+            sb = slot - dc + (nr if slot < dc else 0) if ticks >= dc * n_ctrl else -1
+            sa = (sb - 1 + (nr if sb == 0 else 0)) if ticks >= (dc + 1) * n_ctrl else -1
+        _fx_command(buf, nb, keys, n_ctrl, n_slots, delays, tnoisy, one, slot, sa, sb)
+        slot = slot + 1 if slot + 1 < nr else 0
         for r in range(n_ctrl):
             _fx_tick(buf, nb, r, rippled)
             # no pulse reaches [t, t + h) of the block's (aligned) arms: add_pulse would add

@@ -26,7 +26,7 @@ import numpy as np
 
 from . import layout as L
 from .jit import jitable
-from .trig import sin_quadrant, sincos
+from .trig import sin_odd, sincos
 
 __all__ = ["stream_key", "normal_pair", "uniform_pair", "box_muller", "hash32", "CH_ANGLE",
            "CH_SPEED", "CH_TORQUE", "effects_on", "sense_noise", "command_effects", "tick_torque",
@@ -76,6 +76,13 @@ def hash32(x):
 
 
 @jitable
+def _word_float(w):
+    """The 32-bit word ``w`` as a float, exactly: through a signed 32-bit integer, whose
+    conversion is one instruction on SIMD lanes (AVX2 has none for a 64-bit integer)."""
+    return float(np.int32(w - 0x80000000)) + 2147483648.0
+
+
+@jitable
 def uniform_pair(k0, k1, counter, channel):
     r"""The two uniforms behind :func:`normal_pair`: 32-bit words :math:`w_1, w_2` hashed from
     (key ``k0``, ``k1``; ``counter`` >= 0; ``channel``), :math:`u_1 = (w_1 + 1)/2^{32} \in (0, 1]`
@@ -87,7 +94,7 @@ def uniform_pair(k0, k1, counter, channel):
     x = hash32(x ^ int(k1))
     w1 = hash32(x ^ 0x68E31DA4)
     w2 = hash32(x ^ 0x1B56C4E9)
-    return (w1 + 1.0) * _INV_2_32, w2 * _INV_2_32
+    return (_word_float(w1) + 1.0) * _INV_2_32, _word_float(w2) * _INV_2_32
 
 
 @jitable
@@ -150,10 +157,10 @@ def response_step(cmd, prev, k):
 @jitable
 def ripple(q, amp, harm, phase):
     r"""Cogging torque :math:`A \sin(n N q + \varphi)` [N m] at joint angle ``q`` [rad];
-    ``harm`` is :math:`n N` (harmonics per motor revolution times the gear ratio)."""
-    if amp != 0.0:
-        return amp * sin_quadrant(harm * q + phase)
-    return 0.0
+    ``harm`` is :math:`n N` (harmonics per motor revolution times the gear ratio). Computed
+    whatever ``amp``: the callers add it only where ``amp != 0`` (:func:`tick_torque`, the
+    SIMD kernel), so that it needs no branch on the lanes."""
+    return amp * sin_odd(harm * q + phase)
 
 
 @jitable

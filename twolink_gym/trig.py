@@ -24,7 +24,7 @@ import numpy as np
 
 from .jit import jitable
 
-__all__ = ["sin", "cos", "sincos", "sincos_small", "sin_quadrant", "CEPHES_CONSTANTS"]
+__all__ = ["sin", "cos", "sincos", "sincos_small", "sin_odd", "CEPHES_CONSTANTS"]
 
 FOPI = 1.27323954473516268615  # 4 / pi
 DP1 = 7.85398125648498535156e-1  # pi/4 = DP1 + DP2 + DP3, DP1 and DP2 with trailing zeros
@@ -99,31 +99,42 @@ def sincos_small(x):
     return _sin_poly(x, zz), _cos_poly(zz)
 
 
-_TWO_OVER_PI = 0.63661977236758134308  # 2 / pi
-_QP1, _QP2, _QP3 = 2.0 * DP1, 2.0 * DP2, 2.0 * DP3  # pi/2 in three parts (the DP scaled by 2)
+_INV_PI = 0.31830988618379067154  # 1 / pi
+_PP1, _PP2, _PP3 = 4.0 * DP1, 4.0 * DP2, 4.0 * DP3  # pi in three parts (the DP scaled by 4)
+# sin z = z + z^3 U(z^2) on |z| <= pi/2: the polynomial of SLEEF's xsin (3.5-ulp version;
+# N. Shibata and F. Petrogalli, "SLEEF: A Portable Vectorized Library of C Standard
+# Mathematical Functions", IEEE Trans. Parallel Distrib. Syst. 31(6), 2020)
+U0 = -7.97255955009037868891952e-18
+U1 = 2.81009972710863200091251e-15
+U2 = -7.64712219118158833288484e-13
+U3 = 1.60590430605664501629054e-10
+U4 = -2.50521083763502045810755e-08
+U5 = 2.75573192239198747630416e-06
+U6 = -1.98412698412696162806809e-4
+U7 = 8.33333333333332974823815e-3
+U8 = -1.66666666666666657414808e-1
 
 
 @jitable
-def sin_quadrant(x):
-    r"""sin x of an angle x [rad] with a quadrant reduction, for loops that need only a sine.
+def sin_odd(x):
+    r"""sin x of an angle x [rad] from one odd polynomial, for loops that need only a sine.
 
-    .. math::  x = k\,\tfrac{\pi}{2} + z, \quad k = \lfloor 2x/\pi + \tfrac12 \rfloor,
-               \quad \sin x = (\sin z, \cos z, -\sin z, -\cos z)[k \bmod 4]
+    .. math::  x = k\pi + z, \quad k = \lfloor x/\pi + \tfrac12 \rfloor, \quad
+               \sin x = (-1)^k \left(z + z^3 U(z^2)\right), \quad |z| \le \tfrac{\pi}{2}
 
-    with Cephes' polynomials of :func:`sincos` on :math:`|z| \le \pi/4` and the reduction in
-    three parts as there. Within 2 ulp of the C library's over :math:`|x| \le 10^4`
-    (``tests/test_trig.py``), as :func:`sin`, and not always equal to it: about half the
-    operations on SIMD lanes (no absolute value, one select fewer, two floors instead of
-    three). The kernels' torque ripple uses it (both kernels, so they agree bit for bit).
+    with pi in the three parts of :func:`sincos`' reduction (scaled by 4) and SLEEF's degree-19
+    polynomial ``U0..U8``. Within 2 ulp of the C library's over :math:`|x| \le 10^4`
+    (``tests/test_trig.py``), as :func:`sin`, and not always equal to it: one polynomial and
+    one select where :func:`sincos` has two of each and an octant's arithmetic. The kernels'
+    torque ripple uses it (both kernels, so they agree bit for bit).
     """
-    k = np.floor(x * _TWO_OVER_PI + 0.5)
-    z = ((x - k * _QP1) - k * _QP2) - k * _QP3
+    k = np.floor(x * _INV_PI + 0.5)
+    z = ((x - k * _PP1) - k * _PP2) - k * _PP3
     zz = z * z
-    ps = _sin_poly(z, zz)
-    pc = _cos_poly(zz)
-    m = k - 4.0 * np.floor(0.25 * k)  # the quadrant, 0..3
-    v = pc if (m == 1.0) | (m == 3.0) else ps
-    return -v if m >= 2.0 else v
+    u = (((((((U0 * zz + U1) * zz + U2) * zz + U3) * zz + U4) * zz + U5) * zz + U6) * zz
+         + U7) * zz + U8
+    v = z + z * zz * u
+    return -v if k - 2.0 * np.floor(0.5 * k) != 0.0 else v
 
 
 @jitable
