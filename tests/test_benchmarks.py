@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -63,3 +64,20 @@ def test_quality_benchmarks_check_out_before_work(bench, case, tmp_path, capsys)
     assert exc.value.code == 2
     err = capsys.readouterr().err
     assert "--out" in err and "Traceback" not in err
+
+
+_CPUINFO = Path("/proc/cpuinfo")
+_AVX2 = _CPUINFO.exists() and "avx2" in _CPUINFO.read_text()
+
+
+@pytest.mark.skipif(not _AVX2, reason="the audit counts AVX2's 256-bit registers")
+def test_vector_audit_finds_the_effects_loops_on_simd_lanes(tmp_path):
+    """The noisy sensor sample and the pulses compile to SIMD code (both were left scalar once,
+    which no result shows: 4 and 2 ymm registers against hundreds)."""
+    out = tmp_path / "audit.json"
+    _run(str(BENCH / "vector_audit.py"), "--only", "_sample_noisy,_fx_pulses", "--json",
+         str(out))
+    functions = json.loads(out.read_text())["functions"]
+    assert {f["name"] for f in functions.values()} == {"_sample_noisy", "_fx_pulses"}
+    for f in functions.values():
+        assert f["ymm"] > 100 and f["packed_double"] > 100, f

@@ -14,10 +14,11 @@ order in which they enter the loop:
 channel): a counter-based generator, not a stream that advances. :func:`stream_key` turns the
 world's seed into two 32-bit words; :func:`normal_pair` hashes (key, tick, channel) with a
 32-bit integer hash (Wellons' ``lowbias32``, chained) into two uniforms and maps them to two
-standard normals by Box-Muller. The integer arithmetic never leaves the int64 range (the 32-bit
-products are formed in 16-bit halves), so compiled code and plain Python (``NUMBA_DISABLE_JIT``)
-agree bit for bit; a world's noise depends on nothing but its seed -- not on the other worlds of
-its batch, its lane, its block, the thread or the kernel.
+standard normals by Box-Muller. The integer arithmetic is on 32-bit unsigned words, each product
+formed in 64 bits and cut back (no overflow anywhere), so compiled code and plain Python
+(``NUMBA_DISABLE_JIT``, numpy's integers) agree bit for bit; a world's noise depends on nothing
+but its seed -- not on the other worlds of its batch, its lane, its block, the thread or the
+kernel.
 """
 
 from __future__ import annotations
@@ -34,7 +35,6 @@ __all__ = ["stream_key", "normal_pair", "uniform_pair", "box_muller", "hash32", 
            "ring_push"]
 
 _M32 = 0xFFFFFFFF
-_M16 = 0xFFFF
 _TWO_PI = 6.283185307179586
 _INV_2_32 = 1.0 / 4294967296.0
 
@@ -57,43 +57,60 @@ def stream_key(seed: int) -> tuple[int, int]:
     return z & _M32, z >> 32
 
 
-@jitable
-def _mul32(x, c):
-    """``(x * c) mod 2**32`` for 32-bit ``x`` and ``c``, with every product below 2**49."""
-    lo = x * (c & _M16)
-    hi = (x * (c >> 16)) & _M16
-    return (lo + (hi << 16)) & _M32
+_U32, _U64, _I32 = np.uint32, np.uint64, np.int32
+_LB1, _LB2 = np.uint64(0x7FEB352D), np.uint64(0x846CA68B)  # lowbias32's multipliers
+_GOLDEN = np.uint64(0x9E3779B9)  # the channel's multiplier
+_FIN1, _FIN2 = np.uint32(0x68E31DA4), np.uint32(0x1B56C4E9)  # the two words' last constants
+_TOP = np.uint32(0x80000000)
+_SH15, _SH16 = np.uint32(15), np.uint32(16)
+_TWO_31, _TWO_32 = 2147483648.0, 4294967296.0
 
 
 @jitable
 def hash32(x):
-    """Wellons' ``lowbias32`` integer hash of a 32-bit value (a bijection of [0, 2**32))."""
-    x = x ^ (x >> 16)
-    x = _mul32(x, 0x7FEB352D)
-    x = x ^ (x >> 15)
-    x = _mul32(x, 0x846CA68B)
-    return x ^ (x >> 16)
+    """Wellons' ``lowbias32`` integer hash of a 32-bit value (a bijection of [0, 2**32)).
+
+    In 32-bit unsigned words (``np.uint32``): each product of a word and a multiplier is
+    formed in 64 bits and cut back to 32 (exact; no overflow in compiled code or in numpy),
+    which compiles to one 32-bit multiply per SIMD lane.
+    """
+    x = _U32(x)
+    x = _U32(x ^ (x >> _SH16))
+    x = _U32(_U64(x) * _LB1)
+    x = _U32(x ^ (x >> _SH15))
+    x = _U32(_U64(x) * _LB2)
+    return _U32(x ^ (x >> _SH16))
 
 
 @jitable
 def _word_float(w):
-    """The 32-bit word ``w`` as a float, exactly: through a signed 32-bit integer, whose
-    conversion is one instruction on SIMD lanes (AVX2 has none for a 64-bit integer)."""
-    return float(np.int32(w - 0x80000000)) + 2147483648.0
+    """The 32-bit word ``w`` as a float, exactly: ``w - 2**31`` as a signed 32-bit integer,
+    whose conversion is one instruction on SIMD lanes (AVX2 has none for unsigned or 64-bit
+    integers), plus 2**31."""
+    return float(_I32(_U32(w ^ _TOP))) + _TWO_31
 
 
 @jitable
 def uniform_pair(k0, k1, counter, channel):
     r"""The two uniforms behind :func:`normal_pair`: 32-bit words :math:`w_1, w_2` hashed from
-    (key ``k0``, ``k1``; ``counter`` >= 0; ``channel``), :math:`u_1 = (w_1 + 1)/2^{32} \in (0, 1]`
-    and :math:`u_2 = w_2/2^{32} \in [0, 1)`. Integer arithmetic only (no call): the part of a
-    draw that runs on SIMD lanes."""
-    c = int(counter)
-    x = hash32((c & _M32) ^ int(k0))
-    x = hash32(x ^ ((c >> 32) & _M32) ^ ((int(channel) * 0x9E3779B9) & _M32))
-    x = hash32(x ^ int(k1))
-    w1 = hash32(x ^ 0x68E31DA4)
-    w2 = hash32(x ^ 0x1B56C4E9)
+    (key ``k0``, ``k1``; ``counter`` >= 0, a whole number below :math:`2^{53}`, integer or
+    float; ``channel``), :math:`u_1 = (w_1 + 1)/2^{32} \in (0, 1]` and
+    :math:`u_2 = w_2/2^{32} \in [0, 1)`:
+
+    .. math::  x = h(c_0 \oplus k_0), \quad x = h(x \oplus c_1 \oplus (9E3779B9_{16}\,\mathrm{ch}
+               \bmod 2^{32})), \quad x = h(x \oplus k_1), \quad w_{1,2} = h(x \oplus f_{1,2})
+
+    with :func:`hash32` :math:`h`, :math:`c_0, c_1` the counter's low and high words (split in
+    floating point, exactly) and the constants :math:`f_1, f_2`. Arithmetic on words only (no
+    call): the part of a draw that runs on SIMD lanes."""
+    c = float(counter)
+    hi = np.floor(c * _INV_2_32)
+    lo = c - hi * _TWO_32  # in [0, 2**32): the low word, as a signed 32-bit integer - 2**31
+    x = hash32(_U32(_U32(_I32(lo - _TWO_31)) ^ _TOP) ^ _U32(k0))
+    x = hash32(_U32(x ^ _U32(_I32(hi))) ^ _U32(_U64(channel) * _GOLDEN))
+    x = hash32(_U32(x ^ _U32(k1)))
+    w1 = hash32(_U32(x ^ _FIN1))
+    w2 = hash32(_U32(x ^ _FIN2))
     return (_word_float(w1) + 1.0) * _INV_2_32, _word_float(w2) * _INV_2_32
 
 
