@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+from twolink_gym.kernel_audit import audit_lanes
+
 BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
 
 
@@ -81,3 +83,8 @@ def test_vector_audit_finds_the_effects_loops_on_simd_lanes(tmp_path):
     assert {f["name"] for f in functions.values()} == {"_sample_noisy", "_fx_pulses"}
     for f in functions.values():
         assert f["ymm"] > 100 and f["packed_double"] > 100, f
+
+
+def test_vector_audit_names_a_function_it_does_not_audit():
+    with pytest.raises(ValueError, match="names: \\['_nope'\\] not audited"):
+        audit_lanes(["_sample", "_nope"])
