@@ -23,7 +23,7 @@ from dataclasses import asdict
 import llvmlite.binding as llvm
 import numba
 
-from twolink_gym.kernel_audit import audit_lanes
+from twolink_gym.kernel_audit import LANE_FUNCTIONS, audit_lanes
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -35,14 +35,18 @@ def main(argv: list[str] | None = None) -> int:
     if args.remarks:  # before any compilation
         llvm.set_option("", "-pass-remarks-missed=loop-vectorize")
         llvm.set_option("", "-pass-remarks-analysis=loop-vectorize")
+    wanted = args.only.split(",") if args.only else list(LANE_FUNCTIONS)
     try:
-        rows = audit_lanes(args.only.split(",") if args.only else None)
+        rows = audit_lanes(wanted)
     except ValueError as exc:
         ap.error(str(exc))
     print(f"{'function':46s} {'instr':>6s} {'ymm':>6s} {'*pd':>6s} {'*sd':>6s}")
     for r in rows:
         print(f"{r.label:46s} {r.instructions:6d} {r.ymm:6d} {r.packed_double:6d} "
               f"{r.scalar_double:6d}")
+    skipped = sorted(set(wanted) - {r.name for r in rows})
+    if skipped:  # absent from this kernel, or called with other arguments (an older tree)
+        print(f"not audited here: {', '.join(skipped)}")
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"numba": numba.__version__,
